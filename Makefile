@@ -1,0 +1,24 @@
+# Each target bootstraps what it needs (apt packages + .venv); a second run is fast.
+SHELL := /bin/bash
+PY := .venv/bin/python
+PYTEST_ARGS ?=
+
+.PHONY: setup demo test test-fast bench lint
+
+setup:
+	@bash scripts/bootstrap.sh
+
+demo: setup
+	@$(PY) -m workbench.demo
+
+test: setup
+	@$(PY) -m pytest $(PYTEST_ARGS)
+
+test-fast: setup
+	@$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+bench: setup
+	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+lint: setup
+	@$(PY) -m ruff check gaudp workbench tests benchmarks

@@ -1,0 +1,1 @@
+"""CLI command groups; each module defines `register(app: typer.Typer)`."""
