@@ -1,0 +1,46 @@
+"""`gaudp-workbench tasks` and `gaudp-workbench render`: a thin layer over gaudp.sim."""
+
+from __future__ import annotations
+
+import typer
+
+from gaudp.errors import GaudpError
+from workbench.errors import fail
+
+
+def tasks() -> None:
+    """List the six RoboFactory tasks: arms, episode limit, sim/control frequency, cameras."""
+    from gaudp.sim import TASKS
+
+    header = f"{'task':<25} {'arms':>4} {'max steps':>9} {'sim Hz':>6} {'ctrl Hz':>7}  cameras"
+    typer.echo(header)
+    typer.echo("-" * len(header))
+    for spec in TASKS.values():
+        typer.echo(f"{spec.id:<25} {spec.num_arms:>4} {spec.max_episode_steps:>9} {spec.sim_freq:>6} "
+                   f"{spec.control_freq:>7}  {len(spec.camera_names)}: {', '.join(spec.camera_names)}")
+
+
+def render(
+    task: str = typer.Argument(..., help="task id, e.g. LiftBarrier-rf (see `gaudp-workbench tasks`)"),
+    seed: int = typer.Option(0, "--seed", help="episode seed (fixes the layout)"),
+    profile: str = typer.Option("fast", "--profile", help="render profile: fast | paper"),
+    out: str = typer.Option("renders", "--out", help="output directory"),
+    width: int = typer.Option(None, "--width", help="override the profile's image width"),
+    height: int = typer.Option(None, "--height", help="override the profile's image height"),
+    sim_backend: str = typer.Option("cpu", "--sim-backend", help="cpu | gpu | auto"),
+) -> None:
+    """Reset TASK with --seed and write every camera's RGB, depth (16-bit mm) and a depth preview as PNGs."""
+    from gaudp.sim.render import render_task
+
+    try:
+        paths = render_task(task, seed, out, profile=profile, sim_backend=sim_backend, width=width, height=height)
+    except GaudpError as e:
+        fail(str(e))
+    typer.echo(f"wrote {len(paths)} files to {paths[0].parent}")
+    for p in paths:
+        typer.echo(f"  {p}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("tasks")(tasks)
+    app.command("render")(render)
