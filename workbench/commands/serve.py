@@ -1,0 +1,219 @@
+"""`gaudp-workbench serve` (the viser app) and `gaudp-workbench record` (.rrd files).
+
+Glue only: resolve and check paths, build the rollout source the app is given, call the library.
+Records and checkpoints load only from paths given on the command line or from the configured record
+folders (--records-dir, default recordings/); the browser can only pick names from that list.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from gaudp.errors import BadInputError
+
+DEFAULT_RECORDS_DIR = Path("recordings")
+
+
+def user_file(path: Path, flag: str, suffixes: tuple[str, ...]) -> Path:
+    """A file the user named on the command line: must exist and have one of the suffixes."""
+    p = Path(os.path.expanduser(str(path)))
+    if p.suffix not in suffixes:
+        raise BadInputError(f"{flag}: expected a {'/'.join(s or 'directory' for s in suffixes)} path, got {str(path)!r}")
+    if not p.exists():
+        raise BadInputError(f"{flag}: no such file {str(path)!r}")
+    return p.resolve()
+
+
+def resolve_in(root: Path, name: str) -> Path:
+    """`name` inside the configured folder `root`; traversal (.., absolute names, symlinks out) is rejected."""
+    if not name or Path(name).is_absolute() or ".." in Path(name).parts:
+        raise BadInputError(f"record name {name!r}: must be a relative name inside {root}")
+    root_r = root.resolve()
+    p = (root_r / name).resolve()
+    if not p.is_relative_to(root_r):
+        raise BadInputError(f"record name {name!r}: resolves outside the records folder {root}")
+    return p
+
+
+def list_records(dirs: list[Path]) -> dict[str, Path]:
+    """Menu of saved records (*.npz) in the configured folders, keyed by a display name."""
+    out: dict[str, Path] = {}
+    for d in dirs:
+        if not d.is_dir():
+            continue
+        for f in sorted(d.rglob("*.npz")):
+            rel = str(f.relative_to(d))
+            try:
+                out[f"{d.name}/{rel}"] = resolve_in(d, rel)
+            except BadInputError:
+                continue  # a symlink pointing out of the folder is not offered
+    return out
+
+
+def _base_poses(task: str) -> np.ndarray | None:
+    """Arm bases from the task spec (the store does not hold them); None for a task the sim does not know."""
+    try:
+        from gaudp.sim import TASKS
+    except ImportError:
+        return None
+    spec = TASKS.get(task)
+    if spec is None:
+        return None
+    from workbench.app.replay import base_pose
+
+    return np.stack([base_pose(a.p, a.yaw_deg) for a in spec.arms])
+
+
+def _agent_cameras(cams, num_arms: int) -> list[str]:
+    return [f"head_camera_agent{i}" for i in range(num_arms) if f"head_camera_agent{i}" in cams] or list(cams)[:num_arms]
+
+
+def expert_rollout_fn(task: str, profile: str = "fast", gaussians_every: int = 4):
+    """seed -> EpisodeRecord of the task's expert (gaudp.experts), rendered, with depth Gaussians."""
+    from gaudp.experts.collect import run_expert
+    from gaudp.sim import check_task, make_env
+    from workbench.app.replay import episode_to_record
+
+    check_task(task)
+    env_box: dict = {}
+
+    def rollout(seed: int):
+        if "env" not in env_box:
+            env_box["env"] = make_env(task, profile=profile)
+        run = run_expert(env_box["env"], int(seed), save_states=False, render=True)
+        from gaudp.experts.collect import to_episode
+
+        ep = to_episode(run, run.frames, {"reason": run.reason})
+        names = _agent_cameras(ep.rgb, ep.qpos.shape[1])
+        rec = episode_to_record(ep, task=task, agent_cameras=names, base_poses=_base_poses(task),
+                                gaussians_every=gaussians_every)
+        rec.source = "expert"
+        if not run.success and run.reason:
+            rec.steps[-1].info["failure"] = run.reason
+        return rec
+
+    return rollout
+
+
+def policy_rollout_fn(ckpt: Path, task: str, device: str):
+    """seed -> EpisodeRecord of the checkpoint's policy, through gaudp.evaluate (the closed-loop rollout)."""
+    try:
+        from gaudp import evaluate
+    except ImportError as e:
+        raise BadInputError(f"--ckpt: policy rollouts need gaudp.evaluate, which this install lacks ({e})") from e
+    fn = getattr(evaluate, "rollout_record", None) or getattr(evaluate, "rollout", None)
+    if fn is None:
+        raise BadInputError("--ckpt: gaudp.evaluate has no rollout function (rollout_record / rollout)")
+    return lambda seed: fn(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
+
+
+def serve_cmd(
+    record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) to show."),
+    ckpt: Path = typer.Option(None, "--ckpt", help="Policy checkpoint: the page's button runs its rollouts."),
+    task: str = typer.Option(None, "--task", help="Task id for rollouts (without --ckpt: the expert)."),
+    host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind; loopback unless you say otherwise."),
+    port: int = typer.Option(8080, "--port", help="Port (viser moves to the next free one if busy)."),
+    records_dir: list[Path] = typer.Option(None, "--records-dir", help="Folders whose records the page may offer."),
+    seed: int = typer.Option(1000, "--seed", help="First rollout seed when no --record is given."),
+    preset: str = typer.Option("cpu", "--preset", help="Display budget: tiny | cpu | paper."),
+    profile: str = typer.Option("fast", "--profile", help="Render profile for expert rollouts."),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda (policy rollouts)."),
+    max_seconds: float = typer.Option(0.0, "--max-seconds", help="Stop after this long (0 = run until Ctrl-C)."),
+) -> None:
+    """Serve the workbench: Gaussians, cameras, dispatched grids, action chunks and recon metrics on one timeline."""
+    t_start = time.monotonic()
+    if record is None and task is None:
+        raise BadInputError("serve: pass --record PATH, or --task TASK (with --ckpt CKPT for a policy)")
+    if ckpt is not None and task is None:
+        raise BadInputError("--ckpt: also pass --task TASK")
+    if device not in ("auto", "cpu", "cuda"):
+        raise BadInputError(f"--device: expected auto, cpu or cuda, got {device!r}")
+    if not 0 <= port <= 65535:
+        raise BadInputError(f"--port: expected 0..65535, got {port}")
+    record_path = user_file(record, "--record", (".npz",)) if record is not None else None
+    ckpt_path = user_file(ckpt, "--ckpt", (".safetensors", ".pt", "")) if ckpt is not None else None
+    from workbench.app.boot import make_server  # light: viser only; the page loads while we read
+
+    server = make_server(host, port)
+    typer.echo(f"workbench: http://{host}:{server.get_port()}")
+    try:
+        from gaudp.config import preset as get_preset
+        from workbench.app.record_io import load_record
+        from workbench.app.server import AppConfig, attach
+
+        cfg = get_preset(AppConfig, preset)
+        rec = load_record(record_path) if record_path is not None else None
+        menu = list_records(list(records_dir) if records_dir else [DEFAULT_RECORDS_DIR])
+        rollout_fn = None
+        if ckpt_path is not None:
+            rollout_fn = policy_rollout_fn(ckpt_path, task, device)
+        elif task is not None:
+            rollout_fn = expert_rollout_fn(task, profile=profile)
+        app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu)
+        app.wait_idle(120)
+    except BaseException:
+        server.stop()
+        raise
+    typer.echo(f"workbench: first frame ready {time.monotonic() - t_start:.2f} s after start")
+    if rec is None and rollout_fn is not None:
+        app.seed_number.value = seed
+        app.start_rollout(seed)
+    t0 = time.monotonic()
+    try:
+        while not max_seconds or time.monotonic() - t0 < max_seconds:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        app.close()
+        server.stop()
+
+
+def record_cmd(
+    out: Path = typer.Option(None, "--out", help="Where the .rrd goes (default recordings/<task>_seed<S>_<src>.rrd)."),
+    store: Path = typer.Option(None, "--store", help="An episode store (zarr) to replay from."),
+    episode: int = typer.Option(0, "--episode", help="Episode index in the store."),
+    record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) instead of a store."),
+    npz: Path = typer.Option(None, "--npz", help="Also save the replayed episode as a record (.npz) for `serve`."),
+    gaussians_every: int = typer.Option(4, "--gaussians-every", help="Store replay: depth Gaussians every k steps (0 = none)."),
+    max_gaussians: int = typer.Option(200_000, "--max-gaussians", help="Cap per logged Gaussian field."),
+) -> None:
+    """Write an .rrd (rerun) of an expert episode from a store, or of a saved rollout record."""
+    from workbench.app.record_io import load_record, save_record
+    from workbench.rerun_log import write_rrd
+
+    if (store is None) == (record is None):
+        raise BadInputError("record: pass exactly one of --store STORE (with --episode I) or --record PATH")
+    if out is not None and out.suffix != ".rrd":
+        raise BadInputError(f"--out: expected a .rrd file name, got {str(out)!r}")
+    if npz is not None and npz.suffix != ".npz":
+        raise BadInputError(f"--npz: expected a .npz file name, got {str(npz)!r}")
+    if record is not None:
+        rec = load_record(user_file(record, "--record", (".npz",)))
+    else:
+        from gaudp.data import EpisodeStore
+        from workbench.app.replay import episode_to_record
+
+        if not Path(store).is_dir():
+            raise BadInputError(f"--store: expected an episode store directory, got {str(store)!r}")
+        st = EpisodeStore.open(Path(store).resolve())
+        if not 0 <= episode < len(st):
+            raise BadInputError(f"--episode: expected 0..{len(st) - 1}, got {episode}")
+        ep = st.read_episode(episode)
+        task = st.spec.task
+        rec = episode_to_record(ep, task=task, agent_cameras=list(st.spec.agent_cameras),
+                                base_poses=_base_poses(task), gaussians_every=gaussians_every)
+    if npz is not None:
+        typer.echo(f"record: {save_record(rec, npz)}")
+    path = write_rrd(rec, out, max_gaussians=max_gaussians)
+    typer.echo(f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB, {rec.num_steps} steps)")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("serve")(serve_cmd)
+    app.command("record")(record_cmd)
