@@ -1,0 +1,24 @@
+"""Differentiable 3D Gaussian rasterization: RGB, expected depth and alpha (`rasterize`).
+
+Backends: "torch" (pure PyTorch, any device; per-pixel pair lists from one packed-key sort, hand-written
+compositing backward), "dense" (every Gaussian against every pixel; the reference and benchmark baseline) and
+"gsplat" (CUDA, optional extra). Math as 3DGS / gsplat >= 1.6: EWA projection with the clamped perspective
+Jacobian, 0.3 px dilation, near/far culling, 3-sigma support, alpha clamp 0.99, 1/255 skip, early stop at
+T <= 1e-4, depth = camera-z expected depth normalised by alpha.
+"""
+
+from gaudp.splat.api import BACKENDS, RenderOutput, rasterize
+from gaudp.splat.project import ALPHA_MIN, EPS2D, MAX_ALPHA, SIGMA_CUT, T_MIN, Projected, project
+
+__all__ = [
+    "ALPHA_MIN",
+    "BACKENDS",
+    "EPS2D",
+    "MAX_ALPHA",
+    "SIGMA_CUT",
+    "T_MIN",
+    "Projected",
+    "RenderOutput",
+    "project",
+    "rasterize",
+]
