@@ -1,0 +1,141 @@
+"""Policy speed at a preset: training step time and inference latency (DDPM-100, DDIM-10) for DP, GauDP
+(its frozen reconstructor included, gaudp.recon's model at the same preset) and DP3, on random data.
+
+Prints seconds (minimum over repeats after a warm-up) and GauDP/DP ratios measured in this same run.
+Goal (issue 6): GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
+Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from gaudp.config import preset  # noqa: E402
+from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
+from gaudp.policy.trainer import resolve_device  # noqa: E402
+from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
+
+
+def make_batch(cfg, b: int, device) -> dict:
+    g = torch.Generator().manual_seed(0)
+    to, v, (h, w) = cfg.n_obs_steps, cfg.num_arms, cfg.image_size
+    K = torch.tensor([[w * 0.8, 0, w / 2], [0, w * 0.8, h / 2], [0, 0, 1.0]])
+    pose = torch.eye(4)
+    pose[:3, :3] = torch.tensor([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]])
+    pose[2, 3] = 1.0
+    batch = {
+        OBS_RGB: torch.rand(b, to, v, 3, h, w, generator=g),
+        OBS_STATE: torch.randn(b, to, cfg.action_dim, generator=g),
+        ACTION: torch.randn(b, cfg.horizon, cfg.action_dim, generator=g),
+        OBS_K: K.expand(b, to, v, 3, 3).clone(),
+        OBS_WORLD_FROM_CAM: pose.expand(b, to, v, 4, 4).clone(),
+        OBS_DEPTH: 0.6 + 0.4 * torch.rand(b, to, v, h, w, generator=g),
+    }
+    return {k: t.to(device) for k, t in batch.items()}
+
+
+def best_of(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        if torch.cuda.is_available():
+            torch.cuda.synchronize()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def make_recon(preset_name: str, device):
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel
+
+    torch.manual_seed(0)
+    return ReconModel(preset(ReconConfig, preset_name)).to(device)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--arms", type=int, default=2)
+    ap.add_argument("--batch-size", type=int, default=32)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--device", default="auto")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    dev = resolve_device(args.device)
+    results = {}
+    for kind in ("dp", "gaudp", "dp3"):
+        torch.manual_seed(0)
+        cfg = make_policy_config(kind, args.preset, args.arms)
+        policy = build_policy(cfg, make_recon(args.preset, dev) if kind == "gaudp" else None).to(dev)
+        batch = make_batch(cfg, args.batch_size, dev)
+        one = {k: v[:1] for k, v in batch.items()}
+        policy.fit_normalizer([batch])
+        opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
+
+        def step(policy=policy, batch=batch, opt=opt):
+            loss, _ = policy.compute_loss(batch, torch.Generator().manual_seed(0))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        policy.train()
+        r = {"params": count_parameters(policy)}
+        if kind != "dp":
+            # what the trainer does: grids / clouds cached once per frame (gaudp.policy.cache)
+            r["train_step_uncached_s"] = best_of(step, 1)
+            with torch.no_grad():
+                derived = {k: v.half().float() for k, v in policy.derived_inputs(batch).items()}
+            batch = {**batch, **derived}
+        r["train_step_s"] = best_of(lambda b=batch: step(batch=b), args.repeats)
+        policy.eval()
+        r["encode_s"] = best_of(lambda policy=policy, one=one: policy.encode(one), args.repeats)
+        for name, sampler, n in (("ddpm100", "ddpm", 100), ("ddim10", "ddim", 10)):
+            r[f"chunk_{name}_s"] = best_of(
+                lambda policy=policy, one=one, s=sampler, n=n: policy.predict_chunk(
+                    one, torch.Generator().manual_seed(0), num_inference_steps=n, sampler=s
+                ),
+                args.repeats,
+            )
+        results[kind] = r
+        unc = f" (uncached {r['train_step_uncached_s']:.2f} s)" if "train_step_uncached_s" in r else ""
+        print(
+            f"{kind:6s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}  "
+            f"encode {r['encode_s'] * 1e3:6.1f} ms  DDPM-100 {r['chunk_ddpm100_s']:.3f} s  "
+            f"DDIM-10 {r['chunk_ddim10_s']:.3f} s",
+            flush=True,
+        )
+    dp, g = results["dp"], results["gaudp"]
+    ratios = {
+        "gaudp_over_dp_train_step_time": g["train_step_s"] / dp["train_step_s"],
+        "gaudp_over_dp_calls_per_s_ddpm100": dp["chunk_ddpm100_s"] / g["chunk_ddpm100_s"],
+        "gaudp_over_dp_calls_per_s_ddim10": dp["chunk_ddim10_s"] / g["chunk_ddim10_s"],
+    }
+    for k, v in ratios.items():
+        print(f"{k}: {v:.3f}")
+    print(
+        json.dumps(
+            {
+                "device": str(dev),
+                "threads": args.threads,
+                "preset": args.preset,
+                "batch_size": args.batch_size,
+                "results": results,
+                "ratios": ratios,
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

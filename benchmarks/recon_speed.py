@@ -1,0 +1,79 @@
+"""reconstruct() latency per observation at the `cpu` preset for 2, 3 and 4 views, against the policy step.
+
+Baseline measured in the same run: the plain DP policy's predict_chunk at the `cpu` preset with the same
+number of cameras. GauDP reconstructs each of the To observation steps of a chunk, so the share printed
+is To * t_recon / (To * t_recon + t_dp). Goal (issue 5): <= 100 ms per 3-view observation on this CPU.
+
+    .venv/bin/python benchmarks/recon_speed.py [--threads N] [--repeats R]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from gaudp.config import preset
+from gaudp.recon import ReconConfig, ReconModel, reconstruct
+
+
+def _time(fn, repeats: int) -> float:
+    for _ in range(2):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def _policy_baseline(views: int, repeats: int):
+    """Median predict_chunk seconds of the cpu-preset DP policy with `views` cameras, and its To."""
+    from gaudp.policy.config import make_policy_config
+    from gaudp.policy.policy import build_policy
+    from gaudp.types import OBS_RGB, OBS_STATE
+
+    cfg = make_policy_config("dp", "cpu", num_arms=views)
+    policy = build_policy(cfg).eval()
+    d = views * cfg.arm_dim  # the normalizer's ranges only scale numbers; random ones time the same
+    policy.normalizer.fit({"state": torch.rand(64, d) * 2 - 1, "action": torch.rand(64, d) * 2 - 1})
+    g = torch.Generator().manual_seed(0)
+    obs = {OBS_RGB: torch.rand(1, cfg.n_obs_steps, views, 3, cfg.image_height, cfg.image_width, generator=g),
+           OBS_STATE: torch.zeros(1, cfg.n_obs_steps, views * cfg.arm_dim)}
+    return _time(lambda: policy.predict_chunk(obs, generator=torch.Generator().manual_seed(0)), repeats), cfg.n_obs_steps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--repeats", type=int, default=15)
+    args = ap.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    cfg = preset(ReconConfig, "cpu")
+    torch.manual_seed(0)
+    model = ReconModel(cfg).eval()
+    print(f"recon cpu preset: {cfg.image_height}x{cfg.image_width}, patch {cfg.patch_size}, "
+          f"{model.num_parameters() / 1e6:.2f} M params, torch threads {torch.get_num_threads()}")
+    K = torch.tensor([[cfg.image_width / 2, 0, cfg.image_width / 2], [0, cfg.image_width / 2, cfg.image_height / 2],
+                      [0, 0, 1.0]])
+    for v in (2, 3, 4):
+        images = torch.rand(1, v, 3, cfg.image_height, cfg.image_width, generator=torch.Generator().manual_seed(v))
+        Kv = K.expand(1, v, 3, 3)
+        t = _time(lambda images=images, Kv=Kv: reconstruct(model, images, Kv), args.repeats)
+        line = f"views {v}: reconstruct {t * 1000:7.1f} ms per observation (goal <= 100 ms: {'met' if t <= 0.1 else 'NOT met'})"
+        try:
+            t_dp, to = _policy_baseline(v, max(3, args.repeats // 3))
+            share = to * t / (to * t + t_dp)
+            line += (f" | DP predict_chunk {t_dp * 1000:7.1f} ms; GauDP chunk = To={to} reconstructions + policy: "
+                     f"recon share {share:.0%}, ratio recon/DP {to * t / t_dp:.2f}")
+        except Exception as e:  # noqa: BLE001 - the baseline is another room's code; report, do not hide
+            line += f" | policy baseline unavailable ({type(e).__name__}: {e})"
+        print(line)
+
+
+if __name__ == "__main__":
+    main()

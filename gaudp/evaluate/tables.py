@@ -1,0 +1,206 @@
+"""The paper's result tables (section 4 and the appendix) with our measured numbers beside them.
+
+PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each). Our
+numbers come from `results.json` files (gaudp.evaluate.eval) found under a directory; a method/task we
+have not evaluated shows "-". A result's method is named from its policy kind and ablation.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from gaudp.errors import BadInputError
+
+TASK_ORDER = ("LiftBarrier-rf", "PlaceFood-rf", "TwoRobotsStackCube-rf", "CameraAlignment-rf",
+              "ThreeRobotsStackCube-rf", "TakePhoto-rf")
+TASK_LABELS = {"LiftBarrier-rf": "Lift Barrier (2)", "PlaceFood-rf": "Place Food (2)",
+               "TwoRobotsStackCube-rf": "Stack Cube (2)", "CameraAlignment-rf": "Align Camera (3)",
+               "ThreeRobotsStackCube-rf": "Stack Cube (3)", "TakePhoto-rf": "Take Photo (4)"}
+
+# Table "Success rate comparison across multi-agent manipulation tasks" (tab:main), in TASK_ORDER.
+PAPER_MAIN = {
+    "DP3(XYZ)": (30, 21, 1, 3, 0, 9),
+    "DP3(XYZ+RGB)": (31, 25, 1, 18, 0, 11),
+    "3D Dense Policy": (28, 18, 0, 0, 0, 7),
+    "DP": (9, 12, 6, 3, 0, 0),
+    "2D Dense Policy": (3, 2, 0, 0, 0, 9),
+    "GauDP": (72, 15, 2, 26, 0, 3),
+}
+# Ablation table (exp:abla-tab) plus the appendix's global vs local policy table.
+PAPER_ABLATION = {
+    "w/ unify coor.": (30, 1, 8, 26, 0, 0),
+    "w/o prefuse": (2, 4, 0, 1, 0, 0),
+    "w/o Image": (32, 7, 0, 28, 0, 0),
+    "w/o Gaussian": (9, 12, 6, 3, 0, 0),
+    "Local GauDP": (3, 12, 0, 15, 0, 2),
+    "GauDP": (72, 15, 2, 26, 0, 3),
+}
+# Efficiency table (tab:efficiency, Lift Barrier; training on A100, inference on RTX 5090) and the
+# appendix parameter table (tab:param-table, 2 agents).
+PAPER_EFFICIENCY = {
+    "DP": {"train_gpu_h": 4.8, "fps": 1.49, "params_2arm": 129.949e6},
+    "DP3(XYZ)": {"train_gpu_h": 2.5, "fps": 1.57, "params_2arm": None},
+    "GauDP": {"train_gpu_h": 6.5, "fps": 1.28, "params_2arm": 129.959e6},
+}
+# Robustness appendix (tab:robutness): Grab Roller, random lighting + distractors. Not one of our six tasks.
+PAPER_ROBUSTNESS = {"task": "Grab Roller", "DP": 20, "DP3(XYZ)": 46, "GauDP": 50}
+
+METHOD_NAMES = {
+    ("dp", "none"): "DP", ("dp", "local"): "Local DP", ("gaudp", "none"): "GauDP",
+    ("gaudp", "unify_coords"): "w/ unify coor.", ("gaudp", "no_prefuse"): "w/o prefuse",
+    ("gaudp", "no_image"): "w/o Image", ("gaudp", "no_gaussian"): "w/o Gaussian", ("gaudp", "local"): "Local GauDP",
+    ("dp3", "none"): "DP3(XYZ)", ("dp3", "xyzrgb"): "DP3(XYZ+RGB)",
+    ("expert", "none"): "Expert (scripted replay)", ("hold", "none"): "Do nothing (hold)",
+}
+
+
+def method_name(result: dict) -> str:
+    key = (str(result.get("policy_kind")), str(result.get("ablation", "none")))
+    return METHOD_NAMES.get(key, f"{key[0]}/{key[1]}")
+
+
+def find_results(root: str | os.PathLike) -> list[dict]:
+    """Every results.json under `root` (the eval output dirs), each with its path added."""
+    root = Path(root)
+    if not root.is_dir():
+        raise BadInputError(f"DIR: {root} is not a directory of eval results")
+    out = []
+    for p in sorted(root.rglob("results.json")):
+        try:
+            r = json.loads(p.read_text())
+        except ValueError:
+            continue
+        if "success_rate" in r and "task" in r:
+            r["path"] = str(p.parent)
+            out.append(r)
+    return out
+
+
+def _best(results: list[dict], method: str, task: str, robust: bool) -> dict | None:
+    """The result with the most episodes for (method, task), clean or perturbed."""
+    cands = [r for r in results if method_name(r) == method and r["task"] == task
+             and bool(r.get("robustness")) == robust]
+    return max(cands, key=lambda r: (r["episodes"], r.get("train_step") or 0), default=None)
+
+
+def _ours(r: dict | None) -> str:
+    if r is None:
+        return "-"
+    lo, hi = r["wilson95"]
+    return f"{100 * r['success_rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] n={r['episodes']}"
+
+
+def _success_table(title: str, paper: dict[str, tuple], results: list[dict], extra_methods: list[str]) -> list[str]:
+    cols = " | ".join(f"{TASK_LABELS[t]} paper | ours" for t in TASK_ORDER)
+    lines = [f"### {title}", "", f"| Method | {cols} | Avg paper | Avg ours |", "|---" * (2 + 2 * len(TASK_ORDER) + 1) + "|"]
+    for method in [*paper, *[m for m in extra_methods if m not in paper]]:
+        p = paper.get(method)
+        cells, ours_rates = [], []
+        for i, t in enumerate(TASK_ORDER):
+            r = _best(results, method, t, robust=False)
+            cells.append(f"{'-' if p is None else f'{p[i]}%'} | {_ours(r)}")
+            if r is not None:
+                ours_rates.append(r["success_rate"])
+        avg_p = "-" if p is None else f"{sum(p) / len(p):.2f}%"
+        avg_o = f"{100 * sum(ours_rates) / len(ours_rates):.1f}% ({len(ours_rates)} tasks)" if ours_rates else "-"
+        lines.append(f"| {method} | {' | '.join(cells)} | {avg_p} | {avg_o} |")
+    return lines
+
+
+def _fmt_params(n: float | None) -> str:
+    return "-" if n is None else f"{n / 1e6:.3f}M"
+
+
+def build_tables(results: list[dict]) -> str:
+    """Markdown: main comparison, ablations, efficiency, robustness; paper columns beside ours."""
+    ours_methods = sorted({method_name(r) for r in results})
+    main_extra = [m for m in ours_methods if m not in PAPER_ABLATION or m == "GauDP"]
+    parts = ["# Results: paper vs this reproduction", "",
+             "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated.", ""]
+    parts += _success_table("Main comparison (paper Table: success rate across tasks)", PAPER_MAIN, results,
+                            main_extra)
+    parts += [""]
+    parts += _success_table("Ablations (paper ablation table + global vs local appendix)", PAPER_ABLATION, results, [])
+    parts += ["", "### Efficiency (Lift Barrier)", "",
+              "| Method | train GPU h (paper, A100) | train h (ours) | inference FPS (paper, RTX 5090) | "
+              "policy calls/s (ours) | params 2-arm (paper) | params (ours) | ours device |",
+              "|---|---|---|---|---|---|---|---|"]
+    for method, p in PAPER_EFFICIENCY.items():
+        r = _best(results, method, "LiftBarrier-rf", robust=False)
+        th = "-" if r is None or r.get("train_hours") is None else f"{r['train_hours']:.2f}"
+        cps = "-" if r is None or r.get("policy_calls_per_s") is None else f"{r['policy_calls_per_s']:.2f}"
+        parts.append(f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {_fmt_params(p['params_2arm'])} | "
+                     f"{_fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |")
+    parts += ["", "### Robustness (random lighting, distractors, camera jitter)", "",
+              f"Paper ({PAPER_ROBUSTNESS['task']}, lighting + 10 distractors): DP {PAPER_ROBUSTNESS['DP']}%, "
+              f"DP3 {PAPER_ROBUSTNESS['DP3(XYZ)']}%, GauDP {PAPER_ROBUSTNESS['GauDP']}%. Grab Roller is not one of "
+              "the six simulated tasks, so ours are on the tasks we have.", "",
+              "| Method | task | perturbations | paper | ours (clean) | ours (perturbed) |", "|---|---|---|---|---|---|"]
+    robust = [r for r in results if r.get("robustness")]
+    for r in sorted(robust, key=lambda r: (method_name(r), r["task"], ",".join(r["robustness"]))):
+        m = method_name(r)
+        clean = _best(results, m, r["task"], robust=False)
+        paper = PAPER_ROBUSTNESS.get(m)
+        parts.append(f"| {m} | {r['task']} | {', '.join(r['robustness'])} | "
+                     f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_ours(clean)} | {_ours(r)} |")
+    if not robust:
+        parts.append("| - | - | - | - | - | - |")
+    return "\n".join(parts) + "\n"
+
+
+def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
+    """Grouped bars per task: the paper's DP / GauDP / DP3(XYZ) and every method we evaluated (hatched)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from gaudp.io import atomic_path
+
+    series: list[tuple[str, list[float | None], bool]] = []
+    for m in ("DP", "DP3(XYZ)", "GauDP"):
+        series.append((f"{m} (paper)", [float(v) for v in PAPER_MAIN[m]], False))
+    for m in sorted({method_name(r) for r in results}):
+        vals = []
+        for t in TASK_ORDER:
+            r = _best(results, m, t, robust=False)
+            vals.append(None if r is None else 100 * r["success_rate"])
+        series.append((f"{m} (ours)", vals, True))
+    x = np.arange(len(TASK_ORDER))
+    w = 0.8 / max(1, len(series))
+    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=110)
+    for i, (label, vals, ours) in enumerate(series):
+        v = [0.0 if a is None else a for a in vals]
+        bars = ax.bar(x + (i - (len(series) - 1) / 2) * w, v, w, label=label, hatch="//" if ours else None,
+                      edgecolor="black", linewidth=0.4)
+        for b, a in zip(bars, vals, strict=True):
+            if a is None:
+                b.set_alpha(0.0)
+    ax.set_xticks(x, [TASK_LABELS[t] for t in TASK_ORDER], fontsize=8)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.set_title("Success rate: paper vs ours (hatched)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return path
+
+
+def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Find results under `root`, write RESULTS.md and results.png (into `out`, default `root`)."""
+    from gaudp.io import atomic_write_text
+
+    results = find_results(root)
+    out = Path(out) if out is not None else Path(root)
+    out.mkdir(parents=True, exist_ok=True)
+    md = build_tables(results)
+    atomic_write_text(out / "RESULTS.md", md)
+    png = bar_plot(results, out / "results.png")
+    return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}

@@ -1,0 +1,36 @@
+"""Diffusion policies (DP, GauDP and its ablations, DP3) and the one trainer they share."""
+
+from gaudp.policy.checkpoint import load_policy
+from gaudp.policy.config import ABLATIONS, POLICY_KINDS, PolicyConfig, make_policy_config
+from gaudp.policy.dispatch import Reconstructor, dispatch, gaussian_grid, reconstruct_grids
+from gaudp.policy.policy import (
+    GRIDS,
+    DiffusionPolicy,
+    LocalDiffusionPolicy,
+    PolicyBase,
+    build_policy,
+    count_parameters,
+)
+from gaudp.policy.trainer import TrainConfig, TrainingDivergedError, TrainResult, train
+
+__all__ = [
+    "ABLATIONS",
+    "GRIDS",
+    "POLICY_KINDS",
+    "DiffusionPolicy",
+    "LocalDiffusionPolicy",
+    "PolicyBase",
+    "PolicyConfig",
+    "Reconstructor",
+    "build_policy",
+    "count_parameters",
+    "dispatch",
+    "gaussian_grid",
+    "make_policy_config",
+    "reconstruct_grids",
+    "load_policy",
+    "TrainConfig",
+    "TrainingDivergedError",
+    "TrainResult",
+    "train",
+]

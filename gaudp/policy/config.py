@@ -1,0 +1,212 @@
+"""Policy config: one dataclass tree for DP, GauDP (and its ablations) and DP3, with tiny/cpu/paper presets.
+
+The `paper` preset is the paper's exact network (RoboFactory's UNet 256/512/1024, step embedding 128,
+one GroupNorm ResNet-18 per agent camera at 240x320, To 3, H 8, Ta 6, DDPM-100); `cpu` was sized by
+measurement on the 2-core machine (DESIGN.md section 4); `tiny` is for unit tests. Kind-specific
+defaults (DP3's DDIM with sample prediction) are applied by `make_policy_config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from gaudp.config import preset, register_presets
+from gaudp.errors import BadInputError
+
+POLICY_KINDS = ("dp", "gaudp", "dp3")
+ABLATIONS = {
+    "dp": ("none", "local"),
+    "gaudp": ("none", "unify_coords", "no_prefuse", "no_image", "no_gaussian", "local"),
+    "dp3": ("none", "xyzrgb"),
+}
+SAMPLERS = ("ddpm", "ddim")
+PREDICTION_TYPES = ("epsilon", "sample")
+GAUSSIAN_CHANNELS = 14  # means 3, opacity 1, log-scales 3, quats 4, colors 3 (dispatch.grid_channels)
+
+
+@dataclass
+class UnetConfig:
+    """ConditionalUnet1D size (Diffusion Policy's network; RoboFactory's numbers in the paper preset)."""
+
+    down_dims: tuple[int, ...] = (256, 512, 1024)
+    step_embed_dim: int = 128
+    kernel_size: int = 5
+    n_groups: int = 8
+    film_scale: bool = True
+
+    def __post_init__(self) -> None:
+        self.down_dims = tuple(int(d) for d in self.down_dims)
+        if len(self.down_dims) < 2:
+            raise BadInputError(f"UnetConfig.down_dims={self.down_dims}: need at least two levels")
+        if any(d % self.n_groups for d in self.down_dims):
+            raise BadInputError(
+                f"UnetConfig.down_dims={self.down_dims}: each must divide by n_groups={self.n_groups}"
+            )
+        if self.step_embed_dim % 2 or self.kernel_size % 2 == 0:
+            raise BadInputError("UnetConfig: step_embed_dim must be even and kernel_size odd")
+
+
+@dataclass
+class DiffusionConfig:
+    """diffusers scheduler settings. DP/GauDP: DDPM epsilon; DP3: DDIM sample prediction, 10 steps."""
+
+    sampler: str = "ddpm"
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 100
+    beta_schedule: str = "squaredcos_cap_v2"
+    prediction_type: str = "epsilon"
+    clip_sample: bool = True
+
+    def __post_init__(self) -> None:
+        if self.sampler not in SAMPLERS:
+            raise BadInputError(f"DiffusionConfig.sampler={self.sampler!r}: expected one of {SAMPLERS}")
+        if self.prediction_type not in PREDICTION_TYPES:
+            raise BadInputError(
+                f"DiffusionConfig.prediction_type={self.prediction_type!r}: "
+                f"expected one of {PREDICTION_TYPES}"
+            )
+        if not 1 <= self.num_inference_steps <= self.num_train_timesteps:
+            raise BadInputError(
+                f"DiffusionConfig.num_inference_steps={self.num_inference_steps}: "
+                f"need 1..{self.num_train_timesteps}"
+            )
+
+
+@dataclass
+class PointCloudConfig:
+    """DP3 inputs: all agent cameras fused in the world frame, cropped to the workspace, FPS'd."""
+
+    num_points: int = 1024
+    use_color: bool = False
+    crop_min: tuple[float, float, float] = (-0.8, -1.0, 0.005)  # world metres; z > 0 drops the table top
+    crop_max: tuple[float, float, float] = (0.8, 1.0, 0.8)
+    feature_dim: int = 64
+    state_mlp: tuple[int, ...] = (64, 64)
+
+    def __post_init__(self) -> None:
+        self.crop_min = tuple(float(v) for v in self.crop_min)
+        self.crop_max = tuple(float(v) for v in self.crop_max)
+        self.state_mlp = tuple(int(v) for v in self.state_mlp)
+        if self.num_points < 1 or any(a >= b for a, b in zip(self.crop_min, self.crop_max, strict=True)):
+            raise BadInputError(
+                "PointCloudConfig: need num_points >= 1 and crop_min < crop_max on every axis"
+            )
+
+
+@dataclass
+class PolicyConfig:
+    """Everything that decides a policy's architecture and its inputs.
+
+    kind: dp | gaudp | dp3; ablation: see ABLATIONS[kind] ("local" = one policy per arm on its own
+    view and state). resnet_width is the ResNet-18 base width (64 = torchvision's). fusion_hidden and
+    fusion_kernel size the GauDP prefuse conv (64 / 3x3 gives ~10k parameters, the paper's figure; the
+    cpu preset uses 16 / 1x1 because a full-resolution 3x3 conv costs more than its width-16 ResNet).
+    """
+
+    kind: str = "dp"
+    ablation: str = "none"
+    num_arms: int = 2
+    image_height: int = 240
+    image_width: int = 320
+    n_obs_steps: int = 3
+    horizon: int = 8
+    n_action_steps: int = 6
+    arm_dim: int = 8
+    resnet_width: int = 64
+    imagenet_norm: bool = True
+    fusion_hidden: int = 64
+    fusion_kernel: int = 3
+    unet: UnetConfig = field(default_factory=UnetConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    points: PointCloudConfig = field(default_factory=PointCloudConfig)
+
+    def __post_init__(self) -> None:
+        if self.kind not in POLICY_KINDS:
+            raise BadInputError(
+                f"--policy: unknown policy kind {self.kind!r}; valid: {', '.join(POLICY_KINDS)}"
+            )
+        if self.ablation not in ABLATIONS[self.kind]:
+            raise BadInputError(
+                f"--ablation: {self.ablation!r} is not an ablation of {self.kind}; "
+                f"valid: {', '.join(ABLATIONS[self.kind])}"
+            )
+        if self.num_arms < 1:
+            raise BadInputError(f"PolicyConfig.num_arms={self.num_arms}: need >= 1")
+        levels = len(self.unet.down_dims)
+        if self.horizon % (2 ** (levels - 1)):
+            raise BadInputError(
+                f"PolicyConfig.horizon={self.horizon}: must divide by {2 ** (levels - 1)} "
+                f"for {levels} UNet levels"
+            )
+        if not 1 <= self.n_action_steps <= self.horizon - self.n_obs_steps + 1:
+            raise BadInputError(
+                f"PolicyConfig.n_action_steps={self.n_action_steps}: need 1..horizon - n_obs_steps + 1 "
+                f"= {self.horizon - self.n_obs_steps + 1}"
+            )
+        if self.fusion_kernel % 2 == 0:
+            raise BadInputError(f"PolicyConfig.fusion_kernel={self.fusion_kernel}: must be odd")
+        if self.resnet_width < 1 or self.image_height < 16 or self.image_width < 16:
+            raise BadInputError("PolicyConfig: resnet_width >= 1 and images of at least 16x16 are required")
+
+    @property
+    def action_dim(self) -> int:
+        return self.num_arms * self.arm_dim
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        return (self.image_height, self.image_width)
+
+    @property
+    def action_start(self) -> int:
+        """Index of the first executed action in the predicted window (the current step, To - 1)."""
+        return self.n_obs_steps - 1
+
+    @property
+    def uses_gaussians(self) -> bool:
+        return self.kind == "gaudp" and self.ablation != "no_gaussian"
+
+    @property
+    def uses_image(self) -> bool:
+        return self.kind in ("dp", "gaudp") and self.ablation != "no_image"
+
+
+_BASE = {
+    "paper": PolicyConfig(),
+    "cpu": PolicyConfig(
+        image_height=48,
+        image_width=64,
+        resnet_width=16,
+        fusion_hidden=16,
+        fusion_kernel=1,
+        unet=UnetConfig(down_dims=(64, 128, 256)),
+        points=PointCloudConfig(num_points=512),
+    ),
+    "tiny": PolicyConfig(
+        image_height=32,
+        image_width=40,
+        resnet_width=8,
+        fusion_hidden=8,
+        unet=UnetConfig(down_dims=(16, 32, 64), step_embed_dim=16, n_groups=4),
+        diffusion=DiffusionConfig(num_inference_steps=10),
+        points=PointCloudConfig(num_points=128, feature_dim=32, state_mlp=(32, 32)),
+    ),
+}
+register_presets(PolicyConfig, _BASE)
+
+
+def make_policy_config(
+    kind: str = "dp", preset_name: str = "cpu", num_arms: int = 2, ablation: str = "none", **overrides
+) -> PolicyConfig:
+    """The preset for `kind`: DP3 gets DDIM with sample prediction and 10 inference steps (DP3's recipe)."""
+    base = preset(PolicyConfig, preset_name)
+    diffusion = base.diffusion
+    points = base.points
+    if kind == "dp3":
+        diffusion = dataclasses.replace(
+            diffusion, sampler="ddim", prediction_type="sample", num_inference_steps=10
+        )
+        points = dataclasses.replace(points, use_color=(ablation == "xyzrgb"))
+    fields_ = dict(kind=kind, ablation=ablation, num_arms=num_arms, diffusion=diffusion, points=points)
+    fields_.update(overrides)
+    return dataclasses.replace(base, **fields_)

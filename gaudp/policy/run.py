@@ -1,0 +1,79 @@
+"""Train a policy from an episode store: the glue behind `gaudp-workbench train` (store, windows, trainer)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import torch
+
+from gaudp.config import preset
+from gaudp.errors import BadInputError, MismatchError
+from gaudp.policy.config import make_policy_config
+from gaudp.policy.policy import build_policy
+from gaudp.policy.trainer import TrainConfig, TrainResult, train
+from gaudp.types import OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM
+
+
+def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
+    suffix = "" if ablation == "none" else f"_{ablation}"
+    return Path("runs") / "policy" / f"{task}_{kind}{suffix}_{preset_name}"
+
+
+def train_from_store(
+    kind: str,
+    task: str,
+    data: str | Path,
+    *,
+    ablation: str = "none",
+    recon: str | Path | None = None,
+    preset_name: str = "cpu",
+    device: str = "auto",
+    out: str | Path | None = None,
+    seed: int = 0,
+    steps: int | None = None,
+    batch_size: int | None = None,
+    resume: bool = True,
+    progress: bool = True,
+) -> TrainResult:
+    from gaudp.data import EpisodeStore, WindowDataset
+
+    store = EpisodeStore.open(data)
+    if store.spec.task != task:
+        raise MismatchError(f"--data {data}: the store holds task {store.spec.task!r}, not {task!r}")
+    cfg = make_policy_config(kind, preset_name, store.spec.num_arms, ablation)
+    extra: tuple[str, ...] = ()
+    if kind == "gaudp":
+        extra = (OBS_K, OBS_WORLD_FROM_CAM) if ablation == "unify_coords" else (OBS_K,)
+    elif kind == "dp3":
+        extra = (OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM)
+    dataset = WindowDataset(store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=extra)
+    reconstructor, recon_meta = None, None
+    if cfg.uses_gaussians:
+        if recon is None:
+            raise BadInputError(
+                "--recon: GauDP needs a reconstructor checkpoint (from `gaudp-workbench train-recon`)"
+            )
+        from gaudp.recon.checkpoint import load_checkpoint
+
+        loaded = load_checkpoint(recon)
+        reconstructor = loaded.model
+        recon_meta = {"path": str(Path(recon).resolve()), "kind": loaded.meta.get("kind")}
+    torch.manual_seed(seed)  # --seed fixes the initial weights too, not only batches and noise
+    policy = build_policy(cfg, reconstructor)
+    tcfg = preset(TrainConfig, preset_name)
+    overrides = {k: v for k, v in (("max_steps", steps), ("batch_size", batch_size)) if v is not None}
+    tcfg = dataclasses.replace(tcfg, **overrides)
+    run_dir = Path(out) if out is not None else default_run_dir(task, kind, ablation, preset_name)
+    return train(
+        policy,
+        dataset,
+        tcfg,
+        run_dir,
+        seed=seed,
+        device=device,
+        resume=resume,
+        task=task,
+        recon=recon_meta,
+        progress=progress,
+    )

@@ -1,0 +1,386 @@
+"""One trainer for every policy: AdamW, warm-up + cosine LR, EMA, exact resume, metrics JSONL, tqdm, DDP.
+
+Run directory: config.json (policy + train config + task), metrics.jsonl (one line per step),
+summary.json (human-readable state), checkpoints/step_XXXXXXXX/ + checkpoints/latest.json.
+Exact resume: batch order is a pure function of (seed, epoch) and every step's diffusion noise comes
+from a generator seeded by (seed, step, rank), so a resumed run repeats the uninterrupted one.
+Multi-process: launch under `torchrun` (or init a process group yourself); gloo on CPU, NCCL on CUDA.
+`batch_size` is per process. Rank 0 writes; a NaN/Inf loss stops every rank before the update.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch.utils.data import DataLoader, Dataset, default_collate
+
+from gaudp.config import from_dict, register_presets, to_dict
+from gaudp.errors import BadInputError, GaudpError, MismatchError
+from gaudp.io import atomic_write_json, atomic_write_text
+from gaudp.policy.cache import DerivedInputCache, needs_cache
+from gaudp.policy.checkpoint import (
+    EMA_FILE,
+    MODEL_FILE,
+    TRAIN_STATE_FILE,
+    _load_tensors,
+    load_policy_state,
+    make_meta,
+    mark_latest,
+    resolve_checkpoint,
+    save_checkpoint,
+)
+from gaudp.policy.ema import EMA
+from gaudp.policy.policy import PolicyBase, count_parameters
+from gaudp.types import ACTION, OBS_STATE
+
+
+class TrainingDivergedError(GaudpError):
+    """The loss became NaN or Inf; the run stopped without saving over the last good checkpoint."""
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings (Diffusion Policy's recipe; the paper: batch 32, lr 1e-4, warm-up + cosine).
+
+    max_steps wins when > 0; otherwise epochs * (windows // (batch_size * world_size)).
+    """
+
+    batch_size: int = 32
+    max_steps: int = 0
+    epochs: int = 100
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    eps: float = 1e-8
+    weight_decay: float = 1e-6
+    warmup_steps: int = 500
+    ema_power: float = 0.75
+    ema_max: float = 0.9999
+    grad_clip_norm: float = 0.0  # 0 = off (Diffusion Policy does not clip)
+    checkpoint_every: int = 1000
+    keep_checkpoints: int = 2
+    normalizer_batches: int = 4
+    num_workers: int = 0
+    cache_derived_inputs: bool = True  # GauDP grids / DP3 clouds computed once per frame (gaudp.policy.cache)
+
+    def __post_init__(self) -> None:
+        self.betas = tuple(float(b) for b in self.betas)
+        if self.batch_size < 1 or self.lr <= 0 or self.checkpoint_every < 1 or self.keep_checkpoints < 1:
+            raise BadInputError(
+                "TrainConfig: batch_size, lr, checkpoint_every and keep_checkpoints must be positive"
+            )
+        if self.max_steps <= 0 and self.epochs <= 0:
+            raise BadInputError("TrainConfig: set max_steps > 0 or epochs > 0")
+
+
+register_presets(
+    TrainConfig,
+    {
+        "tiny": TrainConfig(
+            batch_size=4, max_steps=8, warmup_steps=2, checkpoint_every=4, normalizer_batches=1
+        ),
+        "cpu": TrainConfig(batch_size=32, max_steps=12_000, warmup_steps=500, checkpoint_every=500),
+        "paper": TrainConfig(batch_size=32, epochs=100, warmup_steps=500, checkpoint_every=2000),
+    },
+)
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    step: int
+    last_loss: float
+    checkpoint: Path | None
+    metrics: list[dict[str, Any]] = field(default_factory=list)
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise BadInputError("--device cuda: no CUDA device is visible (use --device auto or cpu)")
+    return dev
+
+
+def _step_generator(seed: int, step: int, rank: int) -> torch.Generator:
+    return torch.Generator().manual_seed((seed * 1_000_003 + step * 4_099 + rank * 17 + 1) % (2**63 - 1))
+
+
+def _epoch_batches(n: int, bs: int, world: int, rank: int, seed: int, epoch: int) -> list[list[int]]:
+    perm = torch.randperm(n, generator=torch.Generator().manual_seed(seed * 7_919 + epoch)).tolist()
+    per_step = bs * world
+    return [perm[s * per_step + rank * bs : s * per_step + (rank + 1) * bs] for s in range(n // per_step)]
+
+
+def _to(batch: dict, device: torch.device) -> dict:
+    return {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def _dist_setup(device: torch.device) -> tuple[int, int, int, bool]:
+    """(rank, world, local_rank, created): joins torchrun's group when WORLD_SIZE > 1."""
+    if dist.is_available() and dist.is_initialized():
+        return (
+            dist.get_rank(),
+            dist.get_world_size(),
+            int(os.environ.get("LOCAL_RANK", dist.get_rank())),
+            False,
+        )
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+        return dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0")), True
+    return 0, 1, 0, False
+
+
+def _lr_lambda(warmup: int, total: int):
+    def f(step: int) -> float:
+        if step < warmup:
+            return (step + 1) / max(1, warmup)
+        progress = (step - warmup) / max(1, total - warmup)
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
+
+    return f
+
+
+def train(
+    policy: PolicyBase,
+    dataset: Dataset,
+    cfg: TrainConfig,
+    run_dir: str | os.PathLike,
+    *,
+    seed: int = 0,
+    device: str | torch.device = "auto",
+    resume: bool = True,
+    task: str = "",
+    recon: dict | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train `policy` on a Dataset of batch dicts (gaudp.types keys); resumes if run_dir has a checkpoint."""
+    from tqdm.auto import tqdm
+
+    dev = resolve_device(device)
+    rank, world, local_rank, created_group = _dist_setup(dev)
+    if dev.type == "cuda" and world > 1:
+        dev = torch.device("cuda", local_rank)
+    run_dir = Path(run_dir)
+    n = len(dataset)
+    per_step = cfg.batch_size * world
+    if n < per_step:
+        raise BadInputError(f"dataset: {n} windows, fewer than batch_size x processes = {per_step}")
+    steps_per_epoch = n // per_step
+    max_steps = cfg.max_steps if cfg.max_steps > 0 else cfg.epochs * steps_per_epoch
+    torch.manual_seed(seed)
+
+    run_config = json.loads(
+        json.dumps(
+            {
+                "policy": to_dict(policy.cfg),
+                "train": to_dict(cfg),
+                "task": task,
+                "seed": seed,
+                "world_size": world,
+                "recon": recon,
+            }
+        )
+    )
+    existing = resolve_checkpoint(run_dir) if resume else None
+    if rank == 0:
+        _write_run_config(run_dir, run_config, resume=existing is not None)
+
+    policy.to(dev)
+    if cfg.cache_derived_inputs and needs_cache(policy):
+        dataset = DerivedInputCache(dataset, policy, progress=progress and rank == 0)
+    start_step = 0
+    if existing is not None:
+        load_policy_state(policy, _load_tensors(existing / MODEL_FILE), existing)
+        policy.to(dev)
+    else:
+        _fit_normalizer(policy, dataset, cfg, seed)
+    trainable = [p for p in policy.parameters() if p.requires_grad]
+    opt = torch.optim.AdamW(trainable, lr=cfg.lr, betas=cfg.betas, eps=cfg.eps, weight_decay=cfg.weight_decay)
+    # a short run (--steps below the preset's warm-up) warms up over its first tenth instead
+    warmup = min(cfg.warmup_steps, max(1, max_steps // 10))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(warmup, max_steps))
+    ema = EMA(policy, cfg.ema_power, cfg.ema_max)
+    last_good: Path | None = None
+    if existing is not None:
+        state = torch.load(existing / TRAIN_STATE_FILE, map_location=dev, weights_only=False)
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        ema.load_state_dict(
+            {k: v.to(dev) for k, v in _load_tensors(existing / EMA_FILE).items()}, state["ema_step"]
+        )
+        start_step, last_good = int(state["step"]), existing
+    if rank == 0:  # a run killed before its first checkpoint restarts from step 0: drop its metrics too
+        _truncate_metrics(run_dir / "metrics.jsonl", start_step)
+
+    model = policy
+    if world > 1:
+        model = torch.nn.parallel.DistributedDataParallel(
+            policy, device_ids=[dev.index] if dev.type == "cuda" else None
+        )
+    policy.train()
+    bar = tqdm(
+        total=max_steps,
+        initial=start_step,
+        disable=not progress or rank != 0,
+        desc=f"train {policy.cfg.kind}",
+    )
+    step, last_loss, history = start_step, float("nan"), []
+    metrics_path = run_dir / "metrics.jsonl"
+    t_start = time.perf_counter()
+    try:
+        while step < max_steps:
+            epoch, pos = divmod(step, steps_per_epoch)
+            batches = _epoch_batches(n, cfg.batch_size, world, rank, seed, epoch)[pos:]
+            loader = DataLoader(
+                dataset, batch_sampler=batches, num_workers=cfg.num_workers, collate_fn=default_collate
+            )
+            for batch in loader:
+                t0 = time.perf_counter()
+                loss, _ = model(_to(batch, dev), _step_generator(seed, step, rank))
+                check = loss.detach().clone()
+                if world > 1:
+                    dist.all_reduce(check)
+                    check /= world
+                if not torch.isfinite(check):
+                    where = (
+                        f"; last good checkpoint: {last_good}"
+                        if last_good
+                        else "; no checkpoint was saved yet"
+                    )
+                    raise TrainingDivergedError(
+                        f"loss is {check.item()} at step {step + 1} (run {run_dir}){where}"
+                    )
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.grad_clip_norm > 0:
+                    torch.nn.utils.clip_grad_norm_(trainable, cfg.grad_clip_norm)
+                opt.step()
+                sched.step()
+                decay = ema.update(policy)
+                step += 1
+                last_loss = check.item()
+                rec = {
+                    "step": step,
+                    "epoch": epoch,
+                    "loss": last_loss,
+                    "lr": sched.get_last_lr()[0],
+                    "ema_decay": decay,
+                    "step_time_s": time.perf_counter() - t0,
+                }
+                history.append(rec)
+                if rank == 0:
+                    with open(metrics_path, "a") as f:
+                        f.write(json.dumps(rec) + "\n")
+                bar.update(1)
+                bar.set_postfix(loss=f"{last_loss:.4f}")
+                if step % cfg.checkpoint_every == 0 or step == max_steps:
+                    last_good = _checkpoint(
+                        policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world
+                    )
+                    if rank == 0:
+                        _write_summary(
+                            run_dir, policy, step, max_steps, last_loss, last_good, t_start, start_step
+                        )
+                if step >= max_steps:
+                    break
+    finally:
+        bar.close()
+        if created_group:
+            dist.destroy_process_group()
+    return TrainResult(run_dir, step, last_loss, last_good, history)
+
+
+def _fit_normalizer(policy: PolicyBase, dataset: Dataset, cfg: TrainConfig, seed: int) -> None:
+    """Every frame's state/action when the dataset lists them (WindowDataset.all_of), else a few batches."""
+    g = torch.Generator().manual_seed(seed)
+    k = min(len(dataset), cfg.batch_size * max(1, cfg.normalizer_batches))
+    idx = torch.randperm(len(dataset), generator=g)[:k].tolist()
+    chunks = [idx[i : i + cfg.batch_size] for i in range(0, len(idx), cfg.batch_size)]
+    dev = next(policy.parameters()).device
+    batches = [_to(default_collate([dataset[i] for i in c]), dev) for c in chunks]
+    frames = None
+    if hasattr(dataset, "all_of"):
+        frames = {OBS_STATE: dataset.all_of(OBS_STATE), ACTION: dataset.all_of(ACTION)}
+    policy.fit_normalizer(batches, frames, cfg.normalizer_batches)
+
+
+def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world) -> Path:
+    ckpt_root = run_dir / "checkpoints"
+    path = ckpt_root / f"step_{step:08d}"
+    if rank == 0:
+        meta = make_meta(policy, task=task, step=step, recon=recon, extra={"world_size": world})
+        state = {
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "step": step,
+            "ema_step": ema.step,
+            "torch_rng": torch.get_rng_state(),
+            "train_config": to_dict(cfg),
+        }
+        save_checkpoint(path, policy, meta, ema.state_dict(), state)
+        mark_latest(ckpt_root, path, step)
+        old = sorted(p for p in ckpt_root.glob("step_*") if p.is_dir() and p != path)
+        for p in old[: max(0, len(old) - (cfg.keep_checkpoints - 1))]:
+            shutil.rmtree(p, ignore_errors=True)
+    if world > 1:
+        dist.barrier()
+    return path
+
+
+def _write_run_config(run_dir: Path, run_config: dict, resume: bool) -> None:
+    path = run_dir / "config.json"
+    if resume and path.exists():
+        old = json.loads(path.read_text())
+        for key in ("policy", "task", "seed"):
+            if old.get(key) != run_config.get(key):
+                raise MismatchError(
+                    f"{run_dir}: resuming a run whose {key} differs from this one; use a new --out"
+                )
+    atomic_write_json(path, run_config)
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    if not path.exists():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if _metric_step(ln) <= step]
+    atomic_write_text(path, "".join(ln + "\n" for ln in keep))
+
+
+def _metric_step(line: str) -> float:
+    """The step of one metrics line; a line cut short by a kill mid-append is dropped (inf)."""
+    try:
+        return json.loads(line).get("step", 0) if line.strip() else math.inf
+    except ValueError:
+        return math.inf
+
+
+def _write_summary(run_dir, policy, step, max_steps, loss, ckpt, t_start, start_step) -> None:
+    elapsed = time.perf_counter() - t_start
+    atomic_write_json(
+        run_dir / "summary.json",
+        {
+            "policy_kind": policy.cfg.kind,
+            "ablation": policy.cfg.ablation,
+            "step": step,
+            "max_steps": max_steps,
+            "last_loss": loss,
+            "checkpoint": str(ckpt),
+            "trainable_parameters": count_parameters(policy, True),
+            "steps_per_s_this_session": (step - start_step) / max(elapsed, 1e-9),
+        },
+    )
+
+
+def load_train_config(d: dict) -> TrainConfig:
+    return from_dict(TrainConfig, d)

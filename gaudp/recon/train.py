@@ -1,0 +1,261 @@
+"""Pretraining and finetuning loops: L = L_rgb + alpha * L_depth (+ pose, + LPIPS when available).
+
+NoPoSplat's recipe (notes/recon.md 2): render the predicted Gaussians at the *ground-truth* relative
+poses of the context and held-out views, AdamW (0.9, 0.95), wd 0.05, linear warm-up then cosine to
+0.1 x lr, grad-norm clip 0.5. GauDP adds alpha * L_depth at finetuning (paper eq. 4; depth in metres,
+camera z, L1 where the ground truth is valid and the render is opaque). From scratch on a CPU we add
+a pose term on the predicted cam0_from_cam of the context views (training only, weight a flag), which
+the notes name as the missing stabiliser when there is no MASt3R initialisation.
+
+Runs resume exactly: the run directory keeps step checkpoints (weights + optimizer + scheduler +
+sampling generator) and metrics.jsonl is cut back to the resumed step.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from gaudp.config import from_dict, register_presets, to_dict
+from gaudp.errors import BadInputError, MismatchError
+from gaudp.io import atomic_write_json, atomic_write_text
+from gaudp.recon import checkpoint as ckpt
+from gaudp.recon.config import ReconConfig
+from gaudp.recon.data import ReconBatch
+from gaudp.recon.metrics import Lpips, lpips_status, psnr
+from gaudp.recon.model import ReconModel
+from gaudp.splat import rasterize
+from gaudp.types import Camera, Gaussians
+
+STAGES = ("pretrain", "finetune")
+
+
+@dataclass
+class TrainConfig:
+    stage: str = "pretrain"
+    steps: int = 20
+    batch_size: int = 2
+    lr: float = 2e-4
+    weight_decay: float = 0.05
+    warmup_steps: int = 5
+    min_lr_ratio: float = 0.1
+    grad_clip: float = 0.5
+    alpha_depth: float = 0.1  # GauDP's alpha; metres, L1
+    pose_weight: float = 0.1
+    lpips_weight: float = 0.05  # NoPoSplat's weight; used only when LPIPS(vgg) weights are on disk
+    ckpt_every: int = 10
+    keep_checkpoints: int = 2
+    val_ratio: float = 0.1  # finetune: share of episodes held out (compare uses the same split)
+    frame_stride: int = 4
+    render_views: int = 0  # views rendered per sample (0 = all); at least one is held out
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise BadInputError(f"TrainConfig.stage={self.stage!r}: expected one of {STAGES}")
+        for name in ("steps", "batch_size", "ckpt_every", "keep_checkpoints", "frame_stride"):
+            if getattr(self, name) < 1:
+                raise BadInputError(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(self, name)}")
+        for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "weight_decay", "warmup_steps"):
+            if getattr(self, name) < 0:
+                raise BadInputError(f"--{name.replace('_', '-')}: expected >= 0, got {getattr(self, name)}")
+        if not 0 <= self.val_ratio < 1:
+            raise BadInputError(f"--val-ratio: expected in [0, 1), got {self.val_ratio}")
+
+
+register_presets(
+    TrainConfig,
+    {
+        "tiny": TrainConfig(),
+        # rasterizing dominates a CPU step (~2 M pixel-Gaussian pairs/s each way): render 3 views per sample
+        "cpu": TrainConfig(steps=3000, batch_size=2, warmup_steps=125, ckpt_every=100, render_views=3,
+                           alpha_depth=0.5),
+        "paper": TrainConfig(steps=18751, batch_size=16, warmup_steps=125, ckpt_every=1000),
+    },
+)
+
+
+def resolve_device(device: str | torch.device = "auto") -> torch.device:
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise BadInputError("--device cuda: no CUDA device is available here")
+    return dev
+
+
+# --------------------------------------------------------------------------------------------------
+# rendering and loss
+# --------------------------------------------------------------------------------------------------
+
+
+def render(gaussians: Gaussians, K: Tensor, cam0_from_cam: Tensor, cfg: ReconConfig):
+    """Pixel-aligned cam0-frame Gaussians (B, V, H, W) -> RenderOutput at (B, R) cameras."""
+    cams = Camera(K=K, world_from_cam=cam0_from_cam, width=cfg.image_width, height=cfg.image_height)
+    return rasterize(gaussians, cams, cfg.image_width, cfg.image_height, near=cfg.near, far=cfg.far)
+
+
+def pose_error(pred: Tensor, gt: Tensor) -> tuple[Tensor, Tensor]:
+    """Mean rotation-matrix L1 and translation L2 (metres) between (B, V, 4, 4) poses."""
+    rot = (pred[..., :3, :3] - gt[..., :3, :3]).abs().mean()
+    trans = (pred[..., :3, 3] - gt[..., :3, 3]).norm(dim=-1).mean()
+    return rot, trans
+
+
+def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips: Lpips | None = None
+                 ) -> tuple[Tensor, dict[str, float]]:
+    cfg = model.cfg
+    g = model(batch.context_rgb, batch.context_K)
+    out = render(g, batch.render_K, batch.render_cam0_from_cam, cfg)
+    pred = out.rgb.permute(0, 1, 4, 2, 3)  # (B, R, 3, H, W)
+    gt = batch.render_rgb
+    l_rgb = ((pred - gt) ** 2).mean()
+    loss = l_rgb
+    logs: dict[str, float] = {"l_rgb": l_rgb.item()}
+    valid = (batch.render_depth > 0) & (out.alpha.detach() > 0.5)
+    if valid.any():
+        l_depth = (out.depth - batch.render_depth).abs()[valid].mean()
+    else:
+        l_depth = out.depth.sum() * 0.0
+    logs["l_depth"] = l_depth.item()
+    if tcfg.alpha_depth > 0:
+        loss = loss + tcfg.alpha_depth * l_depth
+    rot, trans = pose_error(g.meta["cam0_from_cam"][:, 1:], batch.context_cam0_from_cam[:, 1:])
+    logs["pose_rot"], logs["pose_trans_m"] = rot.item(), trans.item()
+    if tcfg.pose_weight > 0 and cfg.other_views == "pose_depth":
+        loss = loss + tcfg.pose_weight * (rot + trans)
+    if lpips is not None and tcfg.lpips_weight > 0:
+        l_lp = lpips(pred.clamp(0, 1).flatten(0, 1), gt.flatten(0, 1)).mean()
+        loss = loss + tcfg.lpips_weight * l_lp
+        logs["l_lpips"] = l_lp.item()
+    with torch.no_grad():
+        p = psnr(pred.detach(), gt)
+        nh = batch.num_heldout
+        if p.shape[1] > nh:
+            logs["psnr_context"] = float(p[:, : p.shape[1] - nh].mean())
+        if nh:
+            logs["psnr_heldout"] = float(p[:, -nh:].mean())
+        logs["alpha_mean"] = float(out.alpha.mean())
+    logs["loss"] = loss.item()
+    return loss, logs
+
+
+# --------------------------------------------------------------------------------------------------
+# the loop
+# --------------------------------------------------------------------------------------------------
+
+
+def _schedule(tcfg: TrainConfig):
+    def f(step: int) -> float:
+        if step < tcfg.warmup_steps:
+            return (step + 1) / (tcfg.warmup_steps + 1)
+        span = max(1, tcfg.steps - tcfg.warmup_steps)
+        prog = min(1.0, (step - tcfg.warmup_steps) / span)
+        return tcfg.min_lr_ratio + (1 - tcfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * prog))
+
+    return f
+
+
+def _truncate_metrics(path: Path, step: int) -> None:
+    if not path.is_file():
+        return
+    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
+    atomic_write_text(path, "".join(ln + "\n" for ln in keep))
+
+
+def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfig | None = None,
+          init: str | Path | None = None, device: str = "auto", progress: bool = True,
+          extra_meta: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train into `run_dir`, resuming from its latest checkpoint when there is one.
+
+    A fresh run starts from `init` (a checkpoint, for finetuning) or from `model_cfg` (pretraining).
+    `batches` has `.sample(batch_size, generator) -> ReconBatch`. Returns the final summary.
+    """
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    dev = resolve_device(device)
+    torch.manual_seed(tcfg.seed)
+    gen = torch.Generator().manual_seed(tcfg.seed)
+    state = None
+    meta_path = run_dir / "run.json"
+    if (run_dir / ckpt.LATEST).is_file():
+        loaded = ckpt.load_checkpoint(run_dir, device=dev, with_state=True)
+        model, state = loaded.model, loaded.state
+        old = from_dict(TrainConfig, loaded.meta["train"])
+        if replace(old, steps=tcfg.steps, ckpt_every=tcfg.ckpt_every) != tcfg:
+            raise MismatchError(f"{run_dir}: resuming a run made with other training settings "
+                                f"(only --steps/--ckpt-every may change); use a new --out")
+    elif init is not None:
+        model = ckpt.load_checkpoint(init, device=dev).model
+    elif model_cfg is not None:
+        model = ReconModel(model_cfg).to(dev)
+    else:
+        raise BadInputError("train: need --init CKPT or a model preset")
+    if model_cfg is not None and init is None and model.cfg != model_cfg and state is not None:
+        raise MismatchError(f"{run_dir}: holds a model of another config; use a new --out")
+    model.train()
+    opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, betas=(0.9, 0.95), weight_decay=tcfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, _schedule(tcfg))
+    step = 0
+    if state is not None:
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        sched.lr_lambdas[0] = _schedule(tcfg)
+        gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        step = int(state["step"])
+    metrics_path = run_dir / "metrics.jsonl"
+    _truncate_metrics(metrics_path, step)
+    status = lpips_status()
+    lp = Lpips(dev) if status.available and tcfg.lpips_weight > 0 else None
+    meta = {"train": to_dict(tcfg), "stage": tcfg.stage, "init": str(init) if init else None,
+            "lpips": {"used": lp is not None, "reason": status.reason}, **(extra_meta or {})}
+    if not meta_path.exists():
+        atomic_write_json(meta_path, {**meta, "model": to_dict(model.cfg), "device": str(dev)})
+
+    def save(at: int) -> None:
+        name = f"step_{at:07d}.ckpt"
+        st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
+              "torch_rng": torch.get_rng_state(), "step": at}
+        ckpt.save_checkpoint(run_dir / name, model, {**meta, "step": at}, st)
+        ckpt.set_latest(run_dir, name)
+        ckpt.prune(run_dir, tcfg.keep_checkpoints)
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=tcfg.steps, initial=step, desc=f"recon {tcfg.stage}", disable=not progress)
+    last: dict[str, float] = {}
+    with open(metrics_path, "a") as mf:
+        while step < tcfg.steps:
+            t0 = time.perf_counter()
+            batch = batches.sample(tcfg.batch_size, gen).select_render(tcfg.render_views, gen).to(dev)
+            loss, logs = compute_loss(model, batch, tcfg, lp)
+            if not torch.isfinite(loss):
+                raise BadInputError(f"train: non-finite loss at step {step} ({logs}); lower --lr")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+            opt.step()
+            sched.step()
+            step += 1
+            last = {"step": step, **logs, "grad_norm": float(gnorm), "lr": opt.param_groups[0]["lr"],
+                    "views": batch.num_context, "sec": time.perf_counter() - t0}
+            mf.write(json.dumps(last) + "\n")
+            mf.flush()
+            bar.update(1)
+            bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs.get('psnr_heldout', float('nan')):.1f}")
+            if step % tcfg.ckpt_every == 0 or step == tcfg.steps:
+                save(step)
+    bar.close()
+    final = run_dir / "final.ckpt"
+    ckpt.save_checkpoint(final, model, {**meta, "step": step})
+    summary = {"run_dir": str(run_dir), "final": str(final), "step": step, "last": last}
+    atomic_write_json(run_dir / "summary.json", summary)
+    return summary

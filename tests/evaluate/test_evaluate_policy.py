@@ -1,0 +1,173 @@
+"""Rendered closed loop with real (tiny, untrained) policies: the eval observation equals what training
+reads from the store; one policy call per Ta steps with its chunk recorded; records written for replay;
+GauDP's Gaussians and dispatched grids recorded; wrong checkpoints and training-seed overlap reported."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from gaudp.evaluate import (
+    PolicySource,
+    RolloutConfig,
+    agent_cameras,
+    policy_observation,
+    policy_state,
+    rollout,
+)
+from gaudp.evaluate.observation import policy_input_keys
+from gaudp.policy import build_policy, make_policy_config
+from gaudp.policy.checkpoint import make_meta, save_checkpoint
+from gaudp.types import OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM
+
+TASK = "LiftBarrier-rf"
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def render_env():
+    from gaudp.sim import make_env
+
+    env = make_env(TASK, profile="fast", render=True)
+    yield env
+    env.close()
+
+
+def save_tiny(path: Path, kind: str = "dp", task: str = TASK, num_arms: int = 2, extra: dict | None = None,
+              recon=None, recon_meta=None) -> Path:
+    torch.manual_seed(0)
+    cfg = make_policy_config(kind, "tiny", num_arms)
+    policy = build_policy(cfg, recon)
+    if cfg.uses_gaussians:
+        from gaudp.types import OBS_K as K_
+
+        b = {OBS_RGB: torch.rand(2, cfg.n_obs_steps, num_arms, 3, *cfg.image_size),
+             K_: torch.tensor([[30.0, 0, 20], [0, 30.0, 16], [0, 0, 1]]).expand(2, cfg.n_obs_steps, num_arms, 3, 3),
+             OBS_STATE: torch.rand(2, cfg.n_obs_steps, num_arms * 8), "action": torch.rand(2, cfg.horizon, num_arms * 8)}
+        policy.fit_normalizer([b])
+    else:
+        g = torch.Generator().manual_seed(0)
+        d = num_arms * 8
+        policy.fit_normalizer([], {OBS_STATE: torch.rand(64, d, generator=g) * 2 - 1,
+                                   "action": torch.rand(64, d, generator=g) * 2 - 1})
+    meta = make_meta(policy, task=task, step=1, recon=recon_meta, extra=extra)
+    return save_checkpoint(path, policy, meta)
+
+
+def test_observation_matches_training_windows(render_env, tmp_path: Path) -> None:
+    """A stored frame through WindowDataset == the same live frame through policy_observation, bit for bit."""
+    from gaudp.data import EpisodeStore, WindowDataset
+    from gaudp.experts.collect import run_expert, store_spec, to_episode
+    from gaudp.sim import get_observation, make_env
+
+    plan = make_env(TASK, render=False)
+    run = run_expert(plan, 1000, save_states=False)
+    plan.close()
+    one = dataclasses.replace(run, actions=run.actions[:1], state=run.state[:1], qpos=run.qpos[:1], length=1)
+    render_env.reset(seed=1000)
+    stored = get_observation(render_env)
+    store = EpisodeStore.create_or_open(tmp_path / "store", store_spec(TASK, "fast"))
+    store.write_episode(to_episode(one, [stored], {}))
+
+    cfg = make_policy_config("dp3", "tiny", 2)  # the kind that reads every key
+    keys = policy_input_keys(cfg)
+    ds = WindowDataset(tmp_path / "store", cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=keys)
+    item = ds[0]
+    render_env.reset(seed=1000)  # a fresh live frame of the same seed
+    live = get_observation(render_env)
+    obs = policy_observation(live, policy_state(live["qpos"], np.ones(2)), agent_cameras(TASK), cfg.image_size, keys)
+    for key in (OBS_RGB, OBS_STATE, OBS_K, OBS_DEPTH, OBS_WORLD_FROM_CAM):
+        want = item[key][cfg.n_obs_steps - 1]
+        assert obs[key].shape == (1, *want.shape), key
+        assert obs[key].dtype == want.dtype, key
+        assert torch.equal(obs[key][0], want), key
+    assert obs[OBS_RGB].shape == (1, 2, 3, *cfg.image_size)
+
+
+def test_policy_rollout_calls_once_per_chunk(render_env) -> None:
+    torch.manual_seed(0)
+    cfg = make_policy_config("dp", "tiny", 2)
+    policy = build_policy(cfg)
+    g = torch.Generator().manual_seed(0)
+    policy.fit_normalizer([], {OBS_STATE: torch.rand(64, 16, generator=g) * 2 - 1,
+                               "action": torch.rand(64, 16, generator=g) * 2 - 1})
+    policy.eval()
+    src = PolicySource(policy, agent_cameras(TASK))
+    ta = cfg.n_action_steps
+    rec = rollout(render_env, src, 1000, RolloutConfig(max_steps=2 * ta + 1, record_frames=True))
+    calls = [s.step for s in rec.steps if s.predicted_chunk is not None]
+    assert calls == [0, ta, 2 * ta] and rec.meta["policy_calls"] == 3
+    for s in rec.steps:
+        chunk_step = (s.step // ta) * ta
+        chunk = rec.steps[chunk_step].predicted_chunk
+        assert chunk.shape == (2, ta, 8)
+        np.testing.assert_allclose(s.action, chunk[:, s.step - chunk_step], rtol=0, atol=1e-6)
+        assert set(s.rgb) == set(rec.cameras) and s.qpos.shape == (2, 9)
+    assert all(lat > 0 for lat in rec.meta["policy_latency_s"])
+    # same seed, same actions (the sampler's generator is seeded per episode)
+    rec2 = rollout(render_env, src, 1000, RolloutConfig(max_steps=ta, record_frames=False))
+    np.testing.assert_allclose(rec2.steps[0].predicted_chunk, rec.steps[0].predicted_chunk)
+
+
+def test_cli_policy_eval_records_and_overlap_warning(tmp_path: Path) -> None:
+    from workbench.app.record_io import load_record
+    from workbench.cli import app
+
+    ckpt = save_tiny(tmp_path / "ckpt", extra={"train_seeds": [1000, 1001, 5]})
+    res = CliRunner().invoke(app, ["eval", "--ckpt", str(ckpt), "--task", TASK, "--episodes", "1", "--max-steps", "7",
+                                   "--out", str(tmp_path / "ev"), "--record", "all", "--no-progress", "--device", "cpu"])
+    assert res.exit_code == 0, res.output
+    assert "overlap 1 training seeds" in res.output
+    s = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert s["episodes"] == 1 and s["policy_calls"] == 2 and s["policy_calls_per_s"] > 0
+    assert s["parameters"] > 1000 and s["policy_kind"] == "dp"
+    row = json.loads((tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()[0])
+    npz, rrd = (Path(p) for p in row["records"])
+    assert rrd.suffix == ".rrd" and rrd.stat().st_size > 1000
+    rec = load_record(npz)
+    assert rec.num_steps == 7 and rec.steps[0].predicted_chunk.shape == (2, 6, 8)
+    assert rec.meta["agent_base_poses"].shape == (2, 4, 4) and rec.steps[3].info["tcp_pos"].shape == (2, 3)
+
+
+def test_wrong_checkpoint_is_one_line(tmp_path: Path) -> None:
+    from workbench.cli import app
+
+    other_task = save_tiny(tmp_path / "other", task="TwoRobotsStackCube-rf")
+    three_arms = save_tiny(tmp_path / "three", num_arms=3)
+    for ckpt, needle in ((other_task, "task 'TwoRobotsStackCube-rf'"), (three_arms, "arm count 3")):
+        res = CliRunner().invoke(app, ["eval", "--ckpt", str(ckpt), "--task", TASK, "--out", str(tmp_path / "x"),
+                                       "--no-progress"])
+        lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
+        assert res.exit_code == 2 and len(lines) == 1 and needle in lines[0], res.output
+    assert not (tmp_path / "x").exists()
+
+
+def test_gaudp_rollout_records_gaussians(render_env, tmp_path: Path) -> None:
+    from gaudp.evaluate import rollout_record
+    from gaudp.recon.checkpoint import save_checkpoint as save_recon
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel
+
+    torch.manual_seed(0)
+    recon = ReconModel(ReconConfig())
+    rpath = save_recon(tmp_path / "recon.ckpt", recon)
+    ckpt = save_tiny(tmp_path / "gaudp", kind="gaudp", recon=recon, recon_meta={"path": str(rpath)})
+    rec = rollout_record(ckpt=str(ckpt), task=TASK, seed=1000, device="cpu", max_steps=2)
+    s = rec.steps[0]
+    assert rec.source == "policy:gaudp" and s.predicted_chunk is not None and s.policy_latency_s > 0
+    assert s.gaussians["means"].shape == (2, 32, 40, 3) and s.gaussians_frame_world_from.shape == (4, 4)
+    assert s.dispatched["agent1/colour"].shape == (32, 40, 3) and s.gaussians["opacities"].shape == (2, 32, 40)
+    assert rec.steps[1].gaussians is None

@@ -1,0 +1,135 @@
+"""Policy models: parameter counts, every variant learns, determinism, action slice, no batch mutation."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from policy_testkit import ConvReconstructor, make_batch
+
+from gaudp.errors import BadInputError
+from gaudp.policy import ABLATIONS, build_policy, count_parameters, make_policy_config
+from gaudp.policy.unet1d import ConditionalUnet1D
+
+VARIANTS = [(kind, abl) for kind, abls in ABLATIONS.items() for abl in abls]
+
+
+def _policy(kind: str, abl: str, arms: int = 2, preset: str = "tiny"):
+    cfg = make_policy_config(kind, preset, arms, abl)
+    return build_policy(cfg, ConvReconstructor() if kind == "gaudp" else None), cfg
+
+
+@pytest.mark.parametrize("arms,expected", [(2, 130_087_440), (3, 163_642_456), (4, 197_197_472)])
+def test_paper_parameter_counts(arms, expected):
+    paper = {2: 129.9e6, 3: 163.6e6, 4: 197.1e6}[arms]
+    with torch.device("meta"):
+        dp, _ = _policy("dp", "none", arms, "paper")
+        gaudp = build_policy(make_policy_config("gaudp", "paper", arms))
+    n_dp, n_g = count_parameters(dp), count_parameters(gaudp)
+    assert n_dp == expected
+    assert abs(n_dp - paper) / paper < 0.005
+    assert (
+        5_000 < n_g - n_dp < 15_000
+    )  # the prefuse conv only (paper: ~10k); the reconstructor is not counted
+
+
+def test_unet_parameter_formula():
+    # notes/policy.md section 1: 62,977,408 + 14,336 G + 1,793 Da at 256/512/1024, step embed 128.
+    cfg = make_policy_config("dp", "paper").unet
+    with torch.device("meta"):
+        unet = ConditionalUnet1D(16, 3120, cfg)
+    assert sum(p.numel() for p in unet.parameters()) == 62_977_408 + 14_336 * 3120 + 1_793 * 16
+
+
+@pytest.mark.parametrize("kind,abl", VARIANTS)
+def test_every_variant_overfits_one_batch(kind, abl):
+    torch.manual_seed(0)
+    policy, cfg = _policy(kind, abl)
+    batch = make_batch(cfg, 4, depth=kind == "dp3")
+    policy.fit_normalizer([batch])
+    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=2e-3)
+    losses = []
+    for i in range(30):
+        loss, _ = policy.compute_loss(batch, torch.Generator().manual_seed(i % 3))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert sum(losses[-3:]) < 0.8 * sum(losses[:3]), losses
+    if kind == "gaudp":
+        assert all(not p.requires_grad for p in policy.reconstructor.parameters())
+
+
+@pytest.mark.parametrize("kind", ["dp", "gaudp", "dp3"])
+def test_predict_chunk_deterministic_and_sliced(kind):
+    policy, cfg = _policy(kind, "none")
+    batch = make_batch(cfg, 2, depth=kind == "dp3")
+    policy.fit_normalizer([batch])
+    a = policy.predict_chunk(batch, torch.Generator().manual_seed(3))
+    b = policy.predict_chunk(batch, torch.Generator().manual_seed(3))
+    c = policy.predict_chunk(batch, torch.Generator().manual_seed(4))
+    assert torch.equal(a, b) and not torch.equal(a, c)
+    assert a.shape == (2, 6, cfg.action_dim)
+    window = policy.predict_window(batch, torch.Generator().manual_seed(3))
+    assert window.shape == (2, 8, cfg.action_dim)
+    assert torch.allclose(window[:, 2:8], a)  # To 3, H 8 -> 6 actions starting at index 2
+
+
+def test_action_slice_config():
+    cfg = make_policy_config("dp", "paper")
+    assert (cfg.n_obs_steps, cfg.horizon, cfg.n_action_steps, cfg.action_start) == (3, 8, 6, 2)
+    with pytest.raises(BadInputError, match="n_action_steps"):
+        make_policy_config("dp", "paper", n_action_steps=7)
+
+
+def test_ddim_option_and_clip_range():
+    policy, cfg = _policy("dp", "none")
+    batch = make_batch(cfg, 2)
+    policy.fit_normalizer([batch])
+    a = policy.predict_window(batch, torch.Generator().manual_seed(0), sampler="ddim", num_inference_steps=5)
+    lo, hi = policy.normalizer.stats("action")["min"], policy.normalizer.stats("action")["max"]
+    assert (a >= lo - 1e-4).all() and (a <= hi + 1e-4).all()  # clip_sample keeps samples in range
+
+
+@pytest.mark.parametrize(
+    "kind,abl", [("dp", "none"), ("gaudp", "none"), ("gaudp", "local"), ("dp3", "xyzrgb")]
+)
+def test_forward_does_not_mutate_batch(kind, abl):
+    policy, cfg = _policy(kind, abl)
+    batch = make_batch(cfg, 2, depth=kind == "dp3")
+    policy.fit_normalizer([batch])
+    before = {k: v.clone() for k, v in batch.items()}
+    loss, _ = policy(batch, torch.Generator().manual_seed(0))
+    loss.backward()
+    policy.predict_chunk(batch, torch.Generator().manual_seed(0))
+    assert set(batch) == set(before)
+    assert all(torch.equal(batch[k], before[k]) for k in before)
+
+
+def test_select_action_queues():
+    policy, cfg = _policy("dp", "none")
+    batch = make_batch(cfg, 1)
+    policy.fit_normalizer([batch])
+    step_obs = {k: v[:, 0] for k, v in batch.items() if k != "action"}
+    g = torch.Generator().manual_seed(0)
+    actions = [policy.select_action(step_obs, g) for _ in range(7)]
+    assert all(a.shape == (1, cfg.action_dim) for a in actions)
+    # 6 actions come from one chunk, the 7th triggers a new prediction
+    policy.reset()
+    first = policy.select_action(step_obs, torch.Generator().manual_seed(0))
+    assert torch.equal(first, actions[0])
+    assert len(policy._action_queue) == cfg.n_action_steps - 1
+
+
+def test_bad_inputs_name_the_key():
+    policy, cfg = _policy("dp", "none")
+    batch = make_batch(cfg, 2)
+    with pytest.raises(BadInputError, match="not fitted"):
+        policy.compute_loss(batch)
+    policy.fit_normalizer([batch])
+    bad = dict(batch, rgb=batch["rgb"][..., :16])
+    with pytest.raises(BadInputError, match="rgb"):
+        policy.compute_loss(bad)
+    gaudp, _ = _policy("gaudp", "none")
+    gaudp.set_reconstructor(None)
+    with pytest.raises(BadInputError, match="reconstructor"):
+        gaudp.fit_normalizer([batch])

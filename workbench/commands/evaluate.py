@@ -1,0 +1,84 @@
+"""`gaudp-workbench eval` (closed-loop success over a seed range) and `gaudp-workbench results` (paper tables).
+
+Glue only: the library (gaudp.evaluate) runs the episodes and returns EpisodeRecords; this layer is where
+records of failures become files (record npz for `serve`, .rrd for Rerun), since gaudp/ never imports workbench/.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from gaudp.errors import GaudpError
+from workbench.errors import fail
+
+
+def write_episode_files(record, stem: Path) -> list[str]:
+    """EpisodeRecord -> STEM.npz (record_io, for `serve --record`) and STEM.rrd (Rerun). Picklable for workers."""
+    from workbench.app.record_io import save_record
+    from workbench.rerun_log import write_rrd
+
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    npz = save_record(record, stem.with_suffix(".npz"))
+    rrd = write_rrd(record, stem.with_suffix(".rrd"), gaussians_every=4, max_gaussians=50_000, depth=False)
+    return [str(npz), str(rrd)]
+
+
+def eval_cmd(
+    ckpt: str = typer.Option(None, "--ckpt", help="policy checkpoint dir or run dir (gaudp-workbench train)"),
+    task: str = typer.Option(..., "--task", help="task id, e.g. LiftBarrier-rf"),
+    episodes: int = typer.Option(100, "--episodes", help="number of episodes (RoboFactory: 100)"),
+    seed_start: int = typer.Option(1000, "--seed-start", help="first seed (RoboFactory: 1000)"),
+    out: Path = typer.Option(..., "--out", help="eval output directory (resumed if it exists)"),
+    workers: int = typer.Option(1, "--workers", help="separate processes over disjoint seeds"),
+    record: str = typer.Option("failures", "--record", help="failures | all | none: which episodes get .npz + .rrd"),
+    robustness: list[str] = typer.Option(None, "--robustness", help="lighting | distractors | camera-jitter (repeat)"),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+    source: str = typer.Option("policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"),
+    recon: str = typer.Option(None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"),
+    max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
+    profile: str = typer.Option(None, "--profile", help="render profile (default: the checkpoint's, else fast)"),
+    success_check: str = typer.Option("step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"),
+    inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
+    train_data: str = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
+    threads: int = typer.Option(1, "--threads", help="torch threads per worker process"),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Evaluate a policy (or the expert / do-nothing baselines) in closed loop; writes results.json and .md."""
+    from gaudp.evaluate.eval import EvalConfig, evaluate
+
+    try:
+        cfg = EvalConfig(task=task, episodes=episodes, seed_start=seed_start, workers=workers, record=record,
+                         robustness=tuple(robustness or ()), device=device, max_steps=max_steps, profile=profile,
+                         success_check=success_check, inference_steps=inference_steps, threads=threads)
+        rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
+                       train_data=train_data, progress=progress)
+    except GaudpError as e:
+        fail(str(e))
+    for note in rep.warnings:
+        typer.echo(note, err=True)
+    s = rep.summary
+    lo, hi = s["wilson95"]
+    typer.echo(f"{task}: {s['successes']}/{s['episodes']} = {100 * s['success_rate']:.1f}% "
+               f"(95% Wilson [{100 * lo:.1f}, {100 * hi:.1f}]); {rep.new_episodes} new episodes; {out / 'results.md'}")
+
+
+def results_cmd(
+    root: Path = typer.Argument(..., help="directory holding eval output dirs (searched for results.json)"),
+    out: Path = typer.Option(None, "--out", help="where RESULTS.md and results.png go (default: DIR)"),
+) -> None:
+    """Paper tables (main, ablations, efficiency, robustness) with our numbers beside the paper's, plus a bar plot."""
+    from gaudp.evaluate.tables import write_tables
+
+    try:
+        info = write_tables(root, out)
+    except GaudpError as e:
+        fail(str(e))
+    typer.echo(info["text"])
+    typer.echo(f"{info['results']} result files; tables {info['markdown']}; plot {info['plot']}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(eval_cmd)
+    app.command("results")(results_cmd)

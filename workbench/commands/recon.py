@@ -1,0 +1,162 @@
+"""`gaudp-workbench train-recon scenes|pretrain|finetune` and `gaudp-workbench compare`: glue over gaudp.recon."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import typer
+
+
+def _threads(n: int | None) -> None:
+    if n:
+        import torch
+
+        torch.set_num_threads(n)
+
+
+def _train_cfg(preset_name: str, stage: str, **overrides):
+    from gaudp.config import preset
+    from gaudp.recon.train import TrainConfig
+
+    cfg = preset(TrainConfig, preset_name)
+    kw = {k: v for k, v in overrides.items() if v is not None}
+    return dataclasses.replace(cfg, stage=stage, **kw)
+
+
+def register(app: typer.Typer) -> None:
+    group = typer.Typer(help="Train the pose-free reconstructor: procedural scenes, pretraining, finetuning.",
+                        no_args_is_help=True)
+    app.add_typer(group, name="train-recon")
+
+    @group.command("scenes")
+    def scenes(
+        out: Path = typer.Option(..., "--out", help="scene dataset directory (resumable)"),
+        preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper (image size follows the model preset)"),
+        num_scenes: int = typer.Option(None, "--num-scenes", help="override the preset's scene count"),
+        seed: int = typer.Option(0, "--seed"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Render (or finish rendering) the procedural multi-view SAPIEN pretraining scenes."""
+        from gaudp.recon.scenes import generate_scenes
+
+        cfg = _scene_cfg(preset, num_scenes)
+        generate_scenes(out, cfg, seed=seed, progress=progress)
+        typer.echo(f"scenes: {cfg.num_scenes} in {out}")
+
+    @group.command("pretrain")
+    def pretrain(
+        scenes: Path = typer.Option(..., "--scenes", help="scene dataset dir; rendered first if missing/incomplete"),
+        out: Path = typer.Option(Path("runs/recon/pretrain"), "--out", help="run directory (resumes if present)"),
+        preset: str = typer.Option("cpu", "--preset", help="model + training preset: tiny | cpu | paper"),
+        num_scenes: int = typer.Option(None, "--num-scenes"),
+        steps: int = typer.Option(None, "--steps"),
+        batch_size: int = typer.Option(None, "--batch-size"),
+        lr: float = typer.Option(None, "--lr"),
+        alpha_depth: float = typer.Option(None, "--alpha-depth", help="weight of the L1 depth loss (metres)"),
+        pose_weight: float = typer.Option(None, "--pose-weight", help="weight of the relative-pose loss"),
+        ckpt_every: int = typer.Option(None, "--ckpt-every"),
+        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+        seed: int = typer.Option(0, "--seed"),
+        threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Pretrain on procedural scenes (photometric MSE on context + held-out views, + depth, + pose)."""
+        from gaudp.config import preset as get_preset
+        from gaudp.recon.config import ReconConfig
+        from gaudp.recon.data import SceneBatches
+        from gaudp.recon.scenes import SceneDataset, generate_scenes
+        from gaudp.recon.train import train
+
+        _threads(threads)
+        generate_scenes(scenes, _scene_cfg(preset, num_scenes), seed=seed, progress=progress)
+        mcfg = get_preset(ReconConfig, preset)
+        tcfg = _train_cfg(preset, "pretrain", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
+                          pose_weight=pose_weight, ckpt_every=ckpt_every, seed=seed)
+        summary = train(out, tcfg, SceneBatches(SceneDataset(scenes), mcfg), model_cfg=mcfg, device=device,
+                        progress=progress, extra_meta={"scenes": str(scenes)})
+        typer.echo(json.dumps(summary, indent=2))
+
+    @group.command("finetune")
+    def finetune(
+        init: Path = typer.Option(..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"),
+        data: Path = typer.Option(..., "--data", help="episode store (gaudp-workbench collect)"),
+        out: Path = typer.Option(Path("runs/recon/finetune"), "--out", help="run directory (resumes if present)"),
+        preset: str = typer.Option("cpu", "--preset", help="training preset: tiny | cpu | paper"),
+        steps: int = typer.Option(None, "--steps"),
+        batch_size: int = typer.Option(None, "--batch-size"),
+        lr: float = typer.Option(None, "--lr"),
+        alpha_depth: float = typer.Option(None, "--alpha-depth", help="alpha in L = L_rgb + alpha * L_depth"),
+        pose_weight: float = typer.Option(None, "--pose-weight"),
+        val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
+        frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
+        ckpt_every: int = typer.Option(None, "--ckpt-every"),
+        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+        seed: int = typer.Option(0, "--seed"),
+        threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Finetune on task episodes with L = L_rgb + alpha * L_depth, rendering the agent views and the global view."""
+        from gaudp.data.sampler import split_episodes
+        from gaudp.data.store import EpisodeStore
+        from gaudp.recon.checkpoint import load_checkpoint
+        from gaudp.recon.data import EpisodeBatches
+        from gaudp.recon.train import train
+
+        _threads(threads)
+        tcfg = _train_cfg(preset, "finetune", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
+                          pose_weight=pose_weight, val_ratio=val_ratio, frame_stride=frame_stride,
+                          ckpt_every=ckpt_every, seed=seed)
+        store = EpisodeStore.open(data)
+        train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
+        mcfg = load_checkpoint(init).model.cfg
+        batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
+        summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
+                        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps})
+        typer.echo(json.dumps(summary, indent=2))
+
+    @group.command("curves")
+    def curves(
+        run: Path = typer.Option(..., "--run", help="run directory (holds metrics.jsonl)"),
+        out: Path = typer.Option(None, "--out", help="PNG path (default RUN/curves.png)"),
+        window: int = typer.Option(25, "--window", help="moving-average window in steps"),
+    ) -> None:
+        """Plot a run's loss / held-out PSNR / depth / pose curves to a PNG."""
+        from gaudp.recon.curves import plot_curves
+
+        typer.echo(str(plot_curves(run, out or run / "curves.png", window=window)))
+
+    @app.command("compare")
+    def compare_cmd(
+        a: Path = typer.Option(..., "--a", help="checkpoint A (e.g. pretrained)"),
+        b: Path = typer.Option(..., "--b", help="checkpoint B (e.g. finetuned; its held-out split is used)"),
+        data: Path = typer.Option(..., "--data", help="episode store"),
+        out: Path = typer.Option(Path("runs/recon/compare"), "--out"),
+        frames: int = typer.Option(4, "--frames", help="frames per held-out episode"),
+        max_episodes: int = typer.Option(None, "--max-episodes"),
+        images: int = typer.Option(4, "--images", help="side-by-side images to write"),
+        device: str = typer.Option("auto", "--device"),
+        seed: int = typer.Option(0, "--seed"),
+    ) -> None:
+        """Reconstruct held-out episodes from two reference views; PSNR/SSIM/LPIPS on reference + novel views."""
+        from gaudp.recon.compare import compare, format_table
+
+        result = compare(a, b, data, out, frames_per_episode=frames, max_episodes=max_episodes, device=device,
+                         seed=seed, images=images)
+        typer.echo(format_table(result))
+        typer.echo(f"images and compare.json in {out}")
+
+
+def _scene_cfg(preset_name: str, num_scenes: int | None):
+    from gaudp.config import preset
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.scenes import SceneConfig
+
+    cfg = preset(SceneConfig, preset_name)
+    m = preset(ReconConfig, preset_name)
+    cfg = dataclasses.replace(cfg, height=m.image_height, width=m.image_width,
+                              context_views=min(max(cfg.context_views, m.min_views), m.max_views))
+    if num_scenes is not None:
+        cfg = dataclasses.replace(cfg, num_scenes=num_scenes)
+    return cfg

@@ -1,0 +1,55 @@
+"""`gaudp-workbench train`: train DP, GauDP (or an ablation) or DP3 on an episode store."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("train")
+    def train_cmd(
+        policy: str = typer.Option(..., "--policy", help="dp | gaudp | dp3"),
+        task: str = typer.Option(
+            ..., "--task", help="task id the store was collected for, e.g. LiftBarrier-rf"
+        ),
+        data: str = typer.Option(..., "--data", help="episode store directory (gaudp-workbench collect)"),
+        ablation: str = typer.Option(
+            "none",
+            "--ablation",
+            help="gaudp: unify_coords | no_prefuse | no_image | no_gaussian | local; dp: local; dp3: xyzrgb",
+        ),
+        recon: str = typer.Option(None, "--recon", help="reconstructor checkpoint (GauDP)"),
+        preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper"),
+        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+        out: str = typer.Option(
+            None, "--out", help="run directory (default runs/policy/<task>_<policy>_<preset>)"
+        ),
+        seed: int = typer.Option(0, "--seed"),
+        steps: int = typer.Option(None, "--steps", help="override the preset's number of optimiser steps"),
+        batch_size: int = typer.Option(None, "--batch-size", help="per-process batch size override"),
+        resume: bool = typer.Option(
+            True, "--resume/--no-resume", help="continue from the run dir's checkpoint"
+        ),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Train a diffusion policy; multi-GPU: `torchrun --nproc-per-node N -m workbench.cli train ...`."""
+        from gaudp.policy.run import train_from_store
+
+        res = train_from_store(
+            policy,
+            task,
+            data,
+            ablation=ablation,
+            recon=recon,
+            preset_name=preset,
+            device=device,
+            out=out,
+            seed=seed,
+            steps=steps,
+            batch_size=batch_size,
+            resume=resume,
+            progress=progress,
+        )
+        typer.echo(
+            f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}"
+        )
