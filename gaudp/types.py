@@ -7,13 +7,26 @@ Shapes use one vocabulary: B batch, T time, V views, A agents, N Gaussians, H/W 
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field, fields, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-Tensor = torch.Tensor
+if TYPE_CHECKING:
+    import torch
+    from torch import Tensor
+else:
+
+    class _LazyTorch:
+        """Import torch on first use: the viewer loads records (numpy only) without paying ~2-4 s for torch."""
+
+        def __getattr__(self, name: str):
+            module = importlib.import_module("torch")
+            globals()["torch"] = module
+            return getattr(module, name)
+
+    torch = _LazyTorch()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -45,7 +58,8 @@ class Camera:
     def position(self):
         return self.world_from_cam[..., :3, 3]
 
-    def to_torch(self, device: str | torch.device = "cpu", dtype: torch.dtype = torch.float32) -> Camera:
+    def to_torch(self, device: str | torch.device = "cpu", dtype: torch.dtype | None = None) -> Camera:
+        dtype = dtype or torch.float32
         return replace(
             self,
             K=torch.as_tensor(np.asarray(self.K) if not isinstance(self.K, torch.Tensor) else self.K)

@@ -101,9 +101,13 @@ def covariances_np(quats: np.ndarray, scales: np.ndarray) -> np.ndarray:
 
 
 def _to_half(a: np.ndarray) -> np.ndarray:
-    """float32 -> float16 through torch (vectorised; numpy's cast is ~4x slower on this CPU)."""
-    import torch
+    """float32 -> float16; through torch when it is already loaded (numpy's cast is ~4x slower, ~3 ms per
+    50k covariances), never importing torch for it: that alone would delay the first frame by seconds."""
+    import sys
 
+    torch = sys.modules.get("torch")
+    if torch is None:
+        return np.ascontiguousarray(a, dtype=np.float16)
     return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).half().numpy()
 
 
