@@ -38,6 +38,9 @@ def train_from_store(
 ) -> TrainResult:
     from gaudp.data import EpisodeStore, WindowDataset
 
+    for flag, v in (("--steps", steps), ("--batch-size", batch_size)):
+        if v is not None and v < 1:
+            raise BadInputError(f"{flag}: expected a positive number, got {v}")
     store = EpisodeStore.open(data)
     if store.spec.task != task:
         raise MismatchError(f"--data {data}: the store holds task {store.spec.task!r}, not {task!r}")
@@ -76,4 +79,9 @@ def train_from_store(
         task=task,
         recon=recon_meta,
         progress=progress,
+        data_meta={
+            "data": str(Path(data).resolve()),
+            "profile": store.spec.profile,
+            "train_seeds": sorted(store.tried_seeds()),  # every seed the expert ran on for this store
+        },
     )

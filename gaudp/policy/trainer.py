@@ -24,7 +24,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, default_collate
 
 from gaudp.config import from_dict, register_presets, to_dict
-from gaudp.errors import BadInputError, GaudpError, MismatchError
+from gaudp.errors import BadInputError, CorruptArtifactError, GaudpError, MismatchError
 from gaudp.io import atomic_write_json, atomic_write_text
 from gaudp.policy.cache import DerivedInputCache, needs_cache
 from gaudp.policy.checkpoint import (
@@ -105,7 +105,10 @@ class TrainResult:
 def resolve_device(device: str | torch.device = "auto") -> torch.device:
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(device)
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise BadInputError(f"--device {device!r}: expected auto, cpu, cuda or cuda:N") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise BadInputError("--device cuda: no CUDA device is visible (use --device auto or cpu)")
     return dev
@@ -163,8 +166,13 @@ def train(
     task: str = "",
     recon: dict | None = None,
     progress: bool = True,
+    data_meta: dict | None = None,
 ) -> TrainResult:
-    """Train `policy` on a Dataset of batch dicts (gaudp.types keys); resumes if run_dir has a checkpoint."""
+    """Train `policy` on a Dataset of batch dicts (gaudp.types keys); resumes if run_dir has a checkpoint.
+
+    data_meta (store path, render profile, training seeds) goes into every checkpoint's meta so that
+    evaluation can use the same render profile and warn when its seeds overlap the training seeds.
+    """
     from tqdm.auto import tqdm
 
     dev = resolve_device(device)
@@ -213,7 +221,10 @@ def train(
     ema = EMA(policy, cfg.ema_power, cfg.ema_max)
     last_good: Path | None = None
     if existing is not None:
-        state = torch.load(existing / TRAIN_STATE_FILE, map_location=dev, weights_only=False)
+        try:
+            state = torch.load(existing / TRAIN_STATE_FILE, map_location=dev, weights_only=False)
+        except Exception as e:  # noqa: BLE001 - truncated / garbled pickle or zip: one line, not a torch traceback
+            raise CorruptArtifactError(f"{existing / TRAIN_STATE_FILE}: unreadable train state ({e})") from None
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         ema.load_state_dict(
@@ -286,7 +297,7 @@ def train(
                 bar.set_postfix(loss=f"{last_loss:.4f}")
                 if step % cfg.checkpoint_every == 0 or step == max_steps:
                     last_good = _checkpoint(
-                        policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world
+                        policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta
                     )
                     if rank == 0:
                         _write_summary(
@@ -315,11 +326,11 @@ def _fit_normalizer(policy: PolicyBase, dataset: Dataset, cfg: TrainConfig, seed
     policy.fit_normalizer(batches, frames, cfg.normalizer_batches)
 
 
-def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world) -> Path:
+def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta=None) -> Path:
     ckpt_root = run_dir / "checkpoints"
     path = ckpt_root / f"step_{step:08d}"
     if rank == 0:
-        meta = make_meta(policy, task=task, step=step, recon=recon, extra={"world_size": world})
+        meta = make_meta(policy, task=task, step=step, recon=recon, extra={"world_size": world, **(data_meta or {})})
         state = {
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
