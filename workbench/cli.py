@@ -55,6 +55,10 @@ def main() -> None:
     except GaudpError as e:
         typer.echo(f"error: {e}", err=True)
         sys.exit(2)
+    except OSError as e:  # disk full, permissions, a vanished file: the writers left earlier data intact
+        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+        typer.echo(f"error: {e.strerror or e}{where}", err=True)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -112,7 +112,7 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path | None:
         if latest.exists():
             try:
                 name = json.loads(latest.read_text())["dir"]
-            except (ValueError, KeyError) as e:
+            except (ValueError, KeyError, TypeError) as e:
                 raise CorruptArtifactError(f"{latest}: unreadable ({e})") from e
             if not (base / name / META_FILE).exists():
                 raise CorruptArtifactError(f"{latest}: points at {name!r}, which has no {META_FILE}")

@@ -77,6 +77,9 @@ def make_env(
     if width is not None or height is not None:
         prof = prof.with_size(width or prof.width, height or prof.height)
     backend = _sim_backend(sim_backend)
+    # rebuild the scene at every reset (~0.4 s): a reused PhysX scene carries solver state between episodes, so a
+    # seed's episode depended on which seeds the process ran before (resumed collection / eval differed ~1e-3 rad)
+    kwargs.setdefault("reconfiguration_freq", 1)
     render_backend = ("gpu" if backend == "physx_cuda" else "cpu") if render else "none"
     env = gym.make(
         spec.id, obs_mode="none", control_mode="pd_joint_pos", render_profile=prof, sim_backend=backend,

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from gaudp.errors import BadInputError, CorruptArtifactError
-from gaudp.io import atomic_path
+from gaudp.io import atomic_path, package_versions
 from gaudp.types import Camera, EpisodeRecord, StepRecord
 
 FORMAT = "gaudp-episode-record"
@@ -89,7 +89,8 @@ def record_to_tree(record: EpisodeRecord) -> tuple[dict, dict[str, np.ndarray]]:
             entry[f] = _pack(getattr(s, f), f"steps/{i}/{f}", arrays)
         steps.append(entry)
     header = {
-        "format": FORMAT, "version": VERSION, "task": record.task, "seed": int(record.seed),
+        "format": FORMAT, "version": VERSION, "package_versions": package_versions(), "task": record.task,
+        "seed": int(record.seed),
         "agent_names": list(record.agent_names), "success": bool(record.success), "source": record.source,
         "cameras": cams, "meta": _pack(record.meta, "meta", arrays), "steps": steps,
     }
@@ -130,8 +131,12 @@ def load_record(path: str | os.PathLike) -> EpisodeRecord:
 def tree_to_record(header: dict, arrays: dict[str, np.ndarray], where: str = "record") -> EpisodeRecord:
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise CorruptArtifactError(f"{where}: header format is not {FORMAT!r}")
-    if header.get("version") != VERSION:
-        raise CorruptArtifactError(f"{where}: record version {header.get('version')!r}, this code reads {VERSION}")
+    v = header.get("version")
+    if isinstance(v, int) and v > VERSION:
+        raise CorruptArtifactError(f"{where}: record format version {v} is newer than this code reads ({VERSION}); "
+                                   "upgrade gaudp")
+    if v != VERSION:
+        raise CorruptArtifactError(f"{where}: record version {v!r}, this code reads {VERSION}")
     try:
         cameras = {}
         for name, c in header["cameras"].items():
