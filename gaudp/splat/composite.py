@@ -15,7 +15,8 @@ import math
 
 import torch
 
-from gaudp.splat.pairs import Pairs
+from gaudp.splat.fuse import kernel
+from gaudp.splat.pairs import Pairs, flat_nonzero
 from gaudp.splat.project import MAX_ALPHA, T_MIN
 
 Tensor = torch.Tensor
@@ -26,88 +27,133 @@ NPARAM = 10
 LOG_T_MIN = math.log(T_MIN)
 
 
+@kernel
+def _k_log1m(alpha: Tensor) -> tuple[Tensor, Tensor]:
+    la = torch.log1p(-alpha)
+    return la, la.double()
+
+
+@kernel
+def _k_log_t(cs: Tensor, la: Tensor, base: Tensor, pix: Tensor) -> tuple[Tensor, Tensor]:
+    """Exclusive log T and the early-stop mask from the global float64 cumsum and each pixel's base."""
+    log_incl = (cs - base.index_select(0, pix)).to(la.dtype)
+    return log_incl - la, log_incl > LOG_T_MIN
+
+
+@kernel
+def _k_weights(alpha: Tensor, log_t: Tensor, gid: Tensor, r: Tensor, g: Tensor, b: Tensor, z: Tensor):
+    T = torch.exp(log_t)
+    w = alpha * T
+    return (T, w, w * r.index_select(0, gid), w * g.index_select(0, gid), w * b.index_select(0, gid),
+            w * z.index_select(0, gid))
+
+
+@kernel
+def _k_bwd_s(pix, gid, w, g0, g1, g2, g3, r, g, b, z):
+    """s = gC . c + gD z per pair, w s in float64 (for the suffix cumsum), and w gC, w gD per pair."""
+    q0, q1, q2, q3 = (x.index_select(0, pix) for x in (g0, g1, g2, g3))
+    s = q0 * r.index_select(0, gid) + q1 * g.index_select(0, gid) + q2 * b.index_select(0, gid)
+    s = s + q3 * z.index_select(0, gid)
+    return s, (w * s).double(), w * q0, w * q1, w * q2, w * q3
+
+
+@kernel
+def _k_bwd_da(s, cs, tot, tf, pix, T, alpha):
+    """dL/dalpha * alpha = (T s + (gA T_final - sum_{j>i} w_j s_j) / (1 - a)) a; none through the clamp."""
+    suffix = (tot.index_select(0, pix) - cs).to(alpha.dtype)
+    d_alpha = T * s + (tf.index_select(0, pix) - suffix) / (1 - alpha)
+    return torch.where(alpha < MAX_ALPHA, d_alpha * alpha, torch.zeros_like(alpha))
+
+
+@kernel
+def _k_moments(da, dx, dy):
+    t1, t2 = da * dx, da * dy
+    return t1, t2, t1 * dx, t1 * dy, t2 * dy
+
+
+def _log_transmittance(alpha: Tensor, pix: Tensor, counts: Tensor) -> tuple[Tensor, Tensor]:
+    """Per pair (pixel order): exclusive log T_i and the early-stop keep mask.
+
+    The global cumsum runs in float64 (2.7M terms); only the per-pixel difference is cast back.
+    """
+    la, la64 = _k_log1m(alpha.detach())
+    cs = torch.cumsum(la64, 0)
+    starts = (torch.cumsum(counts, 0) - counts).clamp_max(pix.numel() - 1)
+    base = (cs.index_select(0, starts) - la64.index_select(0, starts))  # (P,) log T before each list
+    return _k_log_t(cs, la, base, pix)
+
+
 def _transmittance(alpha: Tensor, pix: Tensor, num_pixels: int) -> tuple[Tensor, Tensor, Tensor]:
     """Exclusive transmittance T_i, early-stop mask (pixel order) and pairs per pixel (P,)."""
-    la = torch.log1p(-alpha.detach()).double()
-    cs = torch.cumsum(la, 0)
     counts = torch.bincount(pix, minlength=num_pixels)
-    starts = (torch.cumsum(counts, 0) - counts).clamp_max(pix.numel() - 1)
-    base = torch.repeat_interleave(
-        (cs - la).index_select(0, starts), counts
-    )  # log T before each pixel's list
-    log_incl = cs - base
-    keep = log_incl > LOG_T_MIN
-    T = torch.exp((log_incl - la).to(alpha.dtype))
-    return T, keep, counts
+    log_t, keep = _log_transmittance(alpha, pix, counts)
+    return torch.exp(log_t), keep, counts
+
+
+def _seg_sum(x: Tensor, lengths: Tensor) -> Tensor:
+    return torch.segment_reduce(x, "sum", lengths=lengths)
 
 
 class _Composite(torch.autograd.Function):
+    """All per-pair work is on 1-D tensors: (n, k) row layouts run 5-10x slower on CPU (row loops).
+
+    Elementwise chains are `fuse.kernel`s (eager, or one compiled loop each); scans, segment sums and
+    scatters stay eager between them.
+    """
+
     @staticmethod
     def forward(ctx, params: Tensor, pairs: Pairs) -> Tensor:
         P = pairs.num_pixels
-        out = params.new_zeros(P, 5)
         ctx.pairs = pairs
         ctx.param_shape = params.shape
         if pairs.num == 0:
-            return out
-        alpha = pairs.alpha
-        T, keep, counts = _transmittance(alpha, pairs.pix, P)
-        w = torch.where(keep, alpha * T, torch.zeros_like(T))
-        cz = params[:, R:].contiguous().index_select(0, pairs.gid)  # (n, 4) rgb + z
-        out[:, :4].index_add_(0, pairs.pix, cz * w[:, None])
-        out[:, 4].index_add_(0, pairs.pix, w)
-        ctx.save_for_backward(params, T, w, cz, counts, out[:, 4].clone())
+            ctx.empty = True
+            return params.new_zeros(P, 5)
+        ctx.empty = False
+        alpha, pix, gid, perm = pairs.alpha, pairs.pix, pairs.gid, pairs.perm
+        counts = torch.bincount(pix, minlength=P)
+        log_t, keep = _log_transmittance(alpha, pix, counts)
+        # Early stop: pairs behind T <= 1e-4 do nothing in forward or backward; drop them once here.
+        idx = flat_nonzero(keep)
+        if idx.numel() < alpha.numel():
+            alpha, pix, gid, perm, log_t = (x.index_select(0, idx) for x in (alpha, pix, gid, perm, log_t))
+            counts = torch.bincount(pix, minlength=P)
+        cols = params.detach()[:, R:].t().contiguous()  # (4, G) rgb, z
+        T, w, *wv = _k_weights(alpha, log_t, gid, *cols)
+        out = torch.stack([_seg_sum(x, counts) for x in wv] + [_seg_sum(w, counts)], 1)
+        ctx.save_for_backward(params, cols, alpha, T, w, pix, gid, perm, counts, out[:, 4].clone())
         return out
 
     @staticmethod
     def backward(ctx, grad: Tensor):
-        pairs: Pairs = ctx.pairs
-        if pairs.num == 0:
+        if ctx.empty:
             return grad.new_zeros(ctx.param_shape), None
-        params, T, w, cz, counts, acc = ctx.saved_tensors
-        alpha = pairs.alpha
+        pairs: Pairs = ctx.pairs
+        params, cols, alpha, T, w, pix, gid, perm, counts, acc = ctx.saved_tensors
         n = alpha.numel()
-        gp = torch.repeat_interleave(grad, counts, dim=0)  # (n, 5): each pixel's gradient on its pairs
-        s = torch.linalg.vecdot(gp[:, :4], cz)  # gC . c + gD z
-        cs = torch.cumsum((w * s).double(), 0)
-        last = (torch.cumsum(counts, 0) - 1).clamp(0, n - 1)
-        suffix = (torch.repeat_interleave(cs.index_select(0, last), counts) - cs).to(
-            w.dtype
-        )  # sum_{j>i} w_j s_j
-        t_final = torch.repeat_interleave(1 - acc, counts)
-        d_alpha = T * s + (gp[:, 4] * t_final - suffix) / (1 - alpha)
-        live = (w > 0) & (alpha < MAX_ALPHA)  # early-stopped pairs and the clamp pass no gradient
-        buf = w.new_empty(n, 5)
-        torch.mul(gp[:, :4], w[:, None], out=buf[:, 1:])
-        torch.where(live, d_alpha * alpha, torch.zeros_like(T), out=buf[:, 0])
-        # To candidate order: one run of pairs per Gaussian, so per-Gaussian sums are a segment reduction.
-        cand = torch.empty_like(buf).index_copy_(0, pairs.perm, buf)
-        da = cand[:, 0].contiguous()  # dL/dalpha * alpha
-        dx, dy = pairs.cand_delta()
+        gt = grad.t().contiguous()  # (5, P)
+        s, ws, *wg = _k_bwd_s(pix, gid, w, gt[0], gt[1], gt[2], gt[3], *cols)
+        cs = torch.cumsum(ws, 0)
+        ends = (torch.cumsum(counts, 0) - 1).clamp(0, n - 1)
+        da = _k_bwd_da(s, cs, cs.index_select(0, ends), gt[4] * (1 - acc), pix, T, alpha)
+        ng = params.shape[0]
+        # Colour / depth gradients: per-Gaussian sums of w gC, scattered by Gaussian in pixel order.
+        gcol = [params.new_zeros(ng).index_add_(0, gid, x) for x in wg]
+        # Geometry: in candidate order (one run per Gaussian) the moments of dA are segment sums.
+        da_c = alpha.new_zeros(pairs.num).index_copy_(0, perm, da)
         lengths = pairs.run_len
-        t1, t2 = da * dx, da * dy
-        sums = [torch.segment_reduce(cand, "sum", lengths=lengths, axis=0)]
-        sums += [
-            torch.segment_reduce(x, "sum", lengths=lengths)[:, None]
-            for x in (t1, t2, t1 * dx, t1 * dy, t2 * dy)
-        ]
-        m = params.new_zeros(params.shape[0], 10)
-        m[pairs.run_gid] = torch.cat(
-            sums, 1
-        )  # [dA, w gC (3), w gD, dA dx, dA dy, dA dx^2, dA dx dy, dA dy^2]
+        sums = [_seg_sum(x, lengths) for x in (da_c, *_k_moments(da_c, pairs.cand_dx, pairs.cand_dy))]
+        m = params.new_zeros(ng, 6).index_copy_(0, pairs.run_gid, torch.stack(sums, 1))
         a, b, c, o = params[:, CA], params[:, CB], params[:, CC], params[:, OP]
         gparams = torch.stack(
             [
-                a * m[:, 5] + b * m[:, 6],  # dL/dmx = sum dA (a dx + b dy)
-                b * m[:, 5] + c * m[:, 6],
-                -0.5 * m[:, 7],  # dL/da = -0.5 sum dA dx^2
-                -m[:, 8],
-                -0.5 * m[:, 9],
+                a * m[:, 1] + b * m[:, 2],  # dL/dmx = sum dA (a dx + b dy)
+                b * m[:, 1] + c * m[:, 2],
+                -0.5 * m[:, 3],  # dL/da = -0.5 sum dA dx^2
+                -m[:, 4],
+                -0.5 * m[:, 5],
                 m[:, 0] / o,
-                m[:, 1],
-                m[:, 2],
-                m[:, 3],
-                m[:, 4],
+                *gcol,
             ],
             1,
         )

@@ -5,6 +5,11 @@ evaluates ~100x more (pixel, Gaussian) combinations than contribute. Instead eac
 evaluated densely in batches of equal box size (broadcasting, no gathers), survivors are compacted, and one
 sort of packed int64 keys (pixel | depth rank | pair index) orders them. On CPU the sort goes through numpy,
 whose SIMD sort of plain int64 keys is ~10x faster than torch.sort (measured: 3.6M keys 32 ms vs 0.33 s).
+
+Within a box-size class Gaussians are ordered by 8x8 screen tile, so that "candidate order" (one run of pairs
+per Gaussian) is spatially coherent: the permutation between pixel order and candidate order then moves data
+within a cache-sized window instead of across the whole pair list (a random 1-D gather of 2.7M floats costs
+~20 ms on this CPU, a local one ~3 ms).
 """
 
 from __future__ import annotations
@@ -19,7 +24,8 @@ from gaudp.errors import BadInputError
 from gaudp.splat.project import ALPHA_MIN, MAX_ALPHA, SIGMA_CUT
 
 Tensor = torch.Tensor
-MAX_CANDIDATES = 1 << 23  # (Gaussian, window pixel) evaluations per batch in build_pairs
+MAX_CANDIDATES = 1 << 22  # (Gaussian, window pixel) evaluations per batch in build_pairs (float32-exact)
+TILE = 8  # screen tile (pixels) for the spatial order of Gaussians within a box-size class
 
 
 def _box_sizes(limit: int) -> list[int]:
@@ -38,21 +44,17 @@ class Pairs:
 
     `perm[i]` is the position of pixel-order pair i in candidate order, where pairs come in one run per
     Gaussian, Gaussians in the order `run_gid` with run lengths `run_len` (so per-Gaussian sums are one
-    segment_reduce); `cand_loc` is the pixel's offset y * W + x inside its Gaussian's box (float), and
-    `box_dx`/`box_dy` (G,) the box corner's pixel centre minus the 2D mean, so that `cand_delta()` gives the
-    pixel-centre offsets without storing them.
+    segment_reduce); `cand_dx`/`cand_dy` are the pixel-centre minus 2D-mean offsets in candidate order.
     """
 
     pix: Tensor  # (n,) int64 global pixel id: image * H * W + y * W + x, ascending
     gid: Tensor  # (n,) int64 index into the depth-sorted Gaussian list
     alpha: Tensor  # (n,) clamped alpha
     perm: Tensor  # (n,) int64
-    cand_gid: Tensor  # (n,) int64
-    cand_loc: Tensor  # (n,) float, exact small integers
+    cand_dx: Tensor  # (n,) float
+    cand_dy: Tensor  # (n,) float
     run_gid: Tensor  # (G,) int64
     run_len: Tensor  # (G,) int64
-    box_dx: Tensor  # (G,)
-    box_dy: Tensor  # (G,)
     num_pixels: int
     width: int
     height: int
@@ -60,14 +62,6 @@ class Pairs:
     @property
     def num(self) -> int:
         return int(self.pix.numel())
-
-    def cand_delta(self) -> tuple[Tensor, Tensor]:
-        """Pixel centre minus 2D mean (dx, dy) per pair, candidate order."""
-        iy = torch.floor((self.cand_loc + 0.5) / self.width)
-        ix = torch.addcmul(self.cand_loc, iy, torch.full_like(iy[:1], -self.width))
-        dx = self.box_dx.index_select(0, self.cand_gid) + ix
-        dy = self.box_dy.index_select(0, self.cand_gid) + iy
-        return dx, dy
 
 
 def _bits(n: int) -> int:
@@ -79,6 +73,13 @@ def sort_keys(keys: Tensor) -> Tensor:
     if keys.device.type == "cpu":
         return torch.from_numpy(np.sort(keys.numpy(), kind="quicksort"))
     return torch.sort(keys).values
+
+
+def flat_nonzero(mask: Tensor) -> Tensor:
+    """Ascending flat indices of True entries (int64). numpy on CPU (~8x faster than torch.nonzero there)."""
+    if mask.device.type == "cpu":
+        return torch.from_numpy(np.flatnonzero(mask.numpy()))
+    return torch.nonzero(mask.reshape(-1)).squeeze(1)
 
 
 @torch.no_grad()
@@ -102,12 +103,12 @@ def build_pairs(
     G = means2d.shape[0]
     HW = width * height
     P = num_images * HW
-    box_dx = boxes[:, 0].to(dt) + 0.5 - means2d[:, 0]
-    box_dy = boxes[:, 1].to(dt) + 0.5 - means2d[:, 1]
     if G == 0:
         e = torch.zeros(0, dtype=torch.long, device=dev)
         f = means2d.new_zeros(0)
-        return Pairs(e, e, f, e, e, f, e, e, box_dx, box_dy, P, width, height)
+        return Pairs(e, e, f, e, f, f, e, e, P, width, height)
+    box_dx = boxes[:, 0].to(dt) + 0.5 - means2d[:, 0]
+    box_dy = boxes[:, 1].to(dt) + 0.5 - means2d[:, 1]
     sizes = _box_sizes(max(width, height))
     ns = len(sizes)
     size_t = torch.tensor(sizes, device=dev)
@@ -115,82 +116,87 @@ def build_pairs(
     bh = boxes[:, 3] - boxes[:, 1] + 1
     # Square windows by the longer side: few classes (per-class overhead) at ~10% padded evaluations.
     side = torch.searchsorted(size_t, torch.maximum(bw, bh))
-    cls = side * ns + side
-    order = torch.argsort(cls, stable=True)
-    counts = torch.bincount(cls, minlength=ns * ns).tolist()
+    counts = torch.bincount(side, minlength=ns).tolist()
+    ntx, nty = -(-width // TILE), -(-height // TILE)
+    tile = (image * nty + boxes[:, 1] // TILE) * ntx + boxes[:, 0] // TILE
+    order = torch.argsort(side * (num_images * nty * ntx) + tile, stable=True)  # depth order kept in a tile
     thr = torch.clamp(torch.log(opacities / ALPHA_MIN), max=SIGMA_CUT)
+    n_bound = int((bw * bh).sum())  # no more pairs than box pixels
+    pb, gb, qb = _bits(P), _bits(G), _bits(max(n_bound, 1))
+    with_index = pb + gb + qb <= 63  # else the pair index is not packed and torch.sort returns it
+    if not with_index:
+        qb = 0
+        if pb + gb > 63:  # pragma: no cover - needs > 2^63 (pixel, Gaussian) combinations
+            raise BadInputError(
+                f"rasterize: {num_images} images x {G} Gaussians is too large for the torch backend; "
+                "render fewer views per call"
+            )
+    s_pix = gb + qb
     # Per-Gaussian columns in class order, so each class below is a slice (no per-class gathers).
     cols = torch.stack(
-        [
-            box_dx,
-            box_dy,
-            0.5 * conics[:, 0],
-            conics[:, 1],
-            0.5 * conics[:, 2],
-            thr,
-            opacities,
-            bw.to(dt),
-            bh.to(dt),
-        ],
+        [box_dx, box_dy, 0.5 * conics[:, 0], conics[:, 1], 0.5 * conics[:, 2], thr, opacities, bw.to(dt), bh.to(dt)],
         1,
     )[order]
-    out_alpha, out_loc, out_cnt = [], [], []
-    chunks = []  # (first, count, window w, window h); chunks bound the (g, sh, sw) temporaries
+    # Key of each Gaussian's box corner: (pixel << s_pix) | (depth rank << qb); a pair adds loc << s_pix.
+    gkey = (((image * HW + boxes[:, 1] * width + boxes[:, 0]) << s_pix) | (torch.arange(G, device=dev) << qb))[order]
+    chunks = []  # (first, count, window side); chunks bound the (g, s, s) temporaries
     start = 0
     for k, cnt in enumerate(counts):
-        sw, sh = sizes[k // ns], sizes[k % ns]
-        step = max(1, MAX_CANDIDATES // (sw * sh))
-        chunks += [(s, min(step, start + cnt - s), sw, sh) for s in range(start, start + cnt, step)]
+        s = sizes[k]
+        step = max(1, MAX_CANDIDATES // (s * s))
+        chunks += [(f, min(step, start + cnt - f), s) for f in range(start, start + cnt, step)]
         start += cnt
+    out_key, out_alpha, out_dx, out_dy, out_cnt = [], [], [], [], []
     inf = torch.tensor(float("inf"), dtype=dt, device=dev)
-    for first, cnt, sw, sh in chunks:
+    lx_tab, ly_tab, loc_tab = {}, {}, {}  # per window side: cell -> x, y offset and packed key offset
+    for s in {c[2] for c in chunks}:
+        cell = torch.arange(s * s, device=dev)
+        ly, lx = cell // s, cell % s
+        lx_tab[s], ly_tab[s], loc_tab[s] = lx.to(dt), ly.to(dt), (ly * width + lx) << s_pix
+    n_done = 0
+    for first, cnt, s in chunks:
         c = cols[first : first + cnt, :, None, None].unbind(1)  # each (g, 1, 1)
-        arw = torch.arange(sw, device=dev, dtype=dt)
-        arh = torch.arange(sh, device=dev, dtype=dt)[:, None]
+        ar = torch.arange(s, device=dev, dtype=dt)
         # Window cells beyond the real box get an infinite offset: their sigma is +inf or NaN, failing the test.
-        dx = torch.where(arw < c[7], c[0] + arw, inf)  # (g, 1, sw)
-        dy = torch.where(arh < c[8], c[1] + arh, inf)  # (g, sh, 1)
-        sigma = torch.addcmul(c[2] * dx * dx + c[4] * dy * dy, c[3] * dx, dy)  # (g, sh, sw)
+        dx = torch.where(ar < c[7], c[0] + ar, inf)  # (g, 1, s)
+        dy = torch.where(ar[:, None] < c[8], c[1] + ar[:, None], inf)  # (g, s, 1)
+        sigma = torch.addcmul(c[2] * dx * dx + c[4] * dy * dy, c[3] * dx, dy)  # (g, s, s)
         keep = (sigma <= c[5]) & (sigma >= 0)
-        out_alpha.append(torch.masked_select(c[6] * torch.exp(-sigma), keep))
-        loc = arh * width + arw  # (sh, sw) exact integers in float
-        out_loc.append(torch.masked_select(loc, keep))
-        out_cnt.append(keep.sum((1, 2)))
+        flat = flat_nonzero(keep)
+        # Row (Gaussian in chunk) and cell of each survivor by float32 division: exact, because every
+        # flat index is < MAX_CANDIDATES = 2^22 and lies >= 0.5 / cells away from a multiple of cells.
+        ff = flat.to(torch.float32)
+        row_f = torch.floor((ff + 0.5) / float(s * s))
+        cell = torch.addcmul(ff, row_f, torch.full_like(ff[:1], -float(s * s))).long()
+        rows = row_f.long()
+        sig = sigma.reshape(-1).index_select(0, flat)
+        cc = cols[first : first + cnt]
+        out_alpha.append(torch.exp(-sig).mul_(cc[:, 6].index_select(0, rows)))
+        out_dx.append(cc[:, 0].index_select(0, rows) + lx_tab[s].index_select(0, cell))
+        out_dy.append(cc[:, 1].index_select(0, rows) + ly_tab[s].index_select(0, cell))
+        k = gkey[first : first + cnt].index_select(0, rows) + loc_tab[s].index_select(0, cell)
+        if with_index:
+            k += torch.arange(n_done, n_done + flat.numel(), device=dev)
+        out_key.append(k)
+        out_cnt.append(torch.bincount(rows, minlength=cnt))
+        n_done += flat.numel()
     cand_alpha = torch.cat(out_alpha).clamp_(max=MAX_ALPHA)
-    cand_loc = torch.cat(out_loc)
-    per_gauss = torch.cat(out_cnt)
-    cand_gid = torch.repeat_interleave(order, per_gauss)
-    base = image * HW + boxes[:, 1] * width + boxes[:, 0]
-    cand_pix = torch.repeat_interleave(base[order], per_gauss) + cand_loc.long()
-    n = cand_gid.numel()
-    pb, gb, qb = _bits(P), _bits(G), _bits(max(n, 1))
-    if pb + gb + qb <= 63:
-        keys = (cand_pix << (gb + qb)) | (cand_gid << qb)
-        keys |= torch.arange(n, device=dev)
-        keys = sort_keys(keys)
+    if with_index:
+        keys = sort_keys(torch.cat(out_key))
         perm = keys & ((1 << qb) - 1)
-        gid = (keys >> qb) & ((1 << gb) - 1)
-        pix = keys >> (gb + qb)
-    elif pb + gb <= 63:
-        keys, perm = torch.sort((cand_pix << gb) | cand_gid)
-        gid = keys & ((1 << gb) - 1)
-        pix = keys >> gb
-    else:  # pragma: no cover - needs > 2^63 (pixel, Gaussian) combinations
-        raise BadInputError(
-            f"rasterize: {num_images} images x {G} Gaussians is too large for the torch backend; "
-            "render fewer views per call"
-        )
+    else:
+        keys, perm = torch.sort(torch.cat(out_key))
+    gid = (keys >> qb) & ((1 << gb) - 1)
+    pix = keys >> s_pix
     return Pairs(
         pix=pix,
         gid=gid,
-        alpha=cand_alpha[perm],
+        alpha=cand_alpha.index_select(0, perm),
         perm=perm,
-        cand_gid=cand_gid,
-        cand_loc=cand_loc,
+        cand_dx=torch.cat(out_dx),
+        cand_dy=torch.cat(out_dy),
         run_gid=order,
-        run_len=per_gauss,
-        box_dx=box_dx,
-        box_dy=box_dy,
+        run_len=torch.cat(out_cnt),
         num_pixels=P,
         width=width,
         height=height,

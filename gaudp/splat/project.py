@@ -58,6 +58,26 @@ def project(
     Off-screen centres clamp the Jacobian's tx/tz to 1.3 x the field of view (gsplat's `_persp_proj`) so
     that Gaussians far outside the image do not get huge footprints; the 2D mean stays unclamped.
     """
+    return Projected(
+        *_project(means, quats, scales, opacities, colors, K, cam_from_world, width, height, near, far, eps2d)
+    )
+
+
+def _project(
+    means: Tensor,
+    quats: Tensor,
+    scales: Tensor,
+    opacities: Tensor,
+    colors: Tensor,
+    K: Tensor,
+    cam_from_world: Tensor,
+    width: int,
+    height: int,
+    near: float,
+    far: float,
+    eps2d: float,
+) -> tuple[Tensor, ...]:
+    """The Projected fields as a tuple."""
     B, N = means.shape[:2]
     V = K.shape[1]
     R = quat_to_rotmat(quats)  # (B, N, 3, 3)
@@ -104,12 +124,12 @@ def project(
         valid = valid & (x0 <= x1) & (y0 <= y1) & torch.isfinite(rx) & torch.isfinite(ry)
         boxes = torch.stack([x0, y0, x1, y1], -1).long()
     n_img = B * V
-    return Projected(
-        means2d=means2d.reshape(n_img, N, 2),
-        conics=conics.reshape(n_img, N, 3),
-        depths=z.reshape(n_img, N),
-        opacities=op.reshape(n_img, N),
-        colors=colors[:, None].expand(B, V, N, 3).reshape(n_img, N, 3),
-        boxes=boxes.reshape(n_img, N, 4),
-        valid=valid.reshape(n_img, N),
+    return (
+        means2d.reshape(n_img, N, 2),
+        conics.reshape(n_img, N, 3),
+        z.reshape(n_img, N),
+        op.reshape(n_img, N),
+        colors[:, None].expand(B, V, N, 3).reshape(n_img, N, 3),
+        boxes.reshape(n_img, N, 4),
+        valid.reshape(n_img, N),
     )

@@ -1,0 +1,85 @@
+"""The tuned torch backend against its frozen first version, the exact float decode, and compiled kernels."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from gaudp.splat import fuse, rasterize
+from gaudp.splat.legacy import rasterize_v1
+from gaudp.splat.pairs import MAX_CANDIDATES, _box_sizes
+from gaudp.splat.scenes import pixel_aligned_gaussians, random_gaussians, ring_cameras
+from gaudp.types import Gaussians
+
+W, H = 32, 24
+
+
+def _render_and_grads(g: Gaussians, cams, fn):
+    p = {k: v.clone().requires_grad_(True) for k, v in g.as_dict().items()}
+    rgb, depth, alpha = fn(Gaussians(**p))
+    w = torch.linspace(0.5, 1.5, rgb.numel()).reshape(rgb.shape)
+    (rgb * w).sum().backward(retain_graph=True)
+    ((depth * alpha).sum() * 0.1 + alpha.sum()).backward()
+    return (rgb, depth, alpha), {k: v.grad for k, v in p.items()}
+
+
+def _torch(cams):
+    def fn(g):
+        o = rasterize(g, cams, W, H, backend="torch")
+        return o.rgb, o.depth, o.alpha
+
+    return fn
+
+
+def _v1(cams):
+    return lambda g: rasterize_v1(g, cams, W, H)[:3]
+
+
+@pytest.mark.parametrize("kind", ["pixel_aligned", "random"])
+def test_tuned_backend_matches_first_version(kind):
+    gen = torch.Generator().manual_seed(3)
+    cams = ring_cameras(3, W, H)
+    if kind == "pixel_aligned":  # dense overlap: many pairs per pixel, early stop and spatial tiles in play
+        g = pixel_aligned_gaussians(ring_cameras(2, W, H), gen).flatten(1)
+    else:
+        g = random_gaussians(400, gen, batch=2, scale_range=(0.01, 0.3))
+    out_new, grad_new = _render_and_grads(g, cams, _torch(cams))
+    out_old, grad_old = _render_and_grads(g, cams, _v1(cams))
+    for a, b in zip(out_new, out_old, strict=True):
+        assert torch.allclose(a, b, atol=1e-5), float((a - b).abs().max())
+    for k, gn in grad_new.items():
+        go = grad_old[k]
+        assert gn.abs().max() > 0, k
+        assert torch.allclose(gn, go, rtol=1e-4, atol=1e-5 * float(go.abs().max())), (k, float((gn - go).abs().max()))
+
+
+def test_float_row_cell_decode_is_exact():
+    # build_pairs splits flat window indices into (Gaussian, cell) with float32 arithmetic; the rounding
+    # error grows with the index, so check the top 2^16 indices of a full chunk (and the first 2^12).
+    for s in _box_sizes(320):
+        cells = s * s
+        top = (MAX_CANDIDATES // cells) * cells
+        flat = torch.cat([torch.arange(min(top, 1 << 12)), torch.arange(max(0, top - (1 << 16)), top)])
+        ff = flat.to(torch.float32)
+        row_f = torch.floor((ff + 0.5) / float(cells))
+        cell = torch.addcmul(ff, row_f, torch.full_like(ff[:1], -float(cells))).long()
+        assert torch.equal(row_f.long(), flat // cells), s
+        assert torch.equal(cell, flat % cells), s
+
+
+@pytest.mark.slow
+def test_compiled_kernels_match_eager():
+    gen = torch.Generator().manual_seed(5)
+    cams = ring_cameras(2, W, H)
+    g = pixel_aligned_gaussians(ring_cameras(2, W, H), gen).flatten(1)
+    out_e, grad_e = _render_and_grads(g, cams, _torch(cams))
+    fuse.set_compile(True)
+    try:
+        out_c, grad_c = _render_and_grads(g, cams, _torch(cams))
+        assert not fuse._broken, fuse._broken  # every kernel really ran compiled
+    finally:
+        fuse.set_compile(False)
+    for a, b in zip(out_c, out_e, strict=True):
+        assert torch.allclose(a, b, atol=1e-5)
+    for k in grad_e:
+        assert torch.allclose(grad_c[k], grad_e[k], rtol=1e-4, atol=1e-5 * float(grad_e[k].abs().max())), k
