@@ -179,21 +179,54 @@ def record_cmd(
     store: Path = typer.Option(None, "--store", help="An episode store (zarr) to replay from."),
     episode: int = typer.Option(0, "--episode", help="Episode index in the store."),
     record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) instead of a store."),
-    npz: Path = typer.Option(None, "--npz", help="Also save the replayed episode as a record (.npz) for `serve`."),
+    rollout: bool = typer.Option(False, "--rollout", help="Run a new episode (--task, --seed; --ckpt or the expert)."),
+    task: str = typer.Option(None, "--task", help="--rollout: task id."),
+    seed: int = typer.Option(1000, "--seed", help="--rollout: episode seed (1000+ are evaluation seeds)."),
+    ckpt: Path = typer.Option(None, "--ckpt", help="--rollout: policy run or checkpoint dir (default: the expert)."),
+    max_steps: int = typer.Option(None, "--max-steps", help="--rollout: step limit (default: the task's)."),
+    recon_a: Path = typer.Option(None, "--recon-a", help="Reconstructor checkpoint shown as `pretrained`."),
+    recon_b: Path = typer.Option(None, "--recon-b", help="Reconstructor checkpoint shown as `finetuned` (grids)."),
+    every: int = typer.Option(4, "--every", help="With --recon-a/-b: reconstruct every k-th step."),
+    reference_step: int = typer.Option(None, "--reference-step", help="Recon panel step (default: the middle)."),
+    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda (policy and reconstructors)."),
+    npz: Path = typer.Option(None, "--npz", help="Also save the episode as a record (.npz) for `serve`."),
     gaussians_every: int = typer.Option(4, "--gaussians-every", help="Store replay: depth Gaussians every k steps (0 = none)."),
+    rrd_gaussians_every: int = typer.Option(1, "--rrd-gaussians-every", help="Log every k-th Gaussian field in the .rrd."),
     max_gaussians: int = typer.Option(200_000, "--max-gaussians", help="Cap per logged Gaussian field."),
 ) -> None:
-    """Write an .rrd (rerun) of an expert episode from a store, or of a saved rollout record."""
+    """Write an .rrd (rerun) of an expert episode from a store, a saved record, or a new rollout.
+
+    With --recon-a/--recon-b the reconstructors' own Gaussians (pretrained / finetuned), the dispatched grids
+    and a recon panel (renders, PSNR / SSIM / LPIPS) replace whatever fields the episode had.
+    """
     from workbench.app.record_io import load_record, save_record
     from workbench.rerun_log import write_rrd
 
-    if (store is None) == (record is None):
-        raise BadInputError("record: pass exactly one of --store STORE (with --episode I) or --record PATH")
+    if sum([store is not None, record is not None, rollout]) != 1:
+        raise BadInputError("record: pass exactly one of --store STORE (with --episode I), --record PATH or --rollout")
+    if rollout and task is None:
+        raise BadInputError("--rollout: also pass --task TASK")
+    if not rollout and ckpt is not None:
+        raise BadInputError("--ckpt: only with --rollout")
     if out is not None and out.suffix != ".rrd":
         raise BadInputError(f"--out: expected a .rrd file name, got {str(out)!r}")
     if npz is not None and npz.suffix != ".npz":
         raise BadInputError(f"--npz: expected a .npz file name, got {str(npz)!r}")
-    if record is not None:
+    if device not in ("auto", "cpu", "cuda"):
+        raise BadInputError(f"--device: expected auto, cpu or cuda, got {device!r}")
+    recon_paths = {name: user_file(p, flag, (".ckpt", "")) for name, p, flag in
+                   (("pretrained", recon_a, "--recon-a"), ("finetuned", recon_b, "--recon-b")) if p is not None}
+    models = None
+    if recon_paths:  # load before a long rollout so a bad path fails at once
+        from gaudp.evaluate.recon_fields import load_models
+
+        models = load_models(recon_paths, device=device)
+    if rollout:
+        from gaudp.evaluate.episode import record_episode
+
+        rec = record_episode(task, seed, ckpt=user_file(ckpt, "--ckpt", ("",)) if ckpt is not None else None,
+                             device=device, max_steps=max_steps)
+    elif record is not None:
         rec = load_record(user_file(record, "--record", (".npz",)))
     else:
         from gaudp.data import EpisodeStore
@@ -207,11 +240,19 @@ def record_cmd(
         ep = st.read_episode(episode)
         task = st.spec.task
         rec = episode_to_record(ep, task=task, agent_cameras=list(st.spec.agent_cameras),
-                                base_poses=_base_poses(task), gaussians_every=gaussians_every)
+                                base_poses=_base_poses(task), gaussians_every=0 if models else gaussians_every)
+    if models:
+        from gaudp.evaluate.recon_fields import add_reconstructions
+
+        add_reconstructions(rec, models, every=every, reference_step=reference_step)
+        rec.meta["recon"]["checkpoints"] = {k: str(v) for k, v in recon_paths.items()}
+        m = rec.meta["recon"]["metrics"]
+        typer.echo("recon: " + ", ".join(f"{k} PSNR {v['psnr']:.2f} SSIM {v['ssim']:.3f}" for k, v in m.items()))
     if npz is not None:
-        typer.echo(f"record: {save_record(rec, npz)}")
-    path = write_rrd(rec, out, max_gaussians=max_gaussians)
-    typer.echo(f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB, {rec.num_steps} steps)")
+        typer.echo(f"record: {save_record(rec, npz, compress=True)}")
+    path = write_rrd(rec, out, gaussians_every=rrd_gaussians_every, max_gaussians=max_gaussians)
+    typer.echo(f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB, {rec.num_steps} steps, "
+               f"{'success' if rec.success else 'failure'})")
 
 
 def register(app: typer.Typer) -> None:

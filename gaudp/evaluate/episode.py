@@ -1,0 +1,35 @@
+"""One recorded episode, of a policy checkpoint or of the task's expert, with every camera's frames.
+
+What `gaudp-workbench record --rollout` and scripts/make_sample_record.py start from; the same source
+and closed loop as `gaudp eval` (build_source + rollout), so a recorded episode is an evaluated one.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from gaudp.evaluate.eval import build_source
+from gaudp.evaluate.rollout import RolloutConfig, rollout
+from gaudp.types import EpisodeRecord
+
+
+def record_episode(task: str, seed: int, *, ckpt: str | Path | None = None, recon: str | Path | None = None,
+                   device: str = "auto", max_steps: int | None = None, profile: str = "fast",
+                   depth: bool = True) -> EpisodeRecord:
+    """Roll out `ckpt` (a policy run or checkpoint dir; None = the expert) on `task` from reset(seed).
+
+    recon overrides a GauDP policy's reconstructor; max_steps None = the task's limit. Depth is recorded
+    when `depth` (the recon panel's depth error needs it at its reference step).
+    """
+    from gaudp.sim import check_task, make_env
+
+    check_task(task)
+    spec = ({"source": "expert", "task": task} if ckpt is None else
+            {"source": "policy", "task": task, "ckpt": str(ckpt), "recon": None if recon is None else str(recon),
+             "device": device, "record_gaussians": False})
+    source = build_source(spec)
+    env = make_env(task, profile=profile, render=True)
+    try:
+        return rollout(env, source, int(seed), RolloutConfig(max_steps=max_steps, record_frames=True, record_depth=depth))
+    finally:
+        env.close()
