@@ -57,17 +57,28 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
+def _per_scene(u, key: str, build):
+    """A value cached on the env for the current scene build only. gaudp.sim rebuilds the scene at every
+    reset (reconfiguration_freq=1), which destroys lights, actors and cameras; a handle kept from an
+    earlier build would dangle (AttributeError or a segfault in SAPIEN)."""
+    scene = u.scene.sub_scenes[0]
+    cached = getattr(u, key, None)
+    if cached is None or cached[0] is not scene:
+        cached = (scene, build())
+        setattr(u, key, cached)
+    return cached[1]
+
+
 def perturb_lighting(env, seed: int) -> dict:
     """Scale and tint every light's colour, tilt each directional light, scale the ambient light."""
     import sapien
 
     u = env.unwrapped
     rs = u.scene.sub_scenes[0].render_system
-    orig = getattr(u, "_gaudp_eval_lights", None)
-    if orig is None:
-        orig = {"ambient": np.asarray(rs.ambient_light, np.float64).copy(),
-                "lights": [(lt, np.asarray(lt.color, np.float64).copy(), lt.entity.pose) for lt in rs.lights]}
-        u._gaudp_eval_lights = orig
+    orig = _per_scene(u, "_gaudp_eval_lights", lambda: {
+        "ambient": np.asarray(rs.ambient_light, np.float64).copy(),
+        "lights": [(lt, np.asarray(lt.color, np.float64).copy(), lt.entity.pose)
+                   for lt in rs.lights if lt.entity is not None]})
     rng = _rng(seed, 1)
     scale = float(rng.uniform(*LIGHT_INTENSITY))
     tint = 1.0 - LIGHT_TINT * rng.uniform(0.0, 1.0, 3)
@@ -133,10 +144,7 @@ def perturb_distractors(env, seed: int) -> dict:
     from mani_skill.utils.structs.pose import Pose
 
     u = env.unwrapped
-    items = getattr(u, "_gaudp_eval_distractors", None)
-    if items is None:
-        items = _build_distractors(u)
-        u._gaudp_eval_distractors = items
+    items = _per_scene(u, "_gaudp_eval_distractors", lambda: _build_distractors(u))
     rng = _rng(seed, 2)
     boxes = _footprints(u)
     bases = [np.asarray(a.p[:2], np.float64) for a in u.SPEC.arms]
@@ -177,13 +185,14 @@ def perturb_cameras(env, seed: int) -> dict:
 
     u = env.unwrapped
     names = [c for c in u.SPEC.camera_names if "global" not in c]
-    orig = getattr(u, "_gaudp_eval_cam_poses", None)
-    if orig is None:
-        orig = {}
+    def originals() -> dict:
+        out = {}
         for n in names:
             lp = u.scene.sensors[n].camera.get_local_pose()
-            orig[n] = (_row(lp.p, 3), _row(lp.q, 4))
-        u._gaudp_eval_cam_poses = orig
+            out[n] = (_row(lp.p, 3), _row(lp.q, 4))
+        return out
+
+    orig = _per_scene(u, "_gaudp_eval_cam_poses", originals)
     rng = _rng(seed, 3)
     out = {}
     for n in names:
