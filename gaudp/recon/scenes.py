@@ -235,7 +235,10 @@ def render_scene(cfg: SceneConfig, seed: int) -> dict[str, np.ndarray]:
     scene.update_render()
     for i, cam in enumerate(cams):
         cam.take_picture()
-        rgb[i] = (np.clip(cam.get_picture("Color")[..., :3], 0, 1) * 255 + 0.5).astype(np.uint8)
+        color = cam.get_picture("Color")[..., :3]
+        # the picture format is process-global: ManiSkill switches "Color" to r8g8b8a8unorm (uint8) when
+        # it builds an env, SAPIEN's own default is float in [0, 1]; accept both
+        rgb[i] = color if color.dtype == np.uint8 else (np.clip(color, 0, 1) * 255 + 0.5).astype(np.uint8)
         pos = cam.get_picture("PositionSegmentation")
         z = -pos[..., 2].astype(np.float32) / 1000.0  # OpenGL camera z, millimetres
         depth[i] = np.where(z > 0, z, 0.0)
