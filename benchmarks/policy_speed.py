@@ -1,7 +1,8 @@
 """Policy speed at a preset: training step time and inference latency (DDPM-100, DDIM-10) for DP, GauDP
 (its frozen reconstructor included, gaudp.recon's model at the same preset) and DP3, on random data.
 
-Prints seconds (minimum over repeats after a warm-up) and GauDP/DP ratios measured in this same run.
+Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
+so that load on a shared machine hits them alike) and GauDP/DP ratios measured in this same run.
 Goal (issue 6): GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
 Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32]
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -69,11 +71,12 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--inference-repeats", type=int, default=7, help="median over this many calls per kind")
     ap.add_argument("--device", default="auto")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     dev = resolve_device(args.device)
-    results = {}
+    results, loaded = {}, {}
     for kind in ("dp", "gaudp", "dp3"):
         torch.manual_seed(0)
         cfg = make_policy_config(kind, args.preset, args.arms)
@@ -99,30 +102,44 @@ def main() -> None:
             batch = {**batch, **derived}
         r["train_step_s"] = best_of(lambda b=batch: step(batch=b), args.repeats)
         policy.eval()
-        r["encode_s"] = best_of(lambda policy=policy, one=one: policy.encode(one), args.repeats)
-        for name, sampler, n in (("ddpm100", "ddpm", 100), ("ddim10", "ddim", 10)):
-            r[f"chunk_{name}_s"] = best_of(
-                lambda policy=policy, one=one, s=sampler, n=n: policy.predict_chunk(
-                    one, torch.Generator().manual_seed(0), num_inference_steps=n, sampler=s
-                ),
-                args.repeats,
-            )
         results[kind] = r
+        loaded[kind] = (policy, one)
         unc = f" (uncached {r['train_step_uncached_s']:.2f} s)" if "train_step_uncached_s" in r else ""
+        print(f"{kind:6s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}", flush=True)
+    # inference: the kinds take turns within each repeat, so load on a shared machine hits them alike
+    calls = {"encode": None, "ddpm100": ("ddpm", 100), "ddpm10": ("ddpm", 10), "ddim10": ("ddim", 10)}
+    times = {(k, c): [] for k in loaded for c in calls}
+    with torch.inference_mode():
+        for rep in range(args.inference_repeats + 1):  # the first round is a warm-up
+            for c, how in calls.items():
+                for kind, (policy, one) in loaded.items():
+                    t0 = time.perf_counter()
+                    if how is None:
+                        policy.encode(one)
+                    else:
+                        policy.predict_chunk(one, torch.Generator().manual_seed(0), num_inference_steps=how[1],
+                                             sampler=how[0])
+                    if rep:
+                        times[(kind, c)].append(time.perf_counter() - t0)
+    for (kind, c), v in times.items():
+        results[kind]["encode_s" if c == "encode" else f"chunk_{c}_s"] = statistics.median(v)
+    for kind, r in results.items():
         print(
-            f"{kind:6s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}  "
-            f"encode {r['encode_s'] * 1e3:6.1f} ms  DDPM-100 {r['chunk_ddpm100_s']:.3f} s  "
-            f"DDIM-10 {r['chunk_ddim10_s']:.3f} s",
+            f"{kind:6s} encode {r['encode_s'] * 1e3:6.1f} ms  DDPM-100 {r['chunk_ddpm100_s']:.3f} s  "
+            f"DDPM-10 {r['chunk_ddpm10_s']:.3f} s  DDIM-10 {r['chunk_ddim10_s']:.3f} s (medians)",
             flush=True,
         )
     dp, g = results["dp"], results["gaudp"]
     ratios = {
         "gaudp_over_dp_train_step_time": g["train_step_s"] / dp["train_step_s"],
         "gaudp_over_dp_calls_per_s_ddpm100": dp["chunk_ddpm100_s"] / g["chunk_ddpm100_s"],
+        "gaudp_over_dp_calls_per_s_ddpm10": dp["chunk_ddpm10_s"] / g["chunk_ddpm10_s"],
         "gaudp_over_dp_calls_per_s_ddim10": dp["chunk_ddim10_s"] / g["chunk_ddim10_s"],
     }
     for k, v in ratios.items():
         print(f"{k}: {v:.3f}")
+    r = ratios["gaudp_over_dp_calls_per_s_ddpm100"]
+    print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100): {'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
     print(
         json.dumps(
             {

@@ -15,13 +15,24 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
+SHIPPED_POLICIES = ("gaudp_LiftBarrier-rf_cpu", "dp_LiftBarrier-rf_cpu")  # first found drives the rollout button
+
+
+def _shown(p: Path) -> str:
+    return str(p.relative_to(Path.cwd()) if p.is_relative_to(Path.cwd()) else p)
+
+
 def default_args() -> list[str]:
+    args: list[str] = []
     samples = sorted((ROOT / "recordings").glob("sample_*.npz"))
-    if not samples:
-        return ["--task", "LiftBarrier-rf"]
-    args = ["--record", str(samples[-1].relative_to(Path.cwd()) if samples[-1].is_relative_to(Path.cwd())
-                             else samples[-1])]
-    return args
+    if samples:
+        args += ["--record", _shown(samples[-1])]
+    for name in SHIPPED_POLICIES:
+        ckpt = ROOT / "checkpoints" / name
+        if (ckpt / "meta.json").is_file():
+            args += ["--ckpt", _shown(ckpt), "--task", "LiftBarrier-rf"]
+            break
+    return args or ["--task", "LiftBarrier-rf"]
 
 
 def main() -> None:

@@ -118,7 +118,13 @@ def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", r
 
     GauDP's frozen reconstructor comes from `recon`, else from the path recorded in the checkpoint meta.
     """
-    from gaudp.policy.checkpoint import check_meta, load_policy, read_meta, resolve_checkpoint
+    from gaudp.policy.checkpoint import (
+        check_meta,
+        load_policy,
+        read_meta,
+        recorded_recon_path,
+        resolve_checkpoint,
+    )
     from gaudp.sim import check_task
 
     spec = check_task(task)
@@ -130,7 +136,7 @@ def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", r
     reconstructor = None
     kind, ablation = meta.get("policy_kind"), meta.get("ablation", "none")
     if kind == "gaudp" and ablation != "no_gaussian":
-        path = recon or (meta.get("recon") or {}).get("path")
+        path = recon or recorded_recon_path(meta, ckpt_dir)
         if not path:
             raise BadInputError(f"--recon: {ckpt_dir} is a GauDP policy and records no reconstructor path; pass --recon")
         if not Path(path).exists():
@@ -336,7 +342,7 @@ def evaluate(
     if source == "policy":
         if ckpt is None:
             raise BadInputError("--ckpt: a policy evaluation needs a policy checkpoint (or use --source expert|hold)")
-        from gaudp.policy.checkpoint import check_meta, read_meta, resolve_checkpoint
+        from gaudp.policy.checkpoint import check_meta, read_meta, recorded_recon_path, resolve_checkpoint
         from gaudp.sim import TASKS
 
         ckpt_dir = resolve_checkpoint(ckpt)
@@ -355,7 +361,7 @@ def evaluate(
                 warnings.warn(msg, stacklevel=2)
                 notes.append("warning: " + msg)
         if meta.get("policy_kind") == "gaudp" and meta.get("ablation", "none") != "no_gaussian":
-            rpath = recon or (meta.get("recon") or {}).get("path")
+            rpath = recon or recorded_recon_path(meta, ckpt_dir)
             if not rpath or not Path(rpath).exists():
                 raise BadInputError(f"--recon: GauDP policy {ckpt_dir} needs its reconstructor checkpoint "
                                     f"({'none recorded' if not rpath else f'{rpath} does not exist'}); pass --recon")

@@ -70,15 +70,17 @@ def save_checkpoint(
     meta: dict[str, Any],
     ema_state: dict[str, torch.Tensor] | None = None,
     train_state: dict[str, Any] | None = None,
+    tensors: dict[str, torch.Tensor] | None = None,
 ) -> Path:
-    """Write one checkpoint directory atomically (temp dir + rename)."""
+    """Write one checkpoint directory atomically (temp dir + rename). `tensors` replaces the policy's
+    own state (gaudp.export writes compacted EMA weights this way)."""
     ckpt_dir = Path(ckpt_dir)
     ckpt_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = ckpt_dir.with_name(f".{ckpt_dir.name}.tmp{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     header = {"format_version": str(FORMAT_VERSION), "policy_kind": policy.cfg.kind}
-    save_file(policy_state(policy), str(tmp / MODEL_FILE), metadata=header)
+    save_file(policy_state(policy) if tensors is None else tensors, str(tmp / MODEL_FILE), metadata=header)
     if ema_state is not None:
         save_file(
             {k: v.detach().cpu().contiguous() for k, v in ema_state.items()},
@@ -191,8 +193,8 @@ def load_policy(
     check_meta(meta, ckpt, task=task, num_arms=num_arms, image_size=image_size, kind=kind)
     cfg = from_dict(PolicyConfig, meta["config"])
     if reconstructor is None and load_recon and cfg.uses_gaussians and meta.get("recon"):
-        recon_path = Path(meta["recon"].get("path", ""))
-        if recon_path.exists():
+        recon_path = recorded_recon_path(meta, ckpt)
+        if recon_path is not None and recon_path.exists():
             from gaudp.recon.checkpoint import load_checkpoint
 
             reconstructor = load_checkpoint(recon_path).model
@@ -201,6 +203,15 @@ def load_policy(
     if use_ema and (ckpt / EMA_FILE).exists():
         load_ema_into(policy, _load_tensors(ckpt / EMA_FILE), ckpt)
     return policy.to(device).eval(), meta
+
+
+def recorded_recon_path(meta: dict[str, Any], ckpt_dir: Path) -> Path | None:
+    """The reconstructor a GauDP checkpoint names; a relative path (exported pairs) is read from ckpt_dir."""
+    p = (meta.get("recon") or {}).get("path")
+    if not p:
+        return None
+    p = Path(p)
+    return p if p.is_absolute() else (ckpt_dir / p).resolve()
 
 
 def load_policy_state(policy: PolicyBase, state: dict[str, torch.Tensor], where: Path) -> None:

@@ -8,6 +8,7 @@ output is the average-pooled layer4 feature, 8 * width wide (512 at width 64 = t
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 from torchvision.models.resnet import BasicBlock
 
@@ -88,7 +89,14 @@ class PrefuseConv(nn.Module):
         )
 
     def forward(self, image: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-        return image + self.net(torch.cat([image, grid], dim=1))
+        x = torch.cat([image, grid], dim=1)
+        first, last = self.net[0], self.net[2]
+        if first.kernel_size == (1, 1):
+            # 1x1 convs are a per-pixel MLP; as matmuls over channels-last pixels they train ~3x faster on
+            # CPU than mkldnn's few-channel convs (the same weights, so checkpoints do not change)
+            h = F.relu(F.linear(x.permute(0, 2, 3, 1), first.weight.flatten(1), first.bias))
+            return image + F.linear(h, last.weight.flatten(1), last.bias).permute(0, 3, 1, 2)
+        return image + self.net(x)
 
 
 class PointMLP(nn.Module):

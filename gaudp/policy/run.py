@@ -33,6 +33,8 @@ def train_from_store(
     seed: int = 0,
     steps: int | None = None,
     batch_size: int | None = None,
+    lr: float | None = None,
+    warmup_steps: int | None = None,
     resume: bool = True,
     progress: bool = True,
 ) -> TrainResult:
@@ -41,6 +43,10 @@ def train_from_store(
     for flag, v in (("--steps", steps), ("--batch-size", batch_size)):
         if v is not None and v < 1:
             raise BadInputError(f"{flag}: expected a positive number, got {v}")
+    if lr is not None and not lr > 0:
+        raise BadInputError(f"--lr: expected a positive learning rate, got {lr}")
+    if warmup_steps is not None and warmup_steps < 0:
+        raise BadInputError(f"--warmup-steps: expected 0 or more steps, got {warmup_steps}")
     store = EpisodeStore.open(data)
     if store.spec.task != task:
         raise MismatchError(f"--data {data}: the store holds task {store.spec.task!r}, not {task!r}")
@@ -65,7 +71,8 @@ def train_from_store(
     torch.manual_seed(seed)  # --seed fixes the initial weights too, not only batches and noise
     policy = build_policy(cfg, reconstructor)
     tcfg = preset(TrainConfig, preset_name)
-    overrides = {k: v for k, v in (("max_steps", steps), ("batch_size", batch_size)) if v is not None}
+    given = (("max_steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
+    overrides = {k: v for k, v in given if v is not None}
     tcfg = dataclasses.replace(tcfg, **overrides)
     run_dir = Path(out) if out is not None else default_run_dir(task, kind, ablation, preset_name)
     return train(

@@ -38,8 +38,9 @@ class LoadedCheckpoint:
 
 
 def save_checkpoint(path: str | Path, model: ReconModel, meta: dict[str, Any] | None = None,
-                    state: dict[str, Any] | None = None) -> Path:
-    """Write `path` (a directory) atomically; an existing checkpoint there is replaced."""
+                    state: dict[str, Any] | None = None, tensors: dict[str, torch.Tensor] | None = None) -> Path:
+    """Write `path` (a directory) atomically; an existing checkpoint there is replaced. `tensors` replaces
+    the model's own state dict (gaudp.export writes compacted weights this way)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:8]}.tmp"
@@ -48,7 +49,9 @@ def save_checkpoint(path: str | Path, model: ReconModel, meta: dict[str, Any] | 
         info = {"kind": ReconModel.kind, "format_version": FORMAT_VERSION, "model": to_dict(model.cfg),
                 "num_parameters": model.num_parameters(), "versions": package_versions(), **(meta or {})}
         atomic_write_json(tmp / "config.json", info)
-        tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+        if tensors is None:
+            tensors = model.state_dict()
+        tensors = {k: v.detach().cpu().contiguous() for k, v in tensors.items()}
         save_file(tensors, str(tmp / "model.safetensors"), metadata={"kind": ReconModel.kind})
         if state is not None:
             torch.save(state, tmp / "state.pt")
@@ -96,7 +99,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", with_s
     """Rebuild the model from config.json and load its weights (strictly)."""
     path = resolve(path)
     meta = read_meta(path)
-    cfg = from_dict(ReconConfig, meta["model"])
+    cfg = from_dict(ReconConfig, {"scale_cap": "clamp", **meta["model"]})  # older checkpoints: hard clamp
     model = ReconModel(cfg)
     wpath = path / "model.safetensors"
     if not wpath.is_file():

@@ -14,6 +14,9 @@ from gaudp.errors import BadInputError
 OTHER_VIEW_MODES = ("pose_depth", "xyz")
 
 
+SCALE_CAPS = ("soft", "clamp")
+
+
 @dataclass
 class ReconConfig:
     """NoPoSplat-style model size and Gaussian parameterisation.
@@ -45,6 +48,10 @@ class ReconConfig:
     scale_px: float = 0.5  # initial Gaussian std-dev in pixels at its own depth
     max_scale: float = 0.1  # metres; NoPoSplat caps at 0.3 in baseline-1 units
     min_scale: float = 1e-4
+    # How max_scale bounds a scale s. "soft": s * max / (max + s), whose gradient never vanishes.
+    # "clamp": a hard clamp, what checkpoints written before this field used. Under "clamp", cpu
+    # finetuning left the median Gaussian stuck at exactly max_scale (zero gradient), blurring every render.
+    scale_cap: str = "soft"
     opacity_init: float = 0.8
     # colour = sigmoid(raw + logit(input pixel)): starts every Gaussian at its own pixel's colour. NoPoSplat
     # predicts colour from a feature skip only; from scratch on a CPU this residual saves most of the
@@ -71,6 +78,8 @@ class ReconConfig:
             raise BadInputError(f"ReconConfig.opacity_init={self.opacity_init}: must be in (0, 1)")
         if not 0 < self.min_scale < self.max_scale:
             raise BadInputError("ReconConfig: need 0 < min_scale < max_scale")
+        if self.scale_cap not in SCALE_CAPS:
+            raise BadInputError(f"ReconConfig.scale_cap={self.scale_cap!r}: expected one of {SCALE_CAPS}")
 
     @property
     def grid(self) -> tuple[int, int]:

@@ -364,7 +364,10 @@ class ReconModel(nn.Module):
         # pixel-footprint scale: ~scale_px pixels wide at the Gaussian's own depth (notes section 5)
         focal = 0.5 * (K[..., 0, 0] + K[..., 1, 1])[:, :, None, None, None]
         z = depth.abs().clamp_min(cfg.near)[..., None]
-        scales = (F.softplus(sc) * cfg.scale_px * z / focal).clamp(cfg.min_scale, cfg.max_scale)
+        scales = F.softplus(sc) * cfg.scale_px * z / focal
+        if cfg.scale_cap == "soft":
+            scales = scales * cfg.max_scale / (cfg.max_scale + scales)
+        scales = scales.clamp(cfg.min_scale, cfg.max_scale)
         quats = F.normalize(rot, dim=-1)
         if cfg.color_residual:
             pix = images.permute(0, 1, 3, 4, 2).clamp(0.01, 0.99)

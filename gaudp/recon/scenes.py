@@ -148,6 +148,15 @@ def _material(rng: np.random.Generator, texture_prob: float = 0.5):
     return mat
 
 
+def render_device():
+    """The render device `gaudp.sim.make_env` gives ManiSkill by default (render_backend "cpu"). SAPIEN
+    renders on one device per process: a scene built on SAPIEN's own default device first made every
+    later env in that process fail with "only supports single-GPU rendering"."""
+    import sapien
+
+    return sapien.Device("cpu")
+
+
 def render_scene(cfg: SceneConfig, seed: int) -> dict[str, np.ndarray]:
     """Build and render one scene. Returns rgb (V, H, W, 3) uint8, depth (V, H, W) float32 metres
     (0 where nothing was hit), K (V, 3, 3), world_from_cam (V, 4, 4) OpenCV; context views first."""
@@ -155,7 +164,7 @@ def render_scene(cfg: SceneConfig, seed: int) -> dict[str, np.ndarray]:
 
     rng = np.random.default_rng(seed)
     sapien.render.set_camera_shader_dir(cfg.shader)
-    scene = sapien.Scene()
+    scene = sapien.Scene([sapien.physx.PhysxCpuSystem(), sapien.render.RenderSystem(render_device())])
     scene.set_ambient_light(rng.uniform(0.15, 0.5, 3).tolist() if rng.random() < 0.3 else [rng.uniform(0.15, 0.5)] * 3)
     for _ in range(rng.integers(1, 3)):
         d = rng.normal(size=3)

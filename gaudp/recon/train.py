@@ -172,10 +172,12 @@ def _truncate_metrics(path: Path, step: int) -> None:
 
 def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfig | None = None,
           init: str | Path | None = None, device: str = "auto", progress: bool = True,
-          extra_meta: dict[str, Any] | None = None) -> dict[str, Any]:
+          extra_meta: dict[str, Any] | None = None, init_overrides: dict[str, Any] | None = None
+          ) -> dict[str, Any]:
     """Train into `run_dir`, resuming from its latest checkpoint when there is one.
 
     A fresh run starts from `init` (a checkpoint, for finetuning) or from `model_cfg` (pretraining).
+    `init_overrides` changes config fields of `init` that leave its weights valid (e.g. scale_cap).
     `batches` has `.sample(batch_size, generator) -> ReconBatch`. Returns the final summary.
     """
     run_dir = Path(run_dir)
@@ -194,6 +196,10 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
                                 f"(only --steps/--ckpt-every may change); use a new --out")
     elif init is not None:
         model = ckpt.load_checkpoint(init, device=dev).model
+        if init_overrides:
+            changed = ReconModel(replace(model.cfg, **init_overrides)).to(dev)
+            changed.load_state_dict(model.state_dict())
+            model = changed
     elif model_cfg is not None:
         model = ReconModel(model_cfg).to(dev)
     else:

@@ -81,6 +81,24 @@ def test_cli_train_errors(tmp_path):
         ["train", "--policy", "dp", "--ablation", "no_image", "--task", "LiftBarrier-rf", "--data", str(data)]
     )
     assert isinstance(res.exception, BadInputError) and "--ablation" in str(res.exception)
+    base = ["train", "--policy", "dp", "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny"]
+    for flag, value in (("--lr", "0"), ("--warmup-steps", "-1")):
+        res = _run([*base, flag, value, "--out", str(tmp_path / "never")])
+        assert isinstance(res.exception, BadInputError) and flag in str(res.exception)
+    assert not (tmp_path / "never").exists()
+
+
+def test_cli_train_lr_and_warmup_reach_the_run_config(tmp_path):
+    import json
+
+    data = _store(tmp_path / "store")
+    out = tmp_path / "run"
+    res = _run(["train", "--policy", "dp", "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
+                "--steps", "2", "--lr", "3e-4", "--warmup-steps", "1", "--device", "cpu", "--out", str(out),
+                "--no-progress"])
+    assert res.exit_code == 0, res.output
+    train_cfg = json.loads((out / "config.json").read_text())["train"]
+    assert train_cfg["lr"] == 3e-4 and train_cfg["warmup_steps"] == 1
 
 
 @pytest.mark.parametrize("arms", [2])

@@ -85,3 +85,23 @@ def test_fps_crop_and_determinism():
     assert pts.shape == (1, 64, 6) and (pts[..., 2] < 1.0).all() and (pts[..., 2] > 0.5).all()
     empty = make_point_cloud(depth, K, pose, 8, (5, 5, 5), (6, 6, 6))
     assert torch.equal(empty, torch.zeros(1, 8, 3))
+
+
+def test_prefuse_fast_path_equals_its_convolutions():
+    import torch
+
+    from gaudp.policy.encoders import PrefuseConv
+
+    torch.manual_seed(0)
+    m = PrefuseConv(14, 16, 1)
+    image, grid = torch.rand(3, 3, 8, 10), torch.randn(3, 14, 8, 10)
+    fast = m(image, grid)
+    ref = image + m.net(torch.cat([image, grid], dim=1))
+    assert fast.shape == ref.shape and fast.is_contiguous()
+    assert torch.allclose(fast, ref, atol=1e-5)
+    fast.sum().backward()
+    g_fast = [p.grad.clone() for p in m.parameters()]
+    m.zero_grad()
+    ref.sum().backward()
+    for a, b in zip(g_fast, [p.grad for p in m.parameters()], strict=True):
+        assert torch.allclose(a, b, atol=1e-4)

@@ -128,3 +128,35 @@ def test_checkpoint_of_another_model_is_refused(tmp_path, tiny_model):
     save_file({k: v.contiguous() for k, v in big.state_dict().items()}, str(path / "model.safetensors"))
     with pytest.raises(MismatchError, match="do not match its config"):
         load_checkpoint(path)
+
+
+def test_soft_scale_cap_bounds_scales_and_keeps_their_gradient():
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(preset(ReconConfig, "tiny"), max_scale=0.02)
+    soft, hard = ReconModel(cfg), ReconModel(dataclasses.replace(cfg, scale_cap="clamp"))
+    hard.load_state_dict(soft.state_dict())
+    for m in (soft, hard):  # push every raw scale far past the cap (channels: depth, opacity, 3 scales, ...)
+        m.head0.out.bias.data[2:5] += 50.0
+        m.head1.out.bias.data[2:5] += 50.0
+    images, K = _inputs(cfg, V=2)
+    grads = {}
+    for name, m in (("soft", soft), ("clamp", hard)):
+        g = m(images, K)
+        assert float(g.scales.detach().max()) <= cfg.max_scale + 1e-7
+        g.scales.sum().backward()
+        grads[name] = m.head0.out.bias.grad[2:5].abs().sum().item()
+    assert grads["clamp"] == 0.0  # the trap: a clamped scale never learns to shrink
+    assert grads["soft"] > 0.0
+
+
+def test_checkpoints_without_scale_cap_load_with_the_hard_clamp(tmp_path, tiny_model):
+    import json
+
+    path = save_checkpoint(tmp_path / "old.ckpt", tiny_model)
+    meta = json.loads((path / "config.json").read_text())
+    meta["model"].pop("scale_cap")
+    (path / "config.json").write_text(json.dumps(meta))
+    assert load_checkpoint(path).model.cfg.scale_cap == "clamp"
+    assert ReconConfig().scale_cap == "soft"
+    with pytest.raises(BadInputError, match="scale_cap"):
+        ReconConfig(scale_cap="tanh")

@@ -157,3 +157,25 @@ def test_cli_pretrain_finetune_compare(tmp_path):
     assert np.isfinite(res["table"]["b"]["psnr_novel"])
     assert (tmp_path / "cmp" / "images" / "sample_00.png").is_file()
     assert "unavailable" in r.output or res["lpips"]["available"]
+
+
+@pytest.mark.slow
+def test_a_task_env_renders_after_a_pretraining_scene_in_the_same_process():
+    """SAPIEN renders on one device per process; pretraining scenes must use the one our envs use."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = (
+        "from gaudp.config import preset\n"
+        "from gaudp.recon.scenes import SceneConfig, render_scene\n"
+        "from gaudp.sim import get_observation, make_env\n"
+        "s = render_scene(preset(SceneConfig, 'tiny'), 0)\n"
+        "env = make_env('LiftBarrier-rf', profile='fast', render=True, seed=0)\n"
+        "obs = get_observation(env)\n"
+        "print('ok', s['rgb'].shape[0], sorted(obs['cameras'])[0])\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-1500:]
+    assert out.stdout.strip().splitlines()[-1].startswith("ok ")

@@ -52,6 +52,16 @@ class PandaFK:
         return cls._model
 
     @classmethod
+    def ready(cls) -> bool:
+        """Whether the model is loaded (the load imports SAPIEN, about a second the first frame need not wait)."""
+        return cls._model is not None
+
+    @classmethod
+    def warm_up(cls) -> None:
+        with cls._lock:
+            cls._load()
+
+    @classmethod
     def tcp_positions(cls, joints: np.ndarray) -> np.ndarray:
         """joints (..., >=7) arm joint values -> (..., 3) TCP positions in the arm's base frame."""
         joints = np.asarray(joints, dtype=np.float64)
@@ -90,8 +100,14 @@ def _to_world(points_base: np.ndarray, poses: np.ndarray) -> np.ndarray:
     return (np.einsum("aij,anj->ani", R, p) + t[:, None]).reshape(shape)
 
 
-def executed_ee_path(record: EpisodeRecord) -> np.ndarray:
-    """(T, A, 3) world TCP position at every step; NaN where neither tcp_pos nor qpos is known."""
+def needs_fk(record: EpisodeRecord) -> bool:
+    """Whether some step has joint values but no stored TCP position (store replays)."""
+    return any(s.qpos is not None and not (s.info and s.info.get("tcp_pos") is not None) for s in record.steps)
+
+
+def executed_ee_path(record: EpisodeRecord, use_fk: bool = True) -> np.ndarray:
+    """(T, A, 3) world TCP position at every step; NaN where neither tcp_pos nor qpos is known
+    (and, with use_fk=False, where only qpos is)."""
     A = len(record.agent_names)
     out = np.full((record.num_steps, A, 3), np.nan)
     poses = None
@@ -99,7 +115,7 @@ def executed_ee_path(record: EpisodeRecord) -> np.ndarray:
         tcp = s.info.get("tcp_pos") if s.info else None
         if tcp is not None:
             out[i] = np.asarray(tcp, dtype=np.float64).reshape(A, 3)
-        elif s.qpos is not None:
+        elif s.qpos is not None and use_fk:
             poses = base_poses(record) if poses is None else poses
             out[i] = _to_world(PandaFK.tcp_positions(s.qpos[:, :7]), poses)
     return out

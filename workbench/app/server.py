@@ -35,6 +35,7 @@ class AppConfig:
     play_fps: float = 10.0
     frustum_scale: float = 0.12
     cache_fields: int = 8
+    fk_delay_s: float = 1.0  # chunk overlays' kinematics load this long after the first frame
 
     def __post_init__(self) -> None:
         if not 16 <= self.image_width <= 2048:
@@ -194,9 +195,16 @@ class Workbench:
             self._requested += 1
             self._cv.notify_all()
 
-    def wait_idle(self, timeout: float = 30.0) -> None:
-        """Block until everything requested so far is drawn (tests, benchmarks, screenshots)."""
+    def wait_idle(self, timeout: float = 30.0, overlays: bool = True) -> None:
+        """Block until everything requested so far is drawn (tests, benchmarks, screenshots).
+
+        overlays=False returns once a frame is out even if the chunk overlays still wait for kinematics
+        (what `serve` reports as its first frame); True also waits for that redraw.
+        """
         deadline = time.monotonic() + timeout
+        fk = getattr(self, "_fk_thread", None)
+        if overlays and fk is not None:
+            fk.join(max(0.0, deadline - time.monotonic()))
         with self._cv:
             while self._rendered < self._requested:
                 if not self._cv.wait(max(0.0, deadline - time.monotonic())):
@@ -219,7 +227,10 @@ class Workbench:
         with self._cv:  # hold off the renderer while handles change
             self.record = record
             self._gstep = views.gaussian_steps(record)
-            self._exec = kinematics.executed_ee_path(record)
+            fk_ready = kinematics.PandaFK.ready()
+            self._exec = kinematics.executed_ee_path(record, use_fk=fk_ready)
+            if not fk_ready and kinematics.needs_fk(record):
+                self._warm_fk()  # the path fills in after the first frame
             self._chunks: dict[int, np.ndarray] = {}
             self._splat_cache.clear()
             self._splat_key = None
@@ -360,9 +371,33 @@ class Workbench:
     def _chunk(self, i: int) -> np.ndarray | None:
         if i < 0:
             return None
+        if i not in self._chunks and not kinematics.PandaFK.ready():
+            # predicted chunks need forward kinematics; load it after this frame is out, then redraw
+            self._warm_fk()
+            return None
         if i not in self._chunks:
             self._chunks[i] = kinematics.chunk_ee_path(self.record, i)
         return self._chunks[i]
+
+    def _warm_fk(self) -> None:
+        if getattr(self, "_fk_thread", None) is not None:
+            return
+
+        def load() -> None:
+            time.sleep(self.config.fk_delay_s)  # let the first frame reach the browser first
+            try:
+                kinematics.PandaFK.warm_up()
+            except Exception as e:  # noqa: BLE001 - no overlay is better than no app
+                self._render_error = e
+                return
+            with self._cv:
+                if self.record is not None and kinematics.needs_fk(self.record):
+                    self._exec = kinematics.executed_ee_path(self.record)
+                self._requested += 1
+                self._cv.notify_all()
+
+        self._fk_thread = threading.Thread(target=load, name="workbench-fk", daemon=True)
+        self._fk_thread.start()
 
     def _splat_arrays(self, record: EpisodeRecord, gi: int, state: ViewState):
         key = (gi, state.model, round(state.opacity_min, 4), state.color_by)

@@ -6,6 +6,7 @@ records of failures become files (record npz for `serve`, .rrd for Rerun), since
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import typer
@@ -52,8 +53,10 @@ def eval_cmd(
         cfg = EvalConfig(task=task, episodes=episodes, seed_start=seed_start, workers=workers, record=record,
                          robustness=tuple(robustness or ()), device=device, max_steps=max_steps, profile=profile,
                          success_check=success_check, inference_steps=inference_steps, threads=threads)
-        rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
-                       train_data=train_data, progress=progress)
+        with warnings.catch_warnings():  # the same notes come back in rep.warnings, printed once below
+            warnings.simplefilter("ignore", UserWarning)
+            rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
+                           train_data=train_data, progress=progress)
     except GaudpError as e:
         fail(str(e))
     for note in rep.warnings:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from gaudp.errors import BadInputError
+
 
 def _threads(n: int | None) -> None:
     if n:
@@ -92,6 +94,9 @@ def register(app: typer.Typer) -> None:
         val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
         frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
         ckpt_every: int = typer.Option(None, "--ckpt-every"),
+        scale_cap: str = typer.Option(
+            None, "--scale-cap", help="soft | clamp: how max_scale bounds Gaussian scales (default: the init's)"
+        ),
         device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
         seed: int = typer.Option(0, "--seed"),
         threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
@@ -112,8 +117,13 @@ def register(app: typer.Typer) -> None:
         train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
         mcfg = load_checkpoint(init).model.cfg
         batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
+        from gaudp.recon.config import SCALE_CAPS
+
+        if scale_cap is not None and scale_cap not in SCALE_CAPS:
+            raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
         summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
-                        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps})
+                        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps},
+                        init_overrides={"scale_cap": scale_cap} if scale_cap else None)
         typer.echo(json.dumps(summary, indent=2))
 
     @group.command("curves")

@@ -155,7 +155,7 @@ def serve_cmd(
         elif task is not None:
             rollout_fn = expert_rollout_fn(task, profile=profile)
         app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu)
-        app.wait_idle(120)
+        app.wait_idle(120, overlays=False)
     except BaseException:
         server.stop()
         raise

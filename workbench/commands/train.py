@@ -27,6 +27,8 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(0, "--seed"),
         steps: int = typer.Option(None, "--steps", help="override the preset's number of optimiser steps"),
         batch_size: int = typer.Option(None, "--batch-size", help="per-process batch size override"),
+        lr: float = typer.Option(None, "--lr", help="override the preset's peak learning rate"),
+        warmup_steps: int = typer.Option(None, "--warmup-steps", help="override the preset's warm-up steps"),
         resume: bool = typer.Option(
             True, "--resume/--no-resume", help="continue from the run dir's checkpoint"
         ),
@@ -47,6 +49,8 @@ def register(app: typer.Typer) -> None:
             seed=seed,
             steps=steps,
             batch_size=batch_size,
+            lr=lr,
+            warmup_steps=warmup_steps,
             resume=resume,
             progress=progress,
         )

@@ -1,0 +1,78 @@
+"""Compact, shippable copies of trained checkpoints: EMA weights only, large tensors stored as float16.
+
+A training step directory holds weights, EMA weights and optimiser state (134 MB for the cpu DP); what a
+user needs to evaluate or serve is the EMA weights and meta (17 MB as float16). Small tensors (biases,
+norms, the action normaliser) stay float32: they are a rounding error in size and not in accuracy.
+Loading casts back to float32, so an exported checkpoint is used exactly like any other.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from gaudp.errors import BadInputError, MismatchError
+
+DTYPES = {"float16": torch.float16, "float32": torch.float32}
+SMALL_TENSOR = 4096  # elements; tensors up to this size keep float32
+
+
+def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tensor]:
+    if dtype not in DTYPES:
+        raise BadInputError(f"--dtype: expected one of {', '.join(DTYPES)}, got {dtype!r}")
+    to = DTYPES[dtype]
+    return {k: (v.to(to) if v.is_floating_point() and v.numel() > SMALL_TENSOR else v).contiguous()
+            for k, v in state.items()}
+
+
+def artifact_kind(path: str | os.PathLike) -> str:
+    """'policy' or 'recon' for a checkpoint or run directory; a clear error for anything else."""
+    from gaudp.policy.checkpoint import resolve_checkpoint
+    from gaudp.recon import checkpoint as recon_ckpt
+
+    p = Path(path)
+    if not p.exists():
+        raise BadInputError(f"{path}: no such checkpoint or run directory")
+    try:
+        if resolve_checkpoint(p) is not None:
+            return "policy"
+    except MismatchError:
+        pass
+    try:
+        recon_ckpt.read_meta(recon_ckpt.resolve(p))
+        return "recon"
+    except (MismatchError, BadInputError, OSError):
+        pass
+    raise BadInputError(f"{path}: neither a policy nor a reconstructor checkpoint (or run directory)")
+
+
+def export_recon(src: str | os.PathLike, out: str | os.PathLike, dtype: str = "float16") -> Path:
+    from gaudp.recon import checkpoint as recon_ckpt
+
+    loaded = recon_ckpt.load_checkpoint(src)
+    meta = {k: v for k, v in loaded.meta.items() if k not in ("kind", "format_version", "model", "num_parameters",
+                                                              "versions")}
+    meta["exported"] = {"from": str(recon_ckpt.resolve(src).resolve()), "dtype": dtype}
+    return recon_ckpt.save_checkpoint(out, loaded.model, meta, tensors=compact(loaded.model.state_dict(), dtype))
+
+
+def export_policy(src: str | os.PathLike, out: str | os.PathLike, dtype: str = "float16",
+                  recon: str | os.PathLike | None = None) -> Path:
+    """EMA weights of the checkpoint `src` resolves to -> `out`. GauDP: `recon` (an exported reconstructor)
+    is recorded relative to `out`, so the pair can move together (e.g. into the repository)."""
+    from gaudp.policy.checkpoint import load_policy, policy_state, resolve_checkpoint, save_checkpoint
+
+    policy, meta = load_policy(src, use_ema=True, load_recon=False)
+    meta: dict[str, Any] = dict(meta)
+    meta["exported"] = {"from": str(resolve_checkpoint(src).resolve()), "weights": "ema", "dtype": dtype}
+    if policy.cfg.uses_gaussians:
+        if recon is None:
+            raise BadInputError("--recon: a GauDP checkpoint needs its (exported) reconstructor to travel with it")
+        if artifact_kind(recon) != "recon":
+            raise BadInputError(f"--recon {recon}: not a reconstructor checkpoint")
+        rel = os.path.relpath(Path(recon).resolve(), Path(out).resolve())
+        meta["recon"] = {**(meta.get("recon") or {}), "path": rel, "trained_with": (meta.get("recon") or {}).get("path")}
+    return save_checkpoint(out, policy, meta, tensors=compact(policy_state(policy), dtype))

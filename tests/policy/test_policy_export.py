@@ -1,0 +1,97 @@
+"""`gaudp-workbench export`: EMA weights in float16, same predictions within rounding, GauDP pairs that move."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch
+from test_policy_cli import _run, _store
+
+from gaudp.errors import BadInputError
+from gaudp.policy.checkpoint import load_policy
+from gaudp.types import OBS_K, OBS_RGB, OBS_STATE
+
+
+def _train(tmp_path, kind: str, extra=()):
+    data = _store(tmp_path / "store") if not (tmp_path / "store").exists() else tmp_path / "store"
+    out = tmp_path / f"run_{kind}"
+    res = _run(["train", "--policy", kind, "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
+                "--steps", "3", "--device", "cpu", "--out", str(out), "--no-progress", *extra])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _predict(policy, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    cfg = policy.cfg
+    h, w = cfg.image_size
+    obs = {OBS_RGB: torch.rand(2, cfg.n_obs_steps, cfg.num_arms, 3, h, w, generator=g),
+           OBS_STATE: torch.randn(2, cfg.n_obs_steps, cfg.action_dim, generator=g),
+           OBS_K: torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]).expand(2, cfg.n_obs_steps,
+                                                                                  cfg.num_arms, 3, 3)}
+    noise = torch.randn(2, cfg.horizon, cfg.action_dim, generator=g)
+    return policy.predict_window(obs, generator=torch.Generator().manual_seed(1), noise=noise,
+                                 num_inference_steps=4, sampler="ddim")
+
+
+def test_export_dp_keeps_ema_predictions_and_drops_optimiser_state(tmp_path):
+    run = _train(tmp_path, "dp")
+    out = tmp_path / "shipped" / "dp"
+    res = _run(["export", str(run), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "float16" in res.output
+    assert sorted(p.name for p in out.iterdir()) == ["meta.json", "model.safetensors"]
+    a, meta_a = load_policy(run)
+    b, meta_b = load_policy(out)
+    assert meta_b["exported"]["weights"] == "ema" and meta_b["step"] == meta_a["step"]
+    pa, pb = _predict(a), _predict(b)
+    scale = pa.abs().max().item() + 1e-6
+    assert (pa - pb).abs().max().item() <= 2e-2 * scale
+    # the float32 export is exact
+    out32 = tmp_path / "dp32"
+    assert _run(["export", str(run), "--out", str(out32), "--dtype", "float32"]).exit_code == 0
+    assert torch.equal(_predict(load_policy(out32)[0]), pa)
+
+
+def test_export_gaudp_pair_moves_together(tmp_path):
+    from gaudp.config import preset
+    from gaudp.recon.checkpoint import save_checkpoint
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel
+
+    torch.manual_seed(0)
+    recon = save_checkpoint(tmp_path / "recon_run" / "final.ckpt", ReconModel(preset(ReconConfig, "tiny")))
+    run = _train(tmp_path, "gaudp", ["--recon", str(recon)])
+    ship = tmp_path / "ship"
+    assert _run(["export", str(recon), "--out", str(ship / "recon")]).exit_code == 0
+    res = _run(["export", str(run), "--out", str(ship / "gaudp")])
+    assert isinstance(res.exception, BadInputError) and "--recon" in str(res.exception)
+    res = _run(["export", str(run), "--out", str(ship / "gaudp"), "--recon", str(ship / "recon")])
+    assert res.exit_code == 0, res.output
+    moved = tmp_path / "elsewhere"
+    shutil.move(str(ship), str(moved))
+    shutil.rmtree(tmp_path / "recon_run")  # the original reconstructor is gone; the shipped one is used
+    policy, meta = load_policy(moved / "gaudp")
+    assert meta["recon"]["path"] == "../recon" and policy.reconstructor is not None
+    torch.manual_seed(0)
+    pa = _predict(load_policy(run, reconstructor=ReconModel(preset(ReconConfig, "tiny")))[0])
+    pb = _predict(policy)
+    assert (pa - pb).abs().max().item() <= 2e-2 * (pa.abs().max().item() + 1e-6)
+
+
+def test_export_bad_sources_are_one_line_errors(tmp_path):
+    res = _run(["export", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")])
+    assert isinstance(res.exception, BadInputError) and "no such" in str(res.exception)
+    (tmp_path / "junk").mkdir()
+    res = _run(["export", str(tmp_path / "junk"), "--out", str(tmp_path / "o")])
+    assert isinstance(res.exception, BadInputError) and "neither" in str(res.exception)
+    run = _train(tmp_path, "dp")
+    res = _run(["export", str(run), "--out", str(tmp_path / "o"), "--dtype", "int8"])
+    assert isinstance(res.exception, BadInputError) and "--dtype" in str(res.exception)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.fixture(autouse=True)
+def _cwd(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
