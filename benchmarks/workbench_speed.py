@@ -116,10 +116,17 @@ def first_frame(path: Path, timeout: float = 60.0) -> dict:
         browser = p.chromium.launch(executable_path=chromium, headless=True,
                                     args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
         page = browser.new_page(viewport={"width": 800, "height": 600})
+        cdp = page.context.new_cdp_session(page)  # raw CDP captures: ~2x cheaper than page.screenshot here
+        marks: dict[str, float] = {}
         t0 = time.perf_counter()
+
+        def on_socket(ws) -> None:
+            marks.setdefault("ws_open_s", time.perf_counter() - t0)
+            ws.on("framereceived", lambda _f: marks.setdefault("ws_first_message_s", time.perf_counter() - t0))
+
+        page.on("websocket", on_socket)
         proc = subprocess.Popen([str(exe), "serve", "--record", str(path), "--port", str(port), "--preset", "cpu"],
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT, text=True)
-        marks: dict[str, float] = {}
 
         def watch() -> None:
             for line in proc.stdout:
@@ -142,17 +149,24 @@ def first_frame(path: Path, timeout: float = 60.0) -> dict:
                     time.sleep(0.05)
             if t_http is None:
                 return {"error": "server never answered"}
-            blank = None
-            while time.perf_counter() - t0 < timeout:
-                shot = np.frombuffer(page.screenshot(type="jpeg", quality=60, clip={"x": 0, "y": 150, "width": 400,
-                                                                                   "height": 400}), np.uint8)
-                import cv2
+            import base64
 
-                img = cv2.imdecode(shot, cv2.IMREAD_COLOR)
-                blank = img if blank is None else blank
+            import cv2
+
+            shots, shot_s = 0, []
+            while time.perf_counter() - t0 < timeout:
+                ts = time.perf_counter()
+                r = cdp.send("Page.captureScreenshot", {"format": "jpeg", "quality": 60, "optimizeForSpeed": True,
+                                                        "clip": {"x": 0, "y": 150, "width": 400, "height": 400,
+                                                                 "scale": 0.5}})
+                img = cv2.imdecode(np.frombuffer(base64.b64decode(r["data"]), np.uint8), cv2.IMREAD_COLOR)
+                shots += 1
+                shot_s.append(time.perf_counter() - ts)
                 sat = (img.max(-1).astype(int) - img.min(-1).astype(int)) > 60  # coloured splats, not grey UI
                 if sat.mean() > 0.02:
-                    return {"http_s": t_http, **marks, "first_frame_s": time.perf_counter() - t0}
+                    # the splats were on screen at most one capture earlier than this returned
+                    return {"http_s": t_http, **marks, "first_frame_s": time.perf_counter() - t0,
+                            "captures": shots, "capture_s_median": float(np.median(shot_s))}
                 time.sleep(0.05)
             return {"http_s": t_http, **marks, "error": "no frame with Gaussians within the timeout"}
         finally:

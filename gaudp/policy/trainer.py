@@ -87,7 +87,9 @@ register_presets(
         "tiny": TrainConfig(
             batch_size=4, max_steps=8, warmup_steps=2, checkpoint_every=4, normalizer_batches=1
         ),
-        "cpu": TrainConfig(batch_size=32, max_steps=12_000, warmup_steps=500, checkpoint_every=500),
+        # Measured here: at lr 1e-4 (the paper's, for 100 epochs) 4k steps left DP at loss 0.075 and 1/50
+        # LiftBarrier successes; 1e-3 with a short warm-up reached 0.009 and 5/5 by step 5.5k of 8k.
+        "cpu": TrainConfig(batch_size=32, max_steps=8_000, lr=1e-3, warmup_steps=300, checkpoint_every=500),
         "paper": TrainConfig(batch_size=32, epochs=100, warmup_steps=500, checkpoint_every=2000),
     },
 )
