@@ -359,7 +359,7 @@ class ReconModel(nn.Module):
             praw1 = raw1[:, :, 3:]
         depth = torch.cat([depth0[:, None], depth1], dim=1)
         means = torch.cat([means0[:, None], means1], dim=1)
-        praw = torch.cat([raw0[:, None, 1:], praw1], dim=1).permute(0, 1, 3, 4, 2)  # (B, V, H, W, 11)
+        praw = torch.cat([raw0[:, None, 1:], praw1], dim=1).permute(0, 1, 3, 4, 2).contiguous()  # (B, V, H, W, 11)
         opa, sc, rot, rgb = praw.split([_N_OPA, _N_SCALE, _N_ROT, _N_RGB], dim=-1)
         # pixel-footprint scale: ~scale_px pixels wide at the Gaussian's own depth (notes section 5)
         focal = 0.5 * (K[..., 0, 0] + K[..., 1, 1])[:, :, None, None, None]

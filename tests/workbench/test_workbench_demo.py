@@ -23,13 +23,11 @@ def test_demo_serves_the_sample_and_the_shipped_policy(tmp_path, monkeypatch):
 
 
 def test_shipped_policies_load_with_their_reconstructor():
-    """Whatever is shipped in checkpoints/ loads for its task, and GauDP finds its reconstructor."""
+    """The shipped checkpoints load for their task, and GauDP finds its reconstructor beside it."""
     from gaudp.policy.checkpoint import load_policy
 
-    for name in demo.SHIPPED_POLICIES:
+    for name in demo.SHIPPED_POLICIES:  # both are part of the repository (README: evaluation)
         ckpt = demo.ROOT / "checkpoints" / name
-        if not (ckpt / "meta.json").is_file():
-            continue
         policy, meta = load_policy(ckpt, task="LiftBarrier-rf", num_arms=2)
         assert meta["exported"]["weights"] == "ema"
         assert (policy.reconstructor is not None) == policy.cfg.uses_gaussians
