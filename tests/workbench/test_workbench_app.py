@@ -147,3 +147,15 @@ def test_play_advances_the_timeline(served):
         __import__("time").sleep(0.05)
     app.play_checkbox.value = False
     assert app.state.step >= 2
+
+
+def test_rollouts_can_be_enabled_after_the_first_frame(served):
+    """serve shows the record first and loads the policy after; the button comes alive then."""
+    _, app = served(analytic_record(T=6))
+    assert app.rollout_button.disabled and app.start_rollout(5) is None
+    app.set_rollout_fn(lambda seed: analytic_record(T=3, seed=seed, fail=False))
+    assert not app.rollout_button.disabled
+    worker = app.start_rollout(77)
+    worker.join(30)
+    app.wait_idle()
+    assert app.record.seed == 77 and app.step_slider.max == 2

@@ -219,6 +219,12 @@ class Workbench:
             self._closed = True
             self._cv.notify_all()
 
+    def set_rollout_fn(self, rollout_fn: RolloutFn) -> None:
+        """Enable the rollout button later (serve loads the policy after the first frame is out)."""
+        self.rollout_fn = rollout_fn
+        self.rollout_button.disabled = False
+        self.rollout_md.content = ""
+
     # -------------------------------------------------------------------------------------- records
     def set_record(self, record: EpisodeRecord) -> None:
         """Swap in a record: rebuild per-record handles (cameras, grids), reset the timeline."""

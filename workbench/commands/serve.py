@@ -149,17 +149,23 @@ def serve_cmd(
         cfg = get_preset(AppConfig, preset)
         rec = load_record(record_path) if record_path is not None else None
         menu = list_records(list(records_dir) if records_dir else [DEFAULT_RECORDS_DIR])
-        rollout_fn = None
-        if ckpt_path is not None:
-            rollout_fn = policy_rollout_fn(ckpt_path, task, device)
-        elif task is not None:
-            rollout_fn = expert_rollout_fn(task, profile=profile)
+
+        def make_rollout_fn():
+            if ckpt_path is not None:
+                return policy_rollout_fn(ckpt_path, task, device)
+            return expert_rollout_fn(task, profile=profile) if task is not None else None
+
+        # with a record to show, the page gets it first and the policy (torch, the simulator) loads after
+        rollout_fn = make_rollout_fn() if rec is None else None
         app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu)
         app.wait_idle(120, overlays=False)
+        typer.echo(f"workbench: first frame ready {time.monotonic() - t_start:.2f} s after start")
+        if rec is not None and (ckpt_path is not None or task is not None):
+            app.set_rollout_fn(make_rollout_fn())
+            typer.echo("workbench: rollouts ready")
     except BaseException:
         server.stop()
         raise
-    typer.echo(f"workbench: first frame ready {time.monotonic() - t_start:.2f} s after start")
     if rec is None and rollout_fn is not None:
         app.seed_number.value = seed
         app.start_rollout(seed)
