@@ -48,6 +48,41 @@ def tally(section: str, job: str, tried: int, passed: int, cases: list[str] | No
         atomic_write_json(ARTIFACT, data)
 
 
+def after(cond: Callable[[], bool], delay: float, arm: dict) -> Callable[[float], bool]:
+    """A kill trigger that fires `delay` s after cond() first holds; the moment is kept in `arm`, which
+    kill_at_points clears before each run."""
+
+    def when(el: float) -> bool:
+        if "t" not in arm and cond():
+            arm["t"] = el
+        return "t" in arm and el >= arm["t"] + delay
+
+    return when
+
+
+def kill_at_points(cmd: list[str], points: list[tuple[str, Callable[[float], bool]]], check: Callable[[], None],
+                   arm: dict, *, timeout: float, damage: str = "") -> tuple[int, int, list[str]]:
+    """Run `cmd` once per (name, trigger) point, SIGKILL it there, then run check() on what it left behind.
+
+    Returns (tried, passed, notes); a run that finishes before its kill point ends the series.
+    """
+    tried = passed = 0
+    notes: list[str] = []
+    for name, when in points:
+        arm.clear()
+        killed, _ = run_until_killed(cmd, when, timeout=timeout)
+        if not killed:
+            notes.append(f"{name}: finished before the kill point")
+            break
+        tried += 1
+        try:
+            check()
+            passed += 1
+        except Exception as e:  # noqa: BLE001 - counted, then asserted by the caller
+            notes.append(f"{name}: {damage}{type(e).__name__}: {e}")
+    return tried, passed, notes
+
+
 def run_until_killed(cmd: list[str], when: Callable[[float], bool], *, timeout: float = 600,
                      cwd: Path = ROOT) -> tuple[bool, str]:
     """Start `cmd` in its own process group; SIGKILL the group as soon as when(elapsed_s) is true.

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from rel_kit import CLI, count_lines, run_ok, run_until_killed, synthetic_store, tally
+from rel_kit import CLI, after, count_lines, kill_at_points, run_ok, synthetic_store, tally
 from safetensors.torch import load_file
 
 from gaudp.data.store import MANIFEST, EpisodeStore
@@ -79,11 +79,7 @@ def test_policy_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
     arm: dict = {}
 
     def after_lines(n: int, delay: float):
-        def when(el: float) -> bool:
-            if count_lines(metrics) >= n and "t" not in arm:
-                arm["t"] = el
-            return "t" in arm and el >= arm["t"] + delay
-        return when
+        return after(lambda: count_lines(metrics) >= n, delay, arm)
 
     points = [
         ("2 steps in, before the first checkpoint", after_lines(2, 0.0)),
@@ -91,20 +87,8 @@ def test_policy_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
         (f"seeded random: {d1:.2f} s after step {r1}", after_lines(r1, d1)),
         (f"seeded random: {d2:.2f} s after step {r2}", after_lines(r2, d2)),
     ]
-    tried = passed = 0
-    notes = []
-    for name, when in points:
-        arm.clear()
-        killed, out = run_until_killed(_train_cmd(data, run, steps), when, timeout=300)
-        if not killed:
-            notes.append(f"{name}: finished before the kill point")
-            break
-        tried += 1
-        try:
-            _check_run_consistent(run)
-            passed += 1
-        except Exception as e:  # noqa: BLE001 - counted, then asserted below
-            notes.append(f"{name}: inconsistent after kill: {type(e).__name__}: {e}")
+    tried, passed, notes = kill_at_points(_train_cmd(data, run, steps), points, lambda: _check_run_consistent(run),
+                                          arm, timeout=300, damage="inconsistent after kill: ")
     run_ok(_train_cmd(data, run, steps))
     got = _final_state(run, steps)
     same = {k: _same_tree(want[k], got[k]) for k in want}
@@ -157,33 +141,20 @@ def test_collection_survives_sigkill_same_episodes(tmp_path: Path) -> None:
     rng = random.Random(5)
     delay = rng.uniform(1.0, 6.0)
     arm: dict = {}
-
-    def after_commit(el: float) -> bool:
-        if _committed(out) >= 1 and "t" not in arm:
-            arm["t"] = el
-        return "t" in arm and el >= arm["t"] + delay
-
+    after_commit = after(lambda: _committed(out) >= 1, delay, arm)
     points = [
         ("while episode 0 is being written (tmp/ populated)", lambda el: _writing(out)),
         ("the instant episode 0 is published", lambda el: _committed(out) >= 1),
         (f"seeded random: {delay:.2f} s after a commit (inside the next episode)", after_commit),
     ]
-    tried = passed = 0
-    notes = []
-    for name, when in points:
-        arm.clear()
-        killed, _ = run_until_killed(_collect_cmd(out, n), when, timeout=400)
-        if not killed:
-            notes.append(f"{name}: finished before the kill point")
-            break
-        tried += 1
-        try:
-            store = EpisodeStore.open(out)
-            assert len(store) <= n
-            store.verify()  # every listed episode decodes with good checksums
-            passed += 1
-        except Exception as e:  # noqa: BLE001 - counted, then asserted below
-            notes.append(f"{name}: store damaged after kill: {type(e).__name__}: {e}")
+
+    def check() -> None:
+        store = EpisodeStore.open(out)
+        assert len(store) <= n
+        store.verify()  # every listed episode decodes with good checksums
+
+    tried, passed, notes = kill_at_points(_collect_cmd(out, n), points, check, arm, timeout=400,
+                                          damage="store damaged after kill: ")
     run_ok(_collect_cmd(out, n))
     got = _episodes(out)
     ok = got.keys() == want.keys() and all(
@@ -248,11 +219,7 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
     rng = random.Random(11)
     delay = rng.uniform(0.5, 3.0)
     arm: dict = {}
-
-    def after_first_row(el: float) -> bool:
-        if count_lines(out / "episodes.jsonl") >= 1 and "t" not in arm:
-            arm["t"] = el
-        return "t" in arm and el >= arm["t"] + delay
+    after_first_row = after(lambda: count_lines(out / "episodes.jsonl") >= 1, delay, arm)
 
     def npz_count(el: float) -> bool:
         return len(list((out / "records").glob("*.npz"))) > count_lines(out / "episodes.jsonl") if (
@@ -263,22 +230,13 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
         ("the instant an episode row is appended", lambda el: count_lines(out / "episodes.jsonl") >= 1),
         (f"seeded random: {delay:.2f} s after an episode row (inside the next episode)", after_first_row),
     ]
-    tried = passed = 0
-    notes = []
-    for name, when in points:
-        arm.clear()
-        killed, _ = run_until_killed(_eval_cmd(ckpt, out, n), when, timeout=300)
-        if not killed:
-            notes.append(f"{name}: finished before the kill point")
-            break
-        tried += 1
-        try:
-            rows = _eval_rows(out) if (out / "episodes.jsonl").exists() else {}
-            for seed, r in rows.items():  # every row already written is final and equals the reference
-                assert r == want_rows[seed], f"seed {seed}: {r} != {want_rows[seed]}"
-            passed += 1
-        except Exception as e:  # noqa: BLE001 - counted, then asserted below
-            notes.append(f"{name}: {type(e).__name__}: {e}")
+
+    def check() -> None:
+        rows = _eval_rows(out) if (out / "episodes.jsonl").exists() else {}
+        for seed, r in rows.items():  # every row already written is final and equals the reference
+            assert r == want_rows[seed], f"seed {seed}: {r} != {want_rows[seed]}"
+
+    tried, passed, notes = kill_at_points(_eval_cmd(ckpt, out, n), points, check, arm, timeout=300)
     run_ok(_eval_cmd(ckpt, out, n))
     got_rows, got_recs = _eval_rows(out), _record_arrays(out)
     same_rows = got_rows == want_rows
@@ -330,32 +288,18 @@ def test_recon_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
     rng = random.Random(13)
     k, delay = rng.randint(4, 6), rng.uniform(0.0, 0.8)
     arm: dict = {}
-
-    def after_step(el: float) -> bool:
-        if count_lines(metrics) >= k and "t" not in arm:
-            arm["t"] = el
-        return "t" in arm and el >= arm["t"] + delay
-
+    after_step = after(lambda: count_lines(metrics) >= k, delay, arm)
     points = [
         ("first step logged, before any checkpoint", lambda el: count_lines(metrics) >= 1),
         ("right after the step-2 checkpoint is published", lambda el: _recon_latest(run) >= "step_0000002.ckpt"),
         (f"seeded random: {delay:.2f} s after step {k}", after_step),
     ]
-    tried = passed = 0
-    notes = []
-    for name, when in points:
-        arm.clear()
-        killed, _ = run_until_killed(_recon_cmd(scenes, run, steps), when, timeout=300)
-        if not killed:
-            notes.append(f"{name}: finished before the kill point")
-            break
-        tried += 1
-        try:
-            if _recon_latest(run):
-                load_checkpoint(run, with_state=True)
-            passed += 1
-        except Exception as e:  # noqa: BLE001 - counted, then asserted below
-            notes.append(f"{name}: {type(e).__name__}: {e}")
+
+    def check() -> None:
+        if _recon_latest(run):
+            load_checkpoint(run, with_state=True)
+
+    tried, passed, notes = kill_at_points(_recon_cmd(scenes, run, steps), points, check, arm, timeout=300)
     run_ok(_recon_cmd(scenes, run, steps))
     got = _recon_final(run, steps)
     same = {key: _same_tree(want[key], got[key]) for key in want}
