@@ -105,6 +105,7 @@ class Workbench:
         self.last_render_s = 0.0
         self._playing = threading.Event()
         self._rollout_thread: threading.Thread | None = None
+        self._fk_thread: threading.Thread | None = None  # loads the Panda kinematics after the first frame
         self._build_gui()
         self._render_thread = threading.Thread(target=self._render_loop, name="workbench-render", daemon=True)
         self._render_thread.start()
@@ -202,9 +203,8 @@ class Workbench:
         (what `serve` reports as its first frame); True also waits for that redraw.
         """
         deadline = time.monotonic() + timeout
-        fk = getattr(self, "_fk_thread", None)
-        if overlays and fk is not None:
-            fk.join(max(0.0, deadline - time.monotonic()))
+        if overlays and self._fk_thread is not None:
+            self._fk_thread.join(max(0.0, deadline - time.monotonic()))
         with self._cv:
             while self._rendered < self._requested:
                 if not self._cv.wait(max(0.0, deadline - time.monotonic())):
@@ -377,16 +377,16 @@ class Workbench:
     def _chunk(self, i: int) -> np.ndarray | None:
         if i < 0:
             return None
-        if i not in self._chunks and not kinematics.PandaFK.ready():
-            # predicted chunks need forward kinematics; load it after this frame is out, then redraw
-            self._warm_fk()
-            return None
         if i not in self._chunks:
+            if not kinematics.PandaFK.ready():
+                # predicted chunks need forward kinematics; load it after this frame is out, then redraw
+                self._warm_fk()
+                return None
             self._chunks[i] = kinematics.chunk_ee_path(self.record, i)
         return self._chunks[i]
 
     def _warm_fk(self) -> None:
-        if getattr(self, "_fk_thread", None) is not None:
+        if self._fk_thread is not None:
             return
 
         def load() -> None:

@@ -106,9 +106,12 @@ def register(app: typer.Typer) -> None:
         from gaudp.data.sampler import split_episodes
         from gaudp.data.store import EpisodeStore
         from gaudp.recon.checkpoint import load_checkpoint
+        from gaudp.recon.config import SCALE_CAPS
         from gaudp.recon.data import EpisodeBatches
         from gaudp.recon.train import train
 
+        if scale_cap is not None and scale_cap not in SCALE_CAPS:  # before episodes are loaded, not after
+            raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
         _threads(threads)
         tcfg = _train_cfg(preset, "finetune", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
                           pose_weight=pose_weight, val_ratio=val_ratio, frame_stride=frame_stride,
@@ -117,10 +120,6 @@ def register(app: typer.Typer) -> None:
         train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
         mcfg = load_checkpoint(init).model.cfg
         batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
-        from gaudp.recon.config import SCALE_CAPS
-
-        if scale_cap is not None and scale_cap not in SCALE_CAPS:
-            raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
         summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
                         extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps},
                         init_overrides={"scale_cap": scale_cap} if scale_cap else None)

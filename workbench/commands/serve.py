@@ -160,8 +160,8 @@ def serve_cmd(
         app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu)
         app.wait_idle(120, overlays=False)
         typer.echo(f"workbench: first frame ready {time.monotonic() - t_start:.2f} s after start")
-        if rec is not None and (ckpt_path is not None or task is not None):
-            app.set_rollout_fn(make_rollout_fn())
+        if rec is not None and (later := make_rollout_fn()) is not None:
+            app.set_rollout_fn(later)
             typer.echo("workbench: rollouts ready")
     except BaseException:
         server.stop()
