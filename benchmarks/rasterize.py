@@ -1,5 +1,5 @@
-"""Rasterizer speed and memory: torch backend (tuned eager, optionally compiled, autograd compositing, and the
-frozen first version "torch-v1") vs the dense baseline, all in the same run.
+"""Rasterizer speed and memory: the numba backend (CPU default) and the torch backend (tuned eager, optionally
+compiled, autograd compositing, and the frozen first version "torch-v1") vs the dense baseline, in one run.
 
 Scenes are pixel-aligned reconstructor-like fields (one Gaussian per source pixel, ~0.5 px std-dev footprint
 on a ground plane + sphere): 2 source views of 96x128 = 24,576 Gaussians ("25k"), 4 views = 49,152 ("50k"),
@@ -153,7 +153,7 @@ def main() -> None:
         print(json.dumps(_child(cfg, f[6], int(f[7]), int(f[8]), int(f[9]))))
         return
     configs = [ISSUE[-1], RECON[0]] if args.quick else ISSUE + RECON
-    backends = ["torch", *(["torch-compiled"] if args.compile else []), "torch-autograd", "torch-v1"]
+    backends = ["numba", "torch", *(["torch-compiled"] if args.compile else []), "torch-autograd", "torch-v1"]
     backends += [] if args.no_dense else ["dense"]
     print(f"rasterize benchmark: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, "
           f"{args.threads or 'default'} torch thread(s)")
@@ -179,7 +179,7 @@ def main() -> None:
     print("N = Gaussians per batch element; ratios use cpu s (process CPU time of fwd+bwd, median).")
     print("dense rows < H: timed on that band of rows and scaled by H/rows; peak MB is for that band.")
     print("1st s = wall time of the first fwd+bwd (for torch-compiled: the one-off compile).")
-    print("goal (issue 4): 50k Gaussians -> 4 views of 96x128 fwd+bwd <= 0.3 s (torch backend)")
+    print("goal (issue 4): 50k Gaussians -> 4 views of 96x128 fwd+bwd <= 0.3 s (the CPU default, numba)")
 
 
 if __name__ == "__main__":

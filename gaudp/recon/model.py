@@ -34,29 +34,27 @@ _N_PARAM = _N_OPA + _N_SCALE + _N_ROT + _N_RGB
 
 
 def rope_tables(positions: Tensor, head_dim: int, base: float) -> tuple[Tensor, Tensor]:
-    """cos/sin tables (L, head_dim) for integer (row, col) positions (L, 2): half the dims per axis."""
+    """cos and signed sin tables (L, head_dim) for integer (row, col) positions (L, 2): half the dims per
+    axis. The sin table carries rotate-half's sign, so `apply_rope` is two products and one swap."""
     half = head_dim // 2
     inv = base ** (-torch.arange(0, half, 2, dtype=torch.float32) / half)  # (half/2,)
     parts_cos, parts_sin = [], []
     for axis in range(2):
         ang = positions[:, axis : axis + 1].float() * inv[None]  # (L, half/2)
-        ang = torch.cat([ang, ang], dim=-1)  # (L, half)
-        parts_cos.append(ang.cos())
-        parts_sin.append(ang.sin())
+        parts_cos.append(torch.cat([ang, ang], dim=-1).cos())
+        parts_sin.append(torch.cat([-ang.sin(), ang.sin()], dim=-1))
     return torch.cat(parts_cos, -1), torch.cat(parts_sin, -1)
 
 
-def _rotate_half(x: Tensor) -> Tensor:
-    a, b = x.chunk(2, dim=-1)
-    return torch.cat([-b, a], dim=-1)
+def apply_rope(x: Tensor, cos: Tensor, sin_signed: Tensor) -> Tensor:
+    """x (N, heads, L, d), d split into a row half and a column half, each rotated on its own (RoPE-2D).
 
-
-def apply_rope(x: Tensor, cos: Tensor, sin: Tensor) -> Tensor:
-    """x (N, heads, L, d) with d split into a row half and a column half, each rotated on its own."""
-    xr, xc = x.chunk(2, dim=-1)
-    cr, cc = cos.chunk(2, dim=-1)
-    sr, sc = sin.chunk(2, dim=-1)
-    return torch.cat([xr * cr + _rotate_half(xr) * sr, xc * cc + _rotate_half(xc) * sc], dim=-1)
+    Per half [a, b]: [a, b] * cos + [-b, a] * sin, computed as [b, a] * (sign-folded sin): the same
+    products and sums as the rotate-half form, without its chunk / negate / cat copies.
+    """
+    q = x.shape[-1] // 4
+    swapped = x.unflatten(-1, (2, 2, q)).flip(-2).flatten(-3)
+    return torch.addcmul(x * cos, swapped, sin_signed)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -73,11 +71,16 @@ class Attention(nn.Module):
         self.proj = nn.Linear(dim, dim)
 
     def forward(self, x: Tensor, y: Tensor, rope_q: tuple[Tensor, Tensor], rope_k: tuple[Tensor, Tensor]) -> Tensor:
-        """x (N, Lq, D) attends to y (N, Lk, D); rope tables (Lq, d) and (Lk, d)."""
+        """x (N, Lq, D) attends to y (N, Lk, D) (self-attention when y is x); rope tables (Lq, d), (Lk, d)."""
         n, lq, d = x.shape
         h = self.heads
-        q = self.q(x).reshape(n, lq, h, d // h).transpose(1, 2)
-        k, v = self.kv(y).reshape(n, y.shape[1], 2, h, d // h).permute(2, 0, 3, 1, 4)
+        if y is x:  # one matmul for q, k and v (the same weights, concatenated)
+            w = torch.cat([self.q.weight, self.kv.weight])
+            qkv = F.linear(x, w, torch.cat([self.q.bias, self.kv.bias]))
+            q, k, v = qkv.reshape(n, lq, 3, h, d // h).permute(2, 0, 3, 1, 4)
+        else:
+            q = self.q(x).reshape(n, lq, h, d // h).transpose(1, 2)
+            k, v = self.kv(y).reshape(n, y.shape[1], 2, h, d // h).permute(2, 0, 3, 1, 4)
         q = apply_rope(q, *rope_q)
         k = apply_rope(k, *rope_k)
         out = F.scaled_dot_product_attention(q, k, v)
@@ -153,7 +156,11 @@ class GaussianHead(nn.Module):
         c = self.coarse(t).reshape(n, gh, gw, -1).permute(0, 3, 1, 2)
         f = f + F.interpolate(c, scale_factor=self.patch, mode="bilinear", align_corners=False)
         f = F.relu(f + F.relu(self.skip(image)))
-        return self.out(self.refine(f))
+        f = self.refine(f)
+        # the 1x1 output conv as a matmul over channels-last pixels: the same weights, and on CPU it skips
+        # the slow unfold path torch takes for a few-channel 1x1 conv
+        out = F.linear(f.permute(0, 2, 3, 1), self.out.weight.flatten(1), self.out.bias)
+        return out.permute(0, 3, 1, 2)
 
 
 class PoseHead(nn.Module):

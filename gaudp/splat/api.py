@@ -1,4 +1,4 @@
-"""`rasterize()`: the one entry point; checks input, then dispatches to the torch, dense or gsplat backend."""
+"""`rasterize()`: the one entry point; checks input, then dispatches to the numba, torch, dense or gsplat backend."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from gaudp.errors import BadInputError
-from gaudp.splat import gsplat_backend
+from gaudp.splat import gsplat_backend, jit
 from gaudp.splat.composite import composite, composite_autograd
 from gaudp.splat.dense import composite_dense
 from gaudp.splat.pairs import build_pairs
@@ -16,7 +16,7 @@ from gaudp.splat.project import project
 from gaudp.types import Camera, Gaussians
 
 Tensor = torch.Tensor
-BACKENDS = ("auto", "torch", "dense", "gsplat")
+BACKENDS = ("auto", "numba", "torch", "dense", "gsplat")
 DEPTH_EPS = 1e-10  # expected depth = D / max(alpha, eps), as gsplat's "ED"
 
 
@@ -126,7 +126,14 @@ def _resolve_backend(backend: str, device: torch.device) -> str:
     if backend not in BACKENDS:
         raise BadInputError(f"rasterize: backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if backend == "auto":
-        return "gsplat" if device.type == "cuda" and gsplat_backend.available() else "torch"
+        if device.type == "cuda":
+            return "gsplat" if gsplat_backend.available() else "torch"
+        return "numba" if device.type == "cpu" and jit.available() else "torch"
+    if backend == "numba":
+        if device.type != "cpu":
+            raise BadInputError(f"rasterize: backend 'numba' runs on CPU tensors, got device {device}")
+        if not jit.available():
+            raise BadInputError(f"rasterize: backend 'numba' requested but numba does not import ({jit.unavailable_reason()})")
     if backend == "gsplat":
         if device.type != "cuda":
             raise BadInputError(f"rasterize: backend 'gsplat' needs CUDA tensors, got device {device}")
@@ -154,7 +161,8 @@ def rasterize(
 
     cameras: a Camera with K (V, 3, 3) or (B, V, 3, 3) pixel intrinsics and world_from_cam (V, 4, 4) or
     (B, V, 4, 4) in the Gaussians' frame (OpenCV). background: (3,), (V, 3) or (B, V, 3); default black.
-    backend "auto" = gsplat on CUDA when installed, else "torch"; "dense" is the all-pairs reference.
+    backend "auto" = "numba" (compiled loop) on CPU, gsplat on CUDA when installed, else "torch" (pure
+    PyTorch, any device); "dense" is the all-pairs reference.
     Differentiable with respect to every Gaussian tensor. `autograd_composite` swaps the hand-written
     compositing backward for plain autograd (benchmarking / cross-checks only).
     """
@@ -170,7 +178,7 @@ def rasterize(
         if which == "dense":
             out = composite_dense(proj, width, height)
         else:
-            out = _composite_torch(proj, width, height, info, autograd_composite)
+            out = _composite_sorted(proj, width, height, info, autograd_composite, which == "numba")
         out = out.reshape(B, V, height, width, 5)
         C, D, A = out[..., :3], out[..., 3], out[..., 4]
         depth = D / A.clamp_min(DEPTH_EPS)
@@ -178,7 +186,10 @@ def rasterize(
     return RenderOutput(rgb=rgb, depth=depth, alpha=A, info=info)
 
 
-def _composite_torch(proj, width: int, height: int, info: dict, autograd_composite: bool) -> Tensor:
+def _composite_sorted(
+    proj, width: int, height: int, info: dict, autograd_composite: bool, use_jit: bool
+) -> Tensor:
+    """Depth-sort the visible (image, Gaussian) entries, then composite them (torch pairs or numba loop)."""
     n_img, N = proj.depths.shape
     dev = proj.depths.device
     key = torch.where(proj.valid, proj.depths.detach(), torch.full_like(proj.depths, float("inf")))
@@ -190,8 +201,10 @@ def _composite_torch(proj, width: int, height: int, info: dict, autograd_composi
     ).reshape(n_img * N, 10)[flat]
     boxes = proj.boxes.reshape(n_img * N, 4)[flat]
     image = torch.div(flat, N, rounding_mode="floor")
+    info["num_gaussians_visible"] = int(flat.numel())
+    if use_jit and not autograd_composite:
+        return jit.composite_jit(params, boxes, image, width, height, n_img, info)
     det = params.detach()
     pairs = build_pairs(det[:, 0:2], det[:, 2:5], det[:, 5], boxes, image, width, height, n_img)
-    info["num_gaussians_visible"] = int(flat.numel())
     info["num_pairs"] = int(pairs.pix.numel())
     return composite_autograd(params, pairs) if autograd_composite else composite(params, pairs)

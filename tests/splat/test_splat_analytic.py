@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from gaudp.splat import project, rasterize
@@ -29,7 +30,8 @@ def _g(means, scales, opac, colors) -> Gaussians:
     )
 
 
-def test_isotropic_head_on_centre_and_spread():
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_isotropic_head_on_centre_and_spread(backend):
     X, Y, Z, s, o = 0.05, -0.1, 2.0, 0.1, 0.6
     g = _g([[X, Y, Z]], [s], [o], [[1.0, 1.0, 1.0]])
     u, v = F * X / Z + W / 2, F * Y / Z + H / 2
@@ -56,7 +58,7 @@ def test_isotropic_head_on_centre_and_spread():
     )
     assert abs(cov[0, 0].item() - var_x) < 1e-4 and abs(cov[1, 1].item() - var_y) < 1e-4
     # Rendered alpha is o * exp(-|d|^2 / (2 var)): fit the log-quadratic and recover centre and spread.
-    out = rasterize(g, CAM, W, H)
+    out = rasterize(g, CAM, W, H, backend=backend)
     a = out.alpha[0, 0].double()
     ys, xs = torch.meshgrid(torch.arange(H) + 0.5, torch.arange(W) + 0.5, indexing="ij")
     m = a > 0.02
@@ -77,11 +79,12 @@ def test_isotropic_head_on_centre_and_spread():
     assert torch.allclose(out.depth[0, 0][m], torch.full_like(out.depth[0, 0][m], Z), atol=1e-5)
 
 
-def test_opaque_near_gaussian_hides_far_one():
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_opaque_near_gaussian_hides_far_one(backend):
     near = [0.0, 0.0, 1.0]
     far = [0.0, 0.0, 3.0]
     g = _g([far, near], [0.5, 0.3], [0.5, 1.0], [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])  # far blue listed first
-    out = rasterize(g, CAM, W, H, background=torch.tensor([0.0, 1.0, 0.0]))
+    out = rasterize(g, CAM, W, H, background=torch.tensor([0.0, 1.0, 0.0]), backend=backend)
     c = out.rgb[0, 0, H // 2, W // 2]
     # Near red at alpha 0.99 (the clamp); the far blue (alpha ~0.5) and the green background share T = 0.01.
     assert abs(c[0].item() - 0.99) < 1e-5
@@ -94,15 +97,16 @@ def test_opaque_near_gaussian_hides_far_one():
         [1.0, 1.0, 1.0],
         [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]],
     )
-    c2 = rasterize(g2, CAM, W, H).rgb[0, 0, H // 2, W // 2]
+    c2 = rasterize(g2, CAM, W, H, backend=backend).rgb[0, 0, H // 2, W // 2]
     assert abs(c2[0].item() - 0.99) < 1e-5 and c2[2].item() == 0.0
     # Swap depths: now blue is in front and wins.
     g3 = _g([[0.0, 0.0, 0.5], near], [0.3, 0.3], [1.0, 1.0], [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-    c3 = rasterize(g3, CAM, W, H).rgb[0, 0, H // 2, W // 2]
+    c3 = rasterize(g3, CAM, W, H, backend=backend).rgb[0, 0, H // 2, W // 2]
     assert c3[2] > 0.985 and c3[0] < 0.0101
 
 
-def test_plane_of_small_gaussians_renders_plane_depth():
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_plane_of_small_gaussians_renders_plane_depth(backend):
     """One small Gaussian per pixel on the tilted plane z = 2 + 0.3 x: expected depth = the plane's depth."""
     ys, xs = torch.meshgrid(torch.arange(H) + 0.5, torch.arange(W) + 0.5, indexing="ij")
     dx, dy = (xs - W / 2) / F, (ys - H / 2) / F  # ray directions with z = 1
@@ -118,7 +122,7 @@ def test_plane_of_small_gaussians_renders_plane_depth():
         opacities=torch.full((n,), 0.8),
         colors=torch.rand(n, 3, generator=torch.Generator().manual_seed(0)),
     )
-    out = rasterize(g, CAM, W, H)
+    out = rasterize(g, CAM, W, H, backend=backend)
     inner = (slice(3, H - 3), slice(3, W - 3))
     assert out.alpha[0, 0][inner].min() > 0.95
     err = (out.depth[0, 0] - t)[inner]
@@ -135,5 +139,5 @@ def test_plane_of_small_gaussians_renders_plane_depth():
         opacities=torch.full((n,), 0.8),
         colors=g.colors,
     )
-    d = rasterize(g_flat, CAM, W, H).depth[0, 0]
+    d = rasterize(g_flat, CAM, W, H, backend=backend).depth[0, 0]
     assert (d[inner] - 2.0).abs().max() < 1e-5

@@ -1,4 +1,4 @@
-"""Gradients: float64 gradcheck through the whole torch backend, and hand-written vs autograd compositing."""
+"""Gradients: float64 gradcheck through every backend, and hand-written vs autograd compositing."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def _scene(seed: int, n: int, dtype=torch.float64):
     return g
 
 
-@pytest.mark.parametrize("backend", ["torch", "dense"])
+@pytest.mark.parametrize("backend", ["numba", "torch", "dense"])
 def test_gradcheck_all_parameters(backend):
     W, H = 9, 7
     cams = ring_cameras(2, W, H, radius=1.6, dtype=torch.float64)

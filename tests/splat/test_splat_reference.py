@@ -79,7 +79,7 @@ def brute_force(g: Gaussians, K, wfc, width, height, near=0.01, far=100.0, bg=(0
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-@pytest.mark.parametrize("backend", ["torch", "dense"])
+@pytest.mark.parametrize("backend", ["numba", "torch", "dense"])
 def test_matches_brute_force_random_scene(seed, backend):
     gen = torch.Generator().manual_seed(seed)
     W, H = 20, 14
@@ -101,13 +101,14 @@ def test_matches_brute_force_random_scene(seed, backend):
         assert (out.depth[0, v].double() - depth)[hit].abs().max() <= 1e-4
 
 
-def test_matches_brute_force_with_culling_and_offscreen():
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_matches_brute_force_with_culling_and_offscreen(backend):
     """Gaussians behind the camera, beyond far, and off-screen near the borders (Jacobian clamp)."""
     gen = torch.Generator().manual_seed(5)
     W, H = 16, 12
     cams = ring_cameras(1, W, H)
     g = random_gaussians(60, gen, extent=2.5, scale_range=(0.05, 0.4))
-    out = rasterize(g, cams, W, H, near=0.5, far=3.0, backend="torch")
+    out = rasterize(g, cams, W, H, near=0.5, far=3.0, backend=backend)
     rgb, depth, alpha = brute_force(g[0], cams.K[0], cams.world_from_cam[0], W, H, near=0.5, far=3.0)
     assert (out.rgb[0, 0].double() - rgb).abs().max() <= 1e-4
     assert (out.alpha[0, 0].double() - alpha).abs().max() <= 1e-4
