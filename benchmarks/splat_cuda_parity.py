@@ -5,7 +5,7 @@ random linear loss for every Gaussian parameter, and forward+backward times. Exp
 composites every Gaussian listed for a 16x16 tile (also beyond our 3-sigma cut where alpha >= 1/255) and
 gsplat <= 1.5.3 clamps alpha at 0.999 (ours 0.99), so mean errors should be ~1e-3 and max errors can reach
 ~1e-2 at the fringes of bright Gaussians. Also checks that our torch backend gives the same images on CUDA
-and CPU (max error <= 1e-4).
+and CPU, and that the numba CPU backend gives the torch backend's CUDA images (max error <= 1e-4 each).
 
     .venv/bin/python benchmarks/splat_cuda_parity.py [--seed 0]
 """
@@ -68,7 +68,10 @@ def _compare(name: str, g: Gaussians, cams, W: int, H: int, seed: int) -> bool:
     cpu, _, tc = _render(g.to("cpu"), cams.to_torch("cpu"), W, H, "torch", wts.cpu())
     err = max((getattr(a, k).cpu() - getattr(cpu, k)).abs().max().item() for k in ("rgb", "alpha"))
     print(f"   torch backend CUDA vs CPU max {err:.2e} (CPU {tc * 1e3:.0f} ms)")
-    return err <= 1e-4
+    nb, _, tn = _render(g.to("cpu"), cams.to_torch("cpu"), W, H, "numba", wts.cpu())
+    err_nb = max((getattr(a, k).cpu() - getattr(nb, k)).abs().max().item() for k in ("rgb", "alpha"))
+    print(f"   numba (CPU) vs torch backend (CUDA) max {err_nb:.2e} (numba {tn * 1e3:.0f} ms)")
+    return err <= 1e-4 and err_nb <= 1e-4
 
 
 def main() -> None:
