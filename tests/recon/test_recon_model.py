@@ -160,3 +160,26 @@ def test_checkpoints_without_scale_cap_load_with_the_hard_clamp(tmp_path, tiny_m
     assert ReconConfig().scale_cap == "soft"
     with pytest.raises(BadInputError, match="scale_cap"):
         ReconConfig(scale_cap="tanh")
+
+
+def test_rope_is_a_relative_rotation_per_axis():
+    """RoPE-2D: norms are kept, and q.k after rotation depends only on the (row, col) offset, per axis."""
+    from gaudp.recon.model import apply_rope, rope_tables
+
+    d = 16
+    pos = torch.tensor([[0, 0], [2, 5], [3, 1], [5, 6]])  # (row, col) of four tokens
+    cos, sin = rope_tables(pos, d, 100.0)
+    g = torch.Generator().manual_seed(0)
+    q, k = torch.randn(1, 1, 1, d, generator=g), torch.randn(1, 1, 1, d, generator=g)
+
+    def rot(x, i):
+        return apply_rope(x, cos[i : i + 1], sin[i : i + 1])
+
+    assert torch.allclose(rot(q, 1).norm(), q.norm(), atol=1e-5)
+    assert torch.allclose(rot(q, 0), q)  # position (0, 0) is the identity
+    # offsets (3, 1) -> (5, 6) and (0, 0) -> (2, 5) are both (+2, +5): the same score
+    s1 = (rot(q, 3) * rot(k, 2)).sum()
+    s2 = (rot(q, 1) * rot(k, 0)).sum()
+    assert torch.allclose(s1, s2, atol=1e-5), (float(s1), float(s2))
+    # and a different offset gives a different score
+    assert not torch.allclose((rot(q, 2) * rot(k, 0)).sum(), s2, atol=1e-3)
