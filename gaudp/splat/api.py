@@ -168,6 +168,8 @@ def rasterize(
     """
     g, K, cfw, bg, B, V = _prepare(gaussians, cameras, width, height, near, far, background)
     which = _resolve_backend(backend, g.means.device)
+    if autograd_composite and which == "numba":
+        which = "torch"  # the autograd compositing is the torch backend's pair path
     info: dict = {"backend": which}
     if which == "gsplat":
         C, depth, A = gsplat_backend.rasterize_gsplat(
