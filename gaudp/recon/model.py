@@ -71,16 +71,11 @@ class Attention(nn.Module):
         self.proj = nn.Linear(dim, dim)
 
     def forward(self, x: Tensor, y: Tensor, rope_q: tuple[Tensor, Tensor], rope_k: tuple[Tensor, Tensor]) -> Tensor:
-        """x (N, Lq, D) attends to y (N, Lk, D) (self-attention when y is x); rope tables (Lq, d), (Lk, d)."""
+        """x (N, Lq, D) attends to y (N, Lk, D); rope tables (Lq, d) and (Lk, d)."""
         n, lq, d = x.shape
         h = self.heads
-        if y is x:  # one matmul for q, k and v (the same weights, concatenated)
-            w = torch.cat([self.q.weight, self.kv.weight])
-            qkv = F.linear(x, w, torch.cat([self.q.bias, self.kv.bias]))
-            q, k, v = qkv.reshape(n, lq, 3, h, d // h).permute(2, 0, 3, 1, 4)
-        else:
-            q = self.q(x).reshape(n, lq, h, d // h).transpose(1, 2)
-            k, v = self.kv(y).reshape(n, y.shape[1], 2, h, d // h).permute(2, 0, 3, 1, 4)
+        q = self.q(x).reshape(n, lq, h, d // h).transpose(1, 2)
+        k, v = self.kv(y).reshape(n, y.shape[1], 2, h, d // h).permute(2, 0, 3, 1, 4)
         q = apply_rope(q, *rope_q)
         k = apply_rope(k, *rope_k)
         out = F.scaled_dot_product_attention(q, k, v)
@@ -156,11 +151,7 @@ class GaussianHead(nn.Module):
         c = self.coarse(t).reshape(n, gh, gw, -1).permute(0, 3, 1, 2)
         f = f + F.interpolate(c, scale_factor=self.patch, mode="bilinear", align_corners=False)
         f = F.relu(f + F.relu(self.skip(image)))
-        f = self.refine(f)
-        # the 1x1 output conv as a matmul over channels-last pixels: the same weights, and on CPU it skips
-        # the slow unfold path torch takes for a few-channel 1x1 conv
-        out = F.linear(f.permute(0, 2, 3, 1), self.out.weight.flatten(1), self.out.bias)
-        return out.permute(0, 3, 1, 2)
+        return self.out(self.refine(f))
 
 
 class PoseHead(nn.Module):

@@ -204,7 +204,7 @@ def _composite_sorted(
     boxes = proj.boxes.reshape(n_img * N, 4)[flat]
     image = torch.div(flat, N, rounding_mode="floor")
     info["num_gaussians_visible"] = int(flat.numel())
-    if use_jit and not autograd_composite:
+    if use_jit:
         return jit.composite_jit(params, boxes, image, width, height, n_img, info)
     det = params.detach()
     pairs = build_pairs(det[:, 0:2], det[:, 2:5], det[:, 5], boxes, image, width, height, n_img)
