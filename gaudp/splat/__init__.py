@@ -1,8 +1,8 @@
 """Differentiable 3D Gaussian rasterization: RGB, expected depth and alpha (`rasterize`).
 
 Backends: "numba" (CPU, the default there: one compiled front-to-back loop over depth-sorted Gaussians and
-its reverse for the backward, ~2.5x the torch backend), "torch" (pure PyTorch, any device; per-pixel pair lists from one packed-key sort, hand-written
-compositing backward), "dense" (every Gaussian against every pixel; the reference and benchmark baseline) and
+its reverse for the backward, ~2.9x the torch backend), "torch" (pure PyTorch, any device; per-pixel pair
+lists from one packed-key sort, hand-written compositing backward), "dense" (every Gaussian against every pixel; the reference and benchmark baseline) and
 "gsplat" (CUDA, optional extra). Math as 3DGS / gsplat >= 1.6: EWA projection with the clamped perspective
 Jacobian, 0.3 px dilation, near/far culling, 3-sigma support, alpha clamp 0.99, 1/255 skip, early stop at
 T <= 1e-4, depth = camera-z expected depth normalised by alpha.
