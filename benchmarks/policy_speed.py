@@ -1,10 +1,11 @@
 """Policy speed at a preset: training step time and inference latency (DDPM-100, DDIM-10) for DP, GauDP
-(its frozen reconstructor included, gaudp.recon's model at the same preset) and DP3, on random data.
+(its frozen reconstructor included: gaudp.recon's model at the same preset, or a trained one with --recon)
+and DP3, on random data.
 
 Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
 so that load on a shared machine hits them alike) and GauDP/DP ratios measured in this same run.
 Goal (issue 6): GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
-Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32]
+Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT]
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gaudp.config import preset  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
+from gaudp.policy.diffusion import flush_denormals  # noqa: E402
 from gaudp.policy.trainer import resolve_device  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
 
@@ -56,10 +58,16 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
-def make_recon(preset_name: str, device):
+def make_recon(preset_name: str, device, path: str | None = None):
+    """The preset's reconstructor (random weights: speed does not depend on them), or a trained checkpoint,
+    e.g. the slim one the shipped GauDP uses (narrower heads than the preset's)."""
     from gaudp.recon.config import ReconConfig
     from gaudp.recon.model import ReconModel
 
+    if path:
+        from gaudp.recon.checkpoint import load_checkpoint
+
+        return load_checkpoint(path, device=device).model
     torch.manual_seed(0)
     return ReconModel(preset(ReconConfig, preset_name)).to(device)
 
@@ -73,14 +81,18 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--inference-repeats", type=int, default=7, help="median over this many calls per kind")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--keep-denormals", action="store_true",
+                    help="leave subnormal floats on (rollouts flush them; see gaudp.policy.diffusion.flush_denormals)")
+    ap.add_argument("--recon", default=None, help="GauDP's reconstructor checkpoint (default: the preset's, random)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    flushed = False if args.keep_denormals else flush_denormals()
     dev = resolve_device(args.device)
     results, loaded = {}, {}
     for kind in ("dp", "gaudp", "dp3"):
         torch.manual_seed(0)
         cfg = make_policy_config(kind, args.preset, args.arms)
-        policy = build_policy(cfg, make_recon(args.preset, dev) if kind == "gaudp" else None).to(dev)
+        policy = build_policy(cfg, make_recon(args.preset, dev, args.recon) if kind == "gaudp" else None).to(dev)
         batch = make_batch(cfg, args.batch_size, dev)
         one = {k: v[:1] for k, v in batch.items()}
         policy.fit_normalizer([batch])
@@ -147,6 +159,8 @@ def main() -> None:
                 "threads": args.threads,
                 "preset": args.preset,
                 "batch_size": args.batch_size,
+                "recon": args.recon or f"{args.preset} preset",
+                "flush_denormals": flushed,
                 "results": results,
                 "ratios": ratios,
             }

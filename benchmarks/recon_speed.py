@@ -4,7 +4,7 @@ Baseline measured in the same run: the plain DP policy's predict_chunk at the `c
 number of cameras. GauDP reconstructs each of the To observation steps of a chunk, so the share printed
 is To * t_recon / (To * t_recon + t_dp). Goal (issue 5): <= 100 ms per 3-view observation on this CPU.
 
-    .venv/bin/python benchmarks/recon_speed.py [--threads N] [--repeats R]
+    .venv/bin/python benchmarks/recon_speed.py [--threads N] [--repeats R] [--recon CKPT]
 """
 
 from __future__ import annotations
@@ -50,13 +50,19 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--recon", default=None, help="a trained checkpoint (e.g. the slim one) instead of the preset")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
-    cfg = preset(ReconConfig, "cpu")
-    torch.manual_seed(0)
-    model = ReconModel(cfg).eval()
-    print(f"recon cpu preset: {cfg.image_height}x{cfg.image_width}, patch {cfg.patch_size}, "
+    if args.recon:
+        from gaudp.recon.checkpoint import load_checkpoint
+
+        model, what = load_checkpoint(args.recon).model.eval(), args.recon
+    else:
+        torch.manual_seed(0)
+        model, what = ReconModel(preset(ReconConfig, "cpu")).eval(), "recon cpu preset"
+    cfg = model.cfg
+    print(f"{what}: {cfg.image_height}x{cfg.image_width}, patch {cfg.patch_size}, head channels {cfg.head_channels}, "
           f"{model.num_parameters() / 1e6:.2f} M params, torch threads {torch.get_num_threads()}")
     K = torch.tensor([[cfg.image_width / 2, 0, cfg.image_width / 2], [0, cfg.image_width / 2, cfg.image_height / 2],
                       [0, 0, 1.0]])

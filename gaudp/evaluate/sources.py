@@ -16,6 +16,7 @@ import torch
 
 from gaudp.errors import BadInputError
 from gaudp.evaluate.observation import GRIPPER_OPEN, policy_input_keys, policy_observation, policy_state
+from gaudp.policy.diffusion import flush_denormals
 from gaudp.types import ARM_ACTION_DIM, OBS_K, OBS_RGB, OBS_WORLD_FROM_CAM
 
 
@@ -147,6 +148,7 @@ class PolicySource:
         self._gen = torch.Generator()
         self._grip = np.full(self.cfg.num_arms, GRIPPER_OPEN)
         self._since_call = 0
+        flush_denormals()  # subnormal slow paths cost a DDPM-100 call 4-7 % (gaudp.policy.diffusion)
 
     def reset(self, seed: int) -> None:
         self.policy.reset()

@@ -27,6 +27,17 @@ def make_scheduler(cfg: DiffusionConfig, sampler: str | None = None) -> DDPMSche
     return DDIMScheduler(set_alpha_to_one=True, steps_offset=0, **common)
 
 
+def flush_denormals() -> bool:
+    """Treat subnormal floats as zero in this process (x86 FTZ/DAZ); returns whether the CPU supports it.
+
+    At inference the UNet's activations reach subnormal values, and their slow paths cost a DDPM-100 call
+    measurably: 508 -> 486 ms for DP and 525 -> 491 ms for GauDP's UNet loop (1 thread, interleaved
+    medians), which erased the gap between the two. Rollouts (gaudp.evaluate) and the speed benchmark
+    turn it on; results change only below 1e-38.
+    """
+    return bool(torch.set_flush_denormal(True))
+
+
 def randn(
     shape: tuple[int, ...], generator: torch.Generator | None, device, dtype=torch.float32
 ) -> torch.Tensor:

@@ -50,10 +50,12 @@ def apply_rope(x: Tensor, cos: Tensor, sin_signed: Tensor) -> Tensor:
     """x (N, heads, L, d), d split into a row half and a column half, each rotated on its own (RoPE-2D).
 
     Per half [a, b]: [a, b] * cos + [-b, a] * sin, computed as [b, a] * (sign-folded sin): the same
-    products and sums as the rotate-half form, without its chunk / negate / cat copies.
+    products and sums as the rotate-half form, without its chunk / negate / cat copies. The swap is a
+    stack of two views (one copy); `flip` on these strided tensors took ~10 % longer per call.
     """
     q = x.shape[-1] // 4
-    swapped = x.unflatten(-1, (2, 2, q)).flip(-2).flatten(-3)
+    pairs = x.unflatten(-1, (2, 2, q))
+    swapped = torch.stack([pairs[..., 1, :], pairs[..., 0, :]], dim=-2).flatten(-3)
     return torch.addcmul(x * cos, swapped, sin_signed)
 
 
@@ -324,18 +326,31 @@ class ReconModel(nn.Module):
                 feats.append(x)
         return feats
 
+    def features(self, images: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:
+        """-> head input tokens (B, V, L, C) (hooked decoder features, intrinsics token dropped) and the
+        last decoder layer (B, V, L + 1, dec_dim) the pose head pools."""
+        feats = self.decode(self.encode(images, K))
+        return torch.cat(feats, dim=-1)[:, :, :-1], feats[-1]
+
+    def heads(self, f: Tensor, images: Tensor) -> tuple[Tensor, Tensor]:
+        """Head tokens + images -> raw maps of view 0 (B, C0, H, W) and of the others (B, V-1, C1, H, W)."""
+        b, v = images.shape[:2]
+        raw0 = self.head0(f[:, 0], images[:, 0])
+        raw1 = self.head1(f[:, 1:].flatten(0, 1), images[:, 1:].flatten(0, 1))
+        return raw0, raw1.reshape(b, v - 1, *raw1.shape[1:])
+
     def forward(self, images: Tensor, K: Tensor) -> Gaussians:
         """Differentiable reconstruction; see `reconstruct` for inference. Returns (B, V, H, W) Gaussians."""
         self.check_inputs(images, K)
+        K = K.to(images.dtype)
+        f, last = self.features(images, K)
+        raw0, raw1 = self.heads(f, images)
+        return self.gaussians_from_raw(images, K, raw0, raw1, last)
+
+    def gaussians_from_raw(self, images: Tensor, K: Tensor, raw0: Tensor, raw1: Tensor, last: Tensor) -> Gaussians:
+        """Raw head maps -> Gaussians: depths along the rays, the other views' poses, activations."""
         cfg = self.cfg
         b, v, _, h, w = images.shape
-        K = K.to(images.dtype)
-        feats = self.decode(self.encode(images, K))
-        last = feats[-1]
-        f = torch.cat(feats, dim=-1)[:, :, :-1]  # drop the intrinsics token: (B, V, L, C)
-        raw0 = self.head0(f[:, 0], images[:, 0])  # (B, 12, H, W)
-        raw1 = self.head1(f[:, 1:].flatten(0, 1), images[:, 1:].flatten(0, 1))
-        raw1 = raw1.reshape(b, v - 1, *raw1.shape[1:])
         rays = pixel_rays(K, h, w)  # (B, V, H, W, 3)
 
         depth0 = self._depth(raw0[:, 0])
@@ -362,7 +377,7 @@ class ReconModel(nn.Module):
         # pixel-footprint scale: ~scale_px pixels wide at the Gaussian's own depth (notes section 5)
         focal = 0.5 * (K[..., 0, 0] + K[..., 1, 1])[:, :, None, None, None]
         z = depth.abs().clamp_min(cfg.near)[..., None]
-        scales = F.softplus(sc) * cfg.scale_px * z / focal
+        scales = F.softplus(sc.contiguous()) * cfg.scale_px * z / focal  # strided softplus: ~7x slower on CPU
         if cfg.scale_cap == "soft":
             scales = scales * cfg.max_scale / (cfg.max_scale + scales)
         scales = scales.clamp(cfg.min_scale, cfg.max_scale)

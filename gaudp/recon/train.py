@@ -29,7 +29,7 @@ from gaudp.io import atomic_write_json, atomic_write_text
 from gaudp.recon import checkpoint as ckpt
 from gaudp.recon.config import ReconConfig
 from gaudp.recon.data import ReconBatch
-from gaudp.recon.metrics import Lpips, lpips_status, psnr
+from gaudp.recon.metrics import Lpips, lpips_status, psnr, ssim
 from gaudp.recon.model import ReconModel
 from gaudp.splat import rasterize
 from gaudp.types import Camera, Gaussians
@@ -50,6 +50,10 @@ class TrainConfig:
     alpha_depth: float = 0.1  # GauDP's alpha; metres, L1
     pose_weight: float = 0.1
     lpips_weight: float = 0.05  # NoPoSplat's weight; used only when LPIPS(vgg) weights are on disk
+    # weight of a structural term (1 - SSIM) on the rendered views, 3DGS-style. It stands in for LPIPS's
+    # perceptual term where LPIPS(vgg) weights are absent (always, on the offline cpu machine): MSE
+    # alone converges to correct geometry but leaves renders soft, which SSIM punishes.
+    ssim_weight: float = 0.0
     ckpt_every: int = 10
     keep_checkpoints: int = 2
     val_ratio: float = 0.1  # finetune: share of episodes held out (compare uses the same split)
@@ -63,7 +67,8 @@ class TrainConfig:
         for name in ("steps", "batch_size", "ckpt_every", "keep_checkpoints", "frame_stride"):
             if getattr(self, name) < 1:
                 raise BadInputError(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(self, name)}")
-        for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "weight_decay", "warmup_steps"):
+        for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "ssim_weight", "weight_decay",
+                     "warmup_steps"):
             if getattr(self, name) < 0:
                 raise BadInputError(f"--{name.replace('_', '-')}: expected >= 0, got {getattr(self, name)}")
         if not 0 <= self.val_ratio < 1:
@@ -135,6 +140,10 @@ def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips:
         l_lp = lpips(pred.clamp(0, 1).flatten(0, 1), gt.flatten(0, 1)).mean()
         loss = loss + tcfg.lpips_weight * l_lp
         logs["l_lpips"] = l_lp.item()
+    if tcfg.ssim_weight > 0:
+        l_ssim = 1.0 - ssim(pred.clamp(0, 1), gt).mean()
+        loss = loss + tcfg.ssim_weight * l_ssim
+        logs["l_ssim"] = l_ssim.item()
     with torch.no_grad():
         p = psnr(pred.detach(), gt)
         nh = batch.num_heldout
@@ -163,7 +172,7 @@ def _schedule(tcfg: TrainConfig):
     return f
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
+def truncate_metrics(path: Path, step: int) -> None:
     if not path.is_file():
         return
     keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
@@ -218,7 +227,7 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
         torch.set_rng_state(state["torch_rng"])
         step = int(state["step"])
     metrics_path = run_dir / "metrics.jsonl"
-    _truncate_metrics(metrics_path, step)
+    truncate_metrics(metrics_path, step)
     status = lpips_status()
     lp = Lpips(dev) if status.available and tcfg.lpips_weight > 0 else None
     meta = {"train": to_dict(tcfg), "stage": tcfg.stage, "init": str(init) if init else None,

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from gaudp.policy.config import make_policy_config
-from gaudp.policy.diffusion import make_scheduler
+from gaudp.policy.diffusion import flush_denormals, make_scheduler
 from gaudp.policy.ema import EMA, ema_decay
 from gaudp.policy.encoders import PointMLP, ResNet18GN
 from gaudp.policy.pointcloud import backproject, farthest_point_sample, make_point_cloud
@@ -44,6 +44,15 @@ def test_scheduler_settings():
     s3 = make_scheduler(d3)
     assert type(s3).__name__ == "DDIMScheduler" and s3.config.prediction_type == "sample"
     assert d3.num_inference_steps == 10 and s3.config.set_alpha_to_one
+
+
+def test_flush_denormals_zeroes_subnormals():
+    """Rollouts call it (PolicySource): subnormal activations otherwise take the CPU's slow paths."""
+    if not flush_denormals():
+        pytest.skip("this CPU has no flush-to-zero mode")
+    subnormal = torch.tensor([1e-39], dtype=torch.float32)  # below float32's smallest normal (1.2e-38)
+    assert (subnormal * 1.0).item() == 0.0
+    assert (torch.tensor([1e-37]) * 1.0).item() > 0  # normal numbers are untouched
 
 
 def test_encoder_sizes():

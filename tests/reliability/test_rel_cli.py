@@ -68,6 +68,14 @@ case("recon-finetune-init-missing", "train-recon finetune --init {tmp}/no.ckpt -
      "--out {tmp}/f", "no.ckpt")
 case("recon-finetune-bad-preset", "train-recon finetune --init {recon} --data {store} --preset huge --out {tmp}/f",
      "huge")
+case("recon-finetune-negative-ssim", "train-recon finetune --init {recon} --data {store} --preset tiny "
+     "--ssim-weight -1 --out {tmp}/f", "--ssim-weight")
+case("recon-slim-wider-heads", "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 64 "
+     "--out {tmp}/s", "--head-channels")
+case("recon-slim-zero-heads", "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 0 "
+     "--out {tmp}/s", "--head-channels")
+case("recon-slim-init-is-policy", "train-recon slim --init {policy_ckpt} --data {store} --preset tiny --out {tmp}/s",
+     "reconstructor")
 case("recon-curves-missing-run", "train-recon curves --run {tmp}/norun", "norun")
 case("compare-a-is-policy", "compare --a {policy_ckpt} --b {recon} --data {store} --out {tmp}/cmp", "reconstructor")
 case("compare-missing-store", "compare --a {recon} --b {recon} --data {tmp}/nostore --out {tmp}/cmp", "nostore")

@@ -58,6 +58,9 @@ def register(app: typer.Typer) -> None:
         lr: float = typer.Option(None, "--lr"),
         alpha_depth: float = typer.Option(None, "--alpha-depth", help="weight of the L1 depth loss (metres)"),
         pose_weight: float = typer.Option(None, "--pose-weight", help="weight of the relative-pose loss"),
+        ssim_weight: float = typer.Option(
+            None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
+        ),
         ckpt_every: int = typer.Option(None, "--ckpt-every"),
         device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
         seed: int = typer.Option(0, "--seed"),
@@ -75,7 +78,7 @@ def register(app: typer.Typer) -> None:
         generate_scenes(scenes, _scene_cfg(preset, num_scenes), seed=seed, progress=progress)
         mcfg = get_preset(ReconConfig, preset)
         tcfg = _train_cfg(preset, "pretrain", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
-                          pose_weight=pose_weight, ckpt_every=ckpt_every, seed=seed)
+                          pose_weight=pose_weight, ssim_weight=ssim_weight, ckpt_every=ckpt_every, seed=seed)
         summary = train(out, tcfg, SceneBatches(SceneDataset(scenes), mcfg), model_cfg=mcfg, device=device,
                         progress=progress, extra_meta={"scenes": str(scenes)})
         typer.echo(json.dumps(summary, indent=2))
@@ -91,6 +94,9 @@ def register(app: typer.Typer) -> None:
         lr: float = typer.Option(None, "--lr"),
         alpha_depth: float = typer.Option(None, "--alpha-depth", help="alpha in L = L_rgb + alpha * L_depth"),
         pose_weight: float = typer.Option(None, "--pose-weight"),
+        ssim_weight: float = typer.Option(
+            None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
+        ),
         val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
         frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
         ckpt_every: int = typer.Option(None, "--ckpt-every"),
@@ -114,7 +120,7 @@ def register(app: typer.Typer) -> None:
             raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
         _threads(threads)
         tcfg = _train_cfg(preset, "finetune", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
-                          pose_weight=pose_weight, val_ratio=val_ratio, frame_stride=frame_stride,
+                          pose_weight=pose_weight, ssim_weight=ssim_weight, val_ratio=val_ratio, frame_stride=frame_stride,
                           ckpt_every=ckpt_every, seed=seed)
         store = EpisodeStore.open(data)
         train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
@@ -123,6 +129,49 @@ def register(app: typer.Typer) -> None:
         summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
                         extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps},
                         init_overrides={"scale_cap": scale_cap} if scale_cap else None)
+        typer.echo(json.dumps(summary, indent=2))
+
+    @group.command("slim")
+    def slim(
+        init: Path = typer.Option(..., "--init", help="trained reconstructor checkpoint (the teacher)"),
+        data: Path = typer.Option(..., "--data", help="episode store whose training episodes drive the distillation"),
+        out: Path = typer.Option(Path("runs/recon/slim"), "--out", help="run directory (resumes if present)"),
+        preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper"),
+        head_channels: int = typer.Option(None, "--head-channels", help="the slim heads' width (teacher's: 32)"),
+        steps: int = typer.Option(None, "--steps"),
+        batch_size: int = typer.Option(None, "--batch-size"),
+        lr: float = typer.Option(None, "--lr"),
+        ckpt_every: int = typer.Option(None, "--ckpt-every"),
+        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+        seed: int = typer.Option(0, "--seed"),
+        threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Distil the heads into narrower ones (faster GauDP inference); finetune the result after."""
+        from gaudp.config import from_dict
+        from gaudp.config import preset as get_preset
+        from gaudp.data.sampler import split_episodes
+        from gaudp.data.store import EpisodeStore
+        from gaudp.recon.checkpoint import read_meta
+        from gaudp.recon.config import ReconConfig
+        from gaudp.recon.data import EpisodeBatches
+        from gaudp.recon.slim import SlimConfig, distill_heads
+
+        _threads(threads)
+        kw = {"head_channels": head_channels, "steps": steps, "batch_size": batch_size, "lr": lr,
+              "ckpt_every": ckpt_every, "seed": seed}
+        scfg = dataclasses.replace(get_preset(SlimConfig, preset), **{k: v for k, v in kw.items() if v is not None})
+        meta = read_meta(init)
+        teacher_channels = from_dict(ReconConfig, meta["model"]).head_channels
+        if scfg.head_channels >= teacher_channels:  # before episodes are loaded, not after
+            raise BadInputError(f"--head-channels {scfg.head_channels}: must be below the teacher's {teacher_channels}")
+        store = EpisodeStore.open(data)
+        # the teacher's own training episodes when it records them, so its held-out split stays unseen
+        train_eps = meta.get("train_episodes") or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
+        heldout = [e for e in range(len(store)) if e not in set(train_eps)]
+        batches = EpisodeBatches(store, train_eps, from_dict(ReconConfig, meta["model"]), progress=progress)
+        summary = distill_heads(out, init, batches, scfg, device=device, progress=progress,
+                                extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": heldout})
         typer.echo(json.dumps(summary, indent=2))
 
     @group.command("curves")
