@@ -46,8 +46,12 @@ def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
             with_splats = client.get_render(240, 320, transport_format="png", timeout=90)
             page.screenshot(path=str(ARTIFACTS / "workbench_step0.png"))
             app.splats.visible = False
-            time.sleep(1.5)
-            without = client.get_render(240, 320, transport_format="png", timeout=90)
+            deadline = time.monotonic() + 30  # under full-suite load the hide can take longer to reach the page
+            while True:
+                time.sleep(1.5)
+                without = client.get_render(240, 320, transport_format="png", timeout=90)
+                if _coverage(without) < _coverage(with_splats) - 0.05 or time.monotonic() > deadline:
+                    break
             app.splats.visible = True
             from PIL import Image
 
