@@ -127,6 +127,15 @@ def set_latest(run_dir: str | Path, name: str) -> None:
     atomic_write_text(Path(run_dir) / LATEST, name + "\n")
 
 
+def save_step(run_dir: str | Path, model: ReconModel, meta: dict[str, Any], state: dict[str, Any], keep: int) -> Path:
+    """A resumable step checkpoint `step_NNNNNNN.ckpt` (state["step"]), pointed at by `latest`; older ones pruned."""
+    name = f"step_{int(state['step']):07d}.ckpt"
+    path = save_checkpoint(Path(run_dir) / name, model, meta, state)
+    set_latest(run_dir, name)
+    prune(run_dir, keep)
+    return path
+
+
 def prune(run_dir: str | Path, keep: int = 2) -> None:
     """Delete all but the newest `keep` step checkpoints (never the one `latest` points at)."""
     run_dir = Path(run_dir)

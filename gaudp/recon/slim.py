@@ -5,14 +5,13 @@ DP (issue 6). The heads are the part that can shrink without retraining the trun
 resolution, and on CPU mkldnn's convolutions cost about as much at 24 or 32 channels as at 32 (its
 blocking is 8/16-wide) but less than half at 16. The student copies the teacher's trunk (encoder,
 decoder, pose head) and freezes it, so both see the same features; only the new heads learn, to
-reproduce the teacher's raw per-pixel maps. A short `train-recon finetune` of the slim model afterwards
+reproduce the teacher's Gaussians (see `head_loss`). A short `train-recon finetune` of the slim model afterwards
 closes the remaining render gap with the real losses.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -25,7 +24,7 @@ from gaudp.errors import BadInputError, MismatchError
 from gaudp.io import atomic_write_json
 from gaudp.recon import checkpoint as ckpt
 from gaudp.recon.model import ReconModel
-from gaudp.recon.train import resolve_device, truncate_metrics
+from gaudp.recon.train import resolve_device, truncate_metrics, warmup_cosine
 
 
 @dataclass
@@ -99,13 +98,6 @@ def head_loss(teacher: ReconModel, student: ReconModel, images: torch.Tensor, K:
     return loss, logs
 
 
-def _lr_factor(cfg: SlimConfig, step: int) -> float:
-    if step < cfg.warmup_steps:
-        return (step + 1) / (cfg.warmup_steps + 1)
-    prog = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
-    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * prog))
-
-
 def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: SlimConfig, device: str = "auto",
                   progress: bool = True, extra_meta: dict[str, Any] | None = None) -> dict[str, Any]:
     """Distil `teacher_path`'s heads into `cfg.head_channels`-wide ones, into `run_dir` (resumes there).
@@ -135,7 +127,7 @@ def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: S
     for n, p in student.named_parameters():
         p.requires_grad_(_is_head(n))
     opt = torch.optim.AdamW(heads, lr=cfg.lr, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: _lr_factor(cfg, s))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_cosine(cfg.warmup_steps, cfg.steps, 0.05))
     if state is not None:
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
@@ -165,12 +157,9 @@ def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: S
             bar.update(1)
             bar.set_postfix(loss=f"{last['loss']:.4f}", depth_mm=f"{1e3 * logs['depth_err_m']:.1f}")
             if step % cfg.ckpt_every == 0 or step == cfg.steps:
-                name = f"step_{step:07d}.ckpt"
                 st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
                       "step": step}
-                ckpt.save_checkpoint(run_dir / name, student, {**meta, "step": step}, st)
-                ckpt.set_latest(run_dir, name)
-                ckpt.prune(run_dir, 2)
+                ckpt.save_step(run_dir, student, {**meta, "step": step}, st, keep=2)
     bar.close()
     final = run_dir / "final.ckpt"
     ckpt.save_checkpoint(final, student, {**meta, "step": step})

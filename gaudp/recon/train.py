@@ -161,15 +161,19 @@ def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips:
 # --------------------------------------------------------------------------------------------------
 
 
-def _schedule(tcfg: TrainConfig):
+def warmup_cosine(warmup_steps: int, steps: int, min_ratio: float):
+    """LR factor per step: linear warm-up, then cosine from 1 down to `min_ratio` at `steps`."""
     def f(step: int) -> float:
-        if step < tcfg.warmup_steps:
-            return (step + 1) / (tcfg.warmup_steps + 1)
-        span = max(1, tcfg.steps - tcfg.warmup_steps)
-        prog = min(1.0, (step - tcfg.warmup_steps) / span)
-        return tcfg.min_lr_ratio + (1 - tcfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * prog))
+        if step < warmup_steps:
+            return (step + 1) / (warmup_steps + 1)
+        prog = min(1.0, (step - warmup_steps) / max(1, steps - warmup_steps))
+        return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * prog))
 
     return f
+
+
+def _schedule(tcfg: TrainConfig):
+    return warmup_cosine(tcfg.warmup_steps, tcfg.steps, tcfg.min_lr_ratio)
 
 
 def truncate_metrics(path: Path, step: int) -> None:
@@ -236,12 +240,9 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
         atomic_write_json(meta_path, {**meta, "model": to_dict(model.cfg), "device": str(dev)})
 
     def save(at: int) -> None:
-        name = f"step_{at:07d}.ckpt"
         st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
               "torch_rng": torch.get_rng_state(), "step": at}
-        ckpt.save_checkpoint(run_dir / name, model, {**meta, "step": at}, st)
-        ckpt.set_latest(run_dir, name)
-        ckpt.prune(run_dir, tcfg.keep_checkpoints)
+        ckpt.save_step(run_dir, model, {**meta, "step": at}, st, tcfg.keep_checkpoints)
 
     from tqdm.auto import tqdm
 

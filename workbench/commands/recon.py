@@ -162,14 +162,15 @@ def register(app: typer.Typer) -> None:
               "ckpt_every": ckpt_every, "seed": seed}
         scfg = dataclasses.replace(get_preset(SlimConfig, preset), **{k: v for k, v in kw.items() if v is not None})
         meta = read_meta(init)
-        teacher_channels = from_dict(ReconConfig, meta["model"]).head_channels
+        teacher_cfg = from_dict(ReconConfig, meta["model"])
+        teacher_channels = teacher_cfg.head_channels
         if scfg.head_channels >= teacher_channels:  # before episodes are loaded, not after
             raise BadInputError(f"--head-channels {scfg.head_channels}: must be below the teacher's {teacher_channels}")
         store = EpisodeStore.open(data)
         # the teacher's own training episodes when it records them, so its held-out split stays unseen
         train_eps = meta.get("train_episodes") or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
         heldout = [e for e in range(len(store)) if e not in set(train_eps)]
-        batches = EpisodeBatches(store, train_eps, from_dict(ReconConfig, meta["model"]), progress=progress)
+        batches = EpisodeBatches(store, train_eps, teacher_cfg, progress=progress)
         summary = distill_heads(out, init, batches, scfg, device=device, progress=progress,
                                 extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": heldout})
         typer.echo(json.dumps(summary, indent=2))
