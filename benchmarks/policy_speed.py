@@ -5,12 +5,13 @@ and DP3, on random data.
 Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
 so that load on a shared machine hits them alike) and GauDP/DP ratios measured in this same run.
 Goal (issue 6): GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
-Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT]
+Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT] [--recon-dtype auto]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 import sys
@@ -25,6 +26,7 @@ from gaudp.config import preset  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
 from gaudp.policy.trainer import resolve_device  # noqa: E402
+from gaudp.recon.model import resolve_trunk_dtype  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
 
 
@@ -84,10 +86,14 @@ def main() -> None:
     ap.add_argument("--keep-denormals", action="store_true",
                     help="leave subnormal floats on (rollouts flush them; see gaudp.policy.diffusion.flush_denormals)")
     ap.add_argument("--recon", default=None, help="GauDP's reconstructor checkpoint (default: the preset's, random)")
+    ap.add_argument("--recon-dtype", default="auto", choices=("auto", "float32", "bfloat16"),
+                    help="GauDP's reconstructor blocks (auto: bfloat16 where native, as rollouts run them); "
+                         "when not float32, a float32 GauDP is timed beside it as gaudp_fp32")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     flushed = False if args.keep_denormals else flush_denormals()
     dev = resolve_device(args.device)
+    trunk_dtype = resolve_trunk_dtype(args.recon_dtype, dev)
     results, loaded = {}, {}
     for kind in ("dp", "gaudp", "dp3"):
         torch.manual_seed(0)
@@ -116,6 +122,10 @@ def main() -> None:
         policy.eval()
         results[kind] = r
         loaded[kind] = (policy, one)
+        if kind == "gaudp" and trunk_dtype != torch.float32:
+            loaded["gaudp_fp32"] = (copy.deepcopy(policy), one)
+            results["gaudp_fp32"] = dict(r)
+            policy.reconstructor.set_trunk_dtype(trunk_dtype)
         unc = f" (uncached {r['train_step_uncached_s']:.2f} s)" if "train_step_uncached_s" in r else ""
         print(f"{kind:6s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}", flush=True)
     # inference: the kinds take turns within each repeat, so load on a shared machine hits them alike
@@ -148,10 +158,13 @@ def main() -> None:
         "gaudp_over_dp_calls_per_s_ddpm10": dp["chunk_ddpm10_s"] / g["chunk_ddpm10_s"],
         "gaudp_over_dp_calls_per_s_ddim10": dp["chunk_ddim10_s"] / g["chunk_ddim10_s"],
     }
+    if "gaudp_fp32" in results:
+        ratios["gaudp_fp32_over_dp_calls_per_s_ddpm100"] = dp["chunk_ddpm100_s"] / results["gaudp_fp32"]["chunk_ddpm100_s"]
     for k, v in ratios.items():
         print(f"{k}: {v:.3f}")
     r = ratios["gaudp_over_dp_calls_per_s_ddpm100"]
-    print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100): {'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
+    print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {str(trunk_dtype)[6:]}): "
+          f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
     print(
         json.dumps(
             {
@@ -161,6 +174,7 @@ def main() -> None:
                 "batch_size": args.batch_size,
                 "recon": args.recon or f"{args.preset} preset",
                 "flush_denormals": flushed,
+                "recon_dtype": str(trunk_dtype)[6:],
                 "results": results,
                 "ratios": ratios,
             }

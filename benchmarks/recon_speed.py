@@ -4,12 +4,16 @@ Baseline measured in the same run: the plain DP policy's predict_chunk at the `c
 number of cameras. GauDP reconstructs each of the To observation steps of a chunk, so the share printed
 is To * t_recon / (To * t_recon + t_dp). Goal (issue 5): <= 100 ms per 3-view observation on this CPU.
 
-    .venv/bin/python benchmarks/recon_speed.py [--threads N] [--repeats R] [--recon CKPT]
+With the transformer blocks in bfloat16 (--recon-dtype; auto = bfloat16 where native, as rollouts run
+them), the float32 model is timed beside it.
+
+    .venv/bin/python benchmarks/recon_speed.py [--threads N] [--repeats R] [--recon CKPT] [--recon-dtype auto]
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 
@@ -17,6 +21,7 @@ import torch
 
 from gaudp.config import preset
 from gaudp.recon import ReconConfig, ReconModel, reconstruct
+from gaudp.recon.model import resolve_trunk_dtype
 
 
 def _time(fn, repeats: int) -> float:
@@ -51,6 +56,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--recon", default=None, help="a trained checkpoint (e.g. the slim one) instead of the preset")
+    ap.add_argument("--recon-dtype", default="auto", choices=("auto", "float32", "bfloat16"),
+                    help="the transformer blocks' dtype (gaudp.recon.model.ReconModel.set_trunk_dtype)")
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -62,6 +69,11 @@ def main() -> None:
         torch.manual_seed(0)
         model, what = ReconModel(preset(ReconConfig, "cpu")).eval(), "recon cpu preset"
     cfg = model.cfg
+    dtype = resolve_trunk_dtype(args.recon_dtype, "cpu")
+    fp32_model = None
+    if dtype != torch.float32:
+        fp32_model = copy.deepcopy(model)
+        model.set_trunk_dtype(dtype)
     print(f"{what}: {cfg.image_height}x{cfg.image_width}, patch {cfg.patch_size}, head channels {cfg.head_channels}, "
           f"{model.num_parameters() / 1e6:.2f} M params, torch threads {torch.get_num_threads()}")
     K = torch.tensor([[cfg.image_width / 2, 0, cfg.image_width / 2], [0, cfg.image_width / 2, cfg.image_height / 2],
@@ -70,7 +82,11 @@ def main() -> None:
         images = torch.rand(1, v, 3, cfg.image_height, cfg.image_width, generator=torch.Generator().manual_seed(v))
         Kv = K.expand(1, v, 3, 3)
         t = _time(lambda images=images, Kv=Kv: reconstruct(model, images, Kv), args.repeats)
-        line = f"views {v}: reconstruct {t * 1000:7.1f} ms per observation (goal <= 100 ms: {'met' if t <= 0.1 else 'NOT met'})"
+        line = (f"views {v}: reconstruct {t * 1000:7.1f} ms per observation, blocks in {str(dtype)[6:]} "
+                f"(goal <= 100 ms: {'met' if t <= 0.1 else 'NOT met'})")
+        if fp32_model is not None:
+            t32 = _time(lambda images=images, Kv=Kv: reconstruct(fp32_model, images, Kv), args.repeats)
+            line += f" | float32 {t32 * 1000:7.1f} ms ({t32 / t:.2f}x)"
         try:
             t_dp, to = _policy_baseline(v, max(3, args.repeats // 3))
             share = to * t / (to * t + t_dp)

@@ -37,8 +37,10 @@ from gaudp.types import EpisodeRecord
 SOURCES = ("policy", "expert", "hold")
 RECORD_MODES = ("failures", "all", "none")
 DEVICES = ("auto", "cpu", "cuda")
+RECON_DTYPES = ("auto", "float32", "bfloat16")
 EVAL_FILE, EPISODES_FILE, RESULTS_FILE, RESULTS_MD = "eval.json", "episodes.jsonl", "results.json", "results.md"
-RESUME_KEYS = ("task", "source", "ckpt", "robustness", "max_steps", "success_check", "profile", "inference_steps")
+RESUME_KEYS = ("task", "source", "ckpt", "robustness", "max_steps", "success_check", "profile", "inference_steps",
+               "recon_dtype")
 
 RecordWriter = Callable[[EpisodeRecord, Path], list[str]]
 
@@ -59,6 +61,7 @@ class EvalConfig:
     success_check: str = "step"
     inference_steps: int | None = None
     threads: int = 1  # torch threads per worker: 1 s vs 4.5 s per cpu-preset DP call on the shared 2-core box
+    recon_dtype: str = "auto"  # GauDP's reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16
 
     def __post_init__(self) -> None:
         from gaudp.sim import check_task, get_profile
@@ -82,6 +85,8 @@ class EvalConfig:
             get_profile(self.profile)
         if self.threads < 1:
             raise BadInputError(f"--threads: expected >= 1, got {self.threads}")
+        if self.recon_dtype not in RECON_DTYPES:
+            raise BadInputError(f"--recon-dtype: {self.recon_dtype!r} is not one of {', '.join(RECON_DTYPES)}")
         self.robustness = check_perturbations(tuple(self.robustness))
 
     @property
@@ -113,10 +118,12 @@ def resolve_device(device: str):
     return _rd(device)
 
 
-def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", recon: str | os.PathLike | None = None):
+def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", recon: str | os.PathLike | None = None,
+                     recon_dtype: str = "auto"):
     """(policy, meta, ckpt_dir) for `task`: a checkpoint of another task or arm count is a one-line MismatchError.
 
-    GauDP's frozen reconstructor comes from `recon`, else from the path recorded in the checkpoint meta.
+    GauDP's frozen reconstructor comes from `recon`, else from the path recorded in the checkpoint meta; its
+    transformer blocks run in `recon_dtype` (gaudp.recon.model.resolve_trunk_dtype).
     """
     from gaudp.policy.checkpoint import (
         check_meta,
@@ -146,6 +153,10 @@ def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", r
         reconstructor = load_checkpoint(path).model
     dev = resolve_device(device)
     policy, meta = load_policy(ckpt_dir, reconstructor=reconstructor, device=dev, task=task, num_arms=spec.num_arms)
+    if getattr(policy, "reconstructor", None) is not None:
+        from gaudp.recon.model import resolve_trunk_dtype
+
+        policy.reconstructor.set_trunk_dtype(resolve_trunk_dtype(recon_dtype, dev))
     return policy, meta, ckpt_dir
 
 
@@ -159,7 +170,8 @@ def build_source(spec: dict):
         return HoldSource()
     if kind == "expert":
         return ExpertReplaySource(spec["task"])
-    policy, meta, _ = load_eval_policy(spec["ckpt"], spec["task"], spec["device"], spec.get("recon"))
+    policy, meta, _ = load_eval_policy(spec["ckpt"], spec["task"], spec["device"], spec.get("recon"),
+                                       spec.get("recon_dtype", "auto"))
     name = f"policy:{meta.get('policy_kind')}" + ("" if meta.get("ablation", "none") == "none" else f"-{meta['ablation']}")
     return PolicySource(policy, agent_cameras(spec["task"]), device=next(policy.parameters()).device, name=name,
                         record_gaussians=spec.get("record_gaussians", False),
@@ -313,10 +325,17 @@ def _worker_main(cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int],
 # ---------------------------------------------------------------------------------------------- driver
 
 
-def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str) -> dict:
+def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses_recon: bool = False) -> dict:
+    """What an eval's episodes depend on; a resumed eval must match it (RESUME_KEYS). recon_dtype is the
+    resolved dtype of GauDP's reconstructor blocks (None for policies without one)."""
+    recon_dtype = None
+    if uses_recon:
+        from gaudp.recon.model import resolve_trunk_dtype
+
+        recon_dtype = str(resolve_trunk_dtype(cfg.recon_dtype, resolve_device(cfg.device))).removeprefix("torch.")
     return {"task": cfg.task, "source": source, "ckpt": str(Path(ckpt).resolve()) if ckpt else None,
             "robustness": list(cfg.robustness), "max_steps": cfg.max_steps, "success_check": cfg.success_check,
-            "profile": profile, "inference_steps": cfg.inference_steps}
+            "profile": profile, "inference_steps": cfg.inference_steps, "recon_dtype": recon_dtype}
 
 
 def evaluate(
@@ -368,7 +387,8 @@ def evaluate(
     elif train_data is not None:
         raise BadInputError("--train-data: only meaningful with --source policy")
     profile = cfg.profile or meta.get("profile") or meta.get("render_profile") or "fast"
-    ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile)
+    uses_recon = meta.get("policy_kind") == "gaudp" and meta.get("ablation", "none") != "no_gaussian"
+    ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile, uses_recon)
     out.mkdir(parents=True, exist_ok=True)
     eval_file = out / EVAL_FILE
     if eval_file.exists():
@@ -387,7 +407,8 @@ def evaluate(
     todo = [s for s in cfg.seeds if s not in done]
     source_spec = {"source": source, "task": cfg.task, "ckpt": str(ckpt_dir) if ckpt_dir else None,
                    "recon": str(recon) if recon else None, "device": cfg.device,
-                   "record_gaussians": cfg.record != "none", "inference_steps": cfg.inference_steps}
+                   "record_gaussians": cfg.record != "none", "inference_steps": cfg.inference_steps,
+                   "recon_dtype": cfg.recon_dtype}
     t0 = time.perf_counter()
     if todo:
         bar = None

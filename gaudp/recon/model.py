@@ -28,6 +28,29 @@ _N_OPA, _N_SCALE, _N_ROT, _N_RGB = 1, 3, 4, 3
 _N_PARAM = _N_OPA + _N_SCALE + _N_ROT + _N_RGB
 
 
+TRUNK_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+
+
+def native_bf16(device: str | torch.device) -> bool:
+    """Whether bfloat16 matmuls run natively here (CUDA with bf16, or a CPU with AVX512-BF16 / AMX via
+    oneDNN); elsewhere they are emulated and slower than float32."""
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    if dev.type == "cpu":
+        return torch.backends.mkldnn.is_available() and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    return False
+
+
+def resolve_trunk_dtype(name: str, device: str | torch.device) -> torch.dtype:
+    """--recon-dtype: "auto" is bfloat16 where it is native (see native_bf16), float32 otherwise."""
+    if name == "auto":
+        return torch.bfloat16 if native_bf16(device) else torch.float32
+    if name not in TRUNK_DTYPES:
+        raise BadInputError(f"--recon-dtype: expected auto, float32 or bfloat16, got {name!r}")
+    return TRUNK_DTYPES[name]
+
+
 # --------------------------------------------------------------------------------------------------
 # 2-D rotary position embedding
 # --------------------------------------------------------------------------------------------------
@@ -261,6 +284,26 @@ class ReconModel(nn.Module):
             cos, sin = rope_tables(pos, dim // heads, cfg.rope_base)
             self.register_buffer(f"_{name}_cos", cos, persistent=False)
             self.register_buffer(f"_{name}_sin", sin, persistent=False)
+        self.trunk_dtype = torch.float32
+
+    def set_trunk_dtype(self, dtype: torch.dtype) -> ReconModel:
+        """Run the transformer blocks (encoder and decoder) in `dtype`, for inference.
+
+        Why: the blocks are ~3/4 of a reconstruction and matmul-bound; in bfloat16 on a CPU with AMX they
+        take ~28 % less time, and the Gaussians' positions move by a median 0.5 mm (p99 13 mm) on the
+        cpu-preset scenes. Embeddings, norms, the pose and Gaussian heads stay float32, and so do the
+        outputs. The blocks' weights are cast in place: do not train or save a model after this.
+        """
+        if dtype not in TRUNK_DTYPES.values():
+            raise BadInputError(f"set_trunk_dtype: expected one of {list(TRUNK_DTYPES)}, got {dtype}")
+        for blocks in (self.enc_blocks, self.dec_blocks, self.dec_blocks2):
+            blocks.to(dtype)
+        self.trunk_dtype = dtype
+        return self
+
+    def _rope(self, name: str) -> tuple[Tensor, Tensor]:
+        cos, sin = getattr(self, f"_{name}_cos"), getattr(self, f"_{name}_sin")
+        return cos.to(self.trunk_dtype), sin.to(self.trunk_dtype)
 
     def _init_head_bias(self, head: GaussianHead, pos_ch: int) -> None:
         """Start at init_depth (or a point init_depth ahead), opacity_init, ~scale_px pixels, identity, grey."""
@@ -298,20 +341,21 @@ class ReconModel(nn.Module):
         cfg = self.cfg
         x = self.patch_embed(images.flatten(0, 1) * 2 - 1).flatten(2).transpose(1, 2)  # (BV, L, D)
         kn = normalize_intrinsics(K, cfg.image_height, cfg.image_width).reshape(b * v, 1, 9)
-        x = torch.cat([x, self.intrinsics_embed(kn)], dim=1)
-        rope = (self._enc_cos, self._enc_sin)
+        x = torch.cat([x, self.intrinsics_embed(kn)], dim=1).to(self.trunk_dtype)
+        rope = self._rope("enc")
         for blk in self.enc_blocks:
             x = blk(x, rope)
-        return self.enc_norm(x).reshape(b, v, x.shape[1], -1)
+        return self.enc_norm(x.float()).reshape(b, v, x.shape[1], -1)
 
     def decode(self, tokens: Tensor) -> list[Tensor]:
         """Encoder tokens (B, V, L1, enc_dim) -> hooked decoder features, each (B, V, L1, dec_dim)."""
         b, v, l1, _ = tokens.shape
         x = self.decoder_embed(tokens)
-        rope = (self._dec_cos, self._dec_sin)
-        rope_mem = (self._dec_cos.repeat(v - 1, 1), self._dec_sin.repeat(v - 1, 1))
-        others = [[u for u in range(v) if u != i] for i in range(v)]
         feats = [x]
+        x = x.to(self.trunk_dtype)
+        rope = self._rope("dec")
+        rope_mem = (rope[0].repeat(v - 1, 1), rope[1].repeat(v - 1, 1))
+        others = [[u for u in range(v) if u != i] for i in range(v)]
         for i in range(self.cfg.dec_depth):
             mem = x[:, others[0]].reshape(b, (v - 1) * l1, -1)
             x0 = self.dec_blocks[i](x[:, 0], mem, rope, rope_mem)
@@ -321,9 +365,9 @@ class ReconModel(nn.Module):
             ).reshape(b, v - 1, l1, -1)
             x = torch.cat([x0[:, None], xr], dim=1)
             if i + 1 == self.cfg.dec_depth:
-                x = self.dec_norm(x)
+                x = self.dec_norm(x.float())
             if i + 1 in self.hooks:
-                feats.append(x)
+                feats.append(x.float())
         return feats
 
     def features(self, images: Tensor, K: Tensor) -> tuple[Tensor, Tensor]:

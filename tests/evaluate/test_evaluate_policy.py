@@ -171,3 +171,37 @@ def test_gaudp_rollout_records_gaussians(render_env, tmp_path: Path) -> None:
     assert s.gaussians["means"].shape == (2, 32, 40, 3) and s.gaussians_frame_world_from.shape == (4, 4)
     assert s.dispatched["agent1/colour"].shape == (32, 40, 3) and s.gaussians["opacities"].shape == (2, 32, 40)
     assert rec.steps[1].gaussians is None
+
+
+def test_eval_policy_runs_the_reconstructor_blocks_in_the_asked_dtype(tmp_path: Path) -> None:
+    from gaudp.evaluate import load_eval_policy
+    from gaudp.recon.checkpoint import save_checkpoint as save_recon
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel, native_bf16
+
+    torch.manual_seed(0)
+    recon = ReconModel(ReconConfig())
+    rpath = save_recon(tmp_path / "recon.ckpt", recon)
+    ckpt = save_tiny(tmp_path / "gaudp", kind="gaudp", recon=recon, recon_meta={"path": str(rpath)})
+    dtypes = {}
+    for name in ("float32", "bfloat16", "auto"):
+        policy, _, _ = load_eval_policy(ckpt, TASK, "cpu", recon_dtype=name)
+        r = policy.reconstructor
+        dtypes[name] = r.trunk_dtype
+        assert next(r.enc_blocks.parameters()).dtype == r.trunk_dtype
+        assert r.head0.out.weight.dtype == torch.float32 and r.patch_embed.weight.dtype == torch.float32
+    assert dtypes["float32"] == torch.float32 and dtypes["bfloat16"] == torch.bfloat16
+    assert dtypes["auto"] == (torch.bfloat16 if native_bf16("cpu") else torch.float32)
+
+
+def test_eval_identity_records_the_resolved_reconstructor_dtype() -> None:
+    """An eval resumed with another reconstructor precision would mix episodes: recon_dtype is a resume key."""
+    from gaudp.evaluate.eval import RESUME_KEYS, EvalConfig, _identity
+    from gaudp.recon.model import native_bf16
+
+    assert "recon_dtype" in RESUME_KEYS
+    ids = {name: _identity(EvalConfig(recon_dtype=name, device="cpu"), "policy", None, "fast", uses_recon=True)
+           for name in ("auto", "float32", "bfloat16")}
+    assert ids["float32"]["recon_dtype"] == "float32" and ids["bfloat16"]["recon_dtype"] == "bfloat16"
+    assert ids["auto"]["recon_dtype"] == ("bfloat16" if native_bf16("cpu") else "float32")
+    assert _identity(EvalConfig(device="cpu"), "policy", None, "fast")["recon_dtype"] is None  # DP, DP3, no_gaussian

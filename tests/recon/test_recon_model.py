@@ -11,7 +11,7 @@ from gaudp.config import preset
 from gaudp.errors import BadInputError, MismatchError
 from gaudp.recon.checkpoint import load_checkpoint, save_checkpoint
 from gaudp.recon.config import ReconConfig
-from gaudp.recon.model import ReconModel, reconstruct
+from gaudp.recon.model import ReconModel, native_bf16, reconstruct, resolve_trunk_dtype
 
 
 def _inputs(cfg: ReconConfig, B: int = 2, V: int = 3, seed: int = 0):
@@ -183,3 +183,36 @@ def test_rope_is_a_relative_rotation_per_axis():
     assert torch.allclose(s1, s2, atol=1e-5), (float(s1), float(s2))
     # and a different offset gives a different score
     assert not torch.allclose((rot(q, 2) * rot(k, 0)).sum(), s2, atol=1e-3)
+
+
+def test_bfloat16_trunk_keeps_float32_outputs_close_to_float32():
+    """Inference precision (set_trunk_dtype): only the transformer blocks change dtype; the Gaussians stay
+    float32 and near the float32 model's (bf16 keeps ~3 significant digits per activation)."""
+    import copy
+
+    torch.manual_seed(0)
+    model = ReconModel(preset(ReconConfig, "tiny")).eval()
+    images, K = _inputs(model.cfg, V=3)
+    ref = reconstruct(model, images, K)
+    low = copy.deepcopy(model).set_trunk_dtype(torch.bfloat16)
+    assert next(low.dec_blocks2.parameters()).dtype == torch.bfloat16
+    assert low.head1.out.weight.dtype == torch.float32 and low.decoder_embed.weight.dtype == torch.float32
+    g = reconstruct(low, images, K)
+    for name in ("means", "scales", "opacities", "colors", "quats"):
+        a, b = getattr(g, name), getattr(ref, name)
+        assert a.dtype == torch.float32
+        assert not torch.equal(a, b)  # the blocks really ran in bf16
+        rel = (a - b).abs().median() / b.abs().median().clamp_min(1e-6)
+        assert rel < 2e-2, name
+    back = low.set_trunk_dtype(torch.float32)
+    assert torch.allclose(reconstruct(back, images, K).means, ref.means, atol=5e-2)
+    with pytest.raises(BadInputError, match="set_trunk_dtype"):
+        model.set_trunk_dtype(torch.float16)
+
+
+def test_resolve_trunk_dtype_names_the_flag():
+    assert resolve_trunk_dtype("float32", "cpu") == torch.float32
+    assert resolve_trunk_dtype("bfloat16", "cpu") == torch.bfloat16
+    assert resolve_trunk_dtype("auto", "cpu") == (torch.bfloat16 if native_bf16("cpu") else torch.float32)
+    with pytest.raises(BadInputError, match="--recon-dtype"):
+        resolve_trunk_dtype("fp8", "cpu")

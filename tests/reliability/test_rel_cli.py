@@ -89,6 +89,7 @@ case("eval-bad-record-mode", "eval --task LiftBarrier-rf --source hold --record 
 case("eval-bad-robustness", "eval --task LiftBarrier-rf --source hold --robustness fog --out {tmp}/e", "fog")
 case("eval-bad-device", "eval --task LiftBarrier-rf --ckpt {policy_run} --device tpu --out {tmp}/e", "--device")
 case("eval-bad-source", "eval --task LiftBarrier-rf --source magic --out {tmp}/e", "--source")
+case("eval-bad-recon-dtype", "eval --task LiftBarrier-rf --source hold --recon-dtype fp8 --out {tmp}/e", "--recon-dtype")
 case("eval-policy-no-ckpt", "eval --task LiftBarrier-rf --out {tmp}/e", "--ckpt")
 case("results-missing-dir", "results {tmp}/noresults", "noresults")
 case("results-not-a-dir", "results {garbage}", "garbage")

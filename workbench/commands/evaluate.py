@@ -44,6 +44,8 @@ def eval_cmd(
     inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
     train_data: str = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
     threads: int = typer.Option(1, "--threads", help="torch threads per worker process"),
+    recon_dtype: str = typer.Option("auto", "--recon-dtype",
+                                    help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16"),
     progress: bool = typer.Option(True, "--progress/--no-progress"),
 ) -> None:
     """Evaluate a policy (or the expert / do-nothing baselines) in closed loop; writes results.json and .md."""
@@ -52,7 +54,8 @@ def eval_cmd(
     try:
         cfg = EvalConfig(task=task, episodes=episodes, seed_start=seed_start, workers=workers, record=record,
                          robustness=tuple(robustness or ()), device=device, max_steps=max_steps, profile=profile,
-                         success_check=success_check, inference_steps=inference_steps, threads=threads)
+                         success_check=success_check, inference_steps=inference_steps, threads=threads,
+                         recon_dtype=recon_dtype)
         with warnings.catch_warnings():  # the same notes come back in rep.warnings, printed once below
             warnings.simplefilter("ignore", UserWarning)
             rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
