@@ -290,7 +290,7 @@ class ReconModel(nn.Module):
         """Run the transformer blocks (encoder and decoder) in `dtype`, for inference.
 
         Why: the blocks are ~3/4 of a reconstruction and matmul-bound; in bfloat16 on a CPU with AMX they
-        take ~28 % less time, and the Gaussians' positions move by a median 0.5 mm (p99 13 mm) on the
+        take ~28 % less time, and the Gaussians' positions move by a median 0.4-0.5 mm (p99 14-20 mm) on the
         cpu-preset scenes. Embeddings, norms, the pose and Gaussian heads stay float32, and so do the
         outputs. The blocks' weights are cast in place: do not train or save a model after this.
         """
@@ -422,6 +422,7 @@ class ReconModel(nn.Module):
         focal = 0.5 * (K[..., 0, 0] + K[..., 1, 1])[:, :, None, None, None]
         z = depth.abs().clamp_min(cfg.near)[..., None]
         scales = F.softplus(sc.contiguous()) * cfg.scale_px * z / focal  # strided softplus: ~7x slower on CPU
+        uncapped = scales
         if cfg.scale_cap == "soft":
             scales = scales * cfg.max_scale / (cfg.max_scale + scales)
         scales = scales.clamp(cfg.min_scale, cfg.max_scale)
@@ -439,7 +440,7 @@ class ReconModel(nn.Module):
             opacities=torch.sigmoid(opa[..., 0]),
             colors=torch.sigmoid(rgb),
             frame="cam0",
-            meta={"cam0_from_cam": poses, "depth": depth},
+            meta={"cam0_from_cam": poses, "depth": depth, "scales_uncapped": uncapped},
         )
 
     def _depth(self, raw: Tensor) -> Tensor:

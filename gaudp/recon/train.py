@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from gaudp.config import from_dict, register_presets, to_dict
@@ -54,6 +55,11 @@ class TrainConfig:
     # perceptual term where LPIPS(vgg) weights are absent (always, on the offline cpu machine): MSE
     # alone converges to correct geometry but leaves renders soft, which SSIM punishes.
     ssim_weight: float = 0.0
+    # weight of an anisotropy penalty, mean(relu(log(s_max / s_min) - log(aniso_ratio))) on the uncapped
+    # scales. Two or three views leave thin needles unpunished (they tile the source views and the one
+    # novel view; median aspect 50-200 in every model before it), which look like streaks from elsewhere.
+    aniso_weight: float = 0.0
+    aniso_ratio: float = 4.0
     ckpt_every: int = 10
     keep_checkpoints: int = 2
     val_ratio: float = 0.1  # finetune: share of episodes held out (compare uses the same split)
@@ -67,10 +73,12 @@ class TrainConfig:
         for name in ("steps", "batch_size", "ckpt_every", "keep_checkpoints", "frame_stride"):
             if getattr(self, name) < 1:
                 raise BadInputError(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(self, name)}")
-        for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "ssim_weight", "weight_decay",
-                     "warmup_steps"):
+        for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "ssim_weight", "aniso_weight",
+                     "weight_decay", "warmup_steps"):
             if getattr(self, name) < 0:
                 raise BadInputError(f"--{name.replace('_', '-')}: expected >= 0, got {getattr(self, name)}")
+        if self.aniso_ratio < 1:
+            raise BadInputError(f"--aniso-ratio: expected >= 1, got {self.aniso_ratio}")
         if not 0 <= self.val_ratio < 1:
             raise BadInputError(f"--val-ratio: expected in [0, 1), got {self.val_ratio}")
 
@@ -144,6 +152,11 @@ def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips:
         l_ssim = 1.0 - ssim(pred.clamp(0, 1), gt).mean()
         loss = loss + tcfg.ssim_weight * l_ssim
         logs["l_ssim"] = l_ssim.item()
+    if tcfg.aniso_weight > 0:
+        s = g.meta["scales_uncapped"].clamp_min(1e-12).log()
+        l_aniso = F.relu(s.max(-1).values - s.min(-1).values - math.log(tcfg.aniso_ratio)).mean()
+        loss = loss + tcfg.aniso_weight * l_aniso
+        logs["l_aniso"] = l_aniso.item()
     with torch.no_grad():
         p = psnr(pred.detach(), gt)
         nh = batch.num_heldout

@@ -99,3 +99,38 @@ def test_ssim_term_enters_the_loss():
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
     with pytest.raises(BadInputError, match="--ssim-weight"):
         dataclasses.replace(base, ssim_weight=-1.0)
+
+
+def test_anisotropy_term_enters_the_loss_and_rounds_needles():
+    """The penalty counts only aspect ratios above aniso_ratio, and its gradient shrinks the long axis."""
+    import math
+
+    torch.manual_seed(0)
+    cfg = preset(ReconConfig, "tiny")
+    model = ReconModel(cfg)
+    batch = _batch(cfg, torch.Generator().manual_seed(1))
+    with torch.no_grad():  # make needles: one scale channel of each head far above the others
+        for head in (model.head0, model.head1):
+            o = head.out.bias.shape[0] - 10  # opacity, 3 scales, 4 rotation, 3 colour
+            head.out.bias[o] += 4.0
+    base = dataclasses.replace(preset(TrainConfig, "tiny"), lpips_weight=0.0)
+    l0, logs0 = compute_loss(model, batch, base)
+    l1, logs1 = compute_loss(model, batch, dataclasses.replace(base, aniso_weight=0.2, aniso_ratio=2.0))
+    assert "l_aniso" not in logs0 and logs1["l_aniso"] > 0.3
+    assert float((l1 - l0).detach()) == pytest.approx(0.2 * logs1["l_aniso"], rel=1e-4)
+    s = model(batch.context_rgb, batch.context_K).meta["scales_uncapped"].detach().log()
+    expect = torch.relu(s.max(-1).values - s.min(-1).values - math.log(2.0)).mean()
+    assert logs1["l_aniso"] == pytest.approx(float(expect), rel=1e-4)
+    _, loose = compute_loss(model, batch, dataclasses.replace(base, aniso_weight=0.2, aniso_ratio=1e6))
+    assert loose["l_aniso"] == 0.0
+    opt = torch.optim.SGD(model.parameters(), lr=0.05)
+    tcfg = dataclasses.replace(base, aniso_weight=1.0, aniso_ratio=2.0)
+    for _ in range(5):
+        opt.zero_grad()
+        loss, logs = compute_loss(model, batch, tcfg)
+        loss.backward()
+        opt.step()
+    assert logs["l_aniso"] < logs1["l_aniso"]
+    for bad, flag in (({"aniso_weight": -1.0}, "--aniso-weight"), ({"aniso_ratio": 0.5}, "--aniso-ratio")):
+        with pytest.raises(BadInputError, match=flag):
+            dataclasses.replace(base, **bad)

@@ -70,6 +70,8 @@ case("recon-finetune-bad-preset", "train-recon finetune --init {recon} --data {s
      "huge")
 case("recon-finetune-negative-ssim", "train-recon finetune --init {recon} --data {store} --preset tiny "
      "--ssim-weight -1 --out {tmp}/f", "--ssim-weight")
+case("recon-finetune-aniso-ratio-below-one", "train-recon finetune --init {recon} --data {store} --preset tiny "
+     "--aniso-ratio 0.5 --out {tmp}/f", "--aniso-ratio")
 case("recon-slim-wider-heads", "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 64 "
      "--out {tmp}/s", "--head-channels")
 case("recon-slim-zero-heads", "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 0 "

@@ -14,7 +14,8 @@ def served():
     started = []
 
     def start(record, **kw):
-        server, app = start_server(record, port=0, config=kw.pop("config", AppConfig(image_width=64)), **kw)
+        server, app = start_server(record, port=0, config=kw.pop("config", AppConfig(image_width=64, crop_workspace=False)),
+                                   **kw)  # the analytic table plane runs past the workspace box
         started.append((server, app))
         app.wait_idle()
         return server, app
@@ -83,6 +84,22 @@ def test_gaussian_controls(served):
     app.frustum_checkbox.value = False
     app.wait_idle()
     assert not app.frustums["head_camera_agent0"].visible
+
+
+def test_workspace_crop_toggle(served):
+    rec = analytic_record(T=2, A=2)
+    g = rec.steps[0].gaussians
+    lo, hi = (np.asarray(b, np.float32) for b in views.WORKSPACE_BOUNDS)
+    m = g["means"].reshape(-1, 3)
+    visible = g["opacities"].reshape(-1) > 0.05
+    inside = visible & ((m >= lo) & (m <= hi)).all(1)
+    assert 0 < inside.sum() < visible.sum()  # the plane runs past the box: the crop has something to do
+    _, app = served(rec, config=AppConfig(image_width=64))
+    assert app.crop_checkbox.value and app.splats.buffer.shape[0] == inside.sum()
+    assert "cropped to the workspace" in app.gaussian_md.content
+    app.crop_checkbox.value = False
+    app.wait_idle()
+    assert app.splats.buffer.shape[0] == visible.sum() and "cropped" not in app.gaussian_md.content
 
 
 def test_pretrained_finetuned_toggle(served):

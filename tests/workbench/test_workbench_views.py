@@ -109,3 +109,24 @@ def test_panda_fk_matches_franka_dh_at_zero():
     assert chunk.shape == (2, 8, 3)
     assert kinematics.chunk_ee_path(rec, 1) is None
     np.testing.assert_allclose(base_pose((1, 2, 0), 90)[:3, 0], [0, 1, 0], atol=1e-12)
+
+
+def test_splat_arrays_crop_keeps_only_world_points_inside_the_box():
+    rec = analytic_record(T=1, A=2)
+    g = dict(rec.steps[0].gaussians)
+    g["opacities"] = np.full_like(g["opacities"], 0.9)
+    full, _, _, _ = views.splat_arrays(g, None, 0.0)
+    lo, hi = full.min(0), full.max(0)
+    mid = (lo + hi) / 2
+    box = (tuple(lo - 1e-3), (float(mid[0]), float(hi[1] + 1e-3), float(hi[2] + 1e-3)))  # the x <= mid half
+    c, cov, rgb, op = views.splat_arrays(g, None, 0.0, crop=box)
+    inside = full[:, 0] <= mid[0]
+    assert 0 < len(c) < len(full) and len(c) == inside.sum() == len(cov) == len(rgb) == len(op)
+    np.testing.assert_allclose(c, full[inside], atol=1e-6)
+    # the box is in the world frame: a field given in another frame is moved first, then cropped
+    T = np.eye(4)
+    T[:3, 3] = (10.0, 0.0, 0.0)
+    moved = {**g, "means": g["means"] - T[:3, 3].astype(np.float32)}
+    c2, _, _, _ = views.splat_arrays(moved, T, 0.0, crop=box)
+    np.testing.assert_allclose(c2, c, atol=1e-4)
+    assert len(views.splat_arrays(g, None, 0.0, crop=((100, 100, 100), (101, 101, 101)))[0]) == 0

@@ -36,6 +36,7 @@ class AppConfig:
     frustum_scale: float = 0.12
     cache_fields: int = 8
     fk_delay_s: float = 1.0  # chunk overlays' kinematics load this long after the first frame
+    crop_workspace: bool = True  # start with Gaussians outside views.WORKSPACE_BOUNDS hidden (a GUI toggle)
 
     def __post_init__(self) -> None:
         if not 16 <= self.image_width <= 2048:
@@ -63,6 +64,7 @@ class ViewState:
     model: str = views.DEFAULT_MODEL
     opacity_min: float = 0.05
     color_by: str = "rgb"
+    crop_workspace: bool = True
     channel: str = "colour"
     show_frustums: bool = True
     show_chunks: bool = True
@@ -88,7 +90,7 @@ class Workbench:
         self.rollout_fn = rollout_fn
         self.records = dict(records or {})
         self.record: EpisodeRecord | None = None
-        self.state = ViewState()
+        self.state = ViewState(crop_workspace=self.config.crop_workspace)
         self._cv = threading.Condition()
         self._requested = 0
         self._rendered = 0
@@ -149,6 +151,9 @@ class Workbench:
             self.opacity_slider = gui.add_slider("opacity ≥", min=0.0, max=1.0, step=0.01,
                                                  initial_value=self.state.opacity_min)
             self.color_dropdown = gui.add_dropdown("colour by", ("rgb", "view"), initial_value="rgb")
+            self.crop_checkbox = gui.add_checkbox("crop to workspace", initial_value=self.state.crop_workspace,
+                                                  hint="hide Gaussians outside the table's workspace box "
+                                                       "(floor and background pixels land metres away)")
             self.frustum_checkbox = gui.add_checkbox("camera frustums", initial_value=True)
             self.chunk_checkbox = gui.add_checkbox("action chunks", initial_value=True)
             self.gaussian_md = gui.add_markdown("")
@@ -165,6 +170,7 @@ class Workbench:
         bind(self.model_dropdown, "model", str)
         bind(self.opacity_slider, "opacity_min", float)
         bind(self.color_dropdown, "color_by", str)
+        bind(self.crop_checkbox, "crop_workspace", bool)
         bind(self.channel_dropdown, "channel", str)
         bind(self.frustum_checkbox, "show_frustums", bool)
         bind(self.chunk_checkbox, "show_chunks", bool)
@@ -406,7 +412,7 @@ class Workbench:
         self._fk_thread.start()
 
     def _splat_arrays(self, record: EpisodeRecord, gi: int, state: ViewState):
-        key = (gi, state.model, round(state.opacity_min, 4), state.color_by)
+        key = (gi, state.model, round(state.opacity_min, 4), state.color_by, state.crop_workspace)
         if key in self._splat_cache:
             self._splat_cache.move_to_end(key)
             return key, self._splat_cache[key]
@@ -414,7 +420,8 @@ class Workbench:
         models = views.models_at(s)
         g = models.get(state.model) or next(iter(models.values()))
         arrays = views.splat_arrays(g, s.gaussians_frame_world_from, state.opacity_min, state.color_by,
-                                    views.view_ids(g, s.info), self.config.max_gaussians)
+                                    views.view_ids(g, s.info), self.config.max_gaussians,
+                                    views.WORKSPACE_BOUNDS if state.crop_workspace else None)
         if self.config.cache_fields:
             self._splat_cache[key] = arrays
             while len(self._splat_cache) > self.config.cache_fields:
@@ -434,15 +441,20 @@ class Workbench:
             gi = int(self._gstep[t])
             if gi >= 0:
                 key, (c, cov, rgb, op) = self._splat_arrays(record, gi, state)
-                if key != self._splat_key:
+                if key != self._splat_key and len(c) == 0:  # e.g. the crop leaves nothing: show nothing
+                    if self.splats is not None:
+                        self.splats.visible = False
+                    self._splat_key = key
+                elif key != self._splat_key:
                     if self.splats is None:
                         self.splats = self.server.scene.add_gaussian_splats("/gaussians", c, cov, rgb, op)
                     else:
                         self.splats.set_gaussians(c, cov, rgb, op)
                         self.splats.visible = True
                     self._splat_key = key
+                crop = ", cropped to the workspace" if state.crop_workspace else ""
                 self.gaussian_md.content = (f"{len(c):,} Gaussians shown (field from step {record.steps[gi].step}, "
-                                            f"model `{state.model}`)")
+                                            f"model `{state.model}`{crop})")
             elif self.splats is not None:
                 self.splats.visible = False
                 self._splat_key = None

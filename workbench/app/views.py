@@ -111,15 +111,23 @@ def _to_half(a: np.ndarray) -> np.ndarray:
     return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).half().numpy()
 
 
+# World-frame box (metres) the "crop to workspace" view keeps: DP3's workspace crop (gaudp.policy.config.
+# PointCloudConfig), with the table top (z = 0) kept. Pixels of the floor and of the empty background
+# become Gaussians metres away (81 % of the shipped sample's field), which hide the table from most angles.
+WORKSPACE_BOUNDS = ((-0.8, -1.0, -0.05), (0.8, 1.0, 0.8))
+
+
 def splat_arrays(
     g: dict[str, np.ndarray], world_from_frame: np.ndarray | None = None, opacity_min: float = 0.0,
     color_by: str = "rgb", views: np.ndarray | None = None, max_gaussians: int | None = None,
+    crop: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One step's field -> viser's (centers (N,3), covariances (N,3,3) float16, rgbs (N,3), opacities (N,1)), world.
 
     color_by "view" paints each Gaussian with its source view's agent colour (which agent it is
     dispatched to); `max_gaussians` keeps an even stride subset (bandwidth on slow clients), each widened
-    by sqrt(N / max) so the subset still covers the surfaces.
+    by sqrt(N / max) so the subset still covers the surfaces. `crop` (lo, hi) keeps only the Gaussians
+    whose world-frame centre lies inside that box.
     """
     means = g["means"].reshape(-1, 3).astype(np.float32)
     quats = g["quats"].reshape(-1, 4).astype(np.float32)
@@ -127,6 +135,11 @@ def splat_arrays(
     opac = g["opacities"].reshape(-1).astype(np.float32)
     cols = g["colors"].reshape(-1, 3).astype(np.float32)
     keep = opac > opacity_min
+    T = None if world_from_frame is None else np.asarray(world_from_frame, dtype=np.float32)
+    if crop is not None:
+        world = means if T is None else means @ T[:3, :3].T + T[:3, 3]
+        lo, hi = np.asarray(crop[0], np.float32), np.asarray(crop[1], np.float32)
+        keep &= ((world >= lo) & (world <= hi)).all(axis=1)
     if views is not None and len(views) == len(opac) and color_by == "view":
         cols = AGENT_COLORS[views % len(AGENT_COLORS)].astype(np.float32) / 255.0
     grow = 1.0
@@ -137,8 +150,7 @@ def splat_arrays(
         keep[idx[np.linspace(0, len(idx) - 1, max_gaussians).astype(np.int64)]] = True
     means, quats, scales, opac, cols = means[keep], quats[keep], scales[keep], opac[keep], cols[keep]
     R = rotmats_np(quats)
-    if world_from_frame is not None:
-        T = np.asarray(world_from_frame, dtype=np.float32)
+    if T is not None:
         means = means @ T[:3, :3].T + T[:3, 3]
         if not np.allclose(T[:3, :3], np.eye(3)):  # one (3N, 3) BLAS product, not N batched 3x3 ones
             R = (R.transpose(0, 2, 1).reshape(-1, 3) @ T[:3, :3].T).reshape(-1, 3, 3).transpose(0, 2, 1)

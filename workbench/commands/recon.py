@@ -97,6 +97,10 @@ def register(app: typer.Typer) -> None:
         ssim_weight: float = typer.Option(
             None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
         ),
+        aniso_weight: float = typer.Option(
+            None, "--aniso-weight", help="weight of the penalty on Gaussians longer than --aniso-ratio x their width"
+        ),
+        aniso_ratio: float = typer.Option(None, "--aniso-ratio", help="longest / shortest scale allowed unpenalised"),
         val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
         frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
         ckpt_every: int = typer.Option(None, "--ckpt-every"),
@@ -120,7 +124,8 @@ def register(app: typer.Typer) -> None:
             raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
         _threads(threads)
         tcfg = _train_cfg(preset, "finetune", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
-                          pose_weight=pose_weight, ssim_weight=ssim_weight, val_ratio=val_ratio, frame_stride=frame_stride,
+                          pose_weight=pose_weight, ssim_weight=ssim_weight, aniso_weight=aniso_weight,
+                          aniso_ratio=aniso_ratio, val_ratio=val_ratio, frame_stride=frame_stride,
                           ckpt_every=ckpt_every, seed=seed)
         store = EpisodeStore.open(data)
         train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
