@@ -33,6 +33,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--every", type=int, default=4, help="reconstruct every k-th step (raised to fit --max-mb)")
     p.add_argument("--reference-step", type=int, default=None, help="recon panel step (default: the middle)")
     p.add_argument("--max-steps", type=int, default=None, help="episode step limit (default: the task's)")
+    p.add_argument("--inference-steps", type=int, default=None,
+                   help="policy denoising steps (default: the checkpoint's; the README evaluates DDPM-10)")
     p.add_argument("--max-mb", type=float, default=15.0, help="size cap per written file")
     p.add_argument("--out-dir", type=Path, default=ROOT / "recordings")
     p.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
@@ -81,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
             episode = load_record(a.from_record)
             a.task, a.seed = episode.task, episode.seed
         else:
-            episode = record_episode(a.task, a.seed, ckpt=a.ckpt, device=a.device, max_steps=a.max_steps)
+            episode = record_episode(a.task, a.seed, ckpt=a.ckpt, device=a.device, max_steps=a.max_steps,
+                                     inference_steps=a.inference_steps)
         t_roll = time.perf_counter() - t0
         print(f"[sample] {episode.source} on {a.task} seed {a.seed}: {'success' if episode.success else 'failure'} "
               f"in {episode.num_steps} steps ({t_roll:.0f} s)", flush=True)
