@@ -26,7 +26,8 @@ from gaudp.config import preset  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
 from gaudp.policy.trainer import resolve_device  # noqa: E402
-from gaudp.recon.model import resolve_trunk_dtype  # noqa: E402
+from gaudp.recon.config import TRUNK_DTYPE_CHOICES  # noqa: E402
+from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
 
 
@@ -86,7 +87,7 @@ def main() -> None:
     ap.add_argument("--keep-denormals", action="store_true",
                     help="leave subnormal floats on (rollouts flush them; see gaudp.policy.diffusion.flush_denormals)")
     ap.add_argument("--recon", default=None, help="GauDP's reconstructor checkpoint (default: the preset's, random)")
-    ap.add_argument("--recon-dtype", default="auto", choices=("auto", "float32", "bfloat16"),
+    ap.add_argument("--recon-dtype", default="auto", choices=TRUNK_DTYPE_CHOICES,
                     help="GauDP's reconstructor blocks (auto: bfloat16 where native, as rollouts run them); "
                          "when not float32, a float32 GauDP is timed beside it as gaudp_fp32")
     args = ap.parse_args()
@@ -163,7 +164,7 @@ def main() -> None:
     for k, v in ratios.items():
         print(f"{k}: {v:.3f}")
     r = ratios["gaudp_over_dp_calls_per_s_ddpm100"]
-    print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {str(trunk_dtype)[6:]}): "
+    print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {trunk_dtype_name(trunk_dtype)}): "
           f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
     print(
         json.dumps(
@@ -174,7 +175,7 @@ def main() -> None:
                 "batch_size": args.batch_size,
                 "recon": args.recon or f"{args.preset} preset",
                 "flush_denormals": flushed,
-                "recon_dtype": str(trunk_dtype)[6:],
+                "recon_dtype": trunk_dtype_name(trunk_dtype),
                 "results": results,
                 "ratios": ratios,
             }

@@ -21,7 +21,8 @@ import torch
 
 from gaudp.config import preset
 from gaudp.recon import ReconConfig, ReconModel, reconstruct
-from gaudp.recon.model import resolve_trunk_dtype
+from gaudp.recon.config import TRUNK_DTYPE_CHOICES
+from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name
 
 
 def _time(fn, repeats: int) -> float:
@@ -56,7 +57,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--recon", default=None, help="a trained checkpoint (e.g. the slim one) instead of the preset")
-    ap.add_argument("--recon-dtype", default="auto", choices=("auto", "float32", "bfloat16"),
+    ap.add_argument("--recon-dtype", default="auto", choices=TRUNK_DTYPE_CHOICES,
                     help="the transformer blocks' dtype (gaudp.recon.model.ReconModel.set_trunk_dtype)")
     args = ap.parse_args()
     if args.threads:
@@ -82,7 +83,7 @@ def main() -> None:
         images = torch.rand(1, v, 3, cfg.image_height, cfg.image_width, generator=torch.Generator().manual_seed(v))
         Kv = K.expand(1, v, 3, 3)
         t = _time(lambda images=images, Kv=Kv: reconstruct(model, images, Kv), args.repeats)
-        line = (f"views {v}: reconstruct {t * 1000:7.1f} ms per observation, blocks in {str(dtype)[6:]} "
+        line = (f"views {v}: reconstruct {t * 1000:7.1f} ms per observation, blocks in {trunk_dtype_name(dtype)} "
                 f"(goal <= 100 ms: {'met' if t <= 0.1 else 'NOT met'})")
         if fp32_model is not None:
             t32 = _time(lambda images=images, Kv=Kv: reconstruct(fp32_model, images, Kv), args.repeats)

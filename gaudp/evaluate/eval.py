@@ -37,7 +37,6 @@ from gaudp.types import EpisodeRecord
 SOURCES = ("policy", "expert", "hold")
 RECORD_MODES = ("failures", "all", "none")
 DEVICES = ("auto", "cpu", "cuda")
-RECON_DTYPES = ("auto", "float32", "bfloat16")
 EVAL_FILE, EPISODES_FILE, RESULTS_FILE, RESULTS_MD = "eval.json", "episodes.jsonl", "results.json", "results.md"
 RESUME_KEYS = ("task", "source", "ckpt", "robustness", "max_steps", "success_check", "profile", "inference_steps",
                "recon_dtype")
@@ -64,6 +63,7 @@ class EvalConfig:
     recon_dtype: str = "auto"  # GauDP's reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16
 
     def __post_init__(self) -> None:
+        from gaudp.recon.config import TRUNK_DTYPE_CHOICES
         from gaudp.sim import check_task, get_profile
 
         check_task(self.task)
@@ -85,8 +85,8 @@ class EvalConfig:
             get_profile(self.profile)
         if self.threads < 1:
             raise BadInputError(f"--threads: expected >= 1, got {self.threads}")
-        if self.recon_dtype not in RECON_DTYPES:
-            raise BadInputError(f"--recon-dtype: {self.recon_dtype!r} is not one of {', '.join(RECON_DTYPES)}")
+        if self.recon_dtype not in TRUNK_DTYPE_CHOICES:
+            raise BadInputError(f"--recon-dtype: {self.recon_dtype!r} is not one of {', '.join(TRUNK_DTYPE_CHOICES)}")
         self.robustness = check_perturbations(tuple(self.robustness))
 
     @property
@@ -141,8 +141,7 @@ def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", r
     meta = read_meta(ckpt_dir)
     check_meta(meta, ckpt_dir, task=task, num_arms=spec.num_arms)
     reconstructor = None
-    kind, ablation = meta.get("policy_kind"), meta.get("ablation", "none")
-    if kind == "gaudp" and ablation != "no_gaussian":
+    if uses_reconstructor(meta):
         path = recon or recorded_recon_path(meta, ckpt_dir)
         if not path:
             raise BadInputError(f"--recon: {ckpt_dir} is a GauDP policy and records no reconstructor path; pass --recon")
@@ -325,14 +324,19 @@ def _worker_main(cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int],
 # ---------------------------------------------------------------------------------------------- driver
 
 
+def uses_reconstructor(meta: dict) -> bool:
+    """Whether a policy checkpoint's meta describes a GauDP that reconstructs (every ablation but no_gaussian)."""
+    return meta.get("policy_kind") == "gaudp" and meta.get("ablation", "none") != "no_gaussian"
+
+
 def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses_recon: bool = False) -> dict:
     """What an eval's episodes depend on; a resumed eval must match it (RESUME_KEYS). recon_dtype is the
     resolved dtype of GauDP's reconstructor blocks (None for policies without one)."""
     recon_dtype = None
     if uses_recon:
-        from gaudp.recon.model import resolve_trunk_dtype
+        from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name
 
-        recon_dtype = str(resolve_trunk_dtype(cfg.recon_dtype, resolve_device(cfg.device))).removeprefix("torch.")
+        recon_dtype = trunk_dtype_name(resolve_trunk_dtype(cfg.recon_dtype, resolve_device(cfg.device)))
     return {"task": cfg.task, "source": source, "ckpt": str(Path(ckpt).resolve()) if ckpt else None,
             "robustness": list(cfg.robustness), "max_steps": cfg.max_steps, "success_check": cfg.success_check,
             "profile": profile, "inference_steps": cfg.inference_steps, "recon_dtype": recon_dtype}
@@ -379,7 +383,7 @@ def evaluate(
                        f"seeds of {where} (e.g. {overlap[:5]}): these episodes are not held out")
                 warnings.warn(msg, stacklevel=2)
                 notes.append("warning: " + msg)
-        if meta.get("policy_kind") == "gaudp" and meta.get("ablation", "none") != "no_gaussian":
+        if uses_reconstructor(meta):
             rpath = recon or recorded_recon_path(meta, ckpt_dir)
             if not rpath or not Path(rpath).exists():
                 raise BadInputError(f"--recon: GauDP policy {ckpt_dir} needs its reconstructor checkpoint "
@@ -387,8 +391,7 @@ def evaluate(
     elif train_data is not None:
         raise BadInputError("--train-data: only meaningful with --source policy")
     profile = cfg.profile or meta.get("profile") or meta.get("render_profile") or "fast"
-    uses_recon = meta.get("policy_kind") == "gaudp" and meta.get("ablation", "none") != "no_gaussian"
-    ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile, uses_recon)
+    ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile, uses_reconstructor(meta))
     out.mkdir(parents=True, exist_ok=True)
     eval_file = out / EVAL_FILE
     if eval_file.exists():

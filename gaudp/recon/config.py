@@ -15,6 +15,8 @@ OTHER_VIEW_MODES = ("pose_depth", "xyz")
 
 
 SCALE_CAPS = ("soft", "clamp")
+# --recon-dtype: the inference dtype of the transformer blocks (gaudp.recon.model.resolve_trunk_dtype)
+TRUNK_DTYPE_CHOICES = ("auto", "float32", "bfloat16")
 
 
 @dataclass

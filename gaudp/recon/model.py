@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from gaudp.errors import BadInputError
-from gaudp.recon.config import ReconConfig
+from gaudp.recon.config import TRUNK_DTYPE_CHOICES, ReconConfig
 from gaudp.types import Gaussians, rotmat_to_quat
 
 # raw channels of the Gaussian head after the position channels
@@ -28,7 +28,12 @@ _N_OPA, _N_SCALE, _N_ROT, _N_RGB = 1, 3, 4, 3
 _N_PARAM = _N_OPA + _N_SCALE + _N_ROT + _N_RGB
 
 
-TRUNK_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+TRUNK_DTYPES = {name: getattr(torch, name) for name in TRUNK_DTYPE_CHOICES if name != "auto"}
+
+
+def trunk_dtype_name(dtype: torch.dtype) -> str:
+    """torch.bfloat16 -> "bfloat16": the --recon-dtype spelling, for logs and eval identities."""
+    return str(dtype).removeprefix("torch.")
 
 
 def native_bf16(device: str | torch.device) -> bool:
@@ -47,7 +52,7 @@ def resolve_trunk_dtype(name: str, device: str | torch.device) -> torch.dtype:
     if name == "auto":
         return torch.bfloat16 if native_bf16(device) else torch.float32
     if name not in TRUNK_DTYPES:
-        raise BadInputError(f"--recon-dtype: expected auto, float32 or bfloat16, got {name!r}")
+        raise BadInputError(f"--recon-dtype: expected one of {', '.join(TRUNK_DTYPE_CHOICES)}, got {name!r}")
     return TRUNK_DTYPES[name]
 
 

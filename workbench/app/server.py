@@ -441,12 +441,11 @@ class Workbench:
             gi = int(self._gstep[t])
             if gi >= 0:
                 key, (c, cov, rgb, op) = self._splat_arrays(record, gi, state)
-                if key != self._splat_key and len(c) == 0:  # e.g. the crop leaves nothing: show nothing
-                    if self.splats is not None:
-                        self.splats.visible = False
-                    self._splat_key = key
-                elif key != self._splat_key:
-                    if self.splats is None:
+                if key != self._splat_key:
+                    if len(c) == 0:  # e.g. the crop leaves nothing: show nothing
+                        if self.splats is not None:
+                            self.splats.visible = False
+                    elif self.splats is None:
                         self.splats = self.server.scene.add_gaussian_splats("/gaussians", c, cov, rgb, op)
                     else:
                         self.splats.set_gaussians(c, cov, rgb, op)
