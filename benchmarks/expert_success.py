@@ -7,8 +7,9 @@ import argparse
 import json
 import sys
 
-from gaudp.experts.solutions import ROBOFACTORY_LENGTH, tasks_with_solutions
+from gaudp.experts.solutions import tasks_with_solutions
 from gaudp.experts.survey import survey
+from gaudp.sim import TASKS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
         lo, hi = (min(r.lengths), max(r.lengths)) if r.lengths else (0, 0)
         fails = ", ".join(f"{s}: {why}" for s, why in r.failures.items()) or "-"
         print(f"| {task} | {r.successes}/{len(r.seeds)} | {r.mean_length:.0f} ({lo}-{hi}) | "
-              f"{ROBOFACTORY_LENGTH[task]} | {r.seconds / len(r.seeds):.2f} | {fails} |", flush=True)
+              f"{TASKS[task].robofactory_length} | {r.seconds / len(r.seeds):.2f} | {fails} |", flush=True)
         rows.append({"task": task, "successes": r.successes, "seeds": len(r.seeds), "lengths": r.lengths,
                      "failures": r.failures, "seconds": r.seconds})
     if args.json:

@@ -4,7 +4,7 @@ and DP3, on random data.
 
 Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
 so that load on a shared machine hits them alike) and GauDP/DP ratios measured in this same run.
-Goal (issue 6): GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
+Goal: GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
 Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT] [--recon-dtype auto]
 """
 

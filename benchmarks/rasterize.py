@@ -1,9 +1,9 @@
 """Rasterizer speed and memory: the numba backend (CPU default) and the torch backend (tuned eager, optionally
-compiled, autograd compositing, and the frozen first version "torch-v1") vs the dense baseline, in one run.
+compiled, autograd compositing) vs the dense baseline, in one run.
 
 Scenes are pixel-aligned reconstructor-like fields (one Gaussian per source pixel, ~0.5 px std-dev footprint
 on a ground plane + sphere): 2 source views of 96x128 = 24,576 Gaussians ("25k"), 4 views = 49,152 ("50k"),
-rendered into 2 or 4 views of 96x128 (issue 4's cases); plus the reconstructor's training render (cpu preset:
+rendered into 2 or 4 views of 96x128; plus the reconstructor's training render (cpu preset:
 batch 2, 3 context views of 48x64 -> 3 views, and batch 1 at 96x128). Each (config, backend) runs in its own
 process so peak RSS is its own. Judge by "cpu s" (process CPU time, 1 torch thread by default): the machine
 is shared and wall time follows its load.
@@ -11,7 +11,7 @@ The dense baseline costs O(pixels x Gaussians); at these sizes it is timed on a 
 by H / rows (its cost is exactly linear in the number of pixels), which the table marks.
 
     .venv/bin/python benchmarks/rasterize.py [--repeats 5] [--quick] [--compile] [--threads 1]
-Goal (issue 4): forward+backward of 50k Gaussians into 4 views of 96x128 in <= 0.3 s on the 2-core CPU.
+Goal: forward+backward of 50k Gaussians into 4 views of 96x128 in <= 0.3 s on the 2-core CPU.
 """
 
 from __future__ import annotations
@@ -25,13 +25,12 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from types import SimpleNamespace
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # (label, batch, source views, rendered views, width, height)
-ISSUE = [("issue", 1, 2, 2, 128, 96), ("issue", 1, 2, 4, 128, 96), ("issue", 1, 4, 2, 128, 96),
-         ("issue", 1, 4, 4, 128, 96)]
+GOAL_CASES = [("goal", 1, 2, 2, 128, 96), ("goal", 1, 2, 4, 128, 96), ("goal", 1, 4, 2, 128, 96),
+         ("goal", 1, 4, 4, 128, 96)]
 RECON = [("recon", 2, 3, 3, 64, 48), ("recon", 1, 3, 3, 128, 96)]
 
 
@@ -56,7 +55,6 @@ def _child(cfg: tuple, backend: str, repeats: int, rows: int, threads: int) -> d
         torch.set_num_threads(threads)
 
     from gaudp.splat import fuse, rasterize
-    from gaudp.splat.legacy import rasterize_v1
     from gaudp.types import Camera, Gaussians
 
     _label, batch, src_views, views, W, H = cfg
@@ -76,9 +74,6 @@ def _child(cfg: tuple, backend: str, repeats: int, rows: int, threads: int) -> d
         return {k: v.clone().requires_grad_(True) for k, v in g.as_dict().items()}
 
     def fwd(p):
-        if backend == "torch-v1":
-            rgb, depth, alpha, info = rasterize_v1(Gaussians(**p), cams, W, height)
-            return SimpleNamespace(rgb=rgb, depth=depth, alpha=alpha, info=info)
         return rasterize(Gaussians(**p), cams, W, height, backend=name, autograd_composite=ag)
 
     def loss(out):
@@ -152,14 +147,14 @@ def main() -> None:
         cfg = (f[0], *map(int, f[1:6]))
         print(json.dumps(_child(cfg, f[6], int(f[7]), int(f[8]), int(f[9]))))
         return
-    configs = [ISSUE[-1], RECON[0]] if args.quick else ISSUE + RECON
-    backends = ["numba", "torch", *(["torch-compiled"] if args.compile else []), "torch-autograd", "torch-v1"]
+    configs = [GOAL_CASES[-1], RECON[0]] if args.quick else GOAL_CASES + RECON
+    backends = ["numba", "torch", *(["torch-compiled"] if args.compile else []), "torch-autograd"]
     backends += [] if args.no_dense else ["dense"]
     print(f"rasterize benchmark: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, "
           f"{args.threads or 'default'} torch thread(s)")
     print(
         f"{'case':>6} {'BxWxH':>9} {'N':>6} {'V':>2} {'backend':>15} {'rows':>4} {'fwd s':>7} "
-        f"{'fwd+bwd s':>9} {'cpu s':>6} {'1st s':>6} {'peak MB':>7} {'pairs':>8} {'dense/this':>10} {'v1/this':>7}"
+        f"{'fwd+bwd s':>9} {'cpu s':>6} {'1st s':>6} {'peak MB':>7} {'pairs':>8} {'dense/this':>10}"
     )
     for cfg in configs:
         rows = {}
@@ -168,18 +163,17 @@ def main() -> None:
             band = cfg[5] if backend != "dense" else args.dense_rows
             rows[backend] = _run(cfg, backend, reps, band, args.threads)
         dense = rows["dense"]["fwdbwd_cpu_s"] if "dense" in rows else float("nan")
-        v1 = rows["torch-v1"]["fwdbwd_cpu_s"]
         for backend, r in rows.items():
             c = r["fwdbwd_cpu_s"]
             print(
                 f"{cfg[0]:>6} {r['cfg']:>9} {r['n']:>6} {r['views']:>2} {backend:>15} {r['rows']:>4} "
                 f"{r['fwd_s']:>7.3f} {r['fwdbwd_s']:>9.3f} {c:>6.3f} {r['first_s']:>6.1f} "
-                f"{r['peak_mb']:>7.0f} {str(r['pairs'] or '-'):>8} {_ratio(dense, c):>10} {v1 / c:>6.2f}x"
+                f"{r['peak_mb']:>7.0f} {str(r['pairs'] or '-'):>8} {_ratio(dense, c):>10}"
             )
     print("N = Gaussians per batch element; ratios use cpu s (process CPU time of fwd+bwd, median).")
     print("dense rows < H: timed on that band of rows and scaled by H/rows; peak MB is for that band.")
     print("1st s = wall time of the first fwd+bwd (for torch-compiled: the one-off compile).")
-    print("goal (issue 4): 50k Gaussians -> 4 views of 96x128 fwd+bwd <= 0.3 s (the CPU default, numba)")
+    print("goal: 50k Gaussians -> 4 views of 96x128 fwd+bwd <= 0.3 s (the CPU default, numba)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Baseline measured in the same run: the plain DP policy's predict_chunk at the `cpu` preset with the same
 number of cameras. GauDP reconstructs each of the To observation steps of a chunk, so the share printed
-is To * t_recon / (To * t_recon + t_dp). Goal (issue 5): <= 100 ms per 3-view observation on this CPU.
+is To * t_recon / (To * t_recon + t_dp). Goal: <= 100 ms per 3-view observation on this CPU.
 
 With the transformer blocks in bfloat16 (--recon-dtype; auto = bfloat16 where native, as rollouts run
 them), the float32 model is timed beside it.

@@ -77,3 +77,15 @@ def package_versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             pass
     return out
+
+
+def die_with_parent() -> None:
+    """Linux: this process gets SIGKILL when its parent dies, so a killed coordinator (an eval, the experiment
+    runner) leaves no writer behind to race the rerun. Call it in the child (e.g. as a preexec_fn)."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass

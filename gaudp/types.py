@@ -1,6 +1,6 @@
 """Data types shared by every room: cameras, Gaussians and the episode record.
 
-Conventions (DESIGN.md section 3): cameras are OpenCV (x right, y down, z forward); quaternions are
+Conventions: cameras are OpenCV (x right, y down, z forward); quaternions are
 wxyz and unit; Gaussian scales are standard deviations in metres; colours are linear RGB in [0, 1].
 Shapes use one vocabulary: B batch, T time, V views, A agents, N Gaussians, H/W image size.
 """

@@ -31,7 +31,7 @@ from gaudp.errors import BadInputError, GaudpError, MismatchError
 from gaudp.evaluate.robustness import check_perturbations, make_perturbation
 from gaudp.evaluate.rollout import SUCCESS_CHECKS, RolloutConfig, rollout
 from gaudp.evaluate.stats import summarize_episodes
-from gaudp.io import atomic_write_json, atomic_write_text, package_versions
+from gaudp.io import atomic_write_json, atomic_write_text, die_with_parent, package_versions
 from gaudp.types import EpisodeRecord
 
 SOURCES = ("policy", "expert", "hold")
@@ -69,8 +69,9 @@ class EvalConfig:
         check_task(self.task)
         if self.episodes < 1:
             raise BadInputError(f"--episodes: expected a positive number of episodes, got {self.episodes}")
-        if self.seed_start < 0:
-            raise BadInputError(f"--seed-start: expected >= 0, got {self.seed_start}")
+        from gaudp.sim.spec import check_seed
+
+        check_seed(self.seed_start, "--seed-start", self.episodes)
         if self.workers < 1:
             raise BadInputError(f"--workers: expected >= 1, got {self.workers}")
         if self.record not in RECORD_MODES:
@@ -305,19 +306,8 @@ def _run_seeds_inner(cfg, out, source_spec, seeds, record_writer, profile, bar) 
     return n
 
 
-def _die_with_parent() -> None:
-    """Linux: a worker gets SIGKILL when the coordinator dies, so a killed eval leaves no writer behind."""
-    import ctypes
-    import signal
-
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _worker_main(cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int], record_writer, profile: str) -> None:
-    _die_with_parent()
+    die_with_parent()
     _run_seeds(cfg, Path(out), source_spec, seeds, record_writer, profile)
 
 
@@ -325,8 +315,10 @@ def _worker_main(cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int],
 
 
 def uses_reconstructor(meta: dict) -> bool:
-    """Whether a policy checkpoint's meta describes a GauDP that reconstructs (every ablation but no_gaussian)."""
-    return meta.get("policy_kind") == "gaudp" and meta.get("ablation", "none") != "no_gaussian"
+    """Whether a policy checkpoint's meta describes a variant that calls the reconstructor."""
+    from gaudp.variants import get_variant
+
+    return get_variant(str(meta.get("policy_kind")), str(meta.get("ablation", "none"))).uses_gaussians
 
 
 def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses_recon: bool = False) -> dict:
@@ -488,7 +480,7 @@ def build_summary(cfg: EvalConfig, ident: dict, rows: list[dict], meta: dict, ck
         **ident, "seed_start": cfg.seed_start, "seed_end": cfg.seed_start + cfg.episodes - 1,
         "policy_kind": meta.get("policy_kind", ident["source"]), "ablation": meta.get("ablation", "none"),
         "num_arms": meta.get("num_arms"), "image_size": meta.get("image_size"), "train_step": meta.get("step"),
-        **s, "notes": notes, "eval_wall_s_this_session": wall_s,
+        **s, "notes": notes, "eval_wall_s_this_run": wall_s,
         "device": str(resolve_device(cfg.device)) if ident["source"] == "policy" else "cpu",
         "package_versions": package_versions(),
     }

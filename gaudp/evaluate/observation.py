@@ -23,12 +23,8 @@ GRIPPER_OPEN = 1.0  # the expert's initial gripper command (gaudp.experts.execut
 
 
 def policy_input_keys(cfg) -> tuple[str, ...]:
-    """Extra observation keys a policy config needs besides rgb/state (the same rule as gaudp.policy.run)."""
-    if cfg.kind == "gaudp":
-        return (OBS_K, OBS_WORLD_FROM_CAM) if cfg.ablation == "unify_coords" else (OBS_K,)
-    if cfg.kind == "dp3":
-        return (OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM)
-    return ()
+    """Extra observation keys a policy config needs besides rgb/state (its variant's, as training reads)."""
+    return cfg.variant.extra_keys
 
 
 def agent_cameras(task: str) -> list[str]:

@@ -17,7 +17,7 @@ import torch
 from gaudp.errors import BadInputError
 from gaudp.evaluate.observation import GRIPPER_OPEN, policy_input_keys, policy_observation, policy_state
 from gaudp.policy.diffusion import flush_denormals
-from gaudp.types import ARM_ACTION_DIM, OBS_K, OBS_RGB, OBS_WORLD_FROM_CAM
+from gaudp.types import ARM_ACTION_DIM, OBS_K, OBS_RGB
 
 
 @dataclass
@@ -184,23 +184,25 @@ class PolicySource:
 
     @torch.no_grad()
     def _add_gaussians(self, out: Act, o: dict, obs: dict) -> None:
-        from gaudp.policy.dispatch import reconstruct_grids
+        """The step's field for the 3-D view (view 0's frame, placed in the world by view 0's camera pose,
+        for display only) and each agent's dispatched grid in the policy's own dispatch frame."""
+        from gaudp.policy.dispatch import dispatch, grids_to_size, resize_for_recon
 
-        unify = self.cfg.ablation == "unify_coords"
-        w0 = o[OBS_WORLD_FROM_CAM][:, 0] if unify else None
-        grids = reconstruct_grids(self.policy.reconstructor, o[OBS_RGB], o[OBS_K], self.cfg.image_size, w0)
-        g = grids[0].permute(0, 2, 3, 1).float().cpu().numpy()  # (V, H, W, 14)
+        images, K = resize_for_recon(self.policy.reconstructor, o[OBS_RGB], o[OBS_K])
+        field = self.policy.reconstructor(images, K)
+        grids = grids_to_size(dispatch(field, self.cfg.variant.frame), self.cfg.image_size)
+        f = {k: v[0] for k, v in field.to_numpy().items()}  # (V, h, w, ...)
         out.gaussians = {
-            "means": g[..., 0:3].copy(), "opacities": g[..., 3].copy(), "scales": np.exp(g[..., 4:7]),
-            "quats": g[..., 7:11].copy(), "colors": np.clip(g[..., 11:14], 0, 1),
+            "means": f["means"].copy(), "opacities": f["opacities"].copy(), "scales": f["scales"].copy(),
+            "quats": f["quats"].copy(), "colors": np.clip(f["colors"], 0, 1),
         }
-        out.gaussians_world_from = (np.eye(4) if unify else
-                                    np.asarray(obs["cameras"][self.cameras[0]]["world_from_cam"], np.float64))
+        out.gaussians_world_from = np.asarray(obs["cameras"][self.cameras[0]]["world_from_cam"], np.float64)
+        g = grids[0].permute(0, 2, 3, 1).float().cpu().numpy()  # (V, H, W, 14)
         out.dispatched = {}
         for i in range(g.shape[0]):
-            out.dispatched[f"agent{i}/colour"] = out.gaussians["colors"][i]
-            out.dispatched[f"agent{i}/depth"] = g[i, ..., 2].copy()
+            out.dispatched[f"agent{i}/colour"] = np.clip(g[i, ..., 11:14], 0, 1)
+            out.dispatched[f"agent{i}/depth"] = g[i, ..., 2].copy()  # z in agent i's dispatch frame
             out.dispatched[f"agent{i}/opacity"] = g[i, ..., 3].copy()
-            out.dispatched[f"agent{i}/scale"] = out.gaussians["scales"][i]
+            out.dispatched[f"agent{i}/scale"] = np.exp(g[i, ..., 4:7])
             out.dispatched[f"agent{i}/position"] = g[i, ..., 0:3].copy()
         out.info["gaussians_model"] = "finetuned"

@@ -1,6 +1,7 @@
 """The paper's result tables (section 4 and the appendix) with our measured numbers beside them.
 
-PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each). Our
+PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each), gathered
+from the task specs. Our
 numbers come from `results.json` files (gaudp.evaluate.eval) found under a directory; a method/task we
 have not evaluated shows "-". A result's method is named from its policy kind and ablation.
 """
@@ -13,31 +14,25 @@ from pathlib import Path
 from typing import Any
 
 from gaudp.errors import BadInputError
+from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
+from gaudp.variants import VARIANTS
 
-TASK_ORDER = ("LiftBarrier-rf", "PlaceFood-rf", "TwoRobotsStackCube-rf", "CameraAlignment-rf",
-              "ThreeRobotsStackCube-rf", "TakePhoto-rf")
-TASK_LABELS = {"LiftBarrier-rf": "Lift Barrier (2)", "PlaceFood-rf": "Place Food (2)",
-               "TwoRobotsStackCube-rf": "Stack Cube (2)", "CameraAlignment-rf": "Align Camera (3)",
-               "ThreeRobotsStackCube-rf": "Stack Cube (3)", "TakePhoto-rf": "Take Photo (4)"}
+TASK_ORDER = tuple(TASKS)
+TASK_LABELS = {t: spec.label for t, spec in TASKS.items()}
 
-# Table "Success rate comparison across multi-agent manipulation tasks" (tab:main), in TASK_ORDER.
-PAPER_MAIN = {
-    "DP3(XYZ)": (30, 21, 1, 3, 0, 9),
-    "DP3(XYZ+RGB)": (31, 25, 1, 18, 0, 11),
-    "3D Dense Policy": (28, 18, 0, 0, 0, 7),
-    "DP": (9, 12, 6, 3, 0, 0),
-    "2D Dense Policy": (3, 2, 0, 0, 0, 9),
-    "GauDP": (72, 15, 2, 26, 0, 3),
-}
-# Ablation table (exp:abla-tab) plus the appendix's global vs local policy table.
-PAPER_ABLATION = {
-    "w/ unify coor.": (30, 1, 8, 26, 0, 0),
-    "w/o prefuse": (2, 4, 0, 1, 0, 0),
-    "w/o Image": (32, 7, 0, 28, 0, 0),
-    "w/o Gaussian": (9, 12, 6, 3, 0, 0),
-    "Local GauDP": (3, 12, 0, 15, 0, 2),
-    "GauDP": (72, 15, 2, 26, 0, 3),
-}
+# The rows of the paper's main table (tab:main) and of its ablation table (exp:abla-tab) plus the appendix's
+# global vs local table; each task's spec holds its column of these numbers (TaskSpec.paper_success).
+MAIN_ROWS = ("DP3(XYZ)", "DP3(XYZ+RGB)", "3D Dense Policy", "DP", "2D Dense Policy", "GauDP")
+ABLATION_ROWS = ("w/ unify coor.", "w/o prefuse", "w/o Image", "w/o Gaussian", "Local GauDP", "GauDP")
+
+
+def _paper_rows(rows: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
+    return {r: tuple(TASKS[t].paper_success[r] for t in TASK_ORDER) for r in rows}
+
+
+PAPER_MAIN = _paper_rows(MAIN_ROWS)
+PAPER_ABLATION = _paper_rows(ABLATION_ROWS)
+
 # Efficiency table (tab:efficiency, Lift Barrier; training on A100, inference on RTX 5090) and the
 # appendix parameter table (tab:param-table, 2 agents).
 PAPER_EFFICIENCY = {
@@ -49,10 +44,7 @@ PAPER_EFFICIENCY = {
 PAPER_ROBUSTNESS = {"task": "Grab Roller", "DP": 20, "DP3(XYZ)": 46, "GauDP": 50}
 
 METHOD_NAMES = {
-    ("dp", "none"): "DP", ("dp", "local"): "Local DP", ("gaudp", "none"): "GauDP",
-    ("gaudp", "unify_coords"): "w/ unify coor.", ("gaudp", "no_prefuse"): "w/o prefuse",
-    ("gaudp", "no_image"): "w/o Image", ("gaudp", "no_gaussian"): "w/o Gaussian", ("gaudp", "local"): "Local GauDP",
-    ("dp3", "none"): "DP3(XYZ)", ("dp3", "xyzrgb"): "DP3(XYZ+RGB)",
+    **{(v.kind, v.ablation): v.label for v in VARIANTS},
     ("expert", "none"): "Expert (scripted replay)", ("hold", "none"): "Do nothing (hold)",
 }
 
@@ -114,17 +106,36 @@ def _fmt_params(n: float | None) -> str:
     return "-" if n is None else f"{n / 1e6:.3f}M"
 
 
+def protocol_of(result: dict) -> str:
+    """The eval protocol a result belongs to: the plan's [[eval]] name ('' for a plan's main protocol)."""
+    return str((result.get("plan") or {}).get("protocol") or "")
+
+
+def _describe(results: list[dict]) -> str:
+    """'DDPM-10, 100 episodes' style summary of the samplers and episode counts in a protocol's results."""
+    steps = sorted({str(r.get("inference_steps") or "policy default") for r in results})
+    eps = sorted({int(r["episodes"]) for r in results})
+    return f"denoising steps {', '.join(steps)}; {', '.join(map(str, eps))} episodes per cell"
+
+
 def build_tables(results: list[dict]) -> str:
-    """Markdown: main comparison, ablations, efficiency, robustness; paper columns beside ours."""
-    ours_methods = sorted({method_name(r) for r in results})
-    main_extra = [m for m in ours_methods if m not in PAPER_ABLATION or m == "GauDP"]
+    """Markdown: main comparison and ablations per eval protocol, efficiency, robustness; paper columns beside
+    ours."""
     parts = ["# Results: paper vs this reproduction", "",
              "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated.", ""]
-    parts += _success_table("Main comparison (paper Table: success rate across tasks)", PAPER_MAIN, results,
-                            main_extra)
-    parts += [""]
-    parts += _success_table("Ablations (paper ablation table + global vs local appendix)", PAPER_ABLATION, results, [])
-    parts += ["", "### Efficiency (Lift Barrier)", "",
+    for proto in sorted({protocol_of(r) for r in results}) or [""]:
+        rs = [r for r in results if protocol_of(r) == proto]
+        tag = f" [protocol {proto}: {_describe(rs)}]" if proto else (f" [{_describe(rs)}]" if rs else "")
+        ours_methods = sorted({method_name(r) for r in rs})
+        main_extra = [m for m in ours_methods if m not in PAPER_ABLATION or m == "GauDP"]
+        parts += _success_table(f"Main comparison (paper Table: success rate across tasks){tag}", PAPER_MAIN, rs,
+                                main_extra)
+        parts += [""]
+        parts += _success_table(f"Ablations (paper ablation table + global vs local appendix){tag}", PAPER_ABLATION,
+                                rs, [])
+        parts += [""]
+    results = [r for r in results if protocol_of(r) == ""] or results  # efficiency and plot: the main protocol
+    parts += ["### Efficiency (Lift Barrier)", "",
               "| Method | train GPU h (paper, A100) | train h (ours) | inference FPS (paper, RTX 5090) | "
               "policy calls/s (ours) | params 2-arm (paper) | params (ours) | ours device |",
               "|---|---|---|---|---|---|---|---|"]
@@ -202,5 +213,5 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out.mkdir(parents=True, exist_ok=True)
     md = build_tables(results)
     atomic_write_text(out / "RESULTS.md", md)
-    png = bar_plot(results, out / "results.png")
+    png = bar_plot([r for r in results if protocol_of(r) == ""] or results, out / "results.png")
     return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}

@@ -14,10 +14,8 @@ store under its commit lock; the coordinator draws the progress bar from the man
 
 from __future__ import annotations
 
-import ctypes
 import multiprocessing as mp
 import os
-import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -32,6 +30,7 @@ from gaudp.errors import BadInputError, GaudpError
 from gaudp.experts.executor import GRIPPER_OPEN, LockstepExecutor, PlanFailed
 from gaudp.experts.planner import ARM_DOF, MultiArmPlanner
 from gaudp.experts.solutions import solution_for
+from gaudp.io import die_with_parent
 
 
 @dataclass
@@ -51,8 +50,9 @@ class CollectConfig:
             raise BadInputError(f"--episodes: expected a positive number of episodes, got {self.episodes}")
         if self.workers < 1:
             raise BadInputError(f"--workers: expected >= 1, got {self.workers}")
-        if self.seed_start < 0:
-            raise BadInputError(f"--seed-start: expected >= 0, got {self.seed_start}")
+        from gaudp.sim.spec import check_seed
+
+        check_seed(self.seed_start, "--seed-start", self.seed_budget)
         if self.max_seeds is not None and self.max_seeds < self.episodes:
             raise BadInputError(f"max_seeds: expected >= episodes ({self.episodes}), got {self.max_seeds}")
 
@@ -203,16 +203,8 @@ class _Worker:
         return run, to_episode(run, frames, meta)
 
 
-def _die_with_parent() -> None:
-    """Linux: a worker gets SIGKILL when the coordinator dies, so a killed run leaves no writer behind."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def _worker_main(cfg: CollectConfig, out: str, worker: int) -> None:
-    _die_with_parent()
+    die_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     store = EpisodeStore.open(out)
     w = _Worker(cfg)

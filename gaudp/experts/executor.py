@@ -3,7 +3,7 @@
 Stages are barriers: every arm of a stage is planned from its measured qpos, the stage lasts as long
 as its longest plan, and an arm that finishes early repeats its last target. Arms outside the stage
 hold their *last commanded* targets (RoboFactory re-commands the measured qpos, which lets a loaded
-arm sag; notes section 10 item 8, fixed deliberately). Grippers ramp 0.1 per step for 20 steps.
+arm sag, fixed deliberately). Grippers ramp 0.1 per step for 20 steps.
 """
 
 from __future__ import annotations

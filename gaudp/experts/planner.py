@@ -1,7 +1,7 @@
 """RoboFactory's screw-motion planner, rebuilt on SAPIEN's Pinocchio model and TOPP-RA (no mplib).
 
 Why not mplib: every mplib release needs numpy < 2 and segfaults under numpy 2, which rerun-sdk
-needs (notes/robofactory.md section 9 item 0). RoboFactory's experts only ever use mplib's *screw*
+needs. RoboFactory's experts only ever use mplib's *screw*
 motion without collision or joint-limit checks, which is: pseudo-inverse Jacobian steps (at most
 0.1 rad; damped least squares here) along the twist from the current TCP pose to the target, then TOPP-RA with 0.9 rad/s and
 0.9 rad/s^2 sampled at the control timestep; every sample is one `pd_joint_pos` env step.

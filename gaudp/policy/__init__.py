@@ -1,7 +1,7 @@
 """Diffusion policies (DP, GauDP and its ablations, DP3) and the one trainer they share."""
 
 from gaudp.policy.checkpoint import load_policy
-from gaudp.policy.config import ABLATIONS, POLICY_KINDS, PolicyConfig, make_policy_config
+from gaudp.policy.config import PolicyConfig, make_policy_config
 from gaudp.policy.dispatch import Reconstructor, dispatch, gaussian_grid, reconstruct_grids
 from gaudp.policy.policy import (
     GRIDS,
@@ -12,11 +12,15 @@ from gaudp.policy.policy import (
     count_parameters,
 )
 from gaudp.policy.trainer import TrainConfig, TrainingDivergedError, TrainResult, train
+from gaudp.variants import ABLATIONS, POLICY_KINDS, VARIANTS, Variant, get_variant
 
 __all__ = [
     "ABLATIONS",
     "GRIDS",
     "POLICY_KINDS",
+    "VARIANTS",
+    "Variant",
+    "get_variant",
     "DiffusionPolicy",
     "LocalDiffusionPolicy",
     "PolicyBase",

@@ -24,7 +24,7 @@ from gaudp.io import atomic_path, atomic_write_json, package_versions
 from gaudp.policy.config import PolicyConfig
 from gaudp.policy.policy import PolicyBase, build_policy
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: meta records the variant's dispatch_frame; format-1 GauDPs dispatched in view 0's frame
 ARTIFACT_KIND = "gaudp.policy"
 MODEL_FILE, EMA_FILE, META_FILE, TRAIN_STATE_FILE, LATEST_FILE = (
     "model.safetensors",
@@ -53,6 +53,7 @@ def make_meta(
         "artifact": ARTIFACT_KIND,
         "policy_kind": cfg.kind,
         "ablation": cfg.ablation,
+        "dispatch_frame": cfg.variant.frame,
         "task": task,
         "num_arms": cfg.num_arms,
         "image_size": list(cfg.image_size),
@@ -160,6 +161,20 @@ def check_meta(
             )
 
 
+def check_dispatch_frame(meta: dict, cfg: PolicyConfig, where: Path) -> None:
+    """A GauDP is only meaningful with the grids it was trained on: refuse a checkpoint whose recorded
+    dispatch frame is not its variant's. Format-1 checkpoints record none and always dispatched in view
+    0's frame, which is the unify_coords variant's."""
+    if not cfg.uses_gaussians:
+        return
+    recorded = meta.get("dispatch_frame", "cam0" if int(meta.get("format_version", 1)) < 2 else None)
+    if recorded != cfg.variant.frame:
+        raise MismatchError(
+            f"{where}: its grids were dispatched in the {recorded!r} frame, but {cfg.variant.name} dispatches "
+            f"in {cfg.variant.frame!r}; relabel it (meta.json 'ablation' and config) as a variant of that frame"
+        )
+
+
 def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
     try:
         return load_file(str(path))
@@ -192,6 +207,7 @@ def load_policy(
     meta = read_meta(ckpt)
     check_meta(meta, ckpt, task=task, num_arms=num_arms, image_size=image_size, kind=kind)
     cfg = from_dict(PolicyConfig, meta["config"])
+    check_dispatch_frame(meta, cfg, ckpt)
     if reconstructor is None and load_recon and cfg.uses_gaussians and meta.get("recon"):
         recon_path = recorded_recon_path(meta, ckpt)
         if recon_path is not None and recon_path.exists():

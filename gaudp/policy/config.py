@@ -2,7 +2,7 @@
 
 The `paper` preset is the paper's exact network (RoboFactory's UNet 256/512/1024, step embedding 128,
 one GroupNorm ResNet-18 per agent camera at 240x320, To 3, H 8, Ta 6, DDPM-100); `cpu` was sized by
-measurement on the 2-core machine (DESIGN.md section 4); `tiny` is for unit tests. Kind-specific
+measurement on the 2-core machine; `tiny` is for unit tests. Kind-specific
 defaults (DP3's DDIM with sample prediction) are applied by `make_policy_config`.
 """
 
@@ -13,13 +13,8 @@ from dataclasses import dataclass, field
 
 from gaudp.config import preset, register_presets
 from gaudp.errors import BadInputError
+from gaudp.variants import Variant, get_variant
 
-POLICY_KINDS = ("dp", "gaudp", "dp3")
-ABLATIONS = {
-    "dp": ("none", "local"),
-    "gaudp": ("none", "unify_coords", "no_prefuse", "no_image", "no_gaussian", "local"),
-    "dp3": ("none", "xyzrgb"),
-}
 SAMPLERS = ("ddpm", "ddim")
 PREDICTION_TYPES = ("epsilon", "sample")
 GAUSSIAN_CHANNELS = 14  # means 3, opacity 1, log-scales 3, quats 4, colors 3 (dispatch.grid_channels)
@@ -98,8 +93,8 @@ class PointCloudConfig:
 class PolicyConfig:
     """Everything that decides a policy's architecture and its inputs.
 
-    kind: dp | gaudp | dp3; ablation: see ABLATIONS[kind] ("local" = one policy per arm on its own
-    view and state). resnet_width is the ResNet-18 base width (64 = torchvision's). fusion_hidden and
+    kind: dp | gaudp | dp3; ablation: see ABLATIONS[kind] and the variant table in
+    gaudp.variants (what each one feeds the encoder, in which frame, fused how). resnet_width is the ResNet-18 base width (64 = torchvision's). fusion_hidden and
     fusion_kernel size the GauDP prefuse conv (64 / 3x3 gives ~10k parameters, the paper's figure; the
     cpu preset uses 16 / 1x1 because a full-resolution 3x3 conv costs more than its width-16 ResNet).
     """
@@ -122,15 +117,7 @@ class PolicyConfig:
     points: PointCloudConfig = field(default_factory=PointCloudConfig)
 
     def __post_init__(self) -> None:
-        if self.kind not in POLICY_KINDS:
-            raise BadInputError(
-                f"--policy: unknown policy kind {self.kind!r}; valid: {', '.join(POLICY_KINDS)}"
-            )
-        if self.ablation not in ABLATIONS[self.kind]:
-            raise BadInputError(
-                f"--ablation: {self.ablation!r} is not an ablation of {self.kind}; "
-                f"valid: {', '.join(ABLATIONS[self.kind])}"
-            )
+        get_variant(self.kind, self.ablation)  # refuses an unknown kind or ablation by its flag
         if self.num_arms < 1:
             raise BadInputError(f"PolicyConfig.num_arms={self.num_arms}: need >= 1")
         levels = len(self.unet.down_dims)
@@ -163,12 +150,17 @@ class PolicyConfig:
         return self.n_obs_steps - 1
 
     @property
+    def variant(self) -> Variant:
+        """What this (kind, ablation) is: inputs, dispatch frame, fusion (gaudp.variants)."""
+        return get_variant(self.kind, self.ablation)
+
+    @property
     def uses_gaussians(self) -> bool:
-        return self.kind == "gaudp" and self.ablation != "no_gaussian"
+        return self.variant.uses_gaussians
 
     @property
     def uses_image(self) -> bool:
-        return self.kind in ("dp", "gaudp") and self.ablation != "no_image"
+        return self.variant.uses_image
 
 
 _BASE = {
@@ -206,7 +198,7 @@ def make_policy_config(
         diffusion = dataclasses.replace(
             diffusion, sampler="ddim", prediction_type="sample", num_inference_steps=10
         )
-        points = dataclasses.replace(points, use_color=(ablation == "xyzrgb"))
+        points = dataclasses.replace(points, use_color=get_variant(kind, ablation).point_color)
     fields_ = dict(kind=kind, ablation=ablation, num_arms=num_arms, diffusion=diffusion, points=points)
     fields_.update(overrides)
     return dataclasses.replace(base, **fields_)

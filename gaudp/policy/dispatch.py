@@ -1,6 +1,12 @@
 """GauDP's global-context dispatch: a frozen reconstructor turns all agents' views into pixel-aligned
 Gaussians, and agent i gets back the H x W grid that came from its own view, laid out as channels.
 
+The reconstructor works in view 0's camera frame. In the "agent" frame (GauDP) agent i's means and
+rotations are moved into its own camera frame with the inverse of the reconstructor's own estimate of
+cam0_from_cam_i (meta["cam0_from_cam"]), so each cell sits on its own pixel ray; in the "cam0" frame
+(the "w/ unify coor." ablation) every grid stays in view 0's frame. Scales, opacities and colours do
+not depend on the frame.
+
 Channel layout (GAUSSIAN_CHANNELS = 14, in this order): means xyz (3), opacity (1), log scales (3),
 quaternion wxyz (4), colour rgb (3). Log scales because std-devs span orders of magnitude.
 """
@@ -14,6 +20,7 @@ import torch.nn.functional as F
 
 from gaudp.errors import BadInputError
 from gaudp.types import Gaussians
+from gaudp.variants import DISPATCH_FRAMES
 
 GRID_CHANNEL_NAMES = (
     "mean_x",
@@ -62,43 +69,73 @@ def gaussian_grid(g: Gaussians) -> torch.Tensor:
     return torch.cat(parts, dim=-1).permute(0, 3, 1, 2)
 
 
-def dispatch(g: Gaussians) -> torch.Tensor:
-    """Pixel-aligned (B, V, H, W) Gaussians -> per-agent grids (B, V, 14, H, W); [:, i] is view i's own."""
+def cam_from_cam0(g: Gaussians, view: int) -> torch.Tensor:
+    """(B, 4, 4) rigid transform from view 0's frame into view `view`'s, from the reconstructor's pose
+    estimate; view 0 is the identity. A reconstructor without a pose estimate cannot dispatch by agent."""
+    poses = g.meta.get("cam0_from_cam")
+    if poses is None or not g.meta.get("poses_estimated", True):
+        raise BadInputError(
+            "agent-frame dispatch needs the reconstructor's estimate of each view's pose relative to view 0 "
+            "(Gaussians.meta['cam0_from_cam']); this reconstructor provides none"
+        )
+    T = poses[:, view].to(g.means.dtype)
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    inv = torch.zeros_like(T)
+    inv[..., :3, :3] = R.transpose(-1, -2)
+    inv[..., :3, 3] = -(R.transpose(-1, -2) @ t[..., None])[..., 0]
+    inv[..., 3, 3] = 1.0
+    return inv
+
+
+def agent_grid_gaussians(g: Gaussians, view: int, frame: str = "agent") -> Gaussians:
+    """Pixel-aligned (B, V, H, W) Gaussians -> view `view`'s own (B, H, W) Gaussians in the dispatch frame."""
+    if frame not in DISPATCH_FRAMES:
+        raise BadInputError(f"dispatch frame {frame!r}: expected one of {', '.join(DISPATCH_FRAMES)}")
+    gv = g.view_grid(view)
+    if frame == "agent" and view > 0:
+        gv = gv.transform(cam_from_cam0(g, view), frame=f"cam{view}")
+    return gv
+
+
+def dispatch(g: Gaussians, frame: str = "agent") -> torch.Tensor:
+    """Pixel-aligned (B, V, H, W) Gaussians -> per-agent grids (B, V, 14, H, W); [:, i] is view i's own,
+    in agent i's camera frame ("agent", GauDP) or all in view 0's ("cam0", the unify-coords ablation)."""
     if len(g.batch_shape) != 4:
         raise BadInputError(
             f"dispatch: expected pixel-aligned Gaussians (B, V, H, W), got {tuple(g.batch_shape)}"
         )
-    return torch.stack([gaussian_grid(g.view_grid(v)) for v in range(g.batch_shape[1])], dim=1)
+    views = range(g.batch_shape[1])
+    return torch.stack([gaussian_grid(agent_grid_gaussians(g, v, frame)) for v in views], dim=1)
+
+
+def resize_for_recon(recon, images: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """images (N, V, 3, H, W), K (N, V, 3, 3) -> both at the reconstructor's declared input size."""
+    n, v, _, h, w = images.shape
+    size = reconstructor_input_size(recon)
+    if size is None or size == (h, w):
+        return images, K
+    sy, sx = size[0] / h, size[1] / w
+    images = F.interpolate(images.flatten(0, 1), size=size, mode="bilinear", antialias=True, align_corners=False)
+    images = images.clamp(0, 1).unflatten(0, (n, v))
+    scale = torch.tensor([[sx, 0, 0], [0, sy, 0], [0, 0, 1]], dtype=K.dtype, device=K.device)
+    return images, scale @ K
+
+
+def grids_to_size(grids: torch.Tensor, out_size: tuple[int, int]) -> torch.Tensor:
+    """(N, V, C, h, w) -> (N, V, C, *out_size), nearest sampling so each cell stays one Gaussian."""
+    if grids.shape[-2:] != tuple(out_size):
+        grids = F.interpolate(grids.flatten(0, 1), size=out_size, mode="nearest").unflatten(0, grids.shape[:2])
+    return torch.nan_to_num(grids)
 
 
 @torch.no_grad()
 def reconstruct_grids(
-    recon,
-    images: torch.Tensor,
-    K: torch.Tensor,
-    out_size: tuple[int, int],
-    world_from_cam0: torch.Tensor | None = None,
+    recon, images: torch.Tensor, K: torch.Tensor, out_size: tuple[int, int], frame: str = "agent"
 ) -> torch.Tensor:
-    """images (N, V, 3, H, W), K (N, V, 3, 3) -> dispatched grids (N, V, 14, *out_size).
+    """images (N, V, 3, H, W), K (N, V, 3, 3) -> dispatched grids (N, V, 14, *out_size) in `frame`.
 
     Images are resized (and K rescaled) to the reconstructor's input size when it declares one; the
-    grids are resized back with nearest sampling so each cell stays one Gaussian. With world_from_cam0
-    (N, 4, 4) the Gaussians are first moved from view 0's camera frame into the world (unify_coords).
+    grids are resized back with nearest sampling so each cell stays one Gaussian.
     """
-    n, v, _, h, w = images.shape
-    size = reconstructor_input_size(recon)
-    if size is not None and size != (h, w):
-        sy, sx = size[0] / h, size[1] / w
-        images = F.interpolate(
-            images.flatten(0, 1), size=size, mode="bilinear", antialias=True, align_corners=False
-        )
-        images = images.clamp(0, 1).unflatten(0, (n, v))
-        scale = torch.tensor([[sx, 0, 0], [0, sy, 0], [0, 0, 1]], dtype=K.dtype, device=K.device)
-        K = scale @ K
-    g = recon(images, K)
-    if world_from_cam0 is not None:
-        g = g.transform(world_from_cam0, frame="world")
-    grids = dispatch(g)
-    if grids.shape[-2:] != tuple(out_size):
-        grids = F.interpolate(grids.flatten(0, 1), size=out_size, mode="nearest").unflatten(0, (n, v))
-    return torch.nan_to_num(grids)
+    images, K = resize_for_recon(recon, images, K)
+    return grids_to_size(dispatch(recon(images, K), frame), out_size)

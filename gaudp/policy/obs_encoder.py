@@ -17,9 +17,10 @@ class ImageObsEncoder(nn.Module):
     """DP (one ResNet per agent camera) and GauDP with its ablations.
 
     Inputs: rgb (B, To, V, 3, H, W) in [0, 1] or None, grids (B, To, V, C_g, H, W) normalised or None,
-    state (B, To, A*8) normalised. GauDP modes: prefuse (default, unify_coords): fused = prefuse(image,
-    grid) then the view's ResNet; no_prefuse: a second ResNet per view encodes the grid and the two
-    features are concatenated; no_image: a grid stem (C_g -> 3) replaces the image; no_gaussian: DP.
+    state (B, To, A*8) normalised. The mode is the variant's fusion (gaudp.variants): prefuse:
+    fused = prefuse(image, grid) then the view's ResNet; separate: a second ResNet per view encodes the
+    grid and the two features are concatenated; grid_only: a grid stem (C_g -> 3) replaces the image;
+    image: DP.
     """
 
     def __init__(self, cfg: PolicyConfig, num_views: int) -> None:
@@ -27,9 +28,7 @@ class ImageObsEncoder(nn.Module):
         self.cfg, self.num_views = cfg, num_views
         w = cfg.resnet_width
         self.image_norm = ImageNorm(cfg.imagenet_norm)
-        self.mode = "image"
-        if cfg.uses_gaussians:
-            self.mode = {"no_prefuse": "separate", "no_image": "grid_only"}.get(cfg.ablation, "prefuse")
+        self.mode = cfg.variant.fusion
         self.backbones = nn.ModuleList([ResNet18GN(w) for _ in range(num_views)])
         per_view = self.backbones[0].out_dim
         if self.mode == "prefuse":

@@ -2,8 +2,8 @@
 
 A batch / observation is a dict keyed by gaudp.types constants: rgb (B, To, V, 3, H, W) in [0, 1],
 state (B, To, A*8), action (B, H, A*8) for training, plus K (B, To, V, 3, 3) for GauDP, and depth
-(B, To, V, H, W), K and world_from_cam (B, To, V, 4, 4) for DP3 (and GauDP's unify_coords). V is the
-agent cameras in agent order. Inputs are never modified. `forward` is `compute_loss` (so DDP wraps it).
+(B, To, V, H, W), K and world_from_cam (B, To, V, 4, 4) for DP3. V is the agent cameras in agent order.
+What each variant reads, in which frame and fused how, is gaudp.variants. Inputs are never modified. `forward` is `compute_loss` (so DDP wraps it).
 """
 
 from __future__ import annotations
@@ -37,8 +37,9 @@ def _need(batch: dict, key: str, what: str, kind: str) -> torch.Tensor:
     return batch[key]
 
 
-def compute_grids(recon, obs: dict, cfg: PolicyConfig, unify: bool) -> torch.Tensor:
-    """Reconstruct and dispatch every observation step: -> (B, To, V, 14, H, W) raw grids."""
+def compute_grids(recon, obs: dict, cfg: PolicyConfig) -> torch.Tensor:
+    """Reconstruct and dispatch every observation step: -> (B, To, V, 14, H, W) raw grids, each agent's in
+    the variant's dispatch frame (its own camera frame for GauDP)."""
     if GRIDS in obs:
         return obs[GRIDS][:, : cfg.n_obs_steps].float()
     if recon is None:
@@ -49,14 +50,7 @@ def compute_grids(recon, obs: dict, cfg: PolicyConfig, unify: bool) -> torch.Ten
     rgb = _need(obs, OBS_RGB, "(B, To, V, 3, H, W)", "gaudp")[:, :to].float()
     K = _need(obs, OBS_K, "(B, To, V, 3, 3)", "gaudp")[:, :to].float()
     b, to = rgb.shape[:2]  # fewer than To frames is fine (the per-frame cache passes one)
-    w0 = None
-    if unify:
-        w0 = (
-            _need(obs, OBS_WORLD_FROM_CAM, "(B, To, V, 4, 4)", "gaudp unify_coords")[:, :to, 0]
-            .float()
-            .flatten(0, 1)
-        )
-    grids = reconstruct_grids(recon, rgb.flatten(0, 1), K.flatten(0, 1), cfg.image_size, w0)
+    grids = reconstruct_grids(recon, rgb.flatten(0, 1), K.flatten(0, 1), cfg.image_size, cfg.variant.frame)
     return grids.unflatten(0, (b, to))
 
 
@@ -156,7 +150,7 @@ class DiffusionPolicy(PolicyBase):
         return {}
 
     def raw_grids(self, obs: dict) -> torch.Tensor:
-        return compute_grids(self.reconstructor, obs, self.cfg, self.cfg.ablation == "unify_coords")
+        return compute_grids(self.reconstructor, obs, self.cfg)
 
     def raw_points(self, obs: dict) -> torch.Tensor:
         """World-frame cropped FPS clouds (B, To, P, 3|6) from depth and poses."""
@@ -210,7 +204,7 @@ class DiffusionPolicy(PolicyBase):
             pts = self.raw_points(obs)
             xyz = self.normalizer.normalize("points", pts[..., :3])
             return self.encoder(state, torch.cat([xyz, pts[..., 3:]], dim=-1))
-        rgb = self._rgb(obs) if self.encoder.mode != "grid_only" else None
+        rgb = self._rgb(obs) if self.cfg.uses_image else None
         grids = None
         if self.cfg.uses_gaussians:
             raw = self.raw_grids(obs)
@@ -310,7 +304,7 @@ class LocalDiffusionPolicy(PolicyBase):
         return {GRIDS: self._grids(obs)} if self.cfg.uses_gaussians else {}
 
     def _grids(self, obs: dict) -> torch.Tensor | None:
-        return compute_grids(self.reconstructor, obs, self.cfg, False) if self.cfg.uses_gaussians else None
+        return compute_grids(self.reconstructor, obs, self.cfg) if self.cfg.uses_gaussians else None
 
     def _arm(self, obs: dict, i: int, grids: torch.Tensor | None) -> dict:
         d = self.cfg.arm_dim
@@ -368,7 +362,7 @@ class LocalDiffusionPolicy(PolicyBase):
 
 def build_policy(cfg: PolicyConfig, reconstructor: nn.Module | None = None) -> PolicyBase:
     """The policy `cfg` describes; GauDP variants that use Gaussians need `reconstructor` to run."""
-    if cfg.ablation == "local":
+    if cfg.variant.local:
         return LocalDiffusionPolicy(cfg, reconstructor)
     return DiffusionPolicy(cfg, reconstructor)
 

@@ -12,7 +12,6 @@ from gaudp.errors import BadInputError, MismatchError
 from gaudp.policy.config import make_policy_config
 from gaudp.policy.policy import build_policy
 from gaudp.policy.trainer import TrainConfig, TrainResult, train
-from gaudp.types import OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM
 
 
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
@@ -51,12 +50,9 @@ def train_from_store(
     if store.spec.task != task:
         raise MismatchError(f"--data {data}: the store holds task {store.spec.task!r}, not {task!r}")
     cfg = make_policy_config(kind, preset_name, store.spec.num_arms, ablation)
-    extra: tuple[str, ...] = ()
-    if kind == "gaudp":
-        extra = (OBS_K, OBS_WORLD_FROM_CAM) if ablation == "unify_coords" else (OBS_K,)
-    elif kind == "dp3":
-        extra = (OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM)
-    dataset = WindowDataset(store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=extra)
+    dataset = WindowDataset(
+        store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
+    )
     reconstructor, recon_meta = None, None
     if cfg.uses_gaussians:
         if recon is None:

@@ -35,6 +35,7 @@ from gaudp.policy.checkpoint import (
     load_policy_state,
     make_meta,
     mark_latest,
+    read_meta,
     resolve_checkpoint,
     save_checkpoint,
 )
@@ -207,7 +208,8 @@ def train(
         _write_run_config(run_dir, run_config, resume=existing is not None)
 
     policy.to(dev)
-    if cfg.cache_derived_inputs and needs_cache(policy):
+    finished = existing is not None and int(read_meta(existing).get("step", 0)) >= max_steps
+    if cfg.cache_derived_inputs and needs_cache(policy) and not finished:  # a finished run needs no cache
         dataset = DerivedInputCache(dataset, policy, progress=progress and rank == 0)
     start_step = 0
     if existing is not None:
@@ -390,7 +392,7 @@ def _write_summary(run_dir, policy, step, max_steps, loss, ckpt, t_start, start_
             "last_loss": loss,
             "checkpoint": str(ckpt),
             "trainable_parameters": count_parameters(policy, True),
-            "steps_per_s_this_session": (step - start_step) / max(elapsed, 1e-9),
+            "steps_per_s_this_run": (step - start_step) / max(elapsed, 1e-9),
         },
     )
 

@@ -1,4 +1,4 @@
-"""Image and depth metrics for reconstruction, defined as NoPoSplat's evaluation does (notes/recon.md 3).
+"""Image and depth metrics for reconstruction, defined as NoPoSplat's evaluation does.
 
 PSNR clips to [0, 1] and averages per-image values; SSIM is skimage's `structural_similarity` with
 `gaussian_weights=True, win_size=11, sigma=1.5, data_range=1` (sample-covariance normalisation, mean

@@ -1,6 +1,6 @@
 """NoPoSplat-style pose-free reconstructor: shared ViT encoder, cross-view decoder, per-pixel Gaussian head.
 
-Why this shape (notes/recon.md section 1): the encoder is shared by all views and sees the intrinsics
+Why this shape: the encoder is shared by all views and sees the intrinsics
 as one extra token (scale cue); the decoder is asymmetric (view 0 has its own weights, the other views
 share a second set) and every block cross-attends to the concatenated tokens of all *other* views,
 which is how view 0 becomes the canonical frame. Position enters as 2-D RoPE (base 100).
@@ -423,7 +423,7 @@ class ReconModel(nn.Module):
         means = torch.cat([means0[:, None], means1], dim=1)
         praw = torch.cat([raw0[:, None, 1:], praw1], dim=1).permute(0, 1, 3, 4, 2).contiguous()  # (B, V, H, W, 11)
         opa, sc, rot, rgb = praw.split([_N_OPA, _N_SCALE, _N_ROT, _N_RGB], dim=-1)
-        # pixel-footprint scale: ~scale_px pixels wide at the Gaussian's own depth (notes section 5)
+        # pixel-footprint scale: ~scale_px pixels wide at the Gaussian's own depth
         focal = 0.5 * (K[..., 0, 0] + K[..., 1, 1])[:, :, None, None, None]
         z = depth.abs().clamp_min(cfg.near)[..., None]
         scales = F.softplus(sc.contiguous()) * cfg.scale_px * z / focal  # strided softplus: ~7x slower on CPU
@@ -445,7 +445,12 @@ class ReconModel(nn.Module):
             opacities=torch.sigmoid(opa[..., 0]),
             colors=torch.sigmoid(rgb),
             frame="cam0",
-            meta={"cam0_from_cam": poses, "depth": depth, "scales_uncapped": uncapped},
+            meta={
+                "cam0_from_cam": poses,
+                "poses_estimated": cfg.other_views == "pose_depth",  # "xyz" predicts no pose (identity here)
+                "depth": depth,
+                "scales_uncapped": uncapped,
+            },
         )
 
     def _depth(self, raw: Tensor) -> Tensor:

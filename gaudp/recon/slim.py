@@ -1,7 +1,7 @@
 """Slim a trained reconstructor for policy-time speed: distil its Gaussian heads into narrower ones.
 
 GauDP runs the reconstructor on every observation frame, so its latency is the policy's overhead over
-DP (issue 6). The heads are the part that can shrink without retraining the trunk: they work at full
+DP. The heads are the part that can shrink without retraining the trunk: they work at full
 resolution, and on CPU mkldnn's convolutions cost about as much at 24 or 32 channels as at 32 (its
 blocking is 8/16-wide) but less than half at 16. The student copies the teacher's trunk (encoder,
 decoder, pose head) and freezes it, so both see the same features; only the new heads learn, to

@@ -1,6 +1,6 @@
 """Pretraining and finetuning loops: L = L_rgb + alpha * L_depth (+ pose, + LPIPS when available).
 
-NoPoSplat's recipe (notes/recon.md 2): render the predicted Gaussians at the *ground-truth* relative
+NoPoSplat's recipe: render the predicted Gaussians at the *ground-truth* relative
 poses of the context and held-out views, AdamW (0.9, 0.95), wd 0.05, linear warm-up then cosine to
 0.1 x lr, grad-norm clip 0.5. GauDP adds alpha * L_depth at finetuning (paper eq. 4; depth in metres,
 camera z, L1 where the ground truth is valid and the render is opaque). From scratch on a CPU we add

@@ -15,29 +15,20 @@ import gymnasium as gym
 import torch
 
 from gaudp.errors import BadInputError
-from gaudp.sim import tasks as _tasks  # noqa: F401  (registers the envs)
 from gaudp.sim.base import RoboFactoryEnv
 from gaudp.sim.observe import get_cameras, get_observation, get_qpos
 from gaudp.sim.profiles import PROFILES, RenderProfile, get_profile
-from gaudp.sim.spec import TaskSpec
-from gaudp.sim.tasks import (
-    camera_alignment,
-    lift_barrier,
-    place_food,
-    take_photo,
-    three_robots_stack_cube,
-    two_robots_stack_cube,
-)
+from gaudp.sim.spec import TaskSpec, check_seed
+from gaudp.sim.tasks import TASK_MODULES
 
-TASKS: dict[str, TaskSpec] = {
-    m.SPEC.id: m.SPEC
-    for m in (lift_barrier, place_food, two_robots_stack_cube, camera_alignment, three_robots_stack_cube, take_photo)
-}
+TASKS: dict[str, TaskSpec] = {m.SPEC.id: m.SPEC for m in TASK_MODULES}
+# the file name of each task, which its expert solution shares (gaudp.experts.solutions)
+TASK_FILES: dict[str, str] = {m.SPEC.id: m.__name__.rsplit(".", 1)[-1] for m in TASK_MODULES}
 
 SIM_BACKENDS = ("cpu", "gpu", "auto")
 
 __all__ = [
-    "PROFILES", "SIM_BACKENDS", "TASKS", "RenderProfile", "RoboFactoryEnv", "TaskSpec", "check_task", "get_cameras",
+    "PROFILES", "SIM_BACKENDS", "TASKS", "TASK_FILES", "RenderProfile", "RoboFactoryEnv", "TaskSpec", "check_seed", "check_task", "get_cameras",
     "get_observation", "get_profile", "get_qpos", "make_env", "set_solved",
 ]
 
@@ -73,6 +64,8 @@ def make_env(
     sim_backend: "cpu" | "gpu" | "auto" (gpu when CUDA is available). Extra kwargs go to gym.make.
     """
     spec = check_task(task_id)
+    if seed is not None:
+        check_seed(seed)
     prof = get_profile(profile)
     if width is not None or height is not None:
         prof = prof.with_size(width or prof.width, height or prof.height)

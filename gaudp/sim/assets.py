@@ -1,5 +1,5 @@
 """Primitive assets standing in for RoboFactory's meshes (barrier, pot + lid, meat, camera), with the same grasp
-geometry (notes/robofactory.md sections 1-6). Each builder returns one actor whose origin and local axes are
+geometry. Each builder returns one actor whose origin and local axes are
 documented, so grasp and target frames can be written in the object's local frame.
 
 Colliders are boxes and cylinders only (convex, cheap, stable on the CPU and GPU backends). SAPIEN cylinders run

@@ -13,6 +13,8 @@ import torch
 from gaudp.errors import BadInputError
 from gaudp.types import Camera
 
+DEPTH_QUANTUM_M = 1e-3  # the renderer's depth is integer millimetres; so are the store's and the PNGs'
+
 # OpenGL camera (x right, y up, z back) -> OpenCV camera (x right, y down, z forward).
 _GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -76,6 +78,6 @@ def get_observation(env, env_idx: int = 0, depth: bool = True) -> dict:
         }
         if depth:
             d = _np(pics["depth"])[env_idx, ..., 0]
-            entry["depth"] = (d.astype(np.float32) / 1000.0) if d.dtype.kind in "iu" else d.astype(np.float32)
+            entry["depth"] = (d.astype(np.float32) * DEPTH_QUANTUM_M) if d.dtype.kind in "iu" else d.astype(np.float32)
         out[name] = entry
     return {"cameras": out, "qpos": get_qpos(env, env_idx)}

@@ -11,6 +11,7 @@ import numpy as np
 
 from gaudp.errors import BadInputError
 from gaudp.io import atomic_write_bytes, atomic_write_json
+from gaudp.sim.observe import DEPTH_QUANTUM_M
 
 
 def check_writable_dir(out_dir: str | os.PathLike, flag: str = "--out") -> Path:
@@ -50,7 +51,7 @@ def write_observation(obs: dict, out_dir: str | os.PathLike) -> list[Path]:
     for name, cam in obs["cameras"].items():
         rgb_path, d_path, v_path = out / f"{name}_rgb.png", out / f"{name}_depth.png", out / f"{name}_depth_vis.png"
         atomic_write_bytes(rgb_path, _png(cam["rgb"][..., ::-1]))
-        mm = np.clip(np.round(cam["depth"] * 1000.0), 0, 65535).astype(np.uint16)
+        mm = np.clip(np.round(cam["depth"] / DEPTH_QUANTUM_M), 0, 65535).astype(np.uint16)
         atomic_write_bytes(d_path, _png(mm))
         atomic_write_bytes(v_path, _png(depth_preview(cam["depth"])))
         written += [rgb_path, d_path, v_path]

@@ -1,4 +1,4 @@
-"""Plain descriptions of a task: arms, cameras and limits (RoboFactory's numbers, notes/robofactory.md)."""
+"""Plain descriptions of a task: arms, cameras and limits (RoboFactory's numbers)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# RoboFactory's home pose H (notes section 0).
+from gaudp.errors import BadInputError
+
+# RoboFactory's home pose H.
 HOME_QPOS = (0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4, 0.04, 0.04)
 
 
@@ -58,17 +60,22 @@ class TaskSpec:
     description: str
     arms: tuple[ArmSpec, ...] = field(default=(), repr=False)
     cameras: tuple[CamSpec, ...] = field(default=(), repr=False)
+    label: str = ""  # the paper's column name, e.g. "Lift Barrier (2)"
+    robofactory_length: str = ""  # RoboFactory's expert episode length, measured or estimated
+    paper_success: dict[str, int] = field(default_factory=dict, repr=False, compare=False, hash=False)
 
     @property
     def agent_names(self) -> tuple[str, ...]:
         return tuple(f"panda-{i}" for i in range(self.num_arms))
 
 
-def make_spec(id: str, max_episode_steps: int, sim_freq: int, arms, cameras, description: str) -> TaskSpec:
+def make_spec(id: str, max_episode_steps: int, sim_freq: int, arms, cameras, description: str, label: str = "",
+              robofactory_length: str = "", paper_success: dict[str, int] | None = None) -> TaskSpec:
     arms, cameras = tuple(arms), tuple(cameras)
     return TaskSpec(
         id=id, num_arms=len(arms), max_episode_steps=max_episode_steps, sim_freq=sim_freq, control_freq=20,
         camera_names=tuple(c.uid for c in cameras), description=description, arms=arms, cameras=cameras,
+        label=label or id, robofactory_length=robofactory_length, paper_success=dict(paper_success or {}),
     )
 
 
@@ -82,3 +89,15 @@ def agent_cams(*looks, near: float = 0.01, far: float = 10.0, global_pose=None) 
         else:
             cams.append(CamSpec("head_camera_global", eye=gp[0], target=gp[1], near=near, far=far))
     return cams
+
+
+SEED_LIMIT = 2**32  # numpy's seeds: 0 <= seed < 2**32
+
+
+def check_seed(seed: int, flag: str = "--seed", count: int = 1) -> int:
+    """Refuse, by its flag, a seed (or the run of `count` seeds from it) numpy cannot seed an episode with."""
+    seed = int(seed)
+    if seed < 0 or seed + max(count, 1) > SEED_LIMIT:
+        span = "" if count <= 1 else f" (and the {count - 1} after it)"
+        raise BadInputError(f"{flag}: {seed}{span} is not a valid episode seed; expected 0 <= seed < {SEED_LIMIT}")
+    return seed

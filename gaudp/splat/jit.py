@@ -3,7 +3,7 @@
 Why a loop and not pairs: Gaussians arrive sorted by (image, depth), so visiting each one's pixel box in
 that order and updating a per-pixel transmittance *is* per-pixel front-to-back compositing; nothing has
 to be binned, sorted or gathered. Eager PyTorch pays ~260 ns per (pixel, Gaussian) pair in tensor
-traffic (the torch backend, issue 4's profile); a compiled loop pays a few ns. The backward walks the
+traffic (the torch backend, as profiled); a compiled loop pays a few ns. The backward walks the
 same list back to front, recovering each T_i from T_final by division (alpha <= 0.99 keeps that exact
 enough in float64) and keeping a per-pixel suffix sum, as gsplat's backward does per tile.
 

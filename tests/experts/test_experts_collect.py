@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from gaudp.data.store import MANIFEST, Episode, EpisodeStore
 from gaudp.experts.collect import store_spec
+from gaudp.sim.observe import DEPTH_QUANTUM_M
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -157,7 +158,7 @@ def test_two_pass_rerender_matches_live_frames() -> None:
         for cam, d in f["cameras"].items():
             ref = run.frames[i]["cameras"][cam]
             assert np.abs(d["rgb"].astype(int) - ref["rgb"].astype(int)).mean() < 0.5, (i, cam)
-            assert np.abs(d["depth"] - ref["depth"]).max() < 1e-3
+            assert np.abs(d["depth"] - ref["depth"]).max() <= DEPTH_QUANTUM_M + 1e-6  # one stored millimetre
     live.close()
     other.close()
 

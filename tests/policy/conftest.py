@@ -1,4 +1,4 @@
-"""One torch thread for the policy tests: robust on the shared 2-core machine (notes/policy.md section 12)."""
+"""One torch thread for the policy tests: robust on the shared 2-core machine."""
 
 import pytest
 import torch

@@ -2,18 +2,33 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import torch
 from torch import nn
 
 from gaudp.policy.config import PolicyConfig
-from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM, Gaussians
+from gaudp.recon.model import quat_mul
+from gaudp.types import (
+    ACTION,
+    OBS_DEPTH,
+    OBS_K,
+    OBS_RGB,
+    OBS_STATE,
+    OBS_WORLD_FROM_CAM,
+    Gaussians,
+    rotmat_to_quat,
+)
 
 
 class ConvReconstructor(nn.Module):
     """A few convs per view plus a cross-view mean: RGB (B, V, 3, H, W), K -> pixel-aligned Gaussians.
 
-    Means lie on each pixel's ray (K^-1 [u, v, 1]) at a predicted depth, in the view's own camera frame
-    labelled cam0 (a stand-in for the real model's pose head). Real and differentiable, not constant.
+    Means lie on each pixel's ray (K^-1 [u, v, 1]) at a predicted depth in the view's own camera frame,
+    then move into view 0's frame by a fixed relative pose per view (a stand-in for the real model's
+    pose head: view v is turned 15 v degrees about y and shifted 0.2 v m), which meta["cam0_from_cam"]
+    reports as the real model does. Real and differentiable, not constant.
     """
 
     def __init__(self, hidden: int = 8) -> None:
@@ -33,7 +48,8 @@ class ConvReconstructor(nn.Module):
         pix = torch.stack([xs, ys, torch.ones_like(xs)], -1).to(images)
         rays = torch.einsum("bvij,hwj->bvhwi", torch.linalg.inv(K), pix)
         quats = torch.nn.functional.normalize(out[..., 5:9] + torch.tensor([1.0, 0, 0, 0]), dim=-1)
-        return Gaussians(
+        poses = relative_poses(v).to(images).expand(b, v, 4, 4)
+        g = Gaussians(
             means=rays * depth[..., None],
             quats=quats,
             scales=torch.exp(out[..., 2:5] - 5.0),
@@ -41,6 +57,23 @@ class ConvReconstructor(nn.Module):
             colors=torch.sigmoid(out[..., 9:12]),
             frame="cam0",
         )
+        # each view's own-frame Gaussians moved into view 0's frame
+        R, t = poses[..., :3, :3], poses[..., :3, 3]
+        means = torch.einsum("bvij,bvhwj->bvhwi", R, g.means) + t[:, :, None, None]
+        qR = rotmat_to_quat(R)[:, :, None, None].expand_as(g.quats)
+        return dataclasses.replace(
+            g, means=means, quats=quat_mul(qR, g.quats), meta={"cam0_from_cam": poses, "poses_estimated": True}
+        )
+
+
+def relative_poses(v: int) -> torch.Tensor:
+    """(V, 4, 4) cam0_from_cam_v: view v turned 15 v degrees about y and shifted 0.2 v m along x."""
+    out = torch.eye(4).repeat(v, 1, 1)
+    for i in range(v):
+        a = math.radians(15.0 * i)
+        out[i, 0, 0], out[i, 0, 2], out[i, 2, 0], out[i, 2, 2] = math.cos(a), math.sin(a), -math.sin(a), math.cos(a)
+        out[i, 0, 3] = 0.2 * i
+    return out
 
 
 def make_batch(

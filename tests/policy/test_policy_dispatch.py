@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-import torch
-from policy_testkit import ConvReconstructor, make_batch
+import dataclasses
 
+import pytest
+import torch
+from policy_testkit import ConvReconstructor, make_batch, relative_poses
+
+from gaudp.errors import BadInputError
 from gaudp.policy import dispatch, gaussian_grid, make_policy_config, reconstruct_grids
 from gaudp.policy.dispatch import GRID_CHANNEL_NAMES
-from gaudp.types import OBS_K, OBS_RGB, OBS_WORLD_FROM_CAM, Gaussians
+from gaudp.types import OBS_K, OBS_RGB, Gaussians
 
 
 def _tagged(b=2, v=3, h=4, w=5) -> Gaussians:
@@ -27,7 +31,7 @@ def _tagged(b=2, v=3, h=4, w=5) -> Gaussians:
 
 def test_dispatch_returns_own_view_in_grid_order():
     g = _tagged()
-    grids = dispatch(g)
+    grids = dispatch(g, "cam0")
     assert grids.shape == (2, 3, len(GRID_CHANNEL_NAMES), 4, 5)
     for i in range(3):
         own = g.view_grid(i)
@@ -43,25 +47,78 @@ def test_dispatch_returns_own_view_in_grid_order():
 
 def test_gaussian_grid_matches_dispatch():
     g = _tagged()
-    assert torch.equal(gaussian_grid(g.view_grid(1)), dispatch(g)[:, 1])
+    assert torch.equal(gaussian_grid(g.view_grid(1)), dispatch(g, "cam0")[:, 1])
 
 
-def test_reconstruct_grids_real_module_and_unify():
-    cfg = make_policy_config("gaudp", "tiny", 2)
+def _pixel_error(grids: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """grids (B, V, 14, H, W), K (B, V, 3, 3) -> (B, V, H, W) px distance from each cell's projection with
+    view v's own K to the centre of the pixel it came from."""
+    b, v, _, h, w = grids.shape
+    means = grids[:, :, 0:3].permute(0, 1, 3, 4, 2)
+    uvw = torch.einsum("bvij,bvhwj->bvhwi", K, means)
+    uv = uvw[..., :2] / uvw[..., 2:].clamp_min(1e-9)
+    ys, xs = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
+    return (uv - torch.stack([xs, ys], -1)).norm(dim=-1)
+
+
+def test_agent_frame_cells_reproject_onto_their_own_pixels():
+    cfg = make_policy_config("gaudp", "tiny", 3)
     batch = make_batch(cfg, 2)
-    recon = ConvReconstructor()
     imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
-    grids = reconstruct_grids(recon, imgs, K, cfg.image_size)
+    grids = reconstruct_grids(ConvReconstructor(), imgs, K, cfg.image_size)  # the default: agent frame
+    err = _pixel_error(grids, K)
+    for i in range(3):
+        assert err[:, i].median() <= 1.0, (i, err[:, i].median())
+        assert err[:, i].max() < 1e-2  # on the ray by construction, up to float32 rounding
+
+
+def test_unify_coords_keeps_agent0_and_puts_every_other_agent_in_frame0():
+    cfg = make_policy_config("gaudp", "tiny", 3, "unify_coords")
+    assert cfg.variant.frame == "cam0"
+    batch = make_batch(cfg, 2)
+    imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
+    recon = ConvReconstructor()
+    unified = reconstruct_grids(recon, imgs, K, cfg.image_size, cfg.variant.frame)
+    agent = reconstruct_grids(recon, imgs, K, cfg.image_size, "agent")
     with torch.no_grad():
-        direct = dispatch(recon(imgs, K))
-    assert torch.equal(grids, direct)
-    pose = batch[OBS_WORLD_FROM_CAM][:, 0, 0]
-    world = reconstruct_grids(recon, imgs, K, cfg.image_size, world_from_cam0=pose)
-    means_cam = direct[:, :, 0:3].permute(0, 1, 3, 4, 2)
-    means_world = (
-        torch.einsum("bij,bvhwj->bvhwi", pose[:, :3, :3], means_cam) + pose[:, None, None, None, :3, 3]
-    )
-    assert torch.allclose(world[:, :, 0:3].permute(0, 1, 3, 4, 2), means_world, atol=1e-5)
+        field = recon(imgs, K)  # view 0's frame
+    assert torch.equal(unified[:, 0], agent[:, 0])
+    for i in (1, 2):
+        assert torch.allclose(unified[:, i, 0:3].permute(0, 2, 3, 1), field.means[:, i])
+        # the same Gaussians in frame i: cam0 = R_i x + t_i, shapes and colours untouched
+        T = relative_poses(3)[i]
+        x = agent[:, i, 0:3].permute(0, 2, 3, 1)
+        assert torch.allclose(x @ T[:3, :3].T + T[:3, 3], field.means[:, i], atol=1e-5)
+        assert torch.equal(unified[:, i, 3:7], agent[:, i, 3:7])
+        assert torch.equal(unified[:, i, 11:14], agent[:, i, 11:14])
+        assert _pixel_error(unified, K)[:, i].median() > 1.0  # frame 0 is not agent i's own
+
+
+def test_agent_frame_needs_a_pose_estimate():
+    g = _tagged()
+    with pytest.raises(BadInputError, match="pose"):
+        dispatch(g)  # no meta["cam0_from_cam"]
+    assert dispatch(g, "cam0").shape == (2, 3, 14, 4, 5)
+    with pytest.raises(BadInputError, match="frame"):
+        dispatch(g, "world")
+
+
+def test_real_reconstructor_dispatch_reprojects_per_agent():
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel
+
+    torch.manual_seed(0)
+    model = ReconModel(ReconConfig()).eval()  # the tiny preset
+    with torch.no_grad():  # a pose head far from the identity, so frame 0 and frame i differ
+        model.pose_head.mlp[-1].bias.copy_(torch.tensor([0.0, 0.3, 0, 0, 1, 0, 0.3, 0, 0.05]))
+    cfg = make_policy_config("gaudp", "tiny", 2)
+    h, w = model.cfg.image_height, model.cfg.image_width
+    batch = make_batch(dataclasses.replace(cfg, image_height=h, image_width=w), 1)
+    imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
+    agent = reconstruct_grids(model, imgs, K, (h, w), "agent")
+    unified = reconstruct_grids(model, imgs, K, (h, w), "cam0")
+    assert _pixel_error(agent, K).flatten(2).median(-1).values.max() <= 1.0
+    assert _pixel_error(unified, K)[:, 1].median() > 1.0
 
 
 def test_reconstruct_grids_resizes_to_recon_input():

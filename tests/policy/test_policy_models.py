@@ -7,7 +7,8 @@ import torch
 from policy_testkit import ConvReconstructor, make_batch
 
 from gaudp.errors import BadInputError
-from gaudp.policy import ABLATIONS, build_policy, count_parameters, make_policy_config
+from gaudp.policy import ABLATIONS, GRIDS, build_policy, count_parameters, get_variant, make_policy_config
+from gaudp.policy.config import GAUSSIAN_CHANNELS
 from gaudp.policy.unet1d import ConditionalUnet1D
 
 VARIANTS = [(kind, abl) for kind, abls in ABLATIONS.items() for abl in abls]
@@ -33,7 +34,7 @@ def test_paper_parameter_counts(arms, expected):
 
 
 def test_unet_parameter_formula():
-    # notes/policy.md section 1: 62,977,408 + 14,336 G + 1,793 Da at 256/512/1024, step embed 128.
+    # the UNet parameter count: 62,977,408 + 14,336 G + 1,793 Da at 256/512/1024, step embed 128.
     cfg = make_policy_config("dp", "paper").unet
     with torch.device("meta"):
         unet = ConditionalUnet1D(16, 3120, cfg)
@@ -133,3 +134,70 @@ def test_bad_inputs_name_the_key():
     gaudp.set_reconstructor(None)
     with pytest.raises(BadInputError, match="reconstructor"):
         gaudp.fit_normalizer([batch])
+
+
+# -- what each ablation means (gaudp.variants), pinned by behaviour ------------------------------------
+
+
+def _fitted(kind: str, abl: str, seed: int = 0):
+    torch.manual_seed(seed)
+    policy, cfg = _policy(kind, abl)
+    batch = make_batch(cfg, 2)
+    policy.fit_normalizer([batch])
+    return policy.eval(), cfg, batch
+
+
+def test_no_image_ignores_rgb_when_the_grids_are_fixed():
+    policy, _, batch = _fitted("gaudp", "no_image")
+    with_grids = {**batch, GRIDS: policy.raw_grids(batch)}
+    other_rgb = {**with_grids, "rgb": torch.rand_like(batch["rgb"])}
+    a = policy.predict_chunk(with_grids, torch.Generator().manual_seed(1))
+    b = policy.predict_chunk(other_rgb, torch.Generator().manual_seed(1))
+    assert torch.equal(a, b)
+    # the image is an input of the prefused default: the same RGB change moves its actions
+    gaudp, _, _ = _fitted("gaudp", "none")
+    grids = {**batch, GRIDS: gaudp.raw_grids(batch)}
+    moved = {**grids, "rgb": other_rgb["rgb"]}
+    g = torch.Generator
+    assert not torch.equal(gaudp.predict_chunk(grids, g().manual_seed(1)), gaudp.predict_chunk(moved, g().manual_seed(1)))
+
+
+def test_no_gaussian_never_calls_the_reconstructor():
+    policy, cfg, batch = _fitted("gaudp", "no_gaussian")
+    recon = ConvReconstructor()
+    calls = []
+    recon.register_forward_hook(lambda *_: calls.append(1))
+    policy.set_reconstructor(recon)
+    policy.predict_chunk(batch, torch.Generator().manual_seed(0))
+    policy.compute_loss(batch, torch.Generator().manual_seed(0))
+    assert calls == [] and cfg.variant.extra_keys == ()
+    gaudp, _, _ = _fitted("gaudp", "none")
+    gaudp.set_reconstructor(recon)
+    gaudp.predict_chunk(batch, torch.Generator().manual_seed(0))
+    assert len(calls) == 1  # the default does call it (one batched call for every To frame)
+
+
+def test_no_prefuse_encodes_the_grid_with_its_own_backbone():
+    policy, cfg, batch = _fitted("gaudp", "no_prefuse")
+    enc = policy.encoder
+    assert not hasattr(enc, "prefuse") and len(enc.grid_backbones) == cfg.num_arms
+    seen = []
+    enc.grid_backbones[0].stem[0].register_forward_hook(lambda m, inp, out: seen.append(inp[0].shape[1]))
+    hooks = []
+    enc.backbones[0].stem[0].register_forward_hook(lambda m, inp, out: hooks.append(inp[0].shape[1]))
+    policy.predict_chunk(batch, torch.Generator().manual_seed(0))
+    assert seen == [GAUSSIAN_CHANNELS] and hooks == [3]  # grid -> its own ResNet; image -> DP's ResNet
+
+
+def test_every_variant_reads_its_row():
+    for kind, abl in VARIANTS:
+        cfg = make_policy_config(kind, "tiny", 2, abl)
+        v = cfg.variant
+        policy = build_policy(cfg, ConvReconstructor() if v.uses_gaussians else None)
+        enc = policy.arms[0].encoder if v.local else policy.encoder
+        assert getattr(enc, "mode", "points") == v.fusion
+        assert cfg.uses_gaussians == v.uses_gaussians and cfg.uses_image == v.uses_image
+        assert cfg.points.use_color == v.point_color
+    assert get_variant("gaudp").frame == "agent" and get_variant("gaudp", "unify_coords").frame == "cam0"
+    with pytest.raises(BadInputError, match="--ablation"):
+        get_variant("gaudp", "world")

@@ -23,6 +23,8 @@ case("version-bad-flag", "version --x", "--x")
 # render
 case("render-unknown-task", "render NoSuchTask-rf --out {tmp}/r", "NoSuchTask-rf")
 case("render-seed-not-int", "render LiftBarrier-rf --seed abc", "--seed")
+case("render-negative-seed", "render LiftBarrier-rf --seed -1 --out {tmp}/r", "--seed")
+case("render-seed-too-large", "render LiftBarrier-rf --seed 99999999999 --out {tmp}/r", "--seed")
 case("render-bad-profile", "render LiftBarrier-rf --profile ugly --out {tmp}/r", "ugly")
 case("render-out-is-file", "render LiftBarrier-rf --out {garbage}", "garbage")
 # collect
@@ -30,6 +32,8 @@ case("collect-negative-episodes", "collect LiftBarrier-rf --episodes -3 --out {t
 case("collect-episodes-not-int", "collect LiftBarrier-rf --episodes two --out {tmp}/c", "--episodes")
 case("collect-zero-workers", "collect LiftBarrier-rf --episodes 2 --workers 0 --out {tmp}/c", "--workers")
 case("collect-negative-seed", "collect LiftBarrier-rf --episodes 2 --seed-start -1 --out {tmp}/c", "--seed-start")
+case("collect-seed-too-large", "collect LiftBarrier-rf --episodes 2 --seed-start 4294967290 --out {tmp}/c",
+     "--seed-start")
 case("collect-out-is-file", "collect LiftBarrier-rf --episodes 2 --out {garbage}", "--out")
 case("collect-store-other-task", "collect ThreeRobotsStackCube-rf --episodes 2 --out {store}", "task")
 case("collect-store-other-profile", "collect LiftBarrier-rf --episodes 2 --profile paper --out {store}", "profile")

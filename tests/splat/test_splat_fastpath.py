@@ -6,9 +6,8 @@ import pytest
 import torch
 
 from gaudp.splat import fuse, rasterize
-from gaudp.splat.legacy import rasterize_v1
 from gaudp.splat.pairs import MAX_CANDIDATES, _box_sizes
-from gaudp.splat.scenes import pixel_aligned_gaussians, random_gaussians, ring_cameras
+from gaudp.splat.scenes import pixel_aligned_gaussians, ring_cameras
 from gaudp.types import Gaussians
 
 W, H = 32, 24
@@ -29,28 +28,6 @@ def _torch(cams):
         return o.rgb, o.depth, o.alpha
 
     return fn
-
-
-def _v1(cams):
-    return lambda g: rasterize_v1(g, cams, W, H)[:3]
-
-
-@pytest.mark.parametrize("kind", ["pixel_aligned", "random"])
-def test_tuned_backend_matches_first_version(kind):
-    gen = torch.Generator().manual_seed(3)
-    cams = ring_cameras(3, W, H)
-    if kind == "pixel_aligned":  # dense overlap: many pairs per pixel, early stop and spatial tiles in play
-        g = pixel_aligned_gaussians(ring_cameras(2, W, H), gen).flatten(1)
-    else:
-        g = random_gaussians(400, gen, batch=2, scale_range=(0.01, 0.3))
-    out_new, grad_new = _render_and_grads(g, cams, _torch(cams))
-    out_old, grad_old = _render_and_grads(g, cams, _v1(cams))
-    for a, b in zip(out_new, out_old, strict=True):
-        assert torch.allclose(a, b, atol=1e-5), float((a - b).abs().max())
-    for k, gn in grad_new.items():
-        go = grad_old[k]
-        assert gn.abs().max() > 0, k
-        assert torch.allclose(gn, go, rtol=1e-4, atol=1e-5 * float(go.abs().max())), (k, float((gn - go).abs().max()))
 
 
 def test_float_row_cell_decode_is_exact():

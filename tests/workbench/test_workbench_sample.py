@@ -17,6 +17,16 @@ from workbench.app.server import AppConfig, start_server
 from workbench.rerun_log import write_rrd
 
 
+def _pixel_error(points: np.ndarray, cam, h: int, w: int) -> np.ndarray:
+    """points (h, w, 3) in `cam`'s frame -> (h, w) px distance of their projection (K at h x w) from the centre
+    of the pixel each came from."""
+    K = np.diag([w / cam.width, h / cam.height, 1.0]) @ np.asarray(cam.K)
+    uv = points.astype(np.float64) @ K.T
+    uv = uv[..., :2] / uv[..., 2:]
+    ys, xs = np.mgrid[0:h, 0:w]
+    return np.linalg.norm(uv - np.stack([xs + 0.5, ys + 0.5], -1), axis=-1)
+
+
 @pytest.fixture(scope="module")
 def two_models():
     cfg = preset(ReconConfig, "tiny")
@@ -24,6 +34,8 @@ def two_models():
     pre = ReconModel(cfg).eval()
     torch.manual_seed(1)
     ft = ReconModel(cfg).eval()
+    with torch.no_grad():  # a relative pose far from the identity, so view 0's frame and agent 1's differ
+        ft.pose_head.mlp[-1].bias.copy_(torch.tensor([0.0, 0.3, 0, 0, 1, 0, 0.3, 0, 0.05]))
     return {"pretrained": pre, "finetuned": ft}
 
 
@@ -55,18 +67,19 @@ def test_fields_grids_and_panel(annotated, two_models):
         for a in range(A):
             assert grids[a]["colour"].shape == (h, w, 3) and grids[a]["depth"].shape == (h, w)
             assert grids[a]["scale"].shape == (h, w, 3) and grids[a]["opacity"].shape == (h, w)
-            # agent a's grid is view a's own Gaussians from the finetuned model (dispatch)
+            # agent a's grid is view a's own Gaussians from the finetuned model, in agent a's own camera
+            # frame: projected with agent a's K they land on the pixels they came from
             ft = models["finetuned"]
-            np.testing.assert_allclose(grids[a]["position"], ft["means"][a], atol=1e-3)
+            cam = rec.cameras[f"head_camera_agent{a}"]
+            assert _pixel_error(grids[a]["position"], cam, h, w).max() < 0.05
+            if a == 0:
+                np.testing.assert_allclose(grids[a]["position"], ft["means"][a], atol=2e-3)  # float16 at <= 4 m
+            else:
+                assert _pixel_error(ft["means"][a], cam, h, w).mean() > 1.0  # view 0's frame is not agent a's
     assert views.models_at(rec.steps[1]) == {} and rec.steps[1].dispatched is None
     # view 0's Gaussians sit on view 0's pixel rays: projecting them into the camera hits the pixel centres
     g0 = rec.steps[0].info["gaussians_by_model"]["finetuned"]["means"][0].astype(np.float64)
-    cam = rec.cameras["head_camera_agent0"]
-    K = np.diag([w / cam.width, h / cam.height, 1.0]) @ np.asarray(cam.K)
-    uv = g0 @ K.T
-    uv = uv[..., :2] / uv[..., 2:]
-    ys, xs = np.mgrid[0:h, 0:w]
-    np.testing.assert_allclose(uv, np.stack([xs + 0.5, ys + 0.5], -1), atol=0.05)
+    assert _pixel_error(g0, rec.cameras["head_camera_agent0"], h, w).max() < 0.05
 
     recon = rec.meta["recon"]
     assert recon["reference_step"] == 3 and recon["novel_view"] == "head_camera_global"

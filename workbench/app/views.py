@@ -210,8 +210,9 @@ def grid_channel_image(grid: np.ndarray, channel: str) -> np.ndarray:
 def dispatched_grids(step: StepRecord, num_agents: int, model: str | None = None) -> dict[int, dict[str, np.ndarray]]:
     """Per agent, the grid channels at this step: {agent: {channel: (H, W[, C])}}.
 
-    Uses `step.dispatched` ("agent{i}/<channel>") when the policy stored it; otherwise derives it from a
-    pixel-aligned field (agent i gets view i's grid, as GauDP's dispatch does) so expert replays show it too.
+    Uses `step.dispatched` ("agent{i}/<channel>"), which a GauDP rollout and add_reconstructions store in
+    each agent's own dispatch frame. A record with only a pixel-aligned field falls back to view i's grid of
+    that field, positions and depth left in the field's frame (view 0's), so expert replays show it too.
     """
     out: dict[int, dict[str, np.ndarray]] = {}
     if step.dispatched:

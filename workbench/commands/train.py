@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import typer
 
+from gaudp.variants import POLICY_KINDS, ablation_help
+
 
 def register(app: typer.Typer) -> None:
     @app.command("train")
     def train_cmd(
-        policy: str = typer.Option(..., "--policy", help="dp | gaudp | dp3"),
+        policy: str = typer.Option(..., "--policy", help=" | ".join(POLICY_KINDS)),
         task: str = typer.Option(
             ..., "--task", help="task id the store was collected for, e.g. LiftBarrier-rf"
         ),
@@ -16,7 +18,7 @@ def register(app: typer.Typer) -> None:
         ablation: str = typer.Option(
             "none",
             "--ablation",
-            help="gaudp: unify_coords | no_prefuse | no_image | no_gaussian | local; dp: local; dp3: xyzrgb",
+            help=ablation_help() + " (what each is: `gaudp-workbench variants`)",
         ),
         recon: str = typer.Option(None, "--recon", help="reconstructor checkpoint (GauDP)"),
         preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper"),
@@ -57,3 +59,10 @@ def register(app: typer.Typer) -> None:
         typer.echo(
             f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}"
         )
+
+    @app.command("variants")
+    def variants_cmd() -> None:
+        """Every policy variant: the inputs it reads, the frame of its Gaussians, how it fuses them."""
+        from gaudp.variants import variant_table_markdown
+
+        typer.echo(variant_table_markdown())

@@ -3,7 +3,7 @@
 1. all three arms screw to their grasps at once (camera ends for arms 0 and 1, the meat for arm 2); arms 0/1
 stop 5 cm above their tabs first and descend: the 1 g camera is knocked off the pedestal by a diagonal approach;
 2. close: RoboFactory closes only arm 2 and lets arms 0/1 carry the 1 g camera by contact; with primitive
-grip tabs closing all three is the robust option (notes section 4), same 20 steps; 3. all lift together:
+grip tabs closing all three is the robust option, same 20 steps; 3. all lift together:
 arms 0 and 1 by +0.15 m, arm 2 by +0.25 m. The camera is also slid to world y = 0 while it rises: with the
 pedestal at |y| = 0.1 the far arm's tab sits ~0.8 m from its base and a pure 0.15 m lift leaves its reach
 (success only tests the heights).

@@ -49,6 +49,11 @@ SPEC = make_spec(
         global_pose=((0.4184, 0.4652, 0.4927), (0.43566, 0.24982, 0.12724, -0.85534)), near=0.1,
     ),
     description="Two arms lift a camera by its ends while a third lifts the subject in front of it.",
+    label="Align Camera (3)",
+    robofactory_length="~85-110 (est.)",
+    # success rates (%) the paper reports for this task, by table row
+    paper_success={"DP3(XYZ)": 3, "DP3(XYZ+RGB)": 18, "3D Dense Policy": 0, "DP": 3, "2D Dense Policy": 0, "GauDP": 26,
+                   "w/ unify coor.": 26, "w/o prefuse": 1, "w/o Image": 28, "w/o Gaussian": 3, "Local GauDP": 15},
 )
 
 

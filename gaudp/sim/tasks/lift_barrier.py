@@ -1,4 +1,4 @@
-"""LiftBarrier-rf (2 arms): both arms lift one long barrier together (notes/robofactory.md section 1).
+"""LiftBarrier-rf (2 arms): both arms lift one long barrier together.
 
 Objects (`env.objects`):
   barrier  dynamic, 0.1 kg. Local frame: origin at floor level under the rail centre, rail along local x at
@@ -32,6 +32,11 @@ SPEC = make_spec(
         global_pose=((0.5389, 0.0328, 0.7419), (0.00133, -0.27876, 0.00043, 0.96036)), near=0.01,
     ),
     description="Two arms grasp the two ends of a long barrier and lift it together above 0.15 m.",
+    label="Lift Barrier (2)",
+    robofactory_length="~100 (est.)",
+    # success rates (%) the paper reports for this task, by table row
+    paper_success={"DP3(XYZ)": 30, "DP3(XYZ+RGB)": 31, "3D Dense Policy": 28, "DP": 9, "2D Dense Policy": 3, "GauDP": 72,
+                   "w/ unify coor.": 30, "w/o prefuse": 2, "w/o Image": 32, "w/o Gaussian": 9, "Local GauDP": 3},
 )
 
 

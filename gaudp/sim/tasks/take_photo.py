@@ -51,6 +51,11 @@ SPEC = make_spec(
         CamSpec("head_camera_global", p=(0.6725, -0.7944, 0.6948), q=(0.42276, -0.25870, 0.12735, 0.85915), **_C),
     ],
     description="Two arms hold a camera up, a third presents the subject, a fourth presses the shutter.",
+    label="Take Photo (4)",
+    robofactory_length="~170-210 (est.)",
+    # success rates (%) the paper reports for this task, by table row
+    paper_success={"DP3(XYZ)": 9, "DP3(XYZ+RGB)": 11, "3D Dense Policy": 7, "DP": 0, "2D Dense Policy": 9, "GauDP": 3,
+                   "w/ unify coor.": 0, "w/o prefuse": 0, "w/o Image": 0, "w/o Gaussian": 0, "Local GauDP": 2},
 )
 
 

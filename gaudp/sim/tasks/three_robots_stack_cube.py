@@ -29,6 +29,11 @@ SPEC = make_spec(
     arms=[ArmSpec((0.0, -0.8, 0.0), 90.0), ArmSpec((0.0, 0.8, 0.0), -90.0), ArmSpec((0.8, 0.0, 0.0), 180.0)],
     cameras=[CamSpec(f"head_camera_agent{i}", **_LOOK) for i in range(3)] + [CamSpec("head_camera_global", **_LOOK)],
     description="Three arms build a tower on the goal: blue at the bottom, green in the middle, red on top.",
+    label="Stack Cube (3)",
+    robofactory_length="450 (445-456, measured)",
+    # success rates (%) the paper reports for this task, by table row
+    paper_success={"DP3(XYZ)": 0, "DP3(XYZ+RGB)": 0, "3D Dense Policy": 0, "DP": 0, "2D Dense Policy": 0, "GauDP": 0,
+                   "w/ unify coor.": 0, "w/o prefuse": 0, "w/o Image": 0, "w/o Gaussian": 0, "Local GauDP": 0},
 )
 
 

@@ -32,6 +32,11 @@ SPEC = make_spec(
         global_pose=((0.5539, 0.0885, 0.4771), (0.01904, 0.18391, 0.00351, -0.98275)), near=0.01,
     ),
     description="Arm 0 places the blue cube on the goal; arm 1 stacks the green cube on top of it.",
+    label="Stack Cube (2)",
+    robofactory_length="257 (237-272, measured)",
+    # success rates (%) the paper reports for this task, by table row
+    paper_success={"DP3(XYZ)": 1, "DP3(XYZ+RGB)": 1, "3D Dense Policy": 0, "DP": 6, "2D Dense Policy": 0, "GauDP": 2,
+                   "w/ unify coor.": 8, "w/o prefuse": 0, "w/o Image": 0, "w/o Gaussian": 6, "Local GauDP": 0},
 )
 
 

@@ -1,0 +1,116 @@
+"""A plan -> a graph of jobs. Each job is one `gaudp-workbench` command that resumes by itself when rerun
+(collect, train-recon, train, eval and export all do), plus the jobs it waits for.
+
+Layout under the work directory W (large, never committed):
+  W/data/<task>             expert store             collect/<task>
+  W/recon/<task>            reconstructor finetune   recon/<task>        (GauDP variants only)
+  W/train/<task>/<method>   policy run               train/<task>/<method>
+  W/eval/<task>/<method>    closed-loop eval         eval/<task>/<method>
+and the exports go to the plan's export.out (checkpoints/): export-recon/<task>, export/<task>/<method>.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gaudp.experiments.plan import Plan, method_variant
+
+STAGES = ("collect", "recon", "train", "eval", "export-recon", "export")
+
+
+@dataclass
+class Job:
+    """id: stage/task[/method]; argv: the gaudp-workbench arguments; deps: job ids that must finish first;
+    out: the directory the command writes."""
+
+    id: str
+    stage: str
+    task: str
+    method: str | None
+    argv: list[str]
+    deps: list[str] = field(default_factory=list)
+    out: str = ""
+
+
+def method_dirname(method: str) -> str:
+    """'gaudp/unify_coords' -> 'gaudp-unify_coords' (one path component)."""
+    return method.replace("/", "-")
+
+
+def cell_dirname(method: str, protocol: str = "") -> str:
+    """The results / eval folder of one cell under one eval protocol: 'gaudp-unify_coords@ddpm100'."""
+    return method_dirname(method) + (f"@{protocol}" if protocol else "")
+
+
+def export_name(method: str, task: str, preset: str) -> str:
+    return f"{method_dirname(method)}_{task}_{preset}"
+
+
+def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
+    """Every job of the plan, in an order that respects the dependencies."""
+    w = Path(workdir)
+    jobs: dict[str, Job] = {}
+
+    def add(job: Job) -> None:
+        jobs[job.id] = job
+
+    c, r, t, x = plan.collect, plan.recon, plan.train, plan.export
+    needs_recon = {task: any(method_variant(m).uses_gaussians for m in plan.methods) for task in plan.tasks}
+    for task in plan.tasks:
+        store = w / "data" / task
+        add(Job(f"collect/{task}", "collect", task, None,
+                ["collect", task, "--episodes", str(c.episodes), "--out", str(store), "--profile", c.profile,
+                 "--seed-start", str(c.seed_start), "--workers", str(c.workers), "--quiet"], out=str(store)))
+        recon_ckpt, recon_deps = r.init, []
+        if needs_recon[task] and r.steps > 0:
+            rdir = w / "recon" / task
+            add(Job(f"recon/{task}", "recon", task, None,
+                    ["train-recon", "finetune", "--init", r.init, "--data", str(store), "--out", str(rdir),
+                     "--preset", r.preset or plan.preset, "--steps", str(r.steps), "--alpha-depth", str(r.alpha_depth),
+                     "--ssim-weight", str(r.ssim_weight), "--aniso-weight", str(r.aniso_weight), "--threads", "1",
+                     "--no-progress"], deps=[f"collect/{task}"], out=str(rdir)))
+            recon_ckpt, recon_deps = str(rdir / "final.ckpt"), [f"recon/{task}"]
+        for method in plan.methods:
+            v = method_variant(method)
+            fixed = plan.checkpoints.get(f"{task}/{method}")
+            tdir = Path(fixed) if fixed else w / "train" / task / method_dirname(method)
+            train_deps = []
+            if not fixed:
+                argv = ["train", "--policy", v.kind, "--ablation", v.ablation, "--task", task, "--data", str(store),
+                        "--preset", plan.preset, "--out", str(tdir), "--seed", str(t.seed), "--no-progress"]
+                argv += ["--steps", str(t.steps)] if t.steps else []
+                argv += ["--batch-size", str(t.batch_size)] if t.batch_size else []
+                deps = [f"collect/{task}"]
+                if v.uses_gaussians:
+                    argv += ["--recon", recon_ckpt]
+                    deps += recon_deps
+                add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, out=str(tdir)))
+                train_deps = [f"train/{task}/{method}"]
+            for e in plan.eval:
+                cell = cell_dirname(method, e.name)
+                edir = w / "eval" / task / cell
+                argv = ["eval", "--ckpt", str(tdir), "--task", task, "--episodes", str(e.episodes), "--seed-start",
+                        str(e.seed_start), "--out", str(edir), "--workers", str(e.workers), "--record", "none"]
+                argv += [] if fixed else ["--train-data", str(store)]
+                steps = e.inference_steps.get(v.kind)
+                argv += ["--inference-steps", str(steps)] if steps else []
+                argv += ["--max-steps", str(e.max_steps)] if e.max_steps else []
+                jid = f"eval/{task}/{method}" + (f"@{e.name}" if e.name else "")
+                add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir)))
+        exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
+        recon_export = Path(x.out) / f"recon_{task}_{plan.preset}"
+        if any(method_variant(m).uses_gaussians for m in exported):
+            src = recon_ckpt
+            add(Job(f"export-recon/{task}", "export-recon", task, None, ["export", src, "--out", str(recon_export)],
+                    list(recon_deps), out=str(recon_export)))
+        for method in exported:
+            v = method_variant(method)
+            out = Path(x.out) / export_name(method, task, plan.preset)
+            argv = ["export", str(w / "train" / task / method_dirname(method)), "--out", str(out)]
+            deps = [f"train/{task}/{method}"]
+            if v.uses_gaussians:
+                argv += ["--recon", str(recon_export)]
+                deps.append(f"export-recon/{task}")
+            add(Job(f"export/{task}/{method}", "export", task, method, argv, deps, out=str(out)))
+    return jobs

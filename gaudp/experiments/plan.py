@@ -1,0 +1,167 @@
+"""An experiment plan: tasks x methods and the recipe of every stage, read from a TOML file in plans/.
+
+A plan is data, not code: the runner (gaudp.experiments.runner) turns it into a graph of jobs (one expert
+store and one reconstructor finetune per task, one train / eval / export per cell), each a
+`gaudp-workbench` command that already resumes by itself. Every field is documented here and validated by
+name when the file is read, so a typo fails before any job starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomllib
+
+from gaudp.errors import BadInputError
+from gaudp.variants import get_variant
+
+
+@dataclass
+class CollectStage:
+    """Expert demonstrations per task. episodes: successful demos stored; seed_start: first expert seed
+    (evaluation seeds must not overlap); profile: render profile; workers: processes for one store."""
+
+    episodes: int = 50
+    seed_start: int = 0
+    profile: str = "fast"
+    workers: int = 1
+
+
+@dataclass
+class ReconStage:
+    """The frozen reconstructor GauDP variants use, finetuned per task from `init` on that task's demos
+    (finetune steps = `steps`; 0 reuses `init` unchanged). The loss weights are train-recon finetune's."""
+
+    init: str = "checkpoints/recon_slim_cpu"
+    steps: int = 1000
+    alpha_depth: float = 0.5
+    ssim_weight: float = 0.5
+    aniso_weight: float = 0.1
+    preset: str = ""  # empty: the plan's preset
+
+
+@dataclass
+class TrainStage:
+    """Policy training: one recipe for every method (the paper's protocol). steps 0: the preset's."""
+
+    steps: int = 0
+    seed: int = 0
+    batch_size: int = 0  # 0: the preset's
+
+
+@dataclass
+class EvalStage:
+    """Closed-loop evaluation on seeds seed_start .. seed_start + episodes - 1, judged by the task's own
+    success predicate. inference_steps: denoising steps per method kind (missing kind: the policy's own);
+    max_steps 0: the task's own limit; workers: processes per cell. name: empty for a plan's main
+    protocol, else a suffix (results/<plan>/<task>/<method>@<name>) for a second protocol in `[[eval]]`."""
+
+    name: str = ""
+    episodes: int = 100
+    seed_start: int = 1000
+    inference_steps: dict[str, int] = field(default_factory=dict)
+    max_steps: int = 0
+    workers: int = 1
+
+
+@dataclass
+class ExportStage:
+    """float16 exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor."""
+
+    methods: list[str] = field(default_factory=list)
+    out: str = "checkpoints"
+
+
+@dataclass
+class Plan:
+    """name: the results folder (results/<name>/<task>/<method>/); preset: tiny | cpu | paper; tasks and
+    methods (variant names such as dp, dp3/xyzrgb, gaudp/unify_coords) span the cells. eval: one protocol
+    ([eval]) or several ([[eval]], each named). checkpoints: "task/method" -> an existing policy checkpoint
+    the cell evaluates instead of training one."""
+
+    name: str
+    preset: str
+    tasks: list[str]
+    methods: list[str]
+    collect: CollectStage = field(default_factory=CollectStage)
+    recon: ReconStage = field(default_factory=ReconStage)
+    train: TrainStage = field(default_factory=TrainStage)
+    eval: list[EvalStage] = field(default_factory=lambda: [EvalStage()])
+    export: ExportStage = field(default_factory=ExportStage)
+    checkpoints: dict[str, str] = field(default_factory=dict)
+    path: str = ""
+
+    @property
+    def cells(self) -> list[tuple[str, str]]:
+        return [(t, m) for t in self.tasks for m in self.methods]
+
+
+_STAGES = {"collect": CollectStage, "recon": ReconStage, "train": TrainStage, "eval": EvalStage,
+           "export": ExportStage}
+
+
+def _build(cls, data: dict, where: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise BadInputError(f"{where}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
+    try:
+        return cls(**data)
+    except TypeError as e:
+        raise BadInputError(f"{where}: {e}") from None
+
+
+def method_variant(method: str):
+    """'gaudp/unify_coords' -> its Variant (a clear error for a name that is none)."""
+    kind, _, ablation = method.partition("/")
+    return get_variant(kind, ablation or "none")
+
+
+def load_plan(path: str | os.PathLike) -> Plan:
+    """Read and validate a plan file; every problem is one line naming the file and the field."""
+    from gaudp.sim import check_task
+
+    path = Path(path)
+    if path.is_dir() or (not path.exists() and path.with_suffix(".toml").exists()):
+        path = path / "plan.toml" if path.is_dir() else path.with_suffix(".toml")
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise BadInputError(f"PLAN {path}: cannot read ({e.strerror or e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise BadInputError(f"PLAN {path}: not valid TOML ({e})") from None
+    evals = data.pop("eval", {})
+    stages = {k: _build(cls, data.pop(k, {}), f"{path} [{k}]") for k, cls in _STAGES.items() if k != "eval"}
+    stages["eval"] = [_build(EvalStage, e, f"{path} [eval]") for e in (evals if isinstance(evals, list) else [evals])]
+    plan = _build(Plan, {**data, **stages, "path": str(path)}, str(path))
+    if plan.preset not in ("tiny", "cpu", "paper"):
+        raise BadInputError(f"{path}: preset {plan.preset!r} is not one of tiny, cpu, paper")
+    if not plan.tasks or not plan.methods:
+        raise BadInputError(f"{path}: tasks and methods must each list at least one entry")
+    for t in plan.tasks:
+        check_task(t)
+    for m in [*plan.methods, *plan.export.methods]:
+        try:
+            method_variant(m)
+        except BadInputError as e:
+            raise BadInputError(f"{path}: method {m!r}: {e}") from None
+    missing = [m for m in plan.export.methods if m not in plan.methods]
+    if missing:
+        raise BadInputError(f"{path} [export]: methods {missing} are not in the plan's methods")
+    names = [e.name for e in plan.eval]
+    if len(set(names)) != len(names):
+        raise BadInputError(f"{path} [[eval]]: protocols need distinct names, got {names}")
+    bad = sorted(set(plan.checkpoints) - {f"{t}/{m}" for t, m in plan.cells})
+    if bad:
+        raise BadInputError(f"{path} [checkpoints]: {bad} are not cells (task/method) of this plan")
+    for name, n in (("collect.episodes", plan.collect.episodes), *(("eval.episodes", e.episodes) for e in plan.eval)):
+        if n < 1:
+            raise BadInputError(f"{path}: {name} must be >= 1, got {n}")
+    for e in plan.eval:
+        if plan.collect.seed_start + 2 * plan.collect.episodes + 20 > e.seed_start:
+            raise BadInputError(f"{path}: expert seeds from {plan.collect.seed_start} may reach the evaluation "
+                                f"seeds from {e.seed_start}; move eval.seed_start up")
+    return plan

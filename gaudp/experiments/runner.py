@@ -1,0 +1,325 @@
+"""Run a plan's jobs: up to N at once, each after the jobs it waits for, skipping the finished ones.
+
+Idempotent and resumable by construction:
+- a job is finished exactly when its done marker W/jobs/<id>.json exists; the marker is written
+  atomically after the command exits 0, so a job killed at any point has none and runs again;
+- every command resumes its own work (stores, checkpoints, episode logs), so running a job again finishes
+  it instead of redoing it;
+- children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun.
+
+When an eval finishes, its small result files (results.json, episodes.jsonl) are copied to
+results/<plan>/<task>/<method>/ with the cell's compute (wall and CPU seconds of every job the cell
+needed), and a line per finished job goes to results/<plan>/ledger.jsonl. With commit=True those files are
+committed at once, so no finished cell is ever lost to a lost machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from gaudp.errors import BadInputError, GaudpError
+from gaudp.experiments.jobs import Job, build_jobs
+from gaudp.experiments.plan import Plan
+from gaudp.io import atomic_write_json, die_with_parent
+
+# rough single-core seconds per job, for the ETA until a stage has a measured job in this plan
+DEFAULT_ESTIMATE_S = {"collect": 900.0, "recon": 600.0, "train": 3600.0, "eval": 1800.0, "export-recon": 10.0,
+                      "export": 10.0}
+
+
+class JobFailed(GaudpError):
+    """A job's command exited non-zero; its log names why."""
+
+
+@dataclass
+class JobState:
+    job: Job
+    status: str = "queued"  # queued | running | done | failed
+    started: float = 0.0
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
+    handle: object = None
+
+
+@dataclass
+class RunReport:
+    done: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+
+
+def marker_path(workdir: Path, job_id: str) -> Path:
+    return workdir / "jobs" / (job_id.replace("/", "__") + ".json")
+
+
+def log_path(workdir: Path, job_id: str) -> Path:
+    return workdir / "logs" / (job_id.replace("/", "__") + ".log")
+
+
+def cli_command(argv: list[str]) -> list[str]:
+    """The subprocess command for gaudp-workbench arguments (this interpreter, so the same install runs it)."""
+    return [sys.executable, "-m", "workbench.cli", *argv]
+
+
+# ---------------------------------------------------------------------------------------------- engines
+
+
+class LocalEngine:
+    """The embedded default: one child process per job on this machine, one torch thread each."""
+
+    name = "local"
+
+    def start(self, job: Job, log: Path):
+        log.parent.mkdir(parents=True, exist_ok=True)
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        fh = open(log, "ab")
+        fh.write(f"\n$ gaudp-workbench {' '.join(job.argv)}\n".encode())
+        fh.flush()
+        proc = subprocess.Popen(cli_command(job.argv), stdout=fh, stderr=subprocess.STDOUT, env=env,
+                                preexec_fn=die_with_parent, start_new_session=False)
+        fh.close()
+        return proc
+
+    def poll(self, handle) -> tuple[int, float] | None:
+        """None while running, else (exit code, CPU seconds of the child)."""
+        pid, status, usage = os.wait4(handle.pid, os.WNOHANG)
+        if pid == 0:
+            return None
+        handle.returncode = os.waitstatus_to_exitcode(status)
+        return handle.returncode, usage.ru_utime + usage.ru_stime
+
+    def stop(self, handle) -> None:
+        if handle.returncode is None:
+            handle.kill()
+            handle.wait()
+
+
+def _run_in_worker(argv: list[str], log: str) -> tuple[int, float]:
+    """What a submitit worker executes: the job's command, its exit code and CPU seconds."""
+    import resource
+
+    Path(log).parent.mkdir(parents=True, exist_ok=True)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    with open(log, "ab") as fh:
+        rc = subprocess.call(cli_command(argv), stdout=fh, stderr=subprocess.STDOUT, env=env)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return rc, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+class SubmititEngine:
+    """Cells on a cluster through submitit (SLURM when `sbatch` is present, else its local executor): the
+    same plan and markers, another engine's scheduler. `parameters` go to update_parameters (partition,
+    timeout_min, cpus_per_task, ...)."""
+
+    name = "submitit"
+
+    def __init__(self, folder: Path, cluster: str | None = None, parameters: dict | None = None) -> None:
+        try:
+            import submitit
+        except ImportError as e:
+            raise BadInputError("--engine submitit: the submitit package is not installed") from e
+        self.executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
+        self.executor.update_parameters(**{"timeout_min": 24 * 60, "cpus_per_task": 1, **(parameters or {})})
+
+    def start(self, job: Job, log: Path):
+        return self.executor.submit(_run_in_worker, job.argv, str(log))
+
+    def poll(self, handle) -> tuple[int, float] | None:
+        if not handle.done():
+            return None
+        try:
+            return handle.result()
+        except Exception:  # the worker itself died: count it as a failed job, its log says why
+            return 1, 0.0
+
+    def stop(self, handle) -> None:
+        handle.cancel()
+
+
+def make_engine(name: str, workdir: Path):
+    if name == "local":
+        return LocalEngine()
+    if name in ("submitit", "submitit-local", "slurm"):
+        cluster = {"submitit-local": "local", "slurm": "slurm"}.get(name)
+        return SubmititEngine(workdir / "submitit", cluster)
+    raise BadInputError(f"--engine: {name!r} is not one of local, submitit, submitit-local, slurm")
+
+
+# ---------------------------------------------------------------------------------------------- runner
+
+
+class Runner:
+    """Schedules a plan's jobs on an engine; see the module docstring for the guarantees."""
+
+    def __init__(self, plan: Plan, workdir: str | os.PathLike, results_root: str | os.PathLike = "results",
+                 jobs: int | None = None, engine: str = "local", commit: bool = False,
+                 only: Callable[[Job], bool] | None = None) -> None:
+        if jobs is not None and jobs < 1:
+            raise BadInputError(f"--jobs: expected >= 1, got {jobs}")
+        self.plan = plan
+        self.workdir = Path(workdir)
+        self.results = Path(results_root) / plan.name
+        self.slots = jobs or os.cpu_count() or 1
+        self.commit = commit
+        self.all_jobs = build_jobs(plan, self.workdir)
+        self.engine = make_engine(engine, self.workdir)
+        wanted = {j.id for j in self.all_jobs.values() if only is None or only(j)}
+        for jid in list(wanted):  # a selected job brings the jobs it waits for
+            stack = [jid]
+            while stack:
+                for d in self.all_jobs[stack.pop()].deps:
+                    if d not in wanted:
+                        wanted.add(d)
+                        stack.append(d)
+        self.states = {jid: JobState(j) for jid, j in self.all_jobs.items() if jid in wanted}
+        for st in self.states.values():
+            m = marker_path(self.workdir, st.job.id)
+            if m.exists():
+                rec = _read_json(m)
+                st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
+
+    # -- queries ----------------------------------------------------------------------------------
+    def ready(self) -> list[JobState]:
+        return [s for s in self.states.values() if s.status == "queued"
+                and all(self._dep_done(d) for d in s.job.deps)]
+
+    def _dep_done(self, jid: str) -> bool:
+        st = self.states.get(jid)
+        return st is not None and st.status == "done"
+
+    def blocked_by_failure(self) -> list[JobState]:
+        failed = {jid for jid, s in self.states.items() if s.status == "failed"}
+        out, changed = [], True
+        while changed:
+            changed = False
+            for s in self.states.values():
+                if s.status == "queued" and any(d in failed for d in s.job.deps):
+                    failed.add(s.job.id)
+                    out.append(s)
+                    changed = True
+                    s.status = "blocked"
+        return out
+
+    def estimate_s(self, st: JobState) -> float:
+        done = [s.wall_s for s in self.states.values() if s.status == "done" and s.job.stage == st.job.stage
+                and s.wall_s > 0]
+        return sorted(done)[len(done) // 2] if done else DEFAULT_ESTIMATE_S[st.job.stage]
+
+    def eta_s(self) -> float:
+        """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
+        now = time.time()
+        left = sum(self.estimate_s(s) for s in self.states.values() if s.status == "queued")
+        left += sum(max(0.0, self.estimate_s(s) - (now - s.started)) for s in self.states.values()
+                    if s.status == "running")
+        return left / self.slots
+
+    # -- running ----------------------------------------------------------------------------------
+    def run(self, on_change: Callable[[Runner], None] | None = None, poll_s: float = 1.0) -> RunReport:
+        report = RunReport(skipped=[jid for jid, s in self.states.items() if s.status == "done"])
+        running: list[JobState] = []
+        try:
+            while True:
+                for st in list(running):
+                    res = self.engine.poll(st.handle)
+                    if res is None:
+                        continue
+                    running.remove(st)
+                    rc, cpu = res
+                    st.wall_s, st.cpu_s = time.time() - st.started, cpu
+                    if rc == 0:
+                        self._finish(st)
+                        report.done.append(st.job.id)
+                    else:
+                        st.status = "failed"
+                        report.failed.append(st.job.id)
+                    if on_change:
+                        on_change(self)
+                for st in self.ready()[: self.slots - len(running)]:
+                    st.status, st.started = "running", time.time()
+                    st.handle = self.engine.start(st.job, log_path(self.workdir, st.job.id))
+                    running.append(st)
+                    if on_change:
+                        on_change(self)
+                self.blocked_by_failure()
+                if not running and not self.ready():
+                    break
+                time.sleep(poll_s)
+        finally:
+            for st in running:
+                self.engine.stop(st.handle)
+        return report
+
+    def _finish(self, st: JobState) -> None:
+        job = st.job
+        st.status = "done"
+        rec = {"id": job.id, "stage": job.stage, "task": job.task, "method": job.method,
+               "argv": job.argv, "wall_s": round(st.wall_s, 1), "cpu_s": round(st.cpu_s, 1),
+               "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "engine": self.engine.name}
+        self.results.mkdir(parents=True, exist_ok=True)
+        ledger = self.results / "ledger.jsonl"
+        with open(ledger, "a") as fh:
+            fh.write(json.dumps({k: rec[k] for k in ("id", "stage", "task", "method", "wall_s", "cpu_s",
+                                                      "finished")}) + "\n")
+        changed = [ledger]
+        if job.stage == "eval":
+            changed += self._publish_cell(job)
+        atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
+        if self.commit:
+            commit_results(changed, f"results {self.plan.name}: {job.id}")
+
+    def cell_compute(self, eval_id: str) -> dict:
+        """Wall and CPU seconds of every finished job a cell's eval needed, by stage (shared jobs included)."""
+        need, stack = set(), [eval_id]
+        while stack:
+            jid = stack.pop()
+            if jid in need or jid not in self.all_jobs:
+                continue
+            need.add(jid)
+            stack += self.all_jobs[jid].deps
+        out: dict[str, dict] = {}
+        for jid in sorted(need):
+            st = self.states.get(jid)
+            if st is not None and st.status == "done":
+                out[self.all_jobs[jid].stage] = {"wall_s": round(st.wall_s, 1), "cpu_s": round(st.cpu_s, 1)}
+        return out
+
+    def _publish_cell(self, job: Job) -> list[Path]:
+        src = Path(job.out)
+        dst = self.results / job.task / src.name  # the cell's folder: method[@protocol]
+        dst.mkdir(parents=True, exist_ok=True)
+        res = _read_json(src / "results.json")
+        res["compute"] = self.cell_compute(job.id)
+        protocol = job.id.partition("@")[2]
+        res["plan"] = {"name": self.plan.name, "preset": self.plan.preset, "method": job.method, "protocol": protocol}
+        atomic_write_json(dst / "results.json", res)
+        shutil.copyfile(src / "episodes.jsonl", dst / "episodes.jsonl")
+        return [dst / "results.json", dst / "episodes.jsonl"]
+
+
+def commit_results(paths: list[Path], message: str) -> None:
+    """git add + commit exactly these paths (nothing else staged goes in); a no-op outside a git checkout."""
+    paths = [Path(p).resolve() for p in paths]
+    top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=paths[0].parent, capture_output=True,
+                         text=True)
+    if top.returncode != 0:
+        return
+    root = top.stdout.strip()
+    rel = [os.path.relpath(p, root) for p in paths]
+    subprocess.run(["git", "add", "--", *rel], cwd=root, check=True, capture_output=True)
+    subprocess.run(["git", "commit", "-q", "-m", message, "--", *rel], cwd=root, capture_output=True)
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise BadInputError(f"{path}: unreadable ({e})") from None

@@ -1,0 +1,142 @@
+"""The experiment runner: plans are validated by name, the job graph is the plan's, and a runner killed
+mid-plan finishes the same cells on a rerun without touching the finished ones (real commands, tiny preset)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gaudp.errors import BadInputError
+from gaudp.experiments.jobs import build_jobs
+from gaudp.experiments.plan import load_plan
+from gaudp.experiments.runner import Runner, marker_path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+TINY_PLAN = """
+name = "tiny-two-cells"
+preset = "tiny"
+tasks = ["LiftBarrier-rf"]
+methods = ["dp", "gaudp"]
+[collect]
+episodes = 1
+[recon]
+init = "{recon}"
+steps = 0
+[eval]
+episodes = 2
+seed_start = 1000
+max_steps = 12
+"""
+
+
+def _write_plan(tmp_path: Path, text: str = TINY_PLAN) -> Path:
+    p = tmp_path / "plan.toml"
+    p.write_text(text.replace("{recon}", str(ROOT / "checkpoints" / "recon_slim_cpu")))
+    return p
+
+
+def test_shipped_plans_load_and_span_their_cells():
+    plan = load_plan(ROOT / "plans" / "cpu-main.toml")
+    assert len(plan.cells) == 24 and plan.eval[0].episodes == 100
+    jobs = build_jobs(plan, "/w")
+    assert sum(j.stage == "eval" for j in jobs.values()) == 24
+    assert sum(j.stage == "collect" for j in jobs.values()) == 6
+    # GauDP waits for its task's reconstructor; DP does not
+    assert "recon/PlaceFood-rf" in jobs["train/PlaceFood-rf/gaudp"].deps
+    assert not any(d.startswith("recon/") for d in jobs["train/PlaceFood-rf/dp"].deps)
+    assert "--inference-steps" not in jobs["eval/PlaceFood-rf/dp3"].argv  # DP3 keeps its own DDIM steps
+
+
+@pytest.mark.parametrize("old,new,names", [
+    ('methods = ["dp", "gaudp"]', 'methods = ["dp", "gaudp/world"]', "gaudp/world"),
+    ('preset = "tiny"', 'preset = "tiny"\nbogus = 1', "bogus"),
+    ('tasks = ["LiftBarrier-rf"]', 'tasks = ["NoSuchTask-rf"]', "NoSuchTask-rf"),
+    ('preset = "tiny"', 'preset = "huge"', "huge"),
+])
+def test_bad_plans_name_the_field(tmp_path, old, new, names):
+    with pytest.raises(BadInputError, match=names):
+        load_plan(_write_plan(tmp_path, TINY_PLAN.replace(old, new)))
+
+
+def test_bad_stage_field_and_overlapping_seeds(tmp_path):
+    with pytest.raises(BadInputError, match=r"\[eval\].*episods"):
+        load_plan(_write_plan(tmp_path, TINY_PLAN.replace("episodes = 2", "episods = 2")))
+    with pytest.raises(BadInputError, match="evaluation seeds"):
+        load_plan(_write_plan(tmp_path, TINY_PLAN.replace("seed_start = 1000", "seed_start = 3")))
+
+
+def _markers(workdir: Path) -> dict[str, float]:
+    return {p.name: p.stat().st_mtime_ns for p in (workdir / "jobs").glob("*.json")}
+
+
+def _children_of(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    return [int(x) for x in out]
+
+
+@pytest.mark.slow
+def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
+    plan_path = _write_plan(tmp_path)
+    workdir, results = tmp_path / "w", tmp_path / "results"
+    argv = [sys.executable, "-m", "workbench.cli", "reproduce", str(plan_path), "--workdir", str(workdir),
+            "--results", str(results), "--jobs", "1", "--no-live"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    first_eval = marker_path(workdir, "eval/LiftBarrier-rf/dp")
+    proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 900
+    while not first_eval.exists():  # the first cell (collect, train, eval of DP) finishes, then we kill
+        assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+        assert time.time() < deadline, "the first cell did not finish in 15 min"
+        time.sleep(0.5)
+    time.sleep(1.0)  # let the next job (GauDP's training) start
+    children = _children_of(proc.pid)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    time.sleep(1.0)
+    for c in children:  # no orphan keeps writing behind the rerun
+        assert not Path(f"/proc/{c}").exists() or "zombie" in Path(f"/proc/{c}/status").read_text().lower()
+    before = _markers(workdir)
+    cell = results / "tiny-two-cells" / "LiftBarrier-rf" / "dp"
+    cell_bytes = {p.name: p.read_bytes() for p in cell.iterdir()}
+    assert "eval__LiftBarrier-rf__gaudp.json" not in before
+
+    rerun = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+    assert rerun.returncode == 0, rerun.stderr[-2000:]
+    after = _markers(workdir)
+    assert {k: after[k] for k in before} == before  # finished jobs untouched
+    assert {p.name: p.read_bytes() for p in cell.iterdir()} == cell_bytes
+    runner = Runner(load_plan(plan_path), workdir, results)
+    assert all(s.status == "done" for s in runner.states.values())
+    for method in ("dp", "gaudp"):
+        r = json.loads((results / "tiny-two-cells" / "LiftBarrier-rf" / method / "results.json").read_text())
+        assert r["episodes"] == 2 and r["task"] == "LiftBarrier-rf"
+        assert {"collect", "train", "eval"} <= set(r["compute"])
+    ledger = [json.loads(x) for x in (results / "tiny-two-cells" / "ledger.jsonl").read_text().splitlines()]
+    ids = [x["id"] for x in ledger]
+    assert len(ids) == len(set(ids)) == len(runner.states)  # every job ran to completion exactly once
+    # a third run has nothing left to do
+    again = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "0 job(s) finished" in again.stdout
+
+
+@pytest.mark.slow
+def test_submitit_engine_runs_a_job_through_its_local_mode(tmp_path):
+    plan = load_plan(_write_plan(tmp_path))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results", jobs=1, engine="submitit-local",
+                    only=lambda j: j.id == "collect/LiftBarrier-rf")
+    assert list(runner.states) == ["collect/LiftBarrier-rf"]
+    report = runner.run(poll_s=0.5)
+    assert report.done == ["collect/LiftBarrier-rf"] and not report.failed
+    rec = json.loads(marker_path(tmp_path / "w", "collect/LiftBarrier-rf").read_text())
+    assert rec["engine"] == "submitit" and rec["wall_s"] > 0
+    assert (tmp_path / "w" / "data" / "LiftBarrier-rf" / "store.json").exists()  # the real store was written
+    # the same markers, whichever engine wrote them: the local engine now has nothing to do
+    assert Runner(plan, tmp_path / "w", tmp_path / "results", only=lambda j: j.stage == "collect").run().done == []

@@ -1,0 +1,90 @@
+"""`gaudp-workbench reproduce PLAN`: run an experiment plan (plans/*.toml) to its committed result files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def _fmt_s(s: float) -> str:
+    s = int(s)
+    return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
+
+
+def _table(runner):
+    """The live view: one row per job, its status, wall time and the cell's result once evaluated."""
+    import time
+
+    from rich.table import Table
+
+    counts = {k: 0 for k in ("done", "running", "queued", "failed", "blocked")}
+    for s in runner.states.values():
+        counts[s.status] = counts.get(s.status, 0) + 1
+    title = (f"{runner.plan.name}: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
+             + (f", {counts['failed']} failed, {counts['blocked']} blocked" if counts["failed"] else "")
+             + f"  ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s)")
+    t = Table(title=title, expand=False)
+    for col in ("job", "status", "wall", "note"):
+        t.add_column(col)
+    order = {"running": 0, "failed": 1, "queued": 2, "blocked": 3, "done": 4}
+    for s in sorted(runner.states.values(), key=lambda s: order.get(s.status, 5))[:40]:
+        wall = time.time() - s.started if s.status == "running" else s.wall_s
+        note = ""
+        if s.status == "done" and s.job.stage == "eval":
+            res = Path(s.job.out) / "results.json"
+            if res.exists():
+                import json
+
+                r = json.loads(res.read_text())
+                note = f"{r['successes']}/{r['episodes']}"
+        elif s.status == "failed":
+            note = "see " + str(runner.workdir / "logs")
+        t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
+    return t
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("reproduce")
+    def reproduce_cmd(
+        plan: Path = typer.Argument(..., help="plan file, e.g. plans/cpu-main.toml"),
+        workdir: Path = typer.Option(None, "--workdir", help="stores, runs and evals (default runs/experiments/<plan>)"),
+        results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
+        jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
+        engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
+        commit: bool = typer.Option(False, "--commit/--no-commit", help="git-commit each cell's results as it ends"),
+        only: list[str] = typer.Option([], "--only", help="run only job ids with this prefix (repeat), e.g. train/LiftBarrier-rf"),
+        dry_run: bool = typer.Option(False, "--dry-run", help="print the jobs and their commands, run nothing"),
+        live: bool = typer.Option(True, "--live/--no-live", help="a live table (else one line per change)"),
+    ) -> None:
+        """Run a plan's cells (collect, reconstructor, train, eval, export); rerun to resume after any stop."""
+        from gaudp.experiments.plan import load_plan
+        from gaudp.experiments.runner import Runner
+
+        p = load_plan(plan)
+        wd = workdir or Path("runs") / "experiments" / p.name
+        keep = (lambda j: any(j.id.startswith(o) for o in only)) if only else None
+        runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
+        if dry_run:
+            for s in runner.states.values():
+                deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
+                typer.echo(f"[{s.status}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
+            return
+        if live:
+            from rich.live import Live
+
+            with Live(_table(runner), refresh_per_second=1) as view:
+                report = runner.run(on_change=lambda r: view.update(_table(r)))
+                view.update(_table(runner))
+        else:
+            def line(r):
+                c = {k: sum(s.status == k for s in r.states.values()) for k in ("done", "running", "queued", "failed")}
+                typer.echo(f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed; "
+                           f"ETA {_fmt_s(r.eta_s())}")
+
+            report = runner.run(on_change=line)
+        typer.echo(f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, "
+                   f"{len(report.failed)} failed")
+        if report.failed:
+            typer.echo(f"error: failed: {', '.join(report.failed)}; logs in {wd / 'logs'}", err=True)
+            raise typer.Exit(1)
