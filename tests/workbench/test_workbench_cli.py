@@ -61,7 +61,6 @@ def test_record_from_episode_store(lift_barrier_record, tmp_path):
 
 def test_bad_flags_are_one_line_errors(tmp_path):
     for args, needle in [
-        (("serve",), "--record"),
         (("serve", "--record", str(tmp_path / "nope.npz")), "no such file"),
         (("serve", "--record", str(tmp_path / "a.txt")), ".npz"),
         (("serve", "--ckpt", "x.safetensors"), "--task"),
@@ -77,6 +76,12 @@ def test_serve_binds_loopback_and_stops(tmp_path):
     code, out = _run("serve", "--record", str(p), "--port", "0", "--max-seconds", "0.5", "--preset", "tiny")
     assert code == 0, out
     assert "http://127.0.0.1:" in out
+
+
+def test_bare_serve_opens_the_bundled_default():
+    code, out = _run("serve", "--port", "0", "--max-seconds", "0.5", "--preset", "tiny")
+    assert code == 0, out
+    assert "the bundled default: --record" in out and "sample_" in out and "first frame ready" in out
 
 
 def test_records_menu_stays_inside_its_folder(tmp_path):

@@ -521,13 +521,20 @@ def attach(server, record: EpisodeRecord | None = None, *, rollout_fn: RolloutFn
 
 
 def _aim_initial_camera(server, record: EpisodeRecord, look_at=None) -> None:
-    """New browsers start at the global (or first) camera, looking at the table centre."""
+    """New browsers start on the workspace with the Gaussians in sight: from the global (or first) camera's side
+    of the table, turned 35 degrees about the vertical and pulled back and up, so that no camera's frustum image
+    sits between the view and the field."""
     cams = record.cameras
     name = next((n for n in cams if "global" in n), next(iter(cams), None))
     if name is None:
         return
-    T = np.asarray(cams[name].world_from_cam)
-    target = np.asarray(look_at if look_at is not None else T[:3, 3] + T[:3, 2] * 0.6)
-    server.initial_camera.position = tuple(float(x) for x in T[:3, 3])
+    target = np.asarray(look_at if look_at is not None else (0.0, 0.0, 0.1), dtype=np.float64)
+    d = np.asarray(cams[name].world_from_cam, np.float64)[:3, 3] - target
+    a = np.radians(35.0)
+    d[:2] = [d[0] * np.cos(a) - d[1] * np.sin(a), d[0] * np.sin(a) + d[1] * np.cos(a)]
+    horizontal = max(float(np.linalg.norm(d[:2])), 1e-6)
+    d[:2] *= 1.5 / horizontal
+    d[2] = 1.0
+    server.initial_camera.position = tuple(float(x) for x in target + d)
     server.initial_camera.look_at = tuple(float(x) for x in target)
     server.initial_camera.up = (0.0, 0.0, 1.0)

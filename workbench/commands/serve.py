@@ -112,6 +112,24 @@ def policy_rollout_fn(ckpt: Path, task: str, device: str):
     return lambda seed: fn(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
 
 
+def bundled_default() -> tuple[Path | None, Path | None, str | None]:
+    """(record, ckpt, task) of `make demo`: the newest bundled sample record and the first shipped policy."""
+    from workbench.demo import default_args
+
+    args = default_args()
+    opts = dict(zip(args[::2], args[1::2], strict=True))
+    record, ckpt = opts.get("--record"), opts.get("--ckpt")
+    return (Path(record) if record else None, Path(ckpt) if ckpt else None, opts.get("--task"))
+
+
+def shipped_policy(task: str) -> Path | None:
+    """The shipped GauDP for `task` (checkpoints/gaudp_<task>_cpu), if there is one."""
+    from workbench.demo import ROOT
+
+    p = ROOT / "checkpoints" / f"gaudp_{task}_cpu"
+    return p if (p / "meta.json").is_file() else None
+
+
 def serve_cmd(
     record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) to show."),
     ckpt: Path = typer.Option(None, "--ckpt", help="Policy checkpoint: the page's button runs its rollouts."),
@@ -127,8 +145,14 @@ def serve_cmd(
 ) -> None:
     """Serve the workbench: Gaussians, cameras, dispatched grids, action chunks and recon metrics on one timeline."""
     t_start = time.monotonic()
-    if record is None and task is None:
-        raise BadInputError("serve: pass --record PATH, or --task TASK (with --ckpt CKPT for a policy)")
+    if record is None and task is None and ckpt is None:  # a bare `serve` opens what `make demo` opens
+        record, ckpt, task = bundled_default()
+        if record is None and task is None:
+            raise BadInputError("serve: nothing bundled to show; pass --record PATH, or --task TASK (with --ckpt CKPT)")
+        typer.echo(f"workbench: the bundled default: --record {record}" + (f" --ckpt {ckpt} --task {task}" if ckpt else ""))
+    elif task is not None and ckpt is None and record is None and (shipped := shipped_policy(task)) is not None:
+        ckpt = shipped
+        typer.echo(f"workbench: rollouts of the shipped policy {shipped}")
     if ckpt is not None and task is None:
         raise BadInputError("--ckpt: also pass --task TASK")
     if device not in ("auto", "cpu", "cuda"):
