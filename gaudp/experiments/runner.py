@@ -305,17 +305,31 @@ class Runner:
         return [dst / "results.json", dst / "episodes.jsonl"]
 
 
-def commit_results(paths: list[Path], message: str) -> None:
-    """git add + commit exactly these paths (nothing else staged goes in); a no-op outside a git checkout."""
+def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
+    """git add + commit exactly these paths (nothing else staged goes in); a no-op outside a git checkout.
+    Another git process holding the index (a second runner, an editor) is waited for; a commit that still
+    fails is reported, never raised: the result files stay on disk for the next commit."""
     paths = [Path(p).resolve() for p in paths]
     top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=paths[0].parent, capture_output=True,
                          text=True)
     if top.returncode != 0:
-        return
+        return False
     root = top.stdout.strip()
     rel = [os.path.relpath(p, root) for p in paths]
-    subprocess.run(["git", "add", "--", *rel], cwd=root, check=True, capture_output=True)
-    subprocess.run(["git", "commit", "-q", "-m", message, "--", *rel], cwd=root, capture_output=True)
+    for _ in range(attempts):
+        add = subprocess.run(["git", "add", "--", *rel], cwd=root, capture_output=True, text=True)
+        if add.returncode == 0:
+            done = subprocess.run(["git", "commit", "-q", "-m", message, "--", *rel], cwd=root, capture_output=True,
+                                  text=True)
+            if done.returncode == 0 or "nothing" in done.stdout + done.stderr:
+                return True
+            if "index.lock" not in done.stderr:
+                break
+        elif "index.lock" not in add.stderr:
+            break
+        time.sleep(0.5)
+    print(f"warning: could not commit {', '.join(rel)}; they are on disk", file=sys.stderr)
+    return False
 
 
 def _read_json(path: Path) -> dict:

@@ -69,7 +69,14 @@ class PolicyBase(nn.Module):
         self.reset()
 
     def set_reconstructor(self, recon: nn.Module | None) -> None:
-        """Attach the frozen reconstructor (kept out of checkpoints and of the trainable parameters)."""
+        """Attach the frozen reconstructor (kept out of checkpoints and of the trainable parameters). Agent-frame
+        dispatch needs its pose estimate, which a point-map ("xyz") reconstructor does not make."""
+        if recon is not None and self.cfg.variant.frame == "agent" and getattr(getattr(recon, "cfg", None),
+                                                                               "other_views", None) == "xyz":
+            raise BadInputError(
+                f"--recon: {self.cfg.variant.name} dispatches each agent's Gaussians in its own camera frame, which "
+                "needs the reconstructor's pose estimate; this reconstructor (other_views='xyz') makes none"
+            )
         self.reconstructor = _freeze(recon) if recon is not None else None
 
     def train(self, mode: bool = True):

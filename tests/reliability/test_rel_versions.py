@@ -46,13 +46,15 @@ def test_artefacts_carry_versions_and_newer_formats_are_refused(tmp_path: Path) 
     versions_ok = lambda pv: isinstance(pv, dict) and "torch" in pv and "numpy" in pv  # noqa: E731
 
     # policy checkpoint
+    from gaudp.policy.checkpoint import FORMAT_VERSION as POLICY_FORMAT
+
     store = synthetic_store(tmp_path / "store")
     res = train_from_store("dp", "LiftBarrier-rf", store.path, preset_name="tiny", device="cpu",
                            out=tmp_path / "run", steps=2, progress=False)
     meta = json.loads((res.checkpoint / "meta.json").read_text())
     results["policy: carries version, packages, config"] = None if (
-        meta.get("format_version") == 1 and versions_ok(meta.get("package_versions")) and meta.get("config")
-        and meta.get("task") == "LiftBarrier-rf") else f"meta lacks fields: {sorted(meta)}"
+        meta.get("format_version") == POLICY_FORMAT and versions_ok(meta.get("package_versions"))
+        and meta.get("config") and meta.get("task") == "LiftBarrier-rf") else f"meta lacks fields: {sorted(meta)}"
     newer = tmp_path / "run_newer"
     shutil.copytree(tmp_path / "run", newer)
     _bump(newer / "checkpoints" / res.checkpoint.name / "meta.json", "format_version")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 from pathlib import Path
 
 import typer
@@ -53,7 +54,8 @@ def register(app: typer.Typer) -> None:
         jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
         engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
         commit: bool = typer.Option(False, "--commit/--no-commit", help="git-commit each cell's results as it ends"),
-        only: list[str] = typer.Option([], "--only", help="run only job ids with this prefix (repeat), e.g. train/LiftBarrier-rf"),
+        only: list[str] = typer.Option([], "--only", help="run only these job ids or globs (repeat), e.g. 'eval/*/gaudp*'; "
+                                       "the jobs they wait for come along"),
         dry_run: bool = typer.Option(False, "--dry-run", help="print the jobs and their commands, run nothing"),
         live: bool = typer.Option(True, "--live/--no-live", help="a live table (else one line per change)"),
     ) -> None:
@@ -63,7 +65,7 @@ def register(app: typer.Typer) -> None:
 
         p = load_plan(plan)
         wd = workdir or Path("runs") / "experiments" / p.name
-        keep = (lambda j: any(j.id.startswith(o) for o in only)) if only else None
+        keep = (lambda j: any(fnmatch.fnmatchcase(j.id, o) for o in only)) if only else None
         runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
         if dry_run:
             for s in runner.states.values():

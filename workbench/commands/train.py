@@ -56,9 +56,10 @@ def register(app: typer.Typer) -> None:
             resume=resume,
             progress=progress,
         )
-        typer.echo(
-            f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}"
-        )
+        if not res.history:
+            typer.echo(f"{policy} is already trained to step {res.step}; checkpoint {res.checkpoint}")
+        else:
+            typer.echo(f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}")
 
     @app.command("variants")
     def variants_cmd() -> None:
