@@ -56,14 +56,14 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         jobs[job.id] = job
 
     c, r, t, x = plan.collect, plan.recon, plan.train, plan.export
-    needs_recon = {task: any(method_variant(m).uses_gaussians for m in plan.methods) for task in plan.tasks}
+    needs_recon = any(method_variant(m).uses_gaussians for m in plan.methods)
     for task in plan.tasks:
         store = w / "data" / task
         add(Job(f"collect/{task}", "collect", task, None,
                 ["collect", task, "--episodes", str(c.episodes), "--out", str(store), "--profile", c.profile,
                  "--seed-start", str(c.seed_start), "--workers", str(c.workers), "--quiet"], out=str(store)))
         recon_ckpt, recon_deps = r.init, []
-        if needs_recon[task] and r.steps > 0:
+        if needs_recon and r.steps > 0:
             rdir = w / "recon" / task
             add(Job(f"recon/{task}", "recon", task, None,
                     ["train-recon", "finetune", "--init", r.init, "--data", str(store), "--out", str(rdir),
@@ -101,8 +101,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(x.out) / f"recon_{task}_{plan.preset}"
         if any(method_variant(m).uses_gaussians for m in exported):
-            src = recon_ckpt
-            add(Job(f"export-recon/{task}", "export-recon", task, None, ["export", src, "--out", str(recon_export)],
+            add(Job(f"export-recon/{task}", "export-recon", task, None, ["export", recon_ckpt, "--out", str(recon_export)],
                     list(recon_deps), out=str(recon_export)))
         for method in exported:
             v = method_variant(method)
