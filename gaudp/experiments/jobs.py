@@ -22,7 +22,8 @@ STAGES = ("collect", "recon", "train", "eval", "export-recon", "export")
 @dataclass
 class Job:
     """id: stage/task[/method]; argv: the gaudp-workbench arguments; deps: job ids that must finish first;
-    out: the directory the command writes."""
+    out: the directory the command writes; protocol: for an eval, the fields its results.json must carry
+    for a committed result to stand for it (episodes, seeds, denoising steps, step cap)."""
 
     id: str
     stage: str
@@ -31,6 +32,7 @@ class Job:
     argv: list[str]
     deps: list[str] = field(default_factory=list)
     out: str = ""
+    protocol: dict = field(default_factory=dict)
 
 
 def method_dirname(method: str) -> str:
@@ -97,7 +99,9 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 argv += ["--inference-steps", str(steps)] if steps else []
                 argv += ["--max-steps", str(e.max_steps)] if e.max_steps else []
                 jid = f"eval/{task}/{method}" + (f"@{e.name}" if e.name else "")
-                add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir)))
+                protocol = {"episodes": e.episodes, "seed_start": e.seed_start, "max_steps": e.max_steps or None}
+                protocol |= {"inference_steps": steps} if steps else {}
+                add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(x.out) / f"recon_{task}_{plan.preset}"
         if any(method_variant(m).uses_gaussians for m in exported):

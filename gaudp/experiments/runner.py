@@ -47,6 +47,7 @@ class JobState:
     wall_s: float = 0.0
     cpu_s: float = 0.0
     handle: object = None
+    published: bool = False  # done because its result files are committed, not by a marker here
 
 
 @dataclass
@@ -180,12 +181,45 @@ class Runner:
                     if d not in wanted:
                         wanted.add(d)
                         stack.append(d)
-        self.states = {jid: JobState(j) for jid, j in self.all_jobs.items() if jid in wanted}
-        for st in self.states.values():
+        states = {jid: JobState(j) for jid, j in self.all_jobs.items() if jid in wanted}
+        for st in states.values():
             m = marker_path(self.workdir, st.job.id)
             if m.exists():
                 rec = _read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
+            elif self._published(st.job):
+                st.status, st.published = "done", True
+        # a job nothing unfinished waits for is not run again: on a fresh machine (no work directory) the
+        # committed cells stay done and their stores and trainings are not rebuilt
+        explicit = {jid for jid, j in self.all_jobs.items() if only is not None and only(j)}
+        dependents = {jid: [] for jid in states}
+        for jid, st in states.items():
+            for d in st.job.deps:
+                dependents.setdefault(d, []).append(jid)
+        needed: set[str] = set()
+        stack = [jid for jid, st in states.items() if st.status != "done"
+                 and (jid in explicit or not dependents[jid])]
+        while stack:
+            jid = stack.pop()
+            if jid in needed or states[jid].status == "done":
+                continue
+            needed.add(jid)
+            stack += states[jid].job.deps
+        self.states = {jid: st for jid, st in states.items() if st.status == "done" or jid in needed}
+
+    def _published(self, job: Job) -> bool:
+        """An eval whose result files are committed under results/ with the same protocol (episodes, seeds,
+        denoising steps, step cap) is done, whatever the work directory holds; an export is done when its
+        checkpoint is in place."""
+        if job.stage == "export":
+            return (Path(job.out) / "meta.json").exists() and (Path(job.out) / "model.safetensors").exists()
+        if job.stage != "eval":
+            return False
+        res = self.results / job.task / Path(job.out).name / "results.json"
+        if not res.exists() or not (res.parent / "episodes.jsonl").exists():
+            return False
+        r = _read_json(res)
+        return r.get("task") == job.task and all(r.get(k) == v for k, v in job.protocol.items())
 
     # -- queries ----------------------------------------------------------------------------------
     def ready(self) -> list[JobState]:

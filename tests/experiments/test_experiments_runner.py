@@ -125,6 +125,16 @@ def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     # a third run has nothing left to do
     again = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "0 job(s) finished" in again.stdout
+    # a fresh machine (no work directory) finds the committed cells done and rebuilds nothing for them
+    fresh = Runner(load_plan(plan_path), tmp_path / "fresh", results)
+    assert sorted(fresh.states) == ["eval/LiftBarrier-rf/dp", "eval/LiftBarrier-rf/gaudp"]
+    assert all(s.status == "done" and s.published for s in fresh.states.values())
+    # a changed protocol is not the committed one: its evals run again, with the jobs they need
+    changed = Runner(load_plan(_write_plan(tmp_path, TINY_PLAN.replace("episodes = 2", "episodes = 3"))),
+                     tmp_path / "fresh", results)
+    assert {jid for jid, s in changed.states.items() if s.status == "queued"} == {
+        "collect/LiftBarrier-rf", "train/LiftBarrier-rf/dp", "train/LiftBarrier-rf/gaudp",
+        "eval/LiftBarrier-rf/dp", "eval/LiftBarrier-rf/gaudp"}
 
 
 @pytest.mark.slow

@@ -67,6 +67,10 @@ def test_cli_train_dp_tiny(tmp_path):
     assert "step 3" in res.output
     policy, meta = load_policy(out, task="LiftBarrier-rf", num_arms=2, kind="dp")
     assert meta["image_size"] == [32, 40] and meta["step"] == 3
+    again = _run(["train", "--policy", "dp", "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
+                  "--steps", "3", "--device", "cpu", "--out", str(out), "--no-progress"])
+    assert again.exit_code == 0, again.output
+    assert "already trained to step 3" in again.output
 
 
 def test_cli_train_errors(tmp_path):

@@ -33,12 +33,14 @@ def _table(runner):
         wall = time.time() - s.started if s.status == "running" else s.wall_s
         note = ""
         if s.status == "done" and s.job.stage == "eval":
-            res = Path(s.job.out) / "results.json"
+            res = (runner.results / s.job.task / Path(s.job.out).name if s.published else Path(s.job.out)) / "results.json"
             if res.exists():
                 import json
 
                 r = json.loads(res.read_text())
-                note = f"{r['successes']}/{r['episodes']}"
+                note = f"{r['successes']}/{r['episodes']}" + (" (committed)" if s.published else "")
+        elif s.status == "done" and s.published:
+            note = "in place"
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
@@ -70,7 +72,8 @@ def register(app: typer.Typer) -> None:
         if dry_run:
             for s in runner.states.values():
                 deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
-                typer.echo(f"[{s.status}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
+                state = "committed" if s.published else s.status
+                typer.echo(f"[{state}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
             return
         if live:
             from rich.live import Live

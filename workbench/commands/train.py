@@ -56,7 +56,7 @@ def register(app: typer.Typer) -> None:
             resume=resume,
             progress=progress,
         )
-        if not res.history:
+        if not res.metrics:  # nothing ran: the run had reached its last step
             typer.echo(f"{policy} is already trained to step {res.step}; checkpoint {res.checkpoint}")
         else:
             typer.echo(f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}")
