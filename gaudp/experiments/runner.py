@@ -189,16 +189,13 @@ class Runner:
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
                 st.status, st.published = "done", True
-        # a job nothing unfinished waits for is not run again: on a fresh machine (no work directory) the
-        # committed cells stay done and their stores and trainings are not rebuilt
+        # only what an unfinished cell (eval, export, or a job --only names) waits for runs: on a fresh
+        # machine (no work directory) the committed cells stay done and their stores and trainings are not
+        # rebuilt, and a cell with a fixed checkpoint needs no store at all
         explicit = {jid for jid, j in self.all_jobs.items() if only is not None and only(j)}
-        dependents = {jid: [] for jid in states}
-        for jid, st in states.items():
-            for d in st.job.deps:
-                dependents.setdefault(d, []).append(jid)
         needed: set[str] = set()
         stack = [jid for jid, st in states.items() if st.status != "done"
-                 and (jid in explicit or not dependents[jid])]
+                 and (jid in explicit or st.job.stage in ("eval", "export"))]
         while stack:
             jid = stack.pop()
             if jid in needed or states[jid].status == "done":

@@ -55,6 +55,16 @@ def test_shipped_plans_load_and_span_their_cells():
     assert "--inference-steps" not in jobs["eval/PlaceFood-rf/dp3"].argv  # DP3 keeps its own DDIM steps
 
 
+def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
+    """cpu-lb-frames evaluates shipped checkpoints only: a fresh work directory queues evals and nothing else,
+    and the cells committed under results/ with the same protocol are done."""
+    runner = Runner(load_plan(ROOT / "plans" / "cpu-lb-frames.toml"), tmp_path / "w", ROOT / "results")
+    assert {s.job.stage for s in runner.states.values()} == {"eval"}
+    assert len(runner.states) == 6
+    committed = {jid for jid, s in runner.states.items() if s.published}
+    assert {"eval/LiftBarrier-rf/gaudp", "eval/LiftBarrier-rf/dp"} <= committed
+
+
 @pytest.mark.parametrize("old,new,names", [
     ('methods = ["dp", "gaudp"]', 'methods = ["dp", "gaudp/world"]', "gaudp/world"),
     ('preset = "tiny"', 'preset = "tiny"\nbogus = 1', "bogus"),
