@@ -163,7 +163,9 @@ def build_tables(results: list[dict]) -> str:
 
 
 def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
-    """Grouped bars per task: the paper's DP / GauDP / DP3(XYZ) and every method we evaluated (hatched)."""
+    """Per task, every method we evaluated: the paper's number (plain bar) beside ours (hatched, same colour,
+    95 % Wilson interval as the error bar), so a reader sees the gap and how sure we are of it at a glance.
+    With no results of ours it shows the paper's DP, DP3(XYZ) and GauDP."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -172,29 +174,40 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
 
     from gaudp.io import atomic_path
 
-    series: list[tuple[str, list[float | None], bool]] = []
-    for m in ("DP", "DP3(XYZ)", "GauDP"):
-        series.append((f"{m} (paper)", [float(v) for v in PAPER_MAIN[m]], False))
-    for m in sorted({method_name(r) for r in results}):
-        vals = []
-        for t in TASK_ORDER:
-            r = _best(results, m, t, robust=False)
-            vals.append(None if r is None else 100 * r["success_rate"])
-        series.append((f"{m} (ours)", vals, True))
+    paper = {**PAPER_MAIN, **PAPER_ABLATION}
+    order = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
+    methods = sorted({method_name(r) for r in results}, key=lambda m: (order.get(m, len(order)), m))
+    # (label, rates per task or None, Wilson (lo, hi) per task or None, ours, colour index)
+    series: list[tuple[str, list, list, bool, int]] = []
+    for ci, m in enumerate(methods or ["DP", "DP3(XYZ)", "GauDP"]):
+        if m in paper:
+            series.append((f"{m} (paper)", [float(v) for v in paper[m]], [None] * len(TASK_ORDER), False, ci))
+        if methods:
+            rs = [_best(results, m, t, robust=False) for t in TASK_ORDER]
+            series.append((f"{m} (ours)", [None if r is None else 100 * r["success_rate"] for r in rs],
+                           [None if r is None else tuple(100 * x for x in r["wilson95"]) for r in rs], True, ci))
+    colours = plt.get_cmap("tab10").colors
     x = np.arange(len(TASK_ORDER))
     w = 0.8 / max(1, len(series))
     fig, ax = plt.subplots(figsize=(11, 4.2), dpi=110)
-    for i, (label, vals, ours) in enumerate(series):
+    for i, (label, vals, cis, ours, ci) in enumerate(series):
+        xs = x + (i - (len(series) - 1) / 2) * w
         v = [0.0 if a is None else a for a in vals]
-        bars = ax.bar(x + (i - (len(series) - 1) / 2) * w, v, w, label=label, hatch="//" if ours else None,
-                      edgecolor="black", linewidth=0.4)
+        bars = ax.bar(xs, v, w, label=label, color=colours[ci % len(colours)], alpha=1.0 if ours else 0.45,
+                      hatch="//" if ours else None, edgecolor="black", linewidth=0.4)
         for b, a in zip(bars, vals, strict=True):
             if a is None:
-                b.set_alpha(0.0)
+                b.set_visible(False)
+        have = [(xx, a, c) for xx, a, c in zip(xs, vals, cis, strict=True) if a is not None and c is not None]
+        if have:
+            xx, a, c = zip(*have, strict=True)
+            err = np.array([[ai - lo for ai, (lo, _) in zip(a, c, strict=True)],
+                            [hi - ai for ai, (_, hi) in zip(a, c, strict=True)]])
+            ax.errorbar(xx, a, yerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
     ax.set_xticks(x, [TASK_LABELS[t] for t in TASK_ORDER], fontsize=8)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
-    ax.set_title("Success rate: paper vs ours (hatched)")
+    ax.set_title("Success rate: the paper (plain) vs ours (hatched, 95% Wilson interval)")
     ax.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     path = Path(path)

@@ -89,7 +89,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     deps += recon_deps
                 add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, out=str(tdir)))
                 train_deps = [f"train/{task}/{method}"]
-            for e in plan.eval:
+            for e in (e for e in plan.eval if not e.methods or method in e.methods):
                 cell = cell_dirname(method, e.name)
                 edir = w / "eval" / task / cell
                 argv = ["eval", "--ckpt", str(tdir), "--task", task, "--episodes", str(e.episodes), "--seed-start",

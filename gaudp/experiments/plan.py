@@ -57,7 +57,9 @@ class EvalStage:
     """Closed-loop evaluation on seeds seed_start .. seed_start + episodes - 1, judged by the task's own
     success predicate. inference_steps: denoising steps per method kind (missing kind: the policy's own);
     max_steps 0: the task's own limit; workers: processes per cell. name: empty for a plan's main
-    protocol, else a suffix (results/<plan>/<task>/<method>@<name>) for a second protocol in `[[eval]]`."""
+    protocol, else a suffix (results/<plan>/<task>/<method>@<name>) for a second protocol in `[[eval]]`.
+    methods: the plan's methods this protocol evaluates (empty: all of them), so a costly protocol can
+    measure a subset."""
 
     name: str = ""
     episodes: int = 100
@@ -65,6 +67,7 @@ class EvalStage:
     inference_steps: dict[str, int] = field(default_factory=dict)
     max_steps: int = 0
     workers: int = 1
+    methods: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -151,6 +154,10 @@ def load_plan(path: str | os.PathLike) -> Plan:
     missing = [m for m in plan.export.methods if m not in plan.methods]
     if missing:
         raise BadInputError(f"{path} [export]: methods {missing} are not in the plan's methods")
+    for e in plan.eval:
+        stray = [m for m in e.methods if m not in plan.methods]
+        if stray:
+            raise BadInputError(f"{path} [eval {e.name or 'main'}]: methods {stray} are not in the plan's methods")
     names = [e.name for e in plan.eval]
     if len(set(names)) != len(names):
         raise BadInputError(f"{path} [[eval]]: protocols need distinct names, got {names}")

@@ -33,3 +33,14 @@ def test_protocols_get_their_own_tables():
     main, _, rest = md.partition("protocol ddpm100")
     assert "97% [0-100] n=100" in main and "n=50" not in main and "40% [0-100] n=100" in main
     assert "24% [0-100] n=50" in rest and "n=100" not in rest.split("### Efficiency")[0]
+
+
+def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
+    """Ours beside the paper's bar for every method, including one the paper has no row for (the expert),
+    and the paper's own bars alone when nothing was evaluated."""
+    from gaudp.evaluate.tables import bar_plot
+
+    ours = [_result("gaudp", "none", 97, 100), _result("expert", "none", 100, 100)]
+    a = bar_plot(ours, tmp_path / "a.png").read_bytes()
+    b = bar_plot([], tmp_path / "b.png").read_bytes()
+    assert a[:8] == b[:8] == b"\x89PNG\r\n\x1a\n" and a != b

@@ -60,7 +60,8 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
     and the cells committed under results/ with the same protocol are done."""
     runner = Runner(load_plan(ROOT / "plans" / "cpu-lb-frames.toml"), tmp_path / "w", ROOT / "results")
     assert {s.job.stage for s in runner.states.values()} == {"eval"}
-    assert len(runner.states) == 6
+    assert len(runner.states) == 5  # DDPM-100 measures GauDP and DP only
+    assert "eval/LiftBarrier-rf/gaudp/unify_coords@ddpm100" not in runner.states
     committed = {jid for jid, s in runner.states.items() if s.published}
     assert {"eval/LiftBarrier-rf/gaudp", "eval/LiftBarrier-rf/dp"} <= committed
 
@@ -70,6 +71,7 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
     ('preset = "tiny"', 'preset = "tiny"\nbogus = 1', "bogus"),
     ('tasks = ["LiftBarrier-rf"]', 'tasks = ["NoSuchTask-rf"]', "NoSuchTask-rf"),
     ('preset = "tiny"', 'preset = "huge"', "huge"),
+    ('max_steps = 12', 'max_steps = 12\nmethods = ["dp3"]', "dp3"),
 ])
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
     with pytest.raises(BadInputError, match=names):
