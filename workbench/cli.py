@@ -1,6 +1,7 @@
 """`gaudp-workbench`: a thin typer layer over the library. Each command group lives in
 workbench/commands/<name>.py and exposes `register(app)`; they are discovered here so that rooms
-can add commands without touching this file. Library errors (GaudpError) become one-line messages.
+can add commands without touching this file. Library errors (GaudpError) and usage errors (a bad flag,
+choice, type or range) become one-line `error:` messages.
 """
 
 from __future__ import annotations
@@ -51,7 +52,17 @@ _register_commands()
 
 def main() -> None:
     try:
-        app()
+        code = app(standalone_mode=False)
+    except typer.Abort:
+        typer.echo("error: aborted", err=True)
+        sys.exit(1)
+    except typer.TyperException as e:  # a usage error (bad flag, choice, type, range): one line naming it
+        message = (e.format_message() if hasattr(e, "format_message") else str(e)).replace("Value error, ", "")
+        if message:  # empty when a group without arguments has just printed its help
+            ctx = getattr(e, "ctx", None)
+            hint = f" (`{ctx.command_path} --help` lists the options)" if ctx is not None else ""
+            typer.echo(f"error: {message}{hint}", err=True)
+        sys.exit(getattr(e, "exit_code", 2))
     except GaudpError as e:
         typer.echo(f"error: {e}", err=True)
         sys.exit(2)
@@ -59,6 +70,8 @@ def main() -> None:
         where = f" ({e.filename})" if getattr(e, "filename", None) else ""
         typer.echo(f"error: {e.strerror or e}{where}", err=True)
         sys.exit(1)
+    if isinstance(code, int) and code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -70,6 +70,8 @@ case("recon-finetune-init-is-policy", "train-recon finetune --init {policy_ckpt}
      "--out {tmp}/f", "reconstructor")
 case("recon-finetune-init-missing", "train-recon finetune --init {tmp}/no.ckpt --data {store} --preset tiny "
      "--out {tmp}/f", "no.ckpt")
+case("recon-finetune-zero-threads", "train-recon finetune --init {recon} --data {store} --preset tiny --threads 0 "
+     "--out {tmp}/f", "--threads")
 case("recon-finetune-bad-preset", "train-recon finetune --init {recon} --data {store} --preset huge --out {tmp}/f",
      "huge")
 case("recon-finetune-negative-ssim", "train-recon finetune --init {recon} --data {store} --preset tiny "
@@ -100,7 +102,6 @@ case("eval-policy-no-ckpt", "eval --task LiftBarrier-rf --out {tmp}/e", "--ckpt"
 case("results-missing-dir", "results {tmp}/noresults", "noresults")
 case("results-not-a-dir", "results {garbage}", "garbage")
 # serve / record
-case("serve-nothing-to-show", "serve --port 0", "--record")
 case("serve-missing-record", "serve --record {tmp}/none.npz --port 0", "none.npz")
 case("serve-record-not-npz", "serve --record {store} --port 0", "--record")
 case("serve-corrupt-record", "serve --record {garbage_npz} --port 0 --max-seconds 1", "garbage.npz")

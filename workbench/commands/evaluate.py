@@ -13,6 +13,7 @@ import typer
 
 from gaudp.errors import GaudpError
 from workbench.errors import fail
+from workbench.options import Device, Progress, Threads
 
 
 def write_episode_files(record, stem: Path) -> list[str]:
@@ -35,7 +36,7 @@ def eval_cmd(
     workers: int = typer.Option(1, "--workers", help="separate processes over disjoint seeds"),
     record: str = typer.Option("failures", "--record", help="failures | all | none: which episodes get .npz + .rrd"),
     robustness: list[str] = typer.Option(None, "--robustness", help="lighting | distractors | camera-jitter (repeat)"),
-    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+    device: Device = "auto",
     source: str = typer.Option("policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"),
     recon: str = typer.Option(None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"),
     max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
@@ -43,10 +44,10 @@ def eval_cmd(
     success_check: str = typer.Option("step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"),
     inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
     train_data: str = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
-    threads: int = typer.Option(1, "--threads", help="torch threads per worker process"),
+    threads: Threads = 1,
     recon_dtype: str = typer.Option("auto", "--recon-dtype",
                                     help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16"),
-    progress: bool = typer.Option(True, "--progress/--no-progress"),
+    progress: Progress = True,
 ) -> None:
     """Evaluate a policy (or the expert / do-nothing baselines) in closed loop; writes results.json and .md."""
     from gaudp.evaluate.eval import EvalConfig, evaluate

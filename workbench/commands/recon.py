@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 
 from gaudp.errors import BadInputError
+from workbench.options import Device, Preset, Progress, Seed, Threads
 
 
 def _threads(n: int | None) -> None:
@@ -35,10 +36,10 @@ def register(app: typer.Typer) -> None:
     @group.command("scenes")
     def scenes(
         out: Path = typer.Option(..., "--out", help="scene dataset directory (resumable)"),
-        preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper (image size follows the model preset)"),
+        preset: Preset = "cpu",
         num_scenes: int = typer.Option(None, "--num-scenes", help="override the preset's scene count"),
-        seed: int = typer.Option(0, "--seed"),
-        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        seed: Seed = 0,
+        progress: Progress = True,
     ) -> None:
         """Render (or finish rendering) the procedural multi-view SAPIEN pretraining scenes."""
         from gaudp.recon.scenes import generate_scenes
@@ -51,7 +52,7 @@ def register(app: typer.Typer) -> None:
     def pretrain(
         scenes: Path = typer.Option(..., "--scenes", help="scene dataset dir; rendered first if missing/incomplete"),
         out: Path = typer.Option(Path("runs/recon/pretrain"), "--out", help="run directory (resumes if present)"),
-        preset: str = typer.Option("cpu", "--preset", help="model + training preset: tiny | cpu | paper"),
+        preset: Preset = "cpu",
         num_scenes: int = typer.Option(None, "--num-scenes"),
         steps: int = typer.Option(None, "--steps"),
         batch_size: int = typer.Option(None, "--batch-size"),
@@ -62,10 +63,10 @@ def register(app: typer.Typer) -> None:
             None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
         ),
         ckpt_every: int = typer.Option(None, "--ckpt-every"),
-        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
-        seed: int = typer.Option(0, "--seed"),
-        threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
-        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        device: Device = "auto",
+        seed: Seed = 0,
+        threads: Threads = None,
+        progress: Progress = True,
     ) -> None:
         """Pretrain on procedural scenes (photometric MSE on context + held-out views, + depth, + pose)."""
         from gaudp.config import preset as get_preset
@@ -88,7 +89,7 @@ def register(app: typer.Typer) -> None:
         init: Path = typer.Option(..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"),
         data: Path = typer.Option(..., "--data", help="episode store (gaudp-workbench collect)"),
         out: Path = typer.Option(Path("runs/recon/finetune"), "--out", help="run directory (resumes if present)"),
-        preset: str = typer.Option("cpu", "--preset", help="training preset: tiny | cpu | paper"),
+        preset: Preset = "cpu",
         steps: int = typer.Option(None, "--steps"),
         batch_size: int = typer.Option(None, "--batch-size"),
         lr: float = typer.Option(None, "--lr"),
@@ -107,10 +108,10 @@ def register(app: typer.Typer) -> None:
         scale_cap: str = typer.Option(
             None, "--scale-cap", help="soft | clamp: how max_scale bounds Gaussian scales (default: the init's)"
         ),
-        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
-        seed: int = typer.Option(0, "--seed"),
-        threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
-        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        device: Device = "auto",
+        seed: Seed = 0,
+        threads: Threads = None,
+        progress: Progress = True,
     ) -> None:
         """Finetune on task episodes with L = L_rgb + alpha * L_depth, rendering the agent views and the global view."""
         from gaudp.data.sampler import split_episodes
@@ -141,16 +142,16 @@ def register(app: typer.Typer) -> None:
         init: Path = typer.Option(..., "--init", help="trained reconstructor checkpoint (the teacher)"),
         data: Path = typer.Option(..., "--data", help="episode store whose training episodes drive the distillation"),
         out: Path = typer.Option(Path("runs/recon/slim"), "--out", help="run directory (resumes if present)"),
-        preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper"),
+        preset: Preset = "cpu",
         head_channels: int = typer.Option(None, "--head-channels", help="the slim heads' width (teacher's: 32)"),
         steps: int = typer.Option(None, "--steps"),
         batch_size: int = typer.Option(None, "--batch-size"),
         lr: float = typer.Option(None, "--lr"),
         ckpt_every: int = typer.Option(None, "--ckpt-every"),
-        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
-        seed: int = typer.Option(0, "--seed"),
-        threads: int = typer.Option(None, "--threads", help="torch CPU threads"),
-        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        device: Device = "auto",
+        seed: Seed = 0,
+        threads: Threads = None,
+        progress: Progress = True,
     ) -> None:
         """Distil the heads into narrower ones (faster GauDP inference); finetune the result after."""
         from gaudp.config import from_dict
@@ -200,8 +201,8 @@ def register(app: typer.Typer) -> None:
         frames: int = typer.Option(4, "--frames", help="frames per held-out episode"),
         max_episodes: int = typer.Option(None, "--max-episodes"),
         images: int = typer.Option(4, "--images", help="side-by-side images to write"),
-        device: str = typer.Option("auto", "--device"),
-        seed: int = typer.Option(0, "--seed"),
+        device: Device = "auto",
+        seed: Seed = 0,
     ) -> None:
         """Reconstruct held-out episodes from two reference views; PSNR/SSIM/LPIPS on reference + novel views."""
         from gaudp.recon.compare import compare, format_table

@@ -15,6 +15,7 @@ import numpy as np
 import typer
 
 from gaudp.errors import BadInputError
+from workbench.options import Device, Preset
 
 DEFAULT_RECORDS_DIR = Path("recordings")
 
@@ -138,9 +139,9 @@ def serve_cmd(
     port: int = typer.Option(8080, "--port", help="Port (viser moves to the next free one if busy)."),
     records_dir: list[Path] = typer.Option(None, "--records-dir", help="Folders whose records the page may offer."),
     seed: int = typer.Option(1000, "--seed", help="First rollout seed when no --record is given."),
-    preset: str = typer.Option("cpu", "--preset", help="Display budget: tiny | cpu | paper."),
+    preset: Preset = "cpu",
     profile: str = typer.Option("fast", "--profile", help="Render profile for expert rollouts."),
-    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda (policy rollouts)."),
+    device: Device = "auto",
     max_seconds: float = typer.Option(0.0, "--max-seconds", help="Stop after this long (0 = run until Ctrl-C)."),
 ) -> None:
     """Serve the workbench: Gaussians, cameras, dispatched grids, action chunks and recon metrics on one timeline."""
@@ -218,7 +219,7 @@ def record_cmd(
     recon_b: Path = typer.Option(None, "--recon-b", help="Reconstructor checkpoint shown as `finetuned` (grids)."),
     every: int = typer.Option(4, "--every", help="With --recon-a/-b: reconstruct every k-th step."),
     reference_step: int = typer.Option(None, "--reference-step", help="Recon panel step (default: the middle)."),
-    device: str = typer.Option("auto", "--device", help="auto | cpu | cuda (policy and reconstructors)."),
+    device: Device = "auto",
     npz: Path = typer.Option(None, "--npz", help="Also save the episode as a record (.npz) for `serve`."),
     gaussians_every: int = typer.Option(4, "--gaussians-every", help="Store replay: depth Gaussians every k steps (0 = none)."),
     rrd_gaussians_every: int = typer.Option(1, "--rrd-gaussians-every", help="Log every k-th Gaussian field in the .rrd."),

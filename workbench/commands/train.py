@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import typer
 
-from gaudp.variants import POLICY_KINDS, ablation_help
+from gaudp.variants import ablation_help
+from workbench.options import Device, Policy, Preset, Progress, Seed
 
 
 def register(app: typer.Typer) -> None:
     @app.command("train")
     def train_cmd(
-        policy: str = typer.Option(..., "--policy", help=" | ".join(POLICY_KINDS)),
+        policy: Policy,
         task: str = typer.Option(
             ..., "--task", help="task id the store was collected for, e.g. LiftBarrier-rf"
         ),
@@ -21,12 +22,12 @@ def register(app: typer.Typer) -> None:
             help=ablation_help() + " (what each is: `gaudp-workbench variants`)",
         ),
         recon: str = typer.Option(None, "--recon", help="reconstructor checkpoint (GauDP)"),
-        preset: str = typer.Option("cpu", "--preset", help="tiny | cpu | paper"),
-        device: str = typer.Option("auto", "--device", help="auto | cpu | cuda"),
+        preset: Preset = "cpu",
+        device: Device = "auto",
         out: str = typer.Option(
             None, "--out", help="run directory (default runs/policy/<task>_<policy>_<preset>)"
         ),
-        seed: int = typer.Option(0, "--seed"),
+        seed: Seed = 0,
         steps: int = typer.Option(None, "--steps", help="override the preset's number of optimiser steps"),
         batch_size: int = typer.Option(None, "--batch-size", help="per-process batch size override"),
         lr: float = typer.Option(None, "--lr", help="override the preset's peak learning rate"),
@@ -34,7 +35,7 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(
             True, "--resume/--no-resume", help="continue from the run dir's checkpoint"
         ),
-        progress: bool = typer.Option(True, "--progress/--no-progress"),
+        progress: Progress = True,
     ) -> None:
         """Train a diffusion policy; multi-GPU: `torchrun --nproc-per-node N -m workbench.cli train ...`."""
         from gaudp.policy.run import train_from_store
