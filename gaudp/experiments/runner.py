@@ -328,6 +328,9 @@ class Runner:
         dst = self.results / job.task / src.name  # the cell's folder: method[@protocol]
         dst.mkdir(parents=True, exist_ok=True)
         res = _read_json(src / "results.json")
+        for key in ("ckpt", "run_dir"):  # inside the checkout: relative, so the file reads the same on any clone
+            if res.get(key):
+                res[key] = _repo_relative(res[key])
         res["compute"] = self.cell_compute(job.id)
         protocol = job.id.partition("@")[2]
         res["plan"] = {"name": self.plan.name, "preset": self.plan.preset, "method": job.method, "protocol": protocol}
@@ -361,6 +364,12 @@ def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
         time.sleep(0.5)
     print(f"warning: could not commit {', '.join(rel)}; they are on disk", file=sys.stderr)
     return False
+
+
+def _repo_relative(path: str) -> str:
+    p = Path(path).resolve()
+    root = Path.cwd().resolve()
+    return str(p.relative_to(root)) if p.is_relative_to(root) else path
 
 
 def _read_json(path: Path) -> dict:

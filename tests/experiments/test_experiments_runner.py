@@ -162,3 +162,12 @@ def test_submitit_engine_runs_a_job_through_its_local_mode(tmp_path):
     assert (tmp_path / "w" / "data" / "LiftBarrier-rf" / "store.json").exists()  # the real store was written
     # the same markers, whichever engine wrote them: the local engine now has nothing to do
     assert Runner(plan, tmp_path / "w", tmp_path / "results", only=lambda j: j.stage == "collect").run().done == []
+
+
+def test_published_paths_inside_the_checkout_are_relative(tmp_path, monkeypatch):
+    from gaudp.experiments.runner import _repo_relative
+
+    (tmp_path / "repo" / "checkpoints" / "dp").mkdir(parents=True)
+    monkeypatch.chdir(tmp_path / "repo")
+    assert _repo_relative(str(tmp_path / "repo" / "checkpoints" / "dp")) == "checkpoints/dp"
+    assert _repo_relative(str(tmp_path / "elsewhere")) == str(tmp_path / "elsewhere")
