@@ -315,9 +315,12 @@ def _worker_main(cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int],
 
 
 def uses_reconstructor(meta: dict) -> bool:
-    """Whether a policy checkpoint's meta describes a variant that calls the reconstructor."""
+    """Whether a policy checkpoint's meta describes a variant that calls the reconstructor (the expert and
+    do-nothing sources have no policy, so no meta)."""
     from gaudp.variants import get_variant
 
+    if not meta.get("policy_kind"):
+        return False
     return get_variant(str(meta.get("policy_kind")), str(meta.get("ablation", "none"))).uses_gaussians
 
 
