@@ -15,6 +15,7 @@ from pathlib import Path
 
 import tomllib
 
+from gaudp.config import PRESET_NAMES
 from gaudp.errors import BadInputError
 from gaudp.variants import get_variant
 
@@ -140,8 +141,8 @@ def load_plan(path: str | os.PathLike) -> Plan:
     stages = {k: _build(cls, data.pop(k, {}), f"{path} [{k}]") for k, cls in _STAGES.items() if k != "eval"}
     stages["eval"] = [_build(EvalStage, e, f"{path} [eval]") for e in (evals if isinstance(evals, list) else [evals])]
     plan = _build(Plan, {**data, **stages, "path": str(path)}, str(path))
-    if plan.preset not in ("tiny", "cpu", "paper"):
-        raise BadInputError(f"{path}: preset {plan.preset!r} is not one of tiny, cpu, paper")
+    if plan.preset not in PRESET_NAMES:
+        raise BadInputError(f"{path}: preset {plan.preset!r} is not one of {', '.join(PRESET_NAMES)}")
     if not plan.tasks or not plan.methods:
         raise BadInputError(f"{path}: tasks and methods must each list at least one entry")
     for t in plan.tasks:
