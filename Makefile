@@ -3,7 +3,7 @@ SHELL := /bin/bash
 PY := .venv/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test test-fast bench lint
+.PHONY: setup demo test test-fast bench lint format
 
 setup:
 	@bash scripts/bootstrap.sh
@@ -22,3 +22,6 @@ bench: setup
 
 lint: setup
 	@$(PY) -m ruff check gaudp workbench tests benchmarks
+
+format: setup
+	@$(PY) -m ruff format gaudp workbench tests benchmarks

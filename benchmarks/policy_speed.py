@@ -1,9 +1,9 @@
-"""Policy speed at a preset: training step time and inference latency (DDPM-100, DDIM-10) for DP, GauDP
-(its frozen reconstructor included: gaudp.recon's model at the same preset, or a trained one with --recon)
-and DP3, on random data.
+"""Policy speed at a preset: training step time and inference latency (DDPM-100, DDPM-10, DDIM-10) for DP,
+GauDP (its frozen reconstructor included: gaudp.recon's model at the same preset, or a trained one with
+--recon) and DP3, and the 2-D / 3-D Dense Policies (one coarse-to-fine expansion per call), on random data.
 
 Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
-so that load on a shared machine hits them alike) and GauDP/DP ratios measured in this same run.
+so that load on a shared machine hits them alike) and GauDP/DP and Dense/DP ratios measured in this same run.
 Goal: GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
 Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT] [--recon-dtype auto]
 """
@@ -24,11 +24,20 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gaudp.config import preset  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
+from gaudp.policy.cache import needs_cache  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
-from gaudp.policy.trainer import resolve_device  # noqa: E402
 from gaudp.recon.config import TRUNK_DTYPE_CHOICES  # noqa: E402
 from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name  # noqa: E402
+from gaudp.training import resolve_device  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
+
+KINDS = ("dp", "gaudp", "dp3", "dense2d", "dense3d")
+# per action head: the timed calls, each (sampler, denoising steps), or None for the head's own single pass
+CALLS = {
+    "diffusion": {"encode": None, "ddpm100": ("ddpm", 100), "ddpm10": ("ddpm", 10), "ddim10": ("ddim", 10)},
+    "dense": {"encode": None, "dense": None},
+}
+CALL_LABELS = {"ddpm100": "DDPM-100", "ddpm10": "DDPM-10", "ddim10": "DDIM-10", "dense": "expansion"}
 
 
 def make_batch(cfg, b: int, device) -> dict:
@@ -78,6 +87,7 @@ def make_recon(preset_name: str, device, path: str | None = None):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--kinds", default=",".join(KINDS), help="comma-separated policy kinds (dp is always timed)")
     ap.add_argument("--arms", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--threads", type=int, default=1)
@@ -96,7 +106,8 @@ def main() -> None:
     dev = resolve_device(args.device)
     trunk_dtype = resolve_trunk_dtype(args.recon_dtype, dev)
     results, loaded = {}, {}
-    for kind in ("dp", "gaudp", "dp3"):
+    kinds = ["dp", *(k for k in dict.fromkeys(args.kinds.split(",")) if k and k != "dp")]
+    for kind in kinds:
         torch.manual_seed(0)
         cfg = make_policy_config(kind, args.preset, args.arms)
         policy = build_policy(cfg, make_recon(args.preset, dev, args.recon) if kind == "gaudp" else None).to(dev)
@@ -113,7 +124,7 @@ def main() -> None:
 
         policy.train()
         r = {"params": count_parameters(policy)}
-        if kind != "dp":
+        if needs_cache(policy):
             # what the trainer does: grids / clouds cached once per frame (gaudp.policy.cache)
             r["train_step_uncached_s"] = best_of(step, 1)
             with torch.no_grad():
@@ -128,17 +139,22 @@ def main() -> None:
             results["gaudp_fp32"] = dict(r)
             policy.reconstructor.set_trunk_dtype(trunk_dtype)
         unc = f" (uncached {r['train_step_uncached_s']:.2f} s)" if "train_step_uncached_s" in r else ""
-        print(f"{kind:6s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}", flush=True)
-    # inference: the kinds take turns within each repeat, so load on a shared machine hits them alike
-    calls = {"encode": None, "ddpm100": ("ddpm", 100), "ddpm10": ("ddpm", 10), "ddim10": ("ddim", 10)}
-    times = {(k, c): [] for k in loaded for c in calls}
+        print(f"{kind:10s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}", flush=True)
+    # inference: the kinds take turns within each repeat, so load on a shared machine hits them alike; a dense
+    # policy has no sampler, so its one call ("dense": one expansion) is what each DP protocol is compared with
+    times = {(k, c): [] for k, (policy, _) in loaded.items() for c in CALLS[policy.cfg.head]}
     with torch.inference_mode():
         for rep in range(args.inference_repeats + 1):  # the first round is a warm-up
-            for c, how in calls.items():
+            for c in dict.fromkeys(c for _, c in times):
                 for kind, (policy, one) in loaded.items():
+                    if (kind, c) not in times:
+                        continue
+                    how = CALLS[policy.cfg.head][c]
                     t0 = time.perf_counter()
-                    if how is None:
+                    if c == "encode":
                         policy.encode(one)
+                    elif how is None:
+                        policy.predict_chunk(one, torch.Generator().manual_seed(0))
                     else:
                         policy.predict_chunk(one, torch.Generator().manual_seed(0), num_inference_steps=how[1],
                                              sampler=how[0])
@@ -147,25 +163,31 @@ def main() -> None:
     for (kind, c), v in times.items():
         results[kind]["encode_s" if c == "encode" else f"chunk_{c}_s"] = statistics.median(v)
     for kind, r in results.items():
-        print(
-            f"{kind:6s} encode {r['encode_s'] * 1e3:6.1f} ms  DDPM-100 {r['chunk_ddpm100_s']:.3f} s  "
-            f"DDPM-10 {r['chunk_ddpm10_s']:.3f} s  DDIM-10 {r['chunk_ddim10_s']:.3f} s (medians)",
-            flush=True,
-        )
-    dp, g = results["dp"], results["gaudp"]
-    ratios = {
-        "gaudp_over_dp_train_step_time": g["train_step_s"] / dp["train_step_s"],
-        "gaudp_over_dp_calls_per_s_ddpm100": dp["chunk_ddpm100_s"] / g["chunk_ddpm100_s"],
-        "gaudp_over_dp_calls_per_s_ddpm10": dp["chunk_ddpm10_s"] / g["chunk_ddpm10_s"],
-        "gaudp_over_dp_calls_per_s_ddim10": dp["chunk_ddim10_s"] / g["chunk_ddim10_s"],
-    }
+        chunks = "  ".join(f"{label} {r[f'chunk_{c}_s']:.3f} s" for c, label in CALL_LABELS.items()
+                           if f"chunk_{c}_s" in r)
+        print(f"{kind:10s} encode {r['encode_s'] * 1e3:6.1f} ms  {chunks} (medians)", flush=True)
+    dp, ratios = results["dp"], {}
+    if "gaudp" in results:
+        g = results["gaudp"]
+        ratios |= {
+            "gaudp_over_dp_train_step_time": g["train_step_s"] / dp["train_step_s"],
+            "gaudp_over_dp_calls_per_s_ddpm100": dp["chunk_ddpm100_s"] / g["chunk_ddpm100_s"],
+            "gaudp_over_dp_calls_per_s_ddpm10": dp["chunk_ddpm10_s"] / g["chunk_ddpm10_s"],
+            "gaudp_over_dp_calls_per_s_ddim10": dp["chunk_ddim10_s"] / g["chunk_ddim10_s"],
+        }
+    for kind in (k for k in ("dense2d", "dense3d") if k in results):
+        d = results[kind]
+        ratios[f"{kind}_over_dp_train_step_time"] = d["train_step_s"] / dp["train_step_s"]
+        for c in ("ddpm100", "ddpm10", "ddim10"):
+            ratios[f"{kind}_over_dp_calls_per_s_vs_dp_{c}"] = dp[f"chunk_{c}_s"] / d["chunk_dense_s"]
     if "gaudp_fp32" in results:
         ratios["gaudp_fp32_over_dp_calls_per_s_ddpm100"] = dp["chunk_ddpm100_s"] / results["gaudp_fp32"]["chunk_ddpm100_s"]
     for k, v in ratios.items():
         print(f"{k}: {v:.3f}")
-    r = ratios["gaudp_over_dp_calls_per_s_ddpm100"]
-    print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {trunk_dtype_name(trunk_dtype)}): "
-          f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
+    if "gaudp" in results:
+        r = ratios["gaudp_over_dp_calls_per_s_ddpm100"]
+        print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {trunk_dtype_name(trunk_dtype)}): "
+              f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
     print(
         json.dumps(
             {

@@ -21,11 +21,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "workbench"))
-
-from wb_records import look_at, plane_depth  # noqa: E402
+sys.path.insert(0, str(ROOT))
 
 from gaudp.types import Camera, EpisodeRecord, StepRecord, intrinsics_from_fov  # noqa: E402
+from tests.helpers.records import look_at, plane_depth  # noqa: E402
 from workbench.app import views  # noqa: E402
 from workbench.app.depth_gaussians import gaussians_from_depth, stack_views  # noqa: E402
 from workbench.app.record_io import save_record  # noqa: E402

@@ -7,6 +7,7 @@ Each room defines its own config dataclass next to its code and registers preset
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import types
 import typing
@@ -29,7 +30,7 @@ def preset(cls: type[C], name: str) -> C:
     """The named preset of `cls`; an unknown name raises a one-line error listing the valid ones."""
     table = _PRESETS.get(cls, {})
     if name not in table:
-        raise BadInputError(f"--preset: unknown preset {name!r} for {cls.__name__}; valid: {', '.join(table)}")
+        raise BadInputError(f"unknown preset {name!r} for {cls.__name__}; valid: {', '.join(table)}", field="preset")
     value = table[name]
     value = value() if callable(value) and not dataclasses.is_dataclass(value) else value
     return dataclasses.replace(value)
@@ -37,6 +38,42 @@ def preset(cls: type[C], name: str) -> C:
 
 def preset_names(cls: type) -> list[str]:
     return list(_PRESETS.get(cls, {}))
+
+
+def renamed_fields(**old_to_new: str):
+    """Class decorator: `old=new` pairs of field spellings that saved run configs and checkpoint metadata use
+    (and callers may pass). The old names are accepted as constructor keywords (so in `dataclasses.replace`
+    too) and as keys of a saved dict (`from_dict`); `to_dict` writes only the new names.
+
+    An old name given together with its new one wins: `dataclasses.replace(cfg, old=v)` passes every
+    current field, the new name's current value included, alongside the caller's change.
+    """
+
+    def decorate(cls: type[C]) -> type[C]:
+        init = cls.__init__
+
+        @functools.wraps(init)
+        def __init__(self, *args: Any, **kwargs: Any) -> None:
+            init(self, *args, **_renamed_keys(cls, kwargs))
+
+        cls.__init__ = __init__
+        _RENAMED[cls] = dict(old_to_new)
+        return cls
+
+    return decorate
+
+
+_RENAMED: dict[type, dict[str, str]] = {}
+
+
+def _renamed_keys(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+    """`data` with `cls`'s old field names replaced by the new ones (the old value wins a clash)."""
+    renames = _RENAMED.get(cls, {})
+    if not renames.keys() & data.keys():
+        return data
+    out = {k: v for k, v in data.items() if k not in renames}
+    out.update({new: data[old] for old, new in renames.items() if old in data})
+    return out
 
 
 def to_dict(cfg: Any) -> Any:
@@ -53,6 +90,7 @@ def from_dict(cls: type[C], data: dict[str, Any]) -> C:
     """Rebuild a (nested) dataclass from `to_dict` output; unknown keys are an error."""
     if not isinstance(data, dict):
         raise BadInputError(f"{cls.__name__}: expected a JSON object, got {type(data).__name__}")
+    data = _renamed_keys(cls, data)
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names

@@ -89,3 +89,16 @@ def die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def checkout_relative(path: str | os.PathLike) -> str:
+    """`path` relative to the git checkout that holds it (its nearest parent with a `.git`), else absolute.
+
+    Two checkouts of one repository (a clone, a worktree) name their shipped files alike this way, so a
+    record of "which checkpoint" survives moving the repository.
+    """
+    p = Path(path).resolve()
+    for parent in p.parents:
+        if (parent / ".git").exists():
+            return p.relative_to(parent).as_posix()
+    return str(p)

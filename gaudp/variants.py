@@ -15,6 +15,12 @@ Dispatch frames (the paper, section 3.3 and the ablation paragraph):
 Fusions: "prefuse" (pixel-level: a small conv mixes image and grid, then the view's ResNet), "separate"
 ("w/o prefuse": a second ResNet per view encodes the grid, features concatenated), "grid_only"
 ("w/o Image": the grid alone, through a small stem), "image" (DP, no Gaussians), "points" (DP3).
+
+Action heads: "diffusion" (a conditional 1-D UNet denoises the action window: DP, GauDP, DP3) or "dense"
+(Dense Policy, Su et al. 2025: a bidirectional transformer expands the window coarse to fine, one step
+to the whole horizon, with no noise; gaudp.policy.dense). The dense kinds reuse an encoder unchanged:
+dense2d DP's (pair: dp), dense3d DP3's on xyz + rgb clouds (pair: dp3/xyzrgb), so each pair differs
+only in its action head.
 """
 
 from __future__ import annotations
@@ -26,17 +32,20 @@ from gaudp.types import OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM
 
 DISPATCH_FRAMES = ("agent", "cam0")
 FUSIONS = ("prefuse", "separate", "grid_only", "image", "points")
+HEADS = ("diffusion", "dense")
 
 
 @dataclass(frozen=True)
 class Variant:
     """One row of the variant table.
 
-    kind: dp | gaudp | dp3. ablation: "none" for the method itself. label: the row name in the paper's
-    tables. extra_keys: observation keys needed besides rgb and state. uses_image: the RGB image is
-    encoded. uses_gaussians: the frozen reconstructor is called. frame: the dispatch frame (None without
-    Gaussians). fusion: how image and grid meet. local: one policy per arm on its own view and slice.
-    point_color: DP3 clouds carry RGB. summary: one line for the CLI help.
+    kind: dp | gaudp | dp3 | dense2d | dense3d. ablation: "none" for the method itself. label: the row
+    name in the paper's tables. extra_keys: observation keys needed besides rgb and state. uses_image:
+    the RGB image is encoded. uses_gaussians: the frozen reconstructor is called. frame: the dispatch
+    frame (None without Gaussians). fusion: how image and grid meet. local: one policy per arm on its
+    own view and slice. point_color: point clouds carry RGB. widened: the UNet is widened to
+    GauDP-full's parameter count (gaudp.policy.params.large_unet). head: how actions are generated
+    (HEADS). summary: one line for the CLI help.
     """
 
     kind: str
@@ -49,11 +58,14 @@ class Variant:
     fusion: str
     local: bool = False
     point_color: bool = False
+    widened: bool = False
+    head: str = "diffusion"
     summary: str = ""
 
     def __post_init__(self) -> None:
-        if self.frame not in (None, *DISPATCH_FRAMES) or self.fusion not in FUSIONS:
-            raise ValueError(f"Variant {self.kind}/{self.ablation}: bad frame {self.frame!r} or fusion {self.fusion!r}")
+        if self.frame not in (None, *DISPATCH_FRAMES) or self.fusion not in FUSIONS or self.head not in HEADS:
+            raise ValueError(f"Variant {self.kind}/{self.ablation}: bad frame {self.frame!r}, fusion {self.fusion!r} "
+                             f"or head {self.head!r}")
         if self.uses_gaussians != (self.frame is not None):
             raise ValueError(f"Variant {self.kind}/{self.ablation}: a dispatch frame iff Gaussians are used")
 
@@ -66,11 +78,14 @@ class Variant:
 _GAUDP = dict(kind="gaudp", extra_keys=(OBS_K,), uses_gaussians=True)
 _DP3 = dict(kind="dp3", extra_keys=(OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM), uses_image=False,
             uses_gaussians=False, frame=None, fusion="points")
+_DENSE = dict(ablation="none", head="dense", uses_gaussians=False, frame=None)
 
 VARIANTS: tuple[Variant, ...] = (
     Variant("dp", "none", "DP", (), True, False, None, "image", summary="one ResNet per agent camera"),
     Variant("dp", "local", "Local DP", (), True, False, None, "image", local=True,
             summary="one DP per arm on its own camera and state"),
+    Variant("dp", "large", "LargeDP", (), True, False, None, "image", widened=True,
+            summary="DP with a UNet widened to GauDP-full's parameter count (policy + reconstructor)"),
     Variant(ablation="none", label="GauDP", uses_image=True, frame="agent", fusion="prefuse", **_GAUDP,
             summary="each agent's Gaussians in its own camera frame, prefused with its image"),
     Variant(ablation="unify_coords", label="w/ unify coor.", uses_image=True, frame="cam0", fusion="prefuse",
@@ -86,6 +101,12 @@ VARIANTS: tuple[Variant, ...] = (
     Variant(ablation="none", label="DP3(XYZ)", **_DP3, summary="world-frame point cloud, xyz"),
     Variant(ablation="xyzrgb", label="DP3(XYZ+RGB)", point_color=True, **_DP3,
             summary="world-frame point cloud, xyz + rgb"),
+    Variant(kind="dense2d", label="2D Dense Policy", extra_keys=(), uses_image=True, fusion="image", **_DENSE,
+            summary="DP's per-camera ResNets; actions expanded coarse to fine by a bidirectional transformer"),
+    Variant(kind="dense3d", label="3D Dense Policy", extra_keys=_DP3["extra_keys"], uses_image=False,
+            fusion="points", point_color=True, **_DENSE,
+            summary="DP3's xyz + rgb cloud encoder (the authors' 3-D Dense Policy reads coloured clouds); "
+                    "actions expanded coarse to fine"),
 )
 
 POLICY_KINDS: tuple[str, ...] = tuple(dict.fromkeys(v.kind for v in VARIANTS))
@@ -96,27 +117,29 @@ _BY_KEY = {(v.kind, v.ablation): v for v in VARIANTS}
 def get_variant(kind: str, ablation: str = "none") -> Variant:
     """The variant row for (kind, ablation); a clear error naming the flag otherwise."""
     if kind not in ABLATIONS:
-        raise BadInputError(f"--policy: unknown policy kind {kind!r}; valid: {', '.join(POLICY_KINDS)}")
+        raise BadInputError(f"unknown policy kind {kind!r}; valid: {', '.join(POLICY_KINDS)}", field="policy")
     try:
         return _BY_KEY[(kind, ablation)]
     except KeyError:
         raise BadInputError(
-            f"--ablation: {ablation!r} is not an ablation of {kind}; valid: {', '.join(ABLATIONS[kind])}"
+            f"{ablation!r} is not an ablation of {kind}; valid: {', '.join(ABLATIONS[kind])}", field="ablation"
         ) from None
 
 
 def ablation_help() -> str:
-    """The --ablation help text, one clause per kind."""
-    return "; ".join(f"{k}: {' | '.join(a for a in ABLATIONS[k] if a != 'none')}" for k in POLICY_KINDS)
+    """The --ablation help text, one clause per kind that has ablations."""
+    named = {k: [a for a in ABLATIONS[k] if a != "none"] for k in POLICY_KINDS}
+    return "; ".join(f"{k}: {' | '.join(a)}" for k, a in named.items() if a)
 
 
 def variant_table_markdown() -> str:
     """The table as markdown (README and `gaudp-workbench variants`)."""
-    rows = ["| variant | paper row | inputs | image | Gaussians (frame) | fusion | what it is |", "|---" * 7 + "|"]
+    rows = ["| variant | paper row | inputs | image | Gaussians (frame) | fusion | actions | what it is |",
+            "|---" * 8 + "|"]
     for v in VARIANTS:
         reads_rgb = v.uses_image or v.uses_gaussians or v.point_color  # the reconstructor reads RGB too
         inputs = ", ".join((*(("rgb",) if reads_rgb else ()), "state", *v.extra_keys))
         gauss = v.frame or "-"
         rows.append(f"| `{v.name}` | {v.label} | {inputs} | {'yes' if v.uses_image else 'no'} | {gauss} | "
-                    f"{v.fusion}{' (per arm)' if v.local else ''} | {v.summary} |")
+                    f"{v.fusion}{' (per arm)' if v.local else ''} | {v.head} | {v.summary} |")
     return "\n".join(rows)

@@ -1,20 +1,41 @@
-"""`gaudp-workbench`: a thin typer layer over the library. Each command group lives in
-workbench/commands/<name>.py and exposes `register(app)`; they are discovered here so that rooms
-can add commands without touching this file. Library errors (GaudpError) and usage errors (a bad flag,
-choice, type or range) become one-line `error:` messages.
+"""`gaudp-workbench`: a thin typer layer over the library.
+
+Commands live in workbench/commands/<area>.py as plain functions (a group as a `typer.Typer`); COMMANDS and
+GROUPS below are the one list of them, in the order `--help` shows. Importing a command module is cheap:
+each imports the library it drives inside the command. Library errors (GaudpError) and usage errors (a bad
+flag, choice, type or range) become one-line `error:` messages naming the flag.
 """
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
 import sys
 
 import typer
+from typer.core import TyperGroup
 
 from gaudp.errors import GaudpError
+from workbench.commands import compare, data, evaluate, experiments, export, recon, serve, sim, train
+from workbench.errors import error_line
+
+
+class OneLineErrors(TyperGroup):
+    """Every command's library errors (GaudpError) and I/O errors become one `error:` line and a non-zero exit,
+    here in one place, so commands never catch them and an in-process invocation behaves as the shell one."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except GaudpError as e:
+            typer.echo(f"error: {error_line(e)}", err=True)
+            raise typer.Exit(2) from None
+        except OSError as e:  # disk full, permissions, a vanished file: the writers left earlier data intact
+            where = f" ({e.filename})" if getattr(e, "filename", None) else ""
+            typer.echo(f"error: {e.strerror or e}{where}", err=True)
+            raise typer.Exit(1) from None
+
 
 app = typer.Typer(
+    cls=OneLineErrors,
     name="gaudp-workbench",
     help="GauDP: Gaussian-image synergy in diffusion policies for multi-arm collaboration.",
     no_args_is_help=True,
@@ -37,17 +58,30 @@ def version() -> None:
         typer.echo(f"{name} {v}")
 
 
-def _register_commands() -> None:
-    import workbench.commands as pkg
+COMMANDS = (
+    ("tasks", sim.tasks),
+    ("render", sim.render),
+    ("collect", data.collect),
+    ("train", train.train_cmd),
+    ("variants", train.variants_cmd),
+    ("params", train.params_cmd),
+    ("eval", evaluate.eval_cmd),
+    ("results", evaluate.results_cmd),
+    ("compare", compare.compare_cmd),
+    ("reproduce", experiments.reproduce_cmd),
+    ("export", export.export_cmd),
+    ("serve", serve.serve_cmd),
+    ("record", serve.record_cmd),
+)
+GROUPS = (
+    ("dataset", data.dataset_app),
+    ("train-recon", recon.app),
+)
 
-    for mod in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"workbench.commands.{mod.name}")
-        register = getattr(module, "register", None)
-        if register is not None:
-            register(app)
-
-
-_register_commands()
+for _name, _fn in COMMANDS:
+    app.command(_name)(_fn)
+for _name, _group in GROUPS:
+    app.add_typer(_group, name=_name)
 
 
 def main() -> None:
@@ -63,13 +97,6 @@ def main() -> None:
             hint = f" (`{ctx.command_path} --help` lists the options)" if ctx is not None else ""
             typer.echo(f"error: {message}{hint}", err=True)
         sys.exit(getattr(e, "exit_code", 2))
-    except GaudpError as e:
-        typer.echo(f"error: {e}", err=True)
-        sys.exit(2)
-    except OSError as e:  # disk full, permissions, a vanished file: the writers left earlier data intact
-        where = f" ({e.filename})" if getattr(e, "filename", None) else ""
-        typer.echo(f"error: {e.strerror or e}{where}", err=True)
-        sys.exit(1)
     if isinstance(code, int) and code:
         sys.exit(code)
 

@@ -180,11 +180,11 @@ class EpisodeStore:
         """
         path = Path(path)
         if path.exists() and not path.is_dir():
-            raise BadInputError(f"--out {path}: exists and is not a directory")
+            raise BadInputError(f"{path}: exists and is not a directory", field="out")
         manifest = _read_manifest(path)
         if manifest is None:
             if path.exists() and any(path.iterdir()):
-                raise BadInputError(f"--out {path}: directory is not empty and holds no {MANIFEST}")
+                raise BadInputError(f"{path}: directory is not empty and holds no {MANIFEST}", field="out")
             path.mkdir(parents=True, exist_ok=True)
             manifest = {
                 "format": FORMAT_NAME,
@@ -201,7 +201,7 @@ class EpisodeStore:
             for key in ("task", "profile", "num_arms", "cameras", "agent_cameras"):
                 a, b = getattr(have, key), getattr(spec, key)
                 if a != b:
-                    raise MismatchError(f"--out {path}: store holds {key}={a!r}, this run has {key}={b!r}")
+                    raise MismatchError(f"{path}: store holds {key}={a!r}, this run has {key}={b!r}", field="out")
         store = cls(path, manifest)
         store.verify_layout()
         return store

@@ -31,7 +31,13 @@ from gaudp.errors import BadInputError, GaudpError, MismatchError
 from gaudp.evaluate.robustness import check_perturbations, make_perturbation
 from gaudp.evaluate.rollout import SUCCESS_CHECKS, RolloutConfig, rollout
 from gaudp.evaluate.stats import summarize_episodes
-from gaudp.io import atomic_write_json, atomic_write_text, die_with_parent, package_versions
+from gaudp.io import (
+    atomic_write_json,
+    atomic_write_text,
+    checkout_relative,
+    die_with_parent,
+    package_versions,
+)
 from gaudp.types import EpisodeRecord
 
 SOURCES = ("policy", "expert", "hold")
@@ -68,26 +74,26 @@ class EvalConfig:
 
         check_task(self.task)
         if self.episodes < 1:
-            raise BadInputError(f"--episodes: expected a positive number of episodes, got {self.episodes}")
+            raise BadInputError(f"expected a positive number of episodes, got {self.episodes}", field="episodes")
         from gaudp.sim.spec import check_seed
 
-        check_seed(self.seed_start, "--seed-start", self.episodes)
+        check_seed(self.seed_start, "seed_start", self.episodes)
         if self.workers < 1:
-            raise BadInputError(f"--workers: expected >= 1, got {self.workers}")
+            raise BadInputError(f"expected >= 1, got {self.workers}", field="workers")
         if self.record not in RECORD_MODES:
-            raise BadInputError(f"--record: {self.record!r} is not one of {', '.join(RECORD_MODES)}")
+            raise BadInputError(f"{self.record!r} is not one of {', '.join(RECORD_MODES)}", field="record")
         if self.device not in DEVICES:
-            raise BadInputError(f"--device: {self.device!r} is not one of {', '.join(DEVICES)}")
+            raise BadInputError(f"{self.device!r} is not one of {', '.join(DEVICES)}", field="device")
         if self.success_check not in SUCCESS_CHECKS:
-            raise BadInputError(f"--success-check: {self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}")
+            raise BadInputError(f"{self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}", field="success_check")
         if self.max_steps is not None and self.max_steps < 1:
-            raise BadInputError(f"--max-steps: expected a positive number of steps, got {self.max_steps}")
+            raise BadInputError(f"expected a positive number of steps, got {self.max_steps}", field="max_steps")
         if self.profile is not None:
             get_profile(self.profile)
         if self.threads < 1:
-            raise BadInputError(f"--threads: expected >= 1, got {self.threads}")
+            raise BadInputError(f"expected >= 1, got {self.threads}", field="threads")
         if self.recon_dtype not in TRUNK_DTYPE_CHOICES:
-            raise BadInputError(f"--recon-dtype: {self.recon_dtype!r} is not one of {', '.join(TRUNK_DTYPE_CHOICES)}")
+            raise BadInputError(f"{self.recon_dtype!r} is not one of {', '.join(TRUNK_DTYPE_CHOICES)}", field="recon_dtype")
         self.robustness = check_perturbations(tuple(self.robustness))
 
     @property
@@ -114,7 +120,7 @@ class EvalReport:
 
 
 def resolve_device(device: str):
-    from gaudp.policy.trainer import resolve_device as _rd
+    from gaudp.training import resolve_device as _rd
 
     return _rd(device)
 
@@ -138,16 +144,16 @@ def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", r
     spec = check_task(task)
     ckpt_dir = resolve_checkpoint(ckpt)
     if ckpt_dir is None:
-        raise BadInputError(f"--ckpt {ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)")
+        raise BadInputError(f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)", field="ckpt")
     meta = read_meta(ckpt_dir)
     check_meta(meta, ckpt_dir, task=task, num_arms=spec.num_arms)
     reconstructor = None
     if uses_reconstructor(meta):
         path = recon or recorded_recon_path(meta, ckpt_dir)
         if not path:
-            raise BadInputError(f"--recon: {ckpt_dir} is a GauDP policy and records no reconstructor path; pass --recon")
+            raise BadInputError(f"{ckpt_dir} is a GauDP policy and records no reconstructor path; pass --recon", field="recon")
         if not Path(path).exists():
-            raise BadInputError(f"--recon: reconstructor checkpoint {path} (from the policy meta) does not exist")
+            raise BadInputError(f"reconstructor checkpoint {path} (from the policy meta) does not exist", field="recon")
         from gaudp.recon.checkpoint import load_checkpoint
 
         reconstructor = load_checkpoint(path).model
@@ -337,6 +343,13 @@ def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses
             "profile": profile, "inference_steps": cfg.inference_steps, "recon_dtype": recon_dtype}
 
 
+def _same_identity_value(key: str, old, new) -> bool:
+    """Checkpoints compare by their place in their checkout, so a clone or worktree resumes the same eval."""
+    if key == "ckpt" and old and new:
+        return checkout_relative(old) == checkout_relative(new)
+    return old == new
+
+
 def evaluate(
     cfg: EvalConfig,
     out: str | os.PathLike,
@@ -350,22 +363,22 @@ def evaluate(
 ) -> EvalReport:
     """Evaluate `source` ("policy" with `ckpt`, "expert", "hold") on cfg.task over cfg.seeds; resumes `out`."""
     if source not in SOURCES:
-        raise BadInputError(f"--source: {source!r} is not one of {', '.join(SOURCES)}")
+        raise BadInputError(f"{source!r} is not one of {', '.join(SOURCES)}", field="source")
     out = Path(out)
     if out.exists() and not out.is_dir():
-        raise BadInputError(f"--out {out}: exists and is not a directory")
+        raise BadInputError(f"{out}: exists and is not a directory", field="out")
     notes: list[str] = []
     meta: dict[str, Any] = {}
     ckpt_dir = None
     if source == "policy":
         if ckpt is None:
-            raise BadInputError("--ckpt: a policy evaluation needs a policy checkpoint (or use --source expert|hold)")
+            raise BadInputError("a policy evaluation needs a policy checkpoint (or use --source expert|hold)", field="ckpt")
         from gaudp.policy.checkpoint import check_meta, read_meta, recorded_recon_path, resolve_checkpoint
         from gaudp.sim import TASKS
 
         ckpt_dir = resolve_checkpoint(ckpt)
         if ckpt_dir is None:
-            raise BadInputError(f"--ckpt {ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)")
+            raise BadInputError(f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)", field="ckpt")
         meta = read_meta(ckpt_dir)
         check_meta(meta, ckpt_dir, task=cfg.task, num_arms=TASKS[cfg.task].num_arms)
         train, where = training_seeds(meta, ckpt_dir, train_data)
@@ -381,10 +394,11 @@ def evaluate(
         if uses_reconstructor(meta):
             rpath = recon or recorded_recon_path(meta, ckpt_dir)
             if not rpath or not Path(rpath).exists():
-                raise BadInputError(f"--recon: GauDP policy {ckpt_dir} needs its reconstructor checkpoint "
-                                    f"({'none recorded' if not rpath else f'{rpath} does not exist'}); pass --recon")
+                raise BadInputError(f"GauDP policy {ckpt_dir} needs its reconstructor checkpoint "
+                                    f"({'none recorded' if not rpath else f'{rpath} does not exist'}); pass one",
+                                    field="recon")
     elif train_data is not None:
-        raise BadInputError("--train-data: only meaningful with --source policy")
+        raise BadInputError("only meaningful with --source policy", field="train_data")
     profile = cfg.profile or meta.get("profile") or meta.get("render_profile") or "fast"
     ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile, uses_reconstructor(meta))
     out.mkdir(parents=True, exist_ok=True)
@@ -392,9 +406,9 @@ def evaluate(
     if eval_file.exists():
         old = json.loads(eval_file.read_text()).get("identity", {})
         for k in RESUME_KEYS:
-            if old.get(k) != ident.get(k):
-                raise MismatchError(f"--out {out}: holds an eval with {k}={old.get(k)!r}, this run has {ident.get(k)!r}; "
-                                    "use a new --out")
+            if not _same_identity_value(k, old.get(k), ident.get(k)):
+                raise MismatchError(f"{out}: holds an eval with {k}={old.get(k)!r}, this run has {ident.get(k)!r}; "
+                                    "use a new output directory", field="out")
     atomic_write_json(eval_file, {"identity": ident, "config": to_dict(cfg), "package_versions": package_versions()})
 
     path = out / EPISODES_FILE

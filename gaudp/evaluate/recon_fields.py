@@ -31,13 +31,13 @@ GRID_CHANNELS = ("colour", "depth", "opacity", "scale", "position")
 def load_models(paths: Mapping[str, str | Path], device: str = "auto") -> dict[str, Any]:
     """{name: reconstructor checkpoint} -> {name: ReconModel} on `device`, in eval mode."""
     from gaudp.recon.checkpoint import load_checkpoint
-    from gaudp.recon.train import resolve_device
+    from gaudp.training import resolve_device
 
     dev = resolve_device(device)
     out = {}
     for name, p in paths.items():
         if not Path(p).exists():
-            raise BadInputError(f"--recon ({name}): no reconstructor checkpoint at {str(p)!r}")
+            raise BadInputError(f"{name}: no reconstructor checkpoint at {str(p)!r}", field="recon")
         out[name] = load_checkpoint(p, device=dev).model.eval()
     return out
 
@@ -123,7 +123,7 @@ def add_reconstructions(
     if not models:
         raise BadInputError("add_reconstructions models: pass at least one reconstructor")
     if every < 1:
-        raise BadInputError(f"--every: expected >= 1, got {every}")
+        raise BadInputError(f"expected >= 1, got {every}", field="every")
     if record.num_steps == 0:
         raise BadInputError("record: it has no steps to reconstruct")
     names = list(models)
@@ -138,7 +138,7 @@ def add_reconstructions(
     size = _model_size(models)
     ref = record.num_steps // 2 if reference_step is None else int(reference_step)
     if not 0 <= ref < record.num_steps:
-        raise BadInputError(f"--reference-step: expected 0..{record.num_steps - 1}, got {reference_step}")
+        raise BadInputError(f"expected 0..{record.num_steps - 1}, got {reference_step}", field="reference_step")
     world_from_cam0 = np.asarray(record.cameras[cams[0]].world_from_cam, np.float64)
     chosen = set(range(0, record.num_steps, every)) | {ref}
     for i, s in enumerate(record.steps):
@@ -181,7 +181,7 @@ def recon_panel(record: EpisodeRecord, models: Mapping[str, Any], step: int, cam
     others = [c for c in record.cameras if c not in cams]
     novel = novel_camera or (others[0] if others else None)
     if novel is not None and novel not in record.cameras:
-        raise BadInputError(f"--novel-camera: {novel!r} is not one of {list(record.cameras)}")
+        raise BadInputError(f"{novel!r} is not one of {list(record.cameras)}", field="novel_camera")
     s = record.steps[step]
     shown = cams + ([novel] if novel is not None and novel in s.rgb else [])
     rgb, depth, K = _views(record, step, shown, size)

@@ -32,7 +32,7 @@ def check_perturbations(names: Sequence[str]) -> tuple[str, ...]:
     out = []
     for n in names:
         if n not in PERTURBATIONS:
-            raise BadInputError(f"--robustness: unknown perturbation {n!r}; valid: {', '.join(PERTURBATIONS)}")
+            raise BadInputError(f"unknown perturbation {n!r}; valid: {', '.join(PERTURBATIONS)}", field="robustness")
         if n not in out:
             out.append(n)
     return tuple(out)

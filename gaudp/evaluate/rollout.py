@@ -35,9 +35,9 @@ class RolloutConfig:
 
     def __post_init__(self) -> None:
         if self.max_steps is not None and self.max_steps < 1:
-            raise BadInputError(f"--max-steps: expected a positive number of steps, got {self.max_steps}")
+            raise BadInputError(f"expected a positive number of steps, got {self.max_steps}", field="max_steps")
         if self.success_check not in SUCCESS_CHECKS:
-            raise BadInputError(f"--success-check: {self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}")
+            raise BadInputError(f"{self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}", field="success_check")
 
 
 def base_pose(p, yaw_deg: float) -> np.ndarray:

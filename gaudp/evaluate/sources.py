@@ -119,11 +119,11 @@ class ExpertReplaySource:
 
 
 class PolicySource:
-    """A trained DiffusionPolicy in the loop through `select_action`: one policy call per Ta env steps.
+    """A trained policy (diffusion or dense) in the loop through `select_action`: one call per Ta env steps.
 
     The observation is built by gaudp.evaluate.observation exactly as in training; the state's gripper entry
-    is the last command this source issued. Sampling noise comes from a generator seeded per episode, so a
-    seed's rollout is reproducible. With `record_gaussians` a GauDP policy's reconstructed field and its
+    is the last command this source issued. Sampling noise (a dense policy's state masks) comes from a
+    generator seeded per episode, so a seed's rollout is reproducible. With `record_gaussians` a GauDP policy's reconstructed field and its
     dispatched grids are returned at each policy call (an extra reconstruction, not counted in latency).
     """
 
@@ -140,10 +140,13 @@ class PolicySource:
         self.name = name
         self.keys = policy_input_keys(self.cfg)
         self.record_gaussians = record_gaussians and self.cfg.uses_gaussians and policy.reconstructor is not None
+        if num_inference_steps is not None and self.cfg.head != "diffusion":
+            raise BadInputError(f"{self.cfg.kind} expands its actions in one pass: it has no denoising steps",
+                                field="inference_steps")
         if num_inference_steps is not None:  # select_action has no such argument: the config is what it reads
             n = int(num_inference_steps)
             if not 1 <= n <= self.cfg.diffusion.num_train_timesteps:
-                raise BadInputError(f"--inference-steps: expected 1..{self.cfg.diffusion.num_train_timesteps}, got {n}")
+                raise BadInputError(f"expected 1..{self.cfg.diffusion.num_train_timesteps}, got {n}", field="inference_steps")
             self.cfg.diffusion.num_inference_steps = n
         self._gen = torch.Generator()
         self._grip = np.full(self.cfg.num_arms, GRIPPER_OPEN)

@@ -40,6 +40,13 @@ PAPER_EFFICIENCY = {
     "DP3(XYZ)": {"train_gpu_h": 2.5, "fps": 1.57, "params_2arm": None},
     "GauDP": {"train_gpu_h": 6.5, "fps": 1.28, "params_2arm": 129.959e6},
 }
+# The appendix parameter table (tab:param-table): millions of parameters per arm count.
+PAPER_PARAMETERS_M = {
+    "DP": {2: 129.949, 3: 163.584, 4: 197.130},
+    "GauDP (policy)": {2: 129.959, 3: 163.594, 4: 197.140},
+    "LargeDP": {2: 721.286, 3: 956.335, 4: 1191.0},
+    "GauDP-full": {2: 750.505, 3: 784.140, 4: 817.686},
+}
 # Robustness appendix (tab:robutness): Grab Roller, random lighting + distractors. Not one of our six tasks.
 PAPER_ROBUSTNESS = {"task": "Grab Roller", "DP": 20, "DP3(XYZ)": 46, "GauDP": 50}
 
@@ -228,3 +235,17 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     atomic_write_text(out / "RESULTS.md", md)
     png = bar_plot([r for r in results if protocol_of(r) == ""] or results, out / "results.png")
     return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}
+
+
+def parameter_table_markdown(presets: tuple[str, ...] = ("paper", "cpu"), arms: tuple[int, ...] = (2, 3, 4)) -> str:
+    """The paper's parameter table beside ours, counted from the models at each preset (millions)."""
+    from gaudp.policy.params import parameter_rows
+
+    ours = {p: parameter_rows(p, arms) for p in presets}
+    head = " | ".join(f"ours, `{p}` preset" for p in presets)
+    lines = [f"| model | arms | paper | {head} |", "|---" * (3 + len(presets)) + "|"]
+    for row, paper in PAPER_PARAMETERS_M.items():
+        for a in arms:
+            cells = " | ".join(f"{ours[p][row][a] / 1e6:.3f} M" for p in presets)
+            lines.append(f"| {row} | {a} | {paper[a]:.3f} M | {cells} |")
+    return "\n".join(lines)

@@ -62,7 +62,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
     for task in plan.tasks:
         store = w / "data" / task
         add(Job(f"collect/{task}", "collect", task, None,
-                ["collect", task, "--episodes", str(c.episodes), "--out", str(store), "--profile", c.profile,
+                ["collect", "--task", task, "--episodes", str(c.episodes), "--out", str(store), "--profile", c.profile,
                  "--seed-start", str(c.seed_start), "--workers", str(c.workers), "--quiet"], out=str(store)))
         recon_ckpt, recon_deps = r.init, []
         if needs_recon and r.steps > 0:
@@ -70,8 +70,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             add(Job(f"recon/{task}", "recon", task, None,
                     ["train-recon", "finetune", "--init", r.init, "--data", str(store), "--out", str(rdir),
                      "--preset", r.preset or plan.preset, "--steps", str(r.steps), "--alpha-depth", str(r.alpha_depth),
-                     "--ssim-weight", str(r.ssim_weight), "--aniso-weight", str(r.aniso_weight), "--threads", "1",
-                     "--no-progress"], deps=[f"collect/{task}"], out=str(rdir)))
+                     "--ssim-weight", str(r.ssim_weight), "--aniso-weight", str(r.aniso_weight), "--recipe", r.recipe,
+                     "--threads", "1", "--no-progress"], deps=[f"collect/{task}"], out=str(rdir)))
             recon_ckpt, recon_deps = str(rdir / "final.ckpt"), [f"recon/{task}"]
         for method in plan.methods:
             v = method_variant(method)

@@ -31,10 +31,16 @@ class CollectStage:
     workers: int = 1
 
 
+# gaudp.recon.train.RECIPES, restated so reading a plan stays free of torch (a test keeps the two equal)
+RECON_RECIPES = ("paper", "supervised")
+
+
 @dataclass
 class ReconStage:
     """The frozen reconstructor GauDP variants use, finetuned per task from `init` on that task's demos
-    (finetune steps = `steps`; 0 reuses `init` unchanged). The loss weights are train-recon finetune's."""
+    (finetune steps = `steps`; 0 reuses `init` unchanged). The loss weights are train-recon finetune's.
+    recipe: train-recon's --recipe, "supervised" (adds a pose loss; what `init`'s own stages used) or
+    "paper" (GauDP eq. 4, L_rgb + alpha * L_depth)."""
 
     init: str = "checkpoints/recon_slim_cpu"
     steps: int = 1000
@@ -42,6 +48,11 @@ class ReconStage:
     ssim_weight: float = 0.5
     aniso_weight: float = 0.1
     preset: str = ""  # empty: the plan's preset
+    recipe: str = "supervised"
+
+    def __post_init__(self) -> None:
+        if self.recipe not in RECON_RECIPES:
+            raise BadInputError(f"[recon] recipe: expected one of {', '.join(RECON_RECIPES)}, got {self.recipe!r}")
 
 
 @dataclass

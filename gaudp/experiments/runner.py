@@ -127,7 +127,7 @@ class SubmititEngine:
         try:
             import submitit
         except ImportError as e:
-            raise BadInputError("--engine submitit: the submitit package is not installed") from e
+            raise BadInputError("submitit: the submitit package is not installed", field="engine") from e
         self.executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
         self.executor.update_parameters(**{"timeout_min": 24 * 60, "cpus_per_task": 1, **(parameters or {})})
 
@@ -152,7 +152,7 @@ def make_engine(name: str, workdir: Path):
     if name in ("submitit", "submitit-local", "slurm"):
         cluster = {"submitit-local": "local", "slurm": "slurm"}.get(name)
         return SubmititEngine(workdir / "submitit", cluster)
-    raise BadInputError(f"--engine: {name!r} is not one of local, submitit, submitit-local, slurm")
+    raise BadInputError(f"{name!r} is not one of local, submitit, submitit-local, slurm", field="engine")
 
 
 # ---------------------------------------------------------------------------------------------- runner
@@ -165,7 +165,7 @@ class Runner:
                  jobs: int | None = None, engine: str = "local", commit: bool = False,
                  only: Callable[[Job], bool] | None = None) -> None:
         if jobs is not None and jobs < 1:
-            raise BadInputError(f"--jobs: expected >= 1, got {jobs}")
+            raise BadInputError(f"expected >= 1, got {jobs}", field="jobs")
         self.plan = plan
         self.workdir = Path(workdir)
         self.results = Path(results_root) / plan.name

@@ -47,12 +47,12 @@ class CollectConfig:
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
-            raise BadInputError(f"--episodes: expected a positive number of episodes, got {self.episodes}")
+            raise BadInputError(f"expected a positive number of episodes, got {self.episodes}", field="episodes")
         if self.workers < 1:
-            raise BadInputError(f"--workers: expected >= 1, got {self.workers}")
+            raise BadInputError(f"expected >= 1, got {self.workers}", field="workers")
         from gaudp.sim.spec import check_seed
 
-        check_seed(self.seed_start, "--seed-start", self.seed_budget)
+        check_seed(self.seed_start, "seed_start", self.seed_budget)
         if self.max_seeds is not None and self.max_seeds < self.episodes:
             raise BadInputError(f"max_seeds: expected >= episodes ({self.episodes}), got {self.max_seeds}")
 
@@ -212,13 +212,7 @@ def _worker_main(cfg: CollectConfig, out: str, worker: int) -> None:
         store.refresh()
         if len(store) >= cfg.episodes:
             return
-        if seed in store.tried_seeds():
-            continue
-        run, ep = w.episode(seed)
-        if ep is None:
-            store.record_failure(seed, reason=run.reason, length=run.length)
-        else:
-            store.write_episode(ep, max_episodes=cfg.episodes)
+        _try_seed(w, store, seed, cfg.episodes)
 
 
 @dataclass
@@ -243,7 +237,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike, progress: bool = True) -
     try:
         writer.acquire(timeout=0)
     except Timeout:
-        raise BadInputError(f"--out {out}: another collection is writing to this store") from None
+        raise BadInputError(f"{out}: another collection is writing to this store", field="out") from None
     try:
         store.clean()
         start_n, start_f = len(store), len(store.failed)
@@ -282,18 +276,23 @@ def _update_bar(bar, store: EpisodeStore) -> None:
     bar.refresh()
 
 
+def _try_seed(w: _Worker, store: EpisodeStore, seed: int, episodes: int) -> None:
+    """Run the expert on `seed` unless it was tried; store the episode, or the failure with its reason."""
+    if seed in store.tried_seeds():
+        return
+    run, ep = w.episode(seed)
+    if ep is None:
+        store.record_failure(seed, reason=run.reason, length=run.length)
+    else:
+        store.write_episode(ep, max_episodes=episodes)
+
+
 def _run_inline(cfg: CollectConfig, store: EpisodeStore, bar) -> None:
     w = _Worker(cfg)
     for seed in cfg.seeds(0):
         if len(store) >= cfg.episodes:
             break
-        if seed in store.tried_seeds():
-            continue
-        run, ep = w.episode(seed)
-        if ep is None:
-            store.record_failure(seed, reason=run.reason, length=run.length)
-        else:
-            store.write_episode(ep, max_episodes=cfg.episodes)
+        _try_seed(w, store, seed, cfg.episodes)
         if bar is not None:
             _update_bar(bar, store)
 

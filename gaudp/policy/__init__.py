@@ -1,7 +1,9 @@
-"""Diffusion policies (DP, GauDP and its ablations, DP3) and the one trainer they share."""
+"""Diffusion policies (DP, GauDP and its ablations, DP3), the Dense Policies (dense2d, dense3d) and the one
+trainer they share."""
 
 from gaudp.policy.checkpoint import load_policy
 from gaudp.policy.config import PolicyConfig, make_policy_config
+from gaudp.policy.dense import DensePolicy
 from gaudp.policy.dispatch import Reconstructor, dispatch, gaussian_grid, reconstruct_grids
 from gaudp.policy.policy import (
     GRIDS,
@@ -21,6 +23,7 @@ __all__ = [
     "VARIANTS",
     "Variant",
     "get_variant",
+    "DensePolicy",
     "DiffusionPolicy",
     "LocalDiffusionPolicy",
     "PolicyBase",

@@ -1,4 +1,4 @@
-"""Per-frame cache of derived policy inputs (GauDP's dispatched grids, DP3's point clouds) for training.
+"""Per-frame cache of derived policy inputs (GauDP's dispatched grids, point clouds) for training.
 
 The reconstructor is frozen and the clouds are a fixed function of depth and poses, so recomputing them
 for every window (each frame appears in To windows, every epoch) is waste: on the cpu preset it made a
@@ -20,13 +20,13 @@ _FRAME_KEYS = (OBS_RGB, OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM)
 
 
 def needs_cache(policy: PolicyBase) -> bool:
-    return policy.cfg.uses_gaussians or policy.cfg.kind == "dp3"
+    return policy.cfg.uses_gaussians or policy.cfg.uses_points
 
 
 class DerivedInputCache(Dataset):
     """Wraps a window dataset; items gain GRIDS (To, V, 14, H, W) or POINTS (To, P, c), stored as `dtype`.
 
-    DP3 items drop their depth maps (only the clouds are used). Built once, in batches of frames.
+    Point-cloud items (dp3, dense3d) drop their depth maps (only the clouds are used). Built once, in batches of frames.
     """
 
     def __init__(
@@ -40,7 +40,7 @@ class DerivedInputCache(Dataset):
         from tqdm.auto import tqdm
 
         self.dataset, self.dtype = dataset, dtype
-        self.drop = (OBS_DEPTH,) if policy.cfg.kind == "dp3" else ()
+        self.drop = (OBS_DEPTH,) if policy.cfg.uses_points else ()
         to = policy.cfg.n_obs_steps
         slot: dict[bytes, int] = {}
         pending: list[dict] = []

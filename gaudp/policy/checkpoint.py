@@ -4,7 +4,8 @@ meta.json carries the format version, package versions, the full policy config, 
 image size, policy kind/ablation and the reconstructor it was trained with, so that loading it for
 another task, arm count, image size or kind fails with one clear line instead of a shape error.
 The frozen reconstructor's weights are never stored here (it has its own checkpoint).
-Writes go to a temp directory that is renamed into place, then `latest.json` is swapped atomically.
+Writes go to a temp directory that is renamed into place; a training run then swaps its `latest.json`
+marker atomically (gaudp.training.checkpoints).
 """
 
 from __future__ import annotations
@@ -23,15 +24,18 @@ from gaudp.errors import CorruptArtifactError, MismatchError
 from gaudp.io import atomic_path, atomic_write_json, package_versions
 from gaudp.policy.config import PolicyConfig
 from gaudp.policy.policy import PolicyBase, build_policy
+from gaudp.training.checkpoints import POLICY_STEPS, read_marker
 
-FORMAT_VERSION = 2  # 2: meta records the variant's dispatch_frame; format-1 GauDPs dispatched in view 0's frame
+# 2: meta records the variant's dispatch_frame; format-1 GauDPs dispatched in view 0's frame.
+# 3: meta records the action head (diffusion | dense): code that reads at most 2 knows no dense policy.
+FORMAT_VERSION = 3
 ARTIFACT_KIND = "gaudp.policy"
 MODEL_FILE, EMA_FILE, META_FILE, TRAIN_STATE_FILE, LATEST_FILE = (
     "model.safetensors",
     "ema.safetensors",
     "meta.json",
     "train_state.pt",
-    "latest.json",
+    POLICY_STEPS.marker,
 )
 
 
@@ -54,6 +58,7 @@ def make_meta(
         "policy_kind": cfg.kind,
         "ablation": cfg.ablation,
         "dispatch_frame": cfg.variant.frame,
+        "action_head": cfg.head,
         "task": task,
         "num_arms": cfg.num_arms,
         "image_size": list(cfg.image_size),
@@ -101,24 +106,16 @@ def save_checkpoint(
     return ckpt_dir
 
 
-def mark_latest(checkpoints_dir: str | os.PathLike, ckpt_dir: Path, step: int) -> None:
-    atomic_write_json(Path(checkpoints_dir) / LATEST_FILE, {"dir": ckpt_dir.name, "step": step})
-
-
 def resolve_checkpoint(path: str | os.PathLike) -> Path | None:
     """A checkpoint dir, a run dir or a checkpoints/ dir -> the checkpoint directory (None if none yet)."""
     path = Path(path)
     if (path / META_FILE).exists():
         return path
-    for base in (path / "checkpoints", path):
-        latest = base / LATEST_FILE
-        if latest.exists():
-            try:
-                name = json.loads(latest.read_text())["dir"]
-            except (ValueError, KeyError, TypeError) as e:
-                raise CorruptArtifactError(f"{latest}: unreadable ({e})") from e
+    for base in (path / POLICY_STEPS.subdir, path):
+        name = read_marker(base / LATEST_FILE)
+        if name is not None:
             if not (base / name / META_FILE).exists():
-                raise CorruptArtifactError(f"{latest}: points at {name!r}, which has no {META_FILE}")
+                raise CorruptArtifactError(f"{base / LATEST_FILE}: points at {name!r}, which has no {META_FILE}")
             return base / name
     return None
 
@@ -175,6 +172,17 @@ def check_dispatch_frame(meta: dict, cfg: PolicyConfig, where: Path) -> None:
         )
 
 
+def check_action_head(meta: dict, cfg: PolicyConfig, where: Path) -> None:
+    """The head meta records (format 3 on; every earlier checkpoint is a diffusion policy) must be the one
+    its config's variant builds, or the weights would be read into the wrong network."""
+    recorded = meta.get("action_head", "diffusion")
+    if recorded != cfg.head:
+        raise MismatchError(
+            f"{where}: meta records a {recorded!r} action head, but its config ({cfg.variant.name}) builds "
+            f"a {cfg.head!r} one"
+        )
+
+
 def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
     try:
         return load_file(str(path))
@@ -208,6 +216,7 @@ def load_policy(
     check_meta(meta, ckpt, task=task, num_arms=num_arms, image_size=image_size, kind=kind)
     cfg = from_dict(PolicyConfig, meta["config"])
     check_dispatch_frame(meta, cfg, ckpt)
+    check_action_head(meta, cfg, ckpt)
     if reconstructor is None and load_recon and cfg.uses_gaussians and meta.get("recon"):
         recon_path = recorded_recon_path(meta, ckpt)
         if recon_path is not None and recon_path.exists():

@@ -1,4 +1,5 @@
-"""Policy config: one dataclass tree for DP, GauDP (and its ablations) and DP3, with tiny/cpu/paper presets.
+"""Policy config: one dataclass tree for DP, GauDP (and its ablations), DP3 and the two Dense Policies, with
+tiny/cpu/paper presets.
 
 The `paper` preset is the paper's exact network (RoboFactory's UNet 256/512/1024, step embedding 128,
 one GroupNorm ResNet-18 per agent camera at 240x320, To 3, H 8, Ta 6, DDPM-100); `cpu` was sized by
@@ -90,11 +91,57 @@ class PointCloudConfig:
 
 
 @dataclass
+class DenseConfig:
+    """Dense Policy's action head (gaudp.policy.dense): one bidirectional transformer encoder, shared by
+    every level of the coarse-to-fine expansion.
+
+    `paper` is the authors' released head (the same in their 2-D and 3-D policies): width 512, which is
+    their observation feature width, 4 layers of 8 heads with a 2048-wide GELU MLP, dropout 0.1, 30 % of the
+    proprioception entries zeroed. Its transformer has 12.61 M parameters; with DP's per-camera ResNets
+    (dense2d) the policy has 36.58 / 48.56 / 60.55 M for 2 / 3 / 4 arms, with DP3's point encoder
+    (dense3d) 13.04 / 13.05 / 13.06 M. `cpu` is the same head at a quarter of the width (128, 4 heads,
+    MLP 512, 4 layers): the factor DP's cpu preset shrinks its UNet and ResNets by. That makes dense2d
+    2.31 M parameters with a train step of 0.5-0.9x DP's (batch 32, one thread, measured beside DP in
+    benchmarks/policy_speed.py over several runs while both cores were busy): the ResNets dominate both,
+    and the head costs about what DP's UNet does. dense3d is 1.06 M; its step is set by DP3's xyz + rgb
+    point MLP (2.5x DP's, about what dp3/xyzrgb costs). `tiny` (width 32, 2 layers) is for tests.
+    state_mask_ratio: the share of state entries zeroed, in training and at inference alike (the
+    authors' proprioception masking keeps the head from copying the state forward; masking at inference
+    too keeps its input distribution the one it was trained on).
+    """
+
+    d_model: int = 512
+    num_layers: int = 4
+    num_heads: int = 8
+    ffn_dim: int = 2048
+    dropout: float = 0.1
+    state_mask_ratio: float = 0.3
+
+    def __post_init__(self) -> None:
+        for name in ("d_model", "num_layers", "num_heads", "ffn_dim"):
+            if int(getattr(self, name)) < 1:
+                raise BadInputError(f"DenseConfig: expected >= 1, got {getattr(self, name)}", field=name)
+        if self.d_model % self.num_heads or self.d_model % 2:
+            raise BadInputError(
+                f"DenseConfig: d_model={self.d_model} must be even and divide by num_heads={self.num_heads}",
+                field="d_model",
+            )
+        if not 0.0 <= self.dropout < 1.0:
+            raise BadInputError(f"DenseConfig: expected 0 <= dropout < 1, got {self.dropout}", field="dropout")
+        if not 0.0 <= self.state_mask_ratio < 1.0:
+            raise BadInputError(
+                f"DenseConfig: expected 0 <= state_mask_ratio < 1, got {self.state_mask_ratio}",
+                field="state_mask_ratio",
+            )
+
+
+@dataclass
 class PolicyConfig:
     """Everything that decides a policy's architecture and its inputs.
 
-    kind: dp | gaudp | dp3; ablation: see ABLATIONS[kind] and the variant table in
-    gaudp.variants (what each one feeds the encoder, in which frame, fused how). resnet_width is the ResNet-18 base width (64 = torchvision's). fusion_hidden and
+    kind: dp | gaudp | dp3 | dense2d | dense3d; ablation: see ABLATIONS[kind] and the variant table in
+    gaudp.variants (what each one feeds the encoder, in which frame, fused how, which action head).
+    unet and diffusion size the diffusion head, dense the Dense Policy head; the other is unused. resnet_width is the ResNet-18 base width (64 = torchvision's). fusion_hidden and
     fusion_kernel size the GauDP prefuse conv (64 / 3x3 gives ~10k parameters, the paper's figure; the
     cpu preset uses 16 / 1x1 because a full-resolution 3x3 conv costs more than its width-16 ResNet).
     """
@@ -115,13 +162,16 @@ class PolicyConfig:
     unet: UnetConfig = field(default_factory=UnetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     points: PointCloudConfig = field(default_factory=PointCloudConfig)
+    dense: DenseConfig = field(default_factory=DenseConfig)
 
     def __post_init__(self) -> None:
         get_variant(self.kind, self.ablation)  # refuses an unknown kind or ablation by its flag
         if self.num_arms < 1:
             raise BadInputError(f"PolicyConfig.num_arms={self.num_arms}: need >= 1")
         levels = len(self.unet.down_dims)
-        if self.horizon % (2 ** (levels - 1)):
+        if self.horizon < 1:
+            raise BadInputError(f"PolicyConfig.horizon={self.horizon}: need >= 1", field="horizon")
+        if self.head == "diffusion" and self.horizon % (2 ** (levels - 1)):
             raise BadInputError(
                 f"PolicyConfig.horizon={self.horizon}: must divide by {2 ** (levels - 1)} "
                 f"for {levels} UNet levels"
@@ -155,6 +205,16 @@ class PolicyConfig:
         return get_variant(self.kind, self.ablation)
 
     @property
+    def head(self) -> str:
+        """How the action window is generated: "diffusion" or "dense" (gaudp.variants.HEADS)."""
+        return self.variant.head
+
+    @property
+    def uses_points(self) -> bool:
+        """The observation is DP3's fused world-frame point cloud (dp3, dense3d)."""
+        return self.variant.fusion == "points"
+
+    @property
     def uses_gaussians(self) -> bool:
         return self.variant.uses_gaussians
 
@@ -173,6 +233,7 @@ _BASE = {
         fusion_kernel=1,
         unet=UnetConfig(down_dims=(64, 128, 256)),
         points=PointCloudConfig(num_points=512),
+        dense=DenseConfig(d_model=128, num_layers=4, num_heads=4, ffn_dim=512),
     ),
     "tiny": PolicyConfig(
         image_height=32,
@@ -182,6 +243,7 @@ _BASE = {
         unet=UnetConfig(down_dims=(16, 32, 64), step_embed_dim=16, n_groups=4),
         diffusion=DiffusionConfig(num_inference_steps=10),
         points=PointCloudConfig(num_points=128, feature_dim=32, state_mlp=(32, 32)),
+        dense=DenseConfig(d_model=32, num_layers=2, num_heads=4, ffn_dim=64),
     ),
 }
 register_presets(PolicyConfig, _BASE)
@@ -190,15 +252,19 @@ register_presets(PolicyConfig, _BASE)
 def make_policy_config(
     kind: str = "dp", preset_name: str = "cpu", num_arms: int = 2, ablation: str = "none", **overrides
 ) -> PolicyConfig:
-    """The preset for `kind`: DP3 gets DDIM with sample prediction and 10 inference steps (DP3's recipe)."""
+    """The preset for `kind`: DP3 gets DDIM with sample prediction and 10 inference steps (DP3's recipe);
+    point clouds carry colour where the variant says so (dp3/xyzrgb, dense3d)."""
     base = preset(PolicyConfig, preset_name)
     diffusion = base.diffusion
-    points = base.points
+    points = dataclasses.replace(base.points, use_color=get_variant(kind, ablation).point_color)
     if kind == "dp3":
         diffusion = dataclasses.replace(
             diffusion, sampler="ddim", prediction_type="sample", num_inference_steps=10
         )
-        points = dataclasses.replace(points, use_color=get_variant(kind, ablation).point_color)
     fields_ = dict(kind=kind, ablation=ablation, num_arms=num_arms, diffusion=diffusion, points=points)
+    if get_variant(kind, ablation).widened:
+        from gaudp.policy.params import large_unet
+
+        fields_["unet"] = large_unet(preset_name)
     fields_.update(overrides)
     return dataclasses.replace(base, **fields_)

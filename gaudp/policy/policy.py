@@ -1,8 +1,10 @@
-"""The policy API shared by DP, GauDP and DP3: compute_loss, predict_chunk, select_action (queues), reset.
+"""The policy API shared by DP, GauDP, DP3 and the Dense Policies: compute_loss, predict_chunk, select_action
+(queues), reset.
 
 A batch / observation is a dict keyed by gaudp.types constants: rgb (B, To, V, 3, H, W) in [0, 1],
 state (B, To, A*8), action (B, H, A*8) for training, plus K (B, To, V, 3, 3) for GauDP, and depth
-(B, To, V, H, W), K and world_from_cam (B, To, V, 4, 4) for DP3. V is the agent cameras in agent order.
+(B, To, V, H, W), K and world_from_cam (B, To, V, 4, 4) for point clouds (dp3, dense3d). V is the agent
+cameras in agent order.
 What each variant reads, in which frame and fused how, is gaudp.variants. Inputs are never modified. `forward` is `compute_loss` (so DDP wraps it).
 """
 
@@ -74,8 +76,9 @@ class PolicyBase(nn.Module):
         if recon is not None and self.cfg.variant.frame == "agent" and getattr(getattr(recon, "cfg", None),
                                                                                "other_views", None) == "xyz":
             raise BadInputError(
-                f"--recon: {self.cfg.variant.name} dispatches each agent's Gaussians in its own camera frame, which "
-                "needs the reconstructor's pose estimate; this reconstructor (other_views='xyz') makes none"
+                f"{self.cfg.variant.name} dispatches each agent's Gaussians in its own camera frame, which "
+                "needs the reconstructor's pose estimate; this reconstructor (other_views='xyz') makes none",
+                field="recon",
             )
         self.reconstructor = _freeze(recon) if recon is not None else None
 
@@ -136,15 +139,15 @@ class PolicyBase(nn.Module):
         return self._action_queue.popleft()
 
 
-class DiffusionPolicy(PolicyBase):
-    """One global policy over all A arms (DP, GauDP and its non-local ablations, DP3)."""
+class ObservationPolicy(PolicyBase):
+    """One global policy over all A arms, observation side: the normaliser, the variant's encoder (DP's
+    ResNets, GauDP's fusions or DP3's points) and its global conditioning (B, G). Subclasses add the
+    action head, so a diffusion and a dense policy on the same variant see exactly the same features."""
 
     def __init__(self, cfg: PolicyConfig, reconstructor: nn.Module | None = None) -> None:
         super().__init__(cfg)
         self.normalizer = LimitsNormalizer()  # gaudp.data's: stats live in the state dict once fitted
-        self.encoder = PointObsEncoder(cfg) if cfg.kind == "dp3" else ImageObsEncoder(cfg, cfg.num_arms)
-        self.unet = ConditionalUnet1D(cfg.action_dim, self.encoder.out_dim, cfg.unet)
-        self._train_scheduler = make_scheduler(cfg.diffusion)
+        self.encoder = PointObsEncoder(cfg) if cfg.uses_points else ImageObsEncoder(cfg, cfg.num_arms)
         if reconstructor is not None:
             self.set_reconstructor(reconstructor)
 
@@ -152,7 +155,7 @@ class DiffusionPolicy(PolicyBase):
     def derived_inputs(self, obs: dict) -> dict[str, torch.Tensor]:
         if self.cfg.uses_gaussians:
             return {GRIDS: self.raw_grids(obs)}
-        if self.cfg.kind == "dp3":
+        if self.cfg.uses_points:
             return {POINTS: self.raw_points(obs)}
         return {}
 
@@ -164,12 +167,11 @@ class DiffusionPolicy(PolicyBase):
         to, pc = self.cfg.n_obs_steps, self.cfg.points
         if POINTS in obs:
             return obs[POINTS][:, :to].float()
-        depth = _need(obs, OBS_DEPTH, "(B, To, V, H, W)", "dp3")[:, :to].float()
-        K = _need(obs, OBS_K, "(B, To, V, 3, 3)", "dp3")[:, :to].float()
-        pose = _need(obs, OBS_WORLD_FROM_CAM, "(B, To, V, 4, 4)", "dp3")[:, :to].float()
-        rgb = (
-            _need(obs, OBS_RGB, "(B, To, V, 3, H, W)", "dp3 xyzrgb")[:, :to].float() if pc.use_color else None
-        )
+        kind = self.cfg.variant.name
+        depth = _need(obs, OBS_DEPTH, "(B, To, V, H, W)", kind)[:, :to].float()
+        K = _need(obs, OBS_K, "(B, To, V, 3, 3)", kind)[:, :to].float()
+        pose = _need(obs, OBS_WORLD_FROM_CAM, "(B, To, V, 4, 4)", kind)[:, :to].float()
+        rgb = _need(obs, OBS_RGB, "(B, To, V, 3, H, W)", kind)[:, :to].float() if pc.use_color else None
         b, to = depth.shape[:2]
         pts = make_point_cloud(
             depth.flatten(0, 1),
@@ -200,14 +202,12 @@ class DiffusionPolicy(PolicyBase):
             )
         return rgb
 
-    def encode(self, obs: dict) -> torch.Tensor:
-        """Observations (To steps) -> global conditioning (B, G)."""
-        if "action" not in self.normalizer:
-            raise BadInputError(
-                "policy normalizer is not fitted: fit it on the training data or load a checkpoint"
-            )
-        state = self._state(obs)
-        if self.cfg.kind == "dp3":
+    def encode(self, obs: dict, state: torch.Tensor | None = None) -> torch.Tensor:
+        """Observations (To steps) -> global conditioning (B, G). `state` (B, To, A*8), already normalised,
+        replaces obs's (the dense head masks it first)."""
+        self.check_fitted()
+        state = self._state(obs) if state is None else state
+        if self.cfg.uses_points:
             pts = self.raw_points(obs)
             xyz = self.normalizer.normalize("points", pts[..., :3])
             return self.encoder(state, torch.cat([xyz, pts[..., 3:]], dim=-1))
@@ -223,17 +223,68 @@ class DiffusionPolicy(PolicyBase):
             ).contiguous()  # contiguous NCHW: the convs are ~1.5x slower otherwise
         return self.encoder(state, rgb, grids)
 
-    # -- training -------------------------------------------------------------------------------
-    def compute_loss(self, batch: dict, generator: torch.Generator | None = None):
-        """Denoising loss over the whole H window (B, H, A*8) -> (scalar loss, metrics)."""
-        cond = self.encode(batch)
+    def check_fitted(self) -> None:
+        if "action" not in self.normalizer:
+            raise BadInputError(
+                "policy normalizer is not fitted: fit it on the training data or load a checkpoint"
+            )
+
+    def action_target(self, batch: dict) -> torch.Tensor:
+        """The batch's action window, normalised: (B, H, A*8) in [-1, 1] over the training range."""
         action = _need(batch, ACTION, "(B, H, A*8)", self.cfg.kind)[:, : self.cfg.horizon].float()
         if action.shape[1:] != (self.cfg.horizon, self.cfg.action_dim):
             raise BadInputError(
                 f"batch['action']: expected (B, {self.cfg.horizon}, {self.cfg.action_dim}), "
                 f"got {tuple(action.shape)}"
             )
-        x0 = self.normalizer.normalize("action", action)
+        return self.normalizer.normalize("action", action)
+
+    # -- normaliser ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def fit_normalizer(
+        self, batches: Iterable[dict], frames: dict | None = None, max_aux_batches: int = 4
+    ) -> None:
+        """Fit state/action min-max on every frame (`frames` {state: (N, A*8), action: (N, A*8)}, e.g.
+        WindowDataset.all_of) or else on the batches; plus GauDP's per-channel grid range (1-99 %
+        quantiles, robust to far pixels) and the clouds' xyz range, from the first few batches."""
+        batches = list(batches)
+        to, h, d = self.cfg.n_obs_steps, self.cfg.horizon, self.cfg.action_dim
+        data = {}
+        for key, width in ((OBS_STATE, to), (ACTION, h)):
+            if frames is not None and key in frames:
+                x = torch.as_tensor(frames[key]).float()
+            else:
+                x = torch.cat([b[key][:, :width].float().cpu() for b in batches])
+            if x.shape[-1] != d:
+                raise BadInputError(f"fit_normalizer: {key!r} has {x.shape[-1]} dims, the policy expects {d}")
+            data["state" if key == OBS_STATE else "action"] = x.reshape(-1, d)
+        aux = batches[:max_aux_batches]
+        if self.cfg.uses_gaussians:
+            g = torch.cat(
+                [self.raw_grids(b).movedim(-3, -1).reshape(-1, GAUSSIAN_CHANNELS).cpu() for b in aux]
+            )
+            g = g[torch.randperm(g.shape[0], generator=torch.Generator().manual_seed(0))[:200_000]]
+            data["grid"] = torch.stack([torch.quantile(g, 0.01, dim=0), torch.quantile(g, 0.99, dim=0)])
+        if self.cfg.uses_points:
+            data["points"] = torch.cat([self.raw_points(b)[..., :3].reshape(-1, 3).cpu() for b in aux])
+        self.normalizer.fit(data)
+        self.normalizer.to(next(self.encoder.parameters()).device)
+
+
+class DiffusionPolicy(ObservationPolicy):
+    """The diffusion head (DP, GauDP and its non-local ablations, DP3): a conditional 1-D UNet denoises the
+    whole H window from noise, conditioned on the encoder's global vector."""
+
+    def __init__(self, cfg: PolicyConfig, reconstructor: nn.Module | None = None) -> None:
+        super().__init__(cfg, reconstructor)
+        self.unet = ConditionalUnet1D(cfg.action_dim, self.encoder.out_dim, cfg.unet)
+        self._train_scheduler = make_scheduler(cfg.diffusion)
+
+    # -- training -------------------------------------------------------------------------------
+    def compute_loss(self, batch: dict, generator: torch.Generator | None = None):
+        """Denoising loss over the whole H window (B, H, A*8) -> (scalar loss, metrics)."""
+        cond = self.encode(batch)
+        x0 = self.action_target(batch)
         b = x0.shape[0]
         noise = randn(tuple(x0.shape), generator, x0.device, x0.dtype)
         gdev = generator.device if generator is not None else x0.device
@@ -261,38 +312,6 @@ class DiffusionPolicy(PolicyBase):
             sampler=sampler,
         )
         return self.normalizer.unnormalize("action", x)
-
-    # -- normaliser ------------------------------------------------------------------------------
-    @torch.no_grad()
-    def fit_normalizer(
-        self, batches: Iterable[dict], frames: dict | None = None, max_aux_batches: int = 4
-    ) -> None:
-        """Fit state/action min-max on every frame (`frames` {state: (N, A*8), action: (N, A*8)}, e.g.
-        WindowDataset.all_of) or else on the batches; plus GauDP's per-channel grid range (1-99 %
-        quantiles, robust to far pixels) and DP3's xyz range, from the first few batches."""
-        batches = list(batches)
-        to, h, d = self.cfg.n_obs_steps, self.cfg.horizon, self.cfg.action_dim
-        data = {}
-        for key, width in ((OBS_STATE, to), (ACTION, h)):
-            if frames is not None and key in frames:
-                x = torch.as_tensor(frames[key]).float()
-            else:
-                x = torch.cat([b[key][:, :width].float().cpu() for b in batches])
-            if x.shape[-1] != d:
-                raise BadInputError(f"fit_normalizer: {key!r} has {x.shape[-1]} dims, the policy expects {d}")
-            data["state" if key == OBS_STATE else "action"] = x.reshape(-1, d)
-        aux = batches[:max_aux_batches]
-        if self.cfg.uses_gaussians:
-            g = torch.cat(
-                [self.raw_grids(b).movedim(-3, -1).reshape(-1, GAUSSIAN_CHANNELS).cpu() for b in aux]
-            )
-            g = g[torch.randperm(g.shape[0], generator=torch.Generator().manual_seed(0))[:200_000]]
-            data["grid"] = torch.stack([torch.quantile(g, 0.01, dim=0), torch.quantile(g, 0.99, dim=0)])
-        if self.cfg.kind == "dp3":
-            data["points"] = torch.cat([self.raw_points(b)[..., :3].reshape(-1, 3).cpu() for b in aux])
-        self.normalizer.fit(data)
-        self.normalizer.to(next(self.unet.parameters()).device)
-
 
 class LocalDiffusionPolicy(PolicyBase):
     """The `local` ablation: one policy per arm on its own view and its own state/action slice.
@@ -371,6 +390,10 @@ def build_policy(cfg: PolicyConfig, reconstructor: nn.Module | None = None) -> P
     """The policy `cfg` describes; GauDP variants that use Gaussians need `reconstructor` to run."""
     if cfg.variant.local:
         return LocalDiffusionPolicy(cfg, reconstructor)
+    if cfg.head == "dense":
+        from gaudp.policy.dense import DensePolicy  # it builds on ObservationPolicy, defined here
+
+        return DensePolicy(cfg, reconstructor)
     return DiffusionPolicy(cfg, reconstructor)
 
 

@@ -39,16 +39,16 @@ def train_from_store(
 ) -> TrainResult:
     from gaudp.data import EpisodeStore, WindowDataset
 
-    for flag, v in (("--steps", steps), ("--batch-size", batch_size)):
+    for name, v in (("steps", steps), ("batch_size", batch_size)):
         if v is not None and v < 1:
-            raise BadInputError(f"{flag}: expected a positive number, got {v}")
+            raise BadInputError(f"expected a positive number, got {v}", field=name)
     if lr is not None and not lr > 0:
-        raise BadInputError(f"--lr: expected a positive learning rate, got {lr}")
+        raise BadInputError(f"expected a positive learning rate, got {lr}", field="lr")
     if warmup_steps is not None and warmup_steps < 0:
-        raise BadInputError(f"--warmup-steps: expected 0 or more steps, got {warmup_steps}")
+        raise BadInputError(f"expected 0 or more steps, got {warmup_steps}", field="warmup_steps")
     store = EpisodeStore.open(data)
     if store.spec.task != task:
-        raise MismatchError(f"--data {data}: the store holds task {store.spec.task!r}, not {task!r}")
+        raise MismatchError(f"{data}: the store holds task {store.spec.task!r}, not {task!r}", field="data")
     cfg = make_policy_config(kind, preset_name, store.spec.num_arms, ablation)
     dataset = WindowDataset(
         store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
@@ -57,7 +57,7 @@ def train_from_store(
     if cfg.uses_gaussians:
         if recon is None:
             raise BadInputError(
-                "--recon: GauDP needs a reconstructor checkpoint (from `gaudp-workbench train-recon`)"
+                "GauDP needs a reconstructor checkpoint (from `gaudp-workbench train-recon`)", field="recon"
             )
         from gaudp.recon.checkpoint import load_checkpoint
 
@@ -67,7 +67,7 @@ def train_from_store(
     torch.manual_seed(seed)  # --seed fixes the initial weights too, not only batches and noise
     policy = build_policy(cfg, reconstructor)
     tcfg = preset(TrainConfig, preset_name)
-    given = (("max_steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
+    given = (("steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
     overrides = {k: v for k, v in given if v is not None}
     tcfg = dataclasses.replace(tcfg, **overrides)
     run_dir = Path(out) if out is not None else default_run_dir(task, kind, ablation, preset_name)

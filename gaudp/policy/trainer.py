@@ -1,7 +1,9 @@
 """One trainer for every policy: AdamW, warm-up + cosine LR, EMA, exact resume, metrics JSONL, tqdm, DDP.
 
 Run directory: config.json (policy + train config + task), metrics.jsonl (one line per step),
-summary.json (human-readable state), checkpoints/step_XXXXXXXX/ + checkpoints/latest.json.
+summary.json (human-readable state), checkpoints/step_XXXXXXXX/ + checkpoints/latest.json
+(gaudp.training: schedule, metrics log, step checkpoints, the NaN/Inf stop and devices are shared with the
+reconstructor's loops).
 Exact resume: batch order is a pure function of (seed, epoch) and every step's diffusion noise comes
 from a generator seeded by (seed, step, rank), so a resumed run repeats the uninterrupted one.
 Multi-process: launch under `torchrun` (or init a process group yourself); gloo on CPU, NCCL on CUDA.
@@ -11,9 +13,7 @@ Multi-process: launch under `torchrun` (or init a process group yourself); gloo 
 from __future__ import annotations
 
 import json
-import math
 import os
-import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +23,9 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, default_collate
 
-from gaudp.config import from_dict, register_presets, to_dict
-from gaudp.errors import BadInputError, CorruptArtifactError, GaudpError, MismatchError
-from gaudp.io import atomic_write_json, atomic_write_text
+from gaudp.config import from_dict, register_presets, renamed_fields, to_dict
+from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
+from gaudp.io import atomic_write_json
 from gaudp.policy.cache import DerivedInputCache, needs_cache
 from gaudp.policy.checkpoint import (
     EMA_FILE,
@@ -34,29 +34,36 @@ from gaudp.policy.checkpoint import (
     _load_tensors,
     load_policy_state,
     make_meta,
-    mark_latest,
     read_meta,
     resolve_checkpoint,
     save_checkpoint,
 )
 from gaudp.policy.ema import EMA
 from gaudp.policy.policy import PolicyBase, count_parameters
+from gaudp.training import (
+    POLICY_STEPS,
+    MetricsLog,
+    StepCheckpoints,
+    TrainingDivergedError,
+    check_finite_loss,
+    resolve_device,
+    warmup_cosine,
+)
 from gaudp.types import ACTION, OBS_STATE
 
-
-class TrainingDivergedError(GaudpError):
-    """The loss became NaN or Inf; the run stopped without saving over the last good checkpoint."""
+__all__ = ["TrainConfig", "TrainResult", "TrainingDivergedError", "load_train_config", "resolve_device", "train"]
 
 
+@renamed_fields(max_steps="steps", checkpoint_every="ckpt_every")  # as saved run configs spell them
 @dataclass
 class TrainConfig:
     """Optimisation settings (Diffusion Policy's recipe; the paper: batch 32, lr 1e-4, warm-up + cosine).
 
-    max_steps wins when > 0; otherwise epochs * (windows // (batch_size * world_size)).
+    steps wins when > 0; otherwise epochs * (windows // (batch_size * world_size)).
     """
 
     batch_size: int = 32
-    max_steps: int = 0
+    steps: int = 0
     epochs: int = 100
     lr: float = 1e-4
     betas: tuple[float, float] = (0.95, 0.999)
@@ -66,7 +73,7 @@ class TrainConfig:
     ema_power: float = 0.75
     ema_max: float = 0.9999
     grad_clip_norm: float = 0.0  # 0 = off (Diffusion Policy does not clip)
-    checkpoint_every: int = 1000
+    ckpt_every: int = 1000
     keep_checkpoints: int = 2
     normalizer_batches: int = 4
     num_workers: int = 0
@@ -74,24 +81,25 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         self.betas = tuple(float(b) for b in self.betas)
-        if self.batch_size < 1 or self.lr <= 0 or self.checkpoint_every < 1 or self.keep_checkpoints < 1:
-            raise BadInputError(
-                "TrainConfig: batch_size, lr, checkpoint_every and keep_checkpoints must be positive"
-            )
-        if self.max_steps <= 0 and self.epochs <= 0:
-            raise BadInputError("TrainConfig: set max_steps > 0 or epochs > 0")
+        for name in ("batch_size", "ckpt_every", "keep_checkpoints"):
+            if getattr(self, name) < 1:
+                raise BadInputError(f"expected >= 1, got {getattr(self, name)}", field=name)
+        if not self.lr > 0:
+            raise BadInputError(f"expected a positive learning rate, got {self.lr}", field="lr")
+        if self.steps <= 0 and self.epochs <= 0:
+            raise BadInputError(f"set steps > 0 or epochs > 0 (got {self.steps} and {self.epochs})", field="steps")
 
 
 register_presets(
     TrainConfig,
     {
         "tiny": TrainConfig(
-            batch_size=4, max_steps=8, warmup_steps=2, checkpoint_every=4, normalizer_batches=1
+            batch_size=4, steps=8, warmup_steps=2, ckpt_every=4, normalizer_batches=1
         ),
         # Measured here: at lr 1e-4 (the paper's, for 100 epochs) 4k steps left DP at loss 0.075 and 1/50
         # LiftBarrier successes; 1e-3 with a short warm-up reached 0.009 and 5/5 by step 5.5k of 8k.
-        "cpu": TrainConfig(batch_size=32, max_steps=8_000, lr=1e-3, warmup_steps=300, checkpoint_every=500),
-        "paper": TrainConfig(batch_size=32, epochs=100, warmup_steps=500, checkpoint_every=2000),
+        "cpu": TrainConfig(batch_size=32, steps=8_000, lr=1e-3, warmup_steps=300, ckpt_every=500),
+        "paper": TrainConfig(batch_size=32, epochs=100, warmup_steps=500, ckpt_every=2000),
     },
 )
 
@@ -103,18 +111,6 @@ class TrainResult:
     last_loss: float
     checkpoint: Path | None
     metrics: list[dict[str, Any]] = field(default_factory=list)
-
-
-def resolve_device(device: str | torch.device = "auto") -> torch.device:
-    if str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError):
-        raise BadInputError(f"--device {device!r}: expected auto, cpu, cuda or cuda:N") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise BadInputError("--device cuda: no CUDA device is visible (use --device auto or cpu)")
-    return dev
 
 
 def _step_generator(seed: int, step: int, rank: int) -> torch.Generator:
@@ -145,16 +141,6 @@ def _dist_setup(device: torch.device) -> tuple[int, int, int, bool]:
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
         return dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0")), True
     return 0, 1, 0, False
-
-
-def _lr_lambda(warmup: int, total: int):
-    def f(step: int) -> float:
-        if step < warmup:
-            return (step + 1) / max(1, warmup)
-        progress = (step - warmup) / max(1, total - warmup)
-        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(1.0, progress))))
-
-    return f
 
 
 def train(
@@ -188,7 +174,7 @@ def train(
     if n < per_step:
         raise BadInputError(f"dataset: {n} windows, fewer than batch_size x processes = {per_step}")
     steps_per_epoch = n // per_step
-    max_steps = cfg.max_steps if cfg.max_steps > 0 else cfg.epochs * steps_per_epoch
+    max_steps = cfg.steps if cfg.steps > 0 else cfg.epochs * steps_per_epoch
     torch.manual_seed(seed)
 
     run_config = json.loads(
@@ -221,7 +207,7 @@ def train(
     opt = torch.optim.AdamW(trainable, lr=cfg.lr, betas=cfg.betas, eps=cfg.eps, weight_decay=cfg.weight_decay)
     # a short run (--steps below the preset's warm-up) warms up over its first tenth instead
     warmup = min(cfg.warmup_steps, max(1, max_steps // 10))
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, _lr_lambda(warmup, max_steps))
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_cosine(warmup, max_steps))  # cosine down to 0
     ema = EMA(policy, cfg.ema_power, cfg.ema_max)
     last_good: Path | None = None
     if existing is not None:
@@ -235,8 +221,9 @@ def train(
             {k: v.to(dev) for k, v in _load_tensors(existing / EMA_FILE).items()}, state["ema_step"]
         )
         start_step, last_good = int(state["step"]), existing
+    metrics = MetricsLog(run_dir / "metrics.jsonl")
     if rank == 0:  # a run killed before its first checkpoint restarts from step 0: drop its metrics too
-        _truncate_metrics(run_dir / "metrics.jsonl", start_step)
+        metrics.resume_at(start_step)
 
     model = policy
     if world > 1:
@@ -251,7 +238,6 @@ def train(
         desc=f"train {policy.cfg.kind}",
     )
     step, last_loss, history = start_step, float("nan"), []
-    metrics_path = run_dir / "metrics.jsonl"
     t_start = time.perf_counter()
     try:
         while step < max_steps:
@@ -267,15 +253,8 @@ def train(
                 if world > 1:
                     dist.all_reduce(check)
                     check /= world
-                if not torch.isfinite(check):
-                    where = (
-                        f"; last good checkpoint: {last_good}"
-                        if last_good
-                        else "; no checkpoint was saved yet"
-                    )
-                    raise TrainingDivergedError(
-                        f"loss is {check.item()} at step {step + 1} (run {run_dir}){where}"
-                    )
+                value = check.item()
+                check_finite_loss(value, step=step + 1, run_dir=run_dir, last_good=last_good)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip_norm > 0:
@@ -284,7 +263,7 @@ def train(
                 sched.step()
                 decay = ema.update(policy)
                 step += 1
-                last_loss = check.item()
+                last_loss = value
                 rec = {
                     "step": step,
                     "epoch": epoch,
@@ -295,11 +274,10 @@ def train(
                 }
                 history.append(rec)
                 if rank == 0:
-                    with open(metrics_path, "a") as f:
-                        f.write(json.dumps(rec) + "\n")
+                    metrics.append(rec)
                 bar.update(1)
                 bar.set_postfix(loss=f"{last_loss:.4f}")
-                if step % cfg.checkpoint_every == 0 or step == max_steps:
+                if step % cfg.ckpt_every == 0 or step == max_steps:
                     last_good = _checkpoint(
                         policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta
                     )
@@ -331,8 +309,8 @@ def _fit_normalizer(policy: PolicyBase, dataset: Dataset, cfg: TrainConfig, seed
 
 
 def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta=None) -> Path:
-    ckpt_root = run_dir / "checkpoints"
-    path = ckpt_root / f"step_{step:08d}"
+    steps = StepCheckpoints(run_dir, POLICY_STEPS)
+    path = steps.path(step)
     if rank == 0:
         meta = make_meta(policy, task=task, step=step, recon=recon, extra={"world_size": world, **(data_meta or {})})
         state = {
@@ -343,11 +321,7 @@ def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, 
             "torch_rng": torch.get_rng_state(),
             "train_config": to_dict(cfg),
         }
-        save_checkpoint(path, policy, meta, ema.state_dict(), state)
-        mark_latest(ckpt_root, path, step)
-        old = sorted(p for p in ckpt_root.glob("step_*") if p.is_dir() and p != path)
-        for p in old[: max(0, len(old) - (cfg.keep_checkpoints - 1))]:
-            shutil.rmtree(p, ignore_errors=True)
+        steps.save(step, lambda p: save_checkpoint(p, policy, meta, ema.state_dict(), state), cfg.keep_checkpoints)
     if world > 1:
         dist.barrier()
     return path
@@ -358,26 +332,20 @@ def _write_run_config(run_dir: Path, run_config: dict, resume: bool) -> None:
     if resume and path.exists():
         old = json.loads(path.read_text())
         for key in ("policy", "task", "seed"):
-            if old.get(key) != run_config.get(key):
+            if not _same_saved(old.get(key), run_config.get(key)):
                 raise MismatchError(
                     f"{run_dir}: resuming a run whose {key} differs from this one; use a new --out"
                 )
     atomic_write_json(path, run_config)
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
-    if not path.exists():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if _metric_step(ln) <= step]
-    atomic_write_text(path, "".join(ln + "\n" for ln in keep))
-
-
-def _metric_step(line: str) -> float:
-    """The step of one metrics line; a line cut short by a kill mid-append is dropped (inf)."""
-    try:
-        return json.loads(line).get("step", 0) if line.strip() else math.inf
-    except ValueError:
-        return math.inf
+def _same_saved(saved, current) -> bool:
+    """A saved run-config entry against this run's: every field the saved one has must match, nested
+    configs field by field. A field it lacks was added to the config after that run was saved, so the run
+    was built without it; not comparing it lets old runs resume (a removed field still counts as a change)."""
+    if isinstance(saved, dict) and isinstance(current, dict):
+        return all(k in current and _same_saved(v, current[k]) for k, v in saved.items())
+    return saved == current
 
 
 def _write_summary(run_dir, policy, step, max_steps, loss, ckpt, t_start, start_step) -> None:
@@ -398,4 +366,5 @@ def _write_summary(run_dir, policy, step, max_steps, loss, ckpt, t_start, start_
 
 
 def load_train_config(d: dict) -> TrainConfig:
+    """A saved run's "train" config (config.json), in either spelling of the renamed fields."""
     return from_dict(TrainConfig, d)

@@ -5,7 +5,8 @@ is not a checkpoint) is refused with one line instead of a wall of state-dict ke
 what an exact resume needs: optimizer, scheduler, the sampling generator and the step.
 
 A checkpoint directory is written under a temporary name and renamed into place, so readers never see
-a half-written one; training runs keep step-named checkpoints plus a `latest` pointer (atomic write).
+a half-written one; training runs keep step-named checkpoints plus a `latest` pointer (atomic write),
+laid out by gaudp.training.checkpoints (RECON_STEPS).
 """
 
 from __future__ import annotations
@@ -22,12 +23,13 @@ from safetensors.torch import load_file, save_file
 
 from gaudp.config import from_dict, to_dict
 from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
-from gaudp.io import atomic_write_json, atomic_write_text, package_versions
+from gaudp.io import atomic_write_json, package_versions
 from gaudp.recon.config import ReconConfig
 from gaudp.recon.model import ReconModel
+from gaudp.training.checkpoints import RECON_STEPS, StepCheckpoints, read_marker
 
 FORMAT_VERSION = 1
-LATEST = "latest"
+LATEST = RECON_STEPS.marker
 
 
 @dataclass
@@ -71,9 +73,8 @@ def save_checkpoint(path: str | Path, model: ReconModel, meta: dict[str, Any] | 
 def resolve(path: str | Path) -> Path:
     """A checkpoint dir, or a run dir holding a `latest` pointer -> the checkpoint dir."""
     path = Path(path)
-    if (path / LATEST).is_file():
-        return path / (path / LATEST).read_text().strip()
-    return path
+    name = read_marker(path / LATEST)
+    return path if name is None else path / name
 
 
 def read_meta(path: str | Path) -> dict[str, Any]:
@@ -123,24 +124,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", with_s
     return LoadedCheckpoint(model=model, meta=meta, state=state)
 
 
-def set_latest(run_dir: str | Path, name: str) -> None:
-    atomic_write_text(Path(run_dir) / LATEST, name + "\n")
-
-
 def save_step(run_dir: str | Path, model: ReconModel, meta: dict[str, Any], state: dict[str, Any], keep: int) -> Path:
     """A resumable step checkpoint `step_NNNNNNN.ckpt` (state["step"]), pointed at by `latest`; older ones pruned."""
-    name = f"step_{int(state['step']):07d}.ckpt"
-    path = save_checkpoint(Path(run_dir) / name, model, meta, state)
-    set_latest(run_dir, name)
-    prune(run_dir, keep)
-    return path
-
-
-def prune(run_dir: str | Path, keep: int = 2) -> None:
-    """Delete all but the newest `keep` step checkpoints (never the one `latest` points at)."""
-    run_dir = Path(run_dir)
-    latest = (run_dir / LATEST).read_text().strip() if (run_dir / LATEST).is_file() else None
-    steps = sorted(p for p in run_dir.glob("step_*.ckpt") if p.is_dir())
-    for p in steps[:-keep]:
-        if p.name != latest:
-            shutil.rmtree(p, ignore_errors=True)
+    steps = StepCheckpoints(run_dir, RECON_STEPS)
+    return steps.save(int(state["step"]), lambda p: save_checkpoint(p, model, meta, state), keep)

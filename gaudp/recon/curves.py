@@ -18,7 +18,7 @@ def read_metrics(path: str | Path) -> list[dict]:
     if path.is_dir():
         path = path / "metrics.jsonl"
     if not path.is_file():
-        raise BadInputError(f"--run: no metrics.jsonl at {path}")
+        raise BadInputError(f"no metrics.jsonl at {path}", field="run")
     return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
 
 

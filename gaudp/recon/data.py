@@ -110,13 +110,13 @@ class SceneBatches:
     def __init__(self, dataset, cfg: ReconConfig) -> None:
         if (dataset.cfg.height, dataset.cfg.width) != (cfg.image_height, cfg.image_width):
             raise MismatchError(
-                f"--scenes: dataset images are {dataset.cfg.height}x{dataset.cfg.width}, the model takes "
-                f"{cfg.image_height}x{cfg.image_width}; generate scenes at the model's size")
+                f"dataset images are {dataset.cfg.height}x{dataset.cfg.width}, the model takes "
+                f"{cfg.image_height}x{cfg.image_width}; generate scenes at the model's size", field="scenes")
         self.dataset, self.cfg = dataset, cfg
         self.max_context = min(cfg.max_views, dataset.cfg.context_views)
         if self.max_context < cfg.min_views:
-            raise MismatchError(f"--scenes: dataset has {dataset.cfg.context_views} context views, model needs "
-                                f">= {cfg.min_views}")
+            raise MismatchError(f"dataset has {dataset.cfg.context_views} context views, model needs "
+                                f">= {cfg.min_views}", field="scenes")
 
     def sample(self, batch_size: int, gen: torch.Generator) -> ReconBatch:
         v = int(torch.randint(self.cfg.min_views, self.max_context + 1, (1,), generator=gen))
@@ -136,13 +136,14 @@ class EpisodeBatches:
         self.cams = self.agent_cams + [c for c in spec.cameras if c not in self.agent_cams]
         v = len(self.agent_cams)
         if not cfg.min_views <= v <= cfg.max_views:
-            raise MismatchError(f"--data: store has {v} agent cameras, the model takes {cfg.min_views}..{cfg.max_views}")
+            raise MismatchError(f"store has {v} agent cameras, the model takes {cfg.min_views}..{cfg.max_views}", field="data")
         if not episodes:
-            raise BadInputError("--data: no episodes selected for reconstruction training")
+            raise BadInputError("no episodes selected for reconstruction training", field="data")
         self.num_context = v
         from tqdm.auto import tqdm
 
         frames: list[dict[str, np.ndarray]] = []
+        self.index: list[tuple[int, int]] = []  # (episode index, step) of each frame
         for e in tqdm(episodes, desc="loading episodes", disable=not progress):
             n = int(store.episodes[e]["length"])
             sl = slice(0, n, frame_stride)
@@ -153,6 +154,7 @@ class EpisodeBatches:
                                              cfg.image_height, cfg.image_width)
                 frames.append({"rgb": rgb, "depth": depth.astype(np.float16), "K": K,
                                "world_from_cam": per["world_from_cam"][t]})
+                self.index.append((e, t * frame_stride))
         self.frames = frames
 
     def __len__(self) -> int:

@@ -2,24 +2,23 @@
 
 PSNR clips to [0, 1] and averages per-image values; SSIM is skimage's `structural_similarity` with
 `gaussian_weights=True, win_size=11, sigma=1.5, data_range=1` (sample-covariance normalisation, mean
-over the interior where the whole window fits); LPIPS uses the `lpips` package (VGG) only when its
-backbone weights are already on disk: otherwise it is reported unavailable, never replaced.
+over the interior where the whole window fits); LPIPS (gaudp.recon.perceptual, re-exported here) runs
+only from weights already on disk: otherwise it is reported unavailable, never replaced.
 """
 
 from __future__ import annotations
 
 import math
-import os
-from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
 from gaudp.errors import BadInputError
+from gaudp.recon.perceptual import VGG16_WEIGHTS, Lpips, LpipsStatus, load_lpips, lpips_status
 
-VGG16_WEIGHTS = "vgg16-397923af.pth"  # what torchvision's vgg16(pretrained) would download
+__all__ = ["VGG16_WEIGHTS", "Lpips", "LpipsStatus", "depth_abs_error", "load_lpips", "lpips_status", "psnr",
+           "ssim", "summarize"]
 
 
 def _check_pair(pred: Tensor, target: Tensor, name: str) -> None:
@@ -78,55 +77,6 @@ def depth_abs_error(pred: Tensor, target: Tensor, mask: Tensor | None = None) ->
     if not valid.any():
         return float("nan")
     return float((pred[valid] - target[valid]).abs().median())
-
-
-# --------------------------------------------------------------------------------------------------
-# LPIPS (optional, never a stand-in)
-# --------------------------------------------------------------------------------------------------
-
-
-@dataclass
-class LpipsStatus:
-    available: bool
-    reason: str
-
-
-def _torch_hub_checkpoints() -> Path:
-    return Path(torch.hub.get_dir()) / "checkpoints"
-
-
-def lpips_status() -> LpipsStatus:
-    """Whether LPIPS(vgg) can run here without any download, and why not if it cannot."""
-    try:
-        import lpips  # noqa: F401
-    except ImportError:
-        return LpipsStatus(False, "the `lpips` package is not installed (pip install lpips)")
-    path = _torch_hub_checkpoints() / VGG16_WEIGHTS
-    if not path.is_file():
-        return LpipsStatus(False, f"VGG16 backbone weights not on this machine ({path}); no download at run time")
-    return LpipsStatus(True, "lpips vgg")
-
-
-class Lpips:
-    """LPIPS(net='vgg', normalize=True) on images in [0, 1]; construct only when lpips_status() is available."""
-
-    def __init__(self, device: str | torch.device = "cpu") -> None:
-        status = lpips_status()
-        if not status.available:
-            raise BadInputError(f"lpips: unavailable: {status.reason}")
-        import lpips
-
-        os.environ.setdefault("TORCH_HOME", str(Path(torch.hub.get_dir())))
-        self.net = lpips.LPIPS(net="vgg", verbose=False).to(device).eval()
-        for p in self.net.parameters():
-            p.requires_grad_(False)
-
-    def __call__(self, pred: Tensor, target: Tensor) -> Tensor:
-        """(..., 3, H, W) in [0, 1] -> (...). Differentiable in pred (usable as a loss)."""
-        _check_pair(pred, target, "lpips")
-        lead = pred.shape[:-3]
-        out = self.net(pred.reshape(-1, *pred.shape[-3:]), target.reshape(-1, *target.shape[-3:]), normalize=True)
-        return out.reshape(lead)
 
 
 def summarize(values: list[float]) -> float:

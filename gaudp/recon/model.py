@@ -48,11 +48,11 @@ def native_bf16(device: str | torch.device) -> bool:
 
 
 def resolve_trunk_dtype(name: str, device: str | torch.device) -> torch.dtype:
-    """--recon-dtype: "auto" is bfloat16 where it is native (see native_bf16), float32 otherwise."""
+    """recon_dtype: "auto" is bfloat16 where it is native (see native_bf16), float32 otherwise."""
     if name == "auto":
         return torch.bfloat16 if native_bf16(device) else torch.float32
     if name not in TRUNK_DTYPES:
-        raise BadInputError(f"--recon-dtype: expected one of {', '.join(TRUNK_DTYPE_CHOICES)}, got {name!r}")
+        raise BadInputError(f"expected one of {', '.join(TRUNK_DTYPE_CHOICES)}, got {name!r}", field="recon_dtype")
     return TRUNK_DTYPES[name]
 
 

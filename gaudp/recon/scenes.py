@@ -314,8 +314,8 @@ class SceneDataset:
         self.root = Path(root)
         mpath = self.root / MANIFEST
         if not mpath.is_file():
-            raise BadInputError(f"--scenes: {self.root} is not a scene dataset (no {MANIFEST}); "
-                                "run `gaudp-workbench train-recon scenes` first")
+            raise BadInputError(f"{self.root} is not a scene dataset (no {MANIFEST}); "
+                                "run `gaudp-workbench train-recon scenes` first", field="scenes")
         meta = json.loads(mpath.read_text())
         if meta.get("format") != FORMAT:
             raise MismatchError(f"{mpath}: format {meta.get('format')!r}, expected {FORMAT!r}")
@@ -324,7 +324,7 @@ class SceneDataset:
         self.cfg = from_dict(SceneConfig, meta["config"])
         self.shards = [i for i in range(self.cfg.num_shards) if _shard_path(self.root, i).exists()]
         if not self.shards:
-            raise BadInputError(f"--scenes: {self.root} has no rendered shards yet")
+            raise BadInputError(f"{self.root} has no rendered shards yet", field="scenes")
         self._cache: dict[int, dict[str, np.ndarray]] = {}
         self._index = []
         for i in self.shards:

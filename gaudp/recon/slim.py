@@ -11,7 +11,6 @@ closes the remaining render gap with the real losses.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,7 +23,14 @@ from gaudp.errors import BadInputError, MismatchError
 from gaudp.io import atomic_write_json
 from gaudp.recon import checkpoint as ckpt
 from gaudp.recon.model import ReconModel
-from gaudp.recon.train import resolve_device, truncate_metrics, warmup_cosine
+from gaudp.training import (
+    RECON_STEPS,
+    MetricsLog,
+    StepCheckpoints,
+    check_finite_loss,
+    resolve_device,
+    warmup_cosine,
+)
 
 
 @dataclass
@@ -40,9 +46,11 @@ class SlimConfig:
     def __post_init__(self) -> None:
         for name in ("head_channels", "steps", "batch_size", "ckpt_every"):
             if getattr(self, name) < 1:
-                raise BadInputError(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(self, name)}")
-        if self.lr <= 0 or self.warmup_steps < 0:
-            raise BadInputError("--lr must be > 0 and --warmup-steps >= 0")
+                raise BadInputError(f"expected >= 1, got {getattr(self, name)}", field=name)
+        if self.lr <= 0:
+            raise BadInputError(f"expected > 0, got {self.lr}", field="lr")
+        if self.warmup_steps < 0:
+            raise BadInputError(f"expected >= 0, got {self.warmup_steps}", field="warmup_steps")
 
 
 register_presets(
@@ -65,7 +73,7 @@ def slim_student(teacher: ReconModel, head_channels: int) -> ReconModel:
     """A model with `head_channels`-wide heads (fresh, at the usual initial bias) and the teacher's trunk."""
     if head_channels >= teacher.cfg.head_channels:
         raise BadInputError(
-            f"--head-channels {head_channels}: must be below the teacher's {teacher.cfg.head_channels}"
+            f"{head_channels}: must be below the teacher's {teacher.cfg.head_channels}", field="head_channels"
         )
     student = ReconModel(replace(teacher.cfg, head_channels=head_channels))
     trunk = {k: v for k, v in teacher.state_dict().items() if not _is_head(k)}
@@ -115,7 +123,8 @@ def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: S
     gen = torch.Generator().manual_seed(cfg.seed)
     meta = {"stage": "slim", "slim": to_dict(cfg), "teacher": str(teacher_path), **(extra_meta or {})}
     state, step = None, 0
-    if (run_dir / ckpt.LATEST).is_file():
+    last_good = StepCheckpoints(run_dir, RECON_STEPS).latest()
+    if last_good is not None:
         loaded = ckpt.load_checkpoint(run_dir, device=dev, with_state=True)
         student, state = loaded.model, loaded.state
         old = from_dict(SlimConfig, loaded.meta["slim"])
@@ -127,39 +136,41 @@ def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: S
     for n, p in student.named_parameters():
         p.requires_grad_(_is_head(n))
     opt = torch.optim.AdamW(heads, lr=cfg.lr, weight_decay=0.0)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, warmup_cosine(cfg.warmup_steps, cfg.steps, 0.05))
+    # the reconstructor loops' ramp (full lr first on step warmup_steps), cosine down to 0.05 x lr
+    schedule = warmup_cosine(cfg.warmup_steps, cfg.steps, floor=0.05, ramp_steps=cfg.warmup_steps + 1)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, schedule)
     if state is not None:
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         gen.set_state(state["generator"])
         step = int(state["step"])
-    metrics_path = run_dir / "metrics.jsonl"
-    truncate_metrics(metrics_path, step)  # lines past the checkpoint we resume from
+    metrics = MetricsLog(run_dir / "metrics.jsonl")
+    metrics.resume_at(step)  # lines past the checkpoint this run resumes from
     student.train()
     from tqdm.auto import tqdm
 
     bar = tqdm(total=cfg.steps, initial=step, desc="recon slim", disable=not progress)
     last: dict[str, float] = {}
-    with open(metrics_path, "a") as mf:
-        while step < cfg.steps:
-            t0 = time.perf_counter()
-            batch = batches.sample(cfg.batch_size, gen).to(dev)
-            loss, logs = head_loss(teacher, student, batch.context_rgb, batch.context_K.to(batch.context_rgb.dtype))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            sched.step()
-            step += 1
-            last = {"step": step, "loss": loss.item(), **logs, "lr": opt.param_groups[0]["lr"],
-                    "sec": time.perf_counter() - t0}
-            mf.write(json.dumps(last) + "\n")
-            mf.flush()
-            bar.update(1)
-            bar.set_postfix(loss=f"{last['loss']:.4f}", depth_mm=f"{1e3 * logs['depth_err_m']:.1f}")
-            if step % cfg.ckpt_every == 0 or step == cfg.steps:
-                st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
-                      "step": step}
-                ckpt.save_step(run_dir, student, {**meta, "step": step}, st, keep=2)
+    while step < cfg.steps:
+        t0 = time.perf_counter()
+        batch = batches.sample(cfg.batch_size, gen).to(dev)
+        loss, logs = head_loss(teacher, student, batch.context_rgb, batch.context_K.to(batch.context_rgb.dtype))
+        value = loss.item()
+        check_finite_loss(value, step=step + 1, run_dir=run_dir, last_good=last_good)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        step += 1
+        last = {"step": step, "loss": value, **logs, "lr": opt.param_groups[0]["lr"],
+                "sec": time.perf_counter() - t0}
+        metrics.append(last)
+        bar.update(1)
+        bar.set_postfix(loss=f"{last['loss']:.4f}", depth_mm=f"{1e3 * logs['depth_err_m']:.1f}")
+        if step % cfg.ckpt_every == 0 or step == cfg.steps:
+            st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
+                  "step": step}
+            last_good = ckpt.save_step(run_dir, student, {**meta, "step": step}, st, keep=2)
     bar.close()
     final = run_dir / "final.ckpt"
     ckpt.save_checkpoint(final, student, {**meta, "step": step})

@@ -3,12 +3,20 @@
 NoPoSplat's recipe: render the predicted Gaussians at the *ground-truth* relative
 poses of the context and held-out views, AdamW (0.9, 0.95), wd 0.05, linear warm-up then cosine to
 0.1 x lr, grad-norm clip 0.5. GauDP adds alpha * L_depth at finetuning (paper eq. 4; depth in metres,
-camera z, L1 where the ground truth is valid and the render is opaque). From scratch on a CPU we add
-a pose term on the predicted cam0_from_cam of the context views (training only, weight a flag), which
-the notes name as the missing stabiliser when there is no MASt3R initialisation.
+camera z, L1 where the ground truth is valid and the render is opaque).
+
+Two named recipes (`TrainConfig.recipe`, recorded in every run's meta):
+- "paper": as the paper trains. Pretraining is RGB rendering losses only (MSE, + LPIPS when its weights
+  are on disk): NoPoSplat's pretrained model never sees depth or a pose target; poses only place the
+  render cameras. Finetuning is eq. 4, L_rgb + alpha * L_depth, with no pose term.
+- "supervised": what the shipped cpu reconstructors were trained with. Both stages add a pose term on the
+  predicted cam0_from_cam of the context views, and pretraining adds alpha * L_depth too: from scratch on a
+  CPU, without a MASt3R initialisation, the relative pose is what a pose-free model learns last and least
+  stably, and depth supervision gets geometry right in a few thousand steps.
 
 Runs resume exactly: the run directory keeps step checkpoints (weights + optimizer + scheduler +
-sampling generator) and metrics.jsonl is cut back to the resumed step.
+sampling generator) and metrics.jsonl is cut back to the resumed step (gaudp.training: the schedule,
+metrics log, step checkpoints, NaN/Inf stop and devices shared with the policy trainer).
 """
 
 from __future__ import annotations
@@ -24,20 +32,43 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from gaudp.config import from_dict, register_presets, to_dict
+from gaudp.config import from_dict, register_presets, renamed_fields, to_dict
 from gaudp.errors import BadInputError, MismatchError
-from gaudp.io import atomic_write_json, atomic_write_text
+from gaudp.io import atomic_write_json
 from gaudp.recon import checkpoint as ckpt
 from gaudp.recon.config import ReconConfig
 from gaudp.recon.data import ReconBatch
-from gaudp.recon.metrics import Lpips, lpips_status, psnr, ssim
+from gaudp.recon.metrics import Lpips, load_lpips, lpips_status, psnr, ssim
 from gaudp.recon.model import ReconModel
 from gaudp.splat import rasterize
+from gaudp.training import (
+    RECON_STEPS,
+    MetricsLog,
+    StepCheckpoints,
+    check_finite_loss,
+    resolve_device,
+    warmup_cosine,
+)
 from gaudp.types import Camera, Gaussians
 
 STAGES = ("pretrain", "finetune")
+RECIPES = ("paper", "supervised")
+# loss weights a recipe fixes at zero, by stage; the rest come from the preset (or the user's flags)
+_RECIPE_ZEROS = {
+    ("paper", "pretrain"): ("alpha_depth", "pose_weight"),
+    ("paper", "finetune"): ("pose_weight",),
+}
+_ZERO_WHY = {"alpha_depth": "no depth loss", "pose_weight": "no pose loss"}
 
 
+def recipe_overrides(recipe: str, stage: str) -> dict[str, float]:
+    """The TrainConfig fields `recipe` sets for `stage` (the paper recipe zeroes the supervised terms)."""
+    if recipe not in RECIPES:
+        raise BadInputError(f"expected one of {', '.join(RECIPES)}, got {recipe!r}", field="recipe")
+    return {name: 0.0 for name in _RECIPE_ZEROS.get((recipe, stage), ())}
+
+
+@renamed_fields(grad_clip="grad_clip_norm")  # as saved checkpoints' "train" meta spells it
 @dataclass
 class TrainConfig:
     stage: str = "pretrain"
@@ -47,10 +78,10 @@ class TrainConfig:
     weight_decay: float = 0.05
     warmup_steps: int = 5
     min_lr_ratio: float = 0.1
-    grad_clip: float = 0.5
+    grad_clip_norm: float = 0.5
     alpha_depth: float = 0.1  # GauDP's alpha; metres, L1
     pose_weight: float = 0.1
-    lpips_weight: float = 0.05  # NoPoSplat's weight; used only when LPIPS(vgg) weights are on disk
+    lpips_weight: float = 0.05  # NoPoSplat's weight; used only when LPIPS weights are on disk (perceptual.py)
     # weight of a structural term (1 - SSIM) on the rendered views, 3DGS-style. It stands in for LPIPS's
     # perceptual term where LPIPS(vgg) weights are absent (always, on the offline cpu machine): MSE
     # alone converges to correct geometry but leaves renders soft, which SSIM punishes.
@@ -66,21 +97,30 @@ class TrainConfig:
     frame_stride: int = 4
     render_views: int = 0  # views rendered per sample (0 = all); at least one is held out
     seed: int = 0
+    # the named loss recipe (RECIPES). Default "supervised": the recipe of every run whose meta predates the
+    # field, so old metas read back as what they were; the CLI picks "paper" for new runs.
+    recipe: str = "supervised"
 
     def __post_init__(self) -> None:
         if self.stage not in STAGES:
             raise BadInputError(f"TrainConfig.stage={self.stage!r}: expected one of {STAGES}")
+        for name in recipe_overrides(self.recipe, self.stage):
+            if getattr(self, name) != 0:
+                raise BadInputError(
+                    f"{getattr(self, name)}: the {self.recipe} recipe has {_ZERO_WHY[name]} at {self.stage} "
+                    "(RGB alone at pretrain, L_rgb + alpha * L_depth at finetune); use recipe 'supervised' for it",
+                    field=name)
         for name in ("steps", "batch_size", "ckpt_every", "keep_checkpoints", "frame_stride"):
             if getattr(self, name) < 1:
-                raise BadInputError(f"--{name.replace('_', '-')}: expected >= 1, got {getattr(self, name)}")
+                raise BadInputError(f"expected >= 1, got {getattr(self, name)}", field=name)
         for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "ssim_weight", "aniso_weight",
                      "weight_decay", "warmup_steps"):
             if getattr(self, name) < 0:
-                raise BadInputError(f"--{name.replace('_', '-')}: expected >= 0, got {getattr(self, name)}")
+                raise BadInputError(f"expected >= 0, got {getattr(self, name)}", field=name)
         if self.aniso_ratio < 1:
-            raise BadInputError(f"--aniso-ratio: expected >= 1, got {self.aniso_ratio}")
+            raise BadInputError(f"expected >= 1, got {self.aniso_ratio}", field="aniso_ratio")
         if not 0 <= self.val_ratio < 1:
-            raise BadInputError(f"--val-ratio: expected in [0, 1), got {self.val_ratio}")
+            raise BadInputError(f"expected in [0, 1), got {self.val_ratio}", field="val_ratio")
 
 
 register_presets(
@@ -95,13 +135,21 @@ register_presets(
 )
 
 
-def resolve_device(device: str | torch.device = "auto") -> torch.device:
-    if str(device) == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise BadInputError("--device cuda: no CUDA device is available here")
-    return dev
+def run_recipe(run_dir: str | Path) -> str | None:
+    """The recipe an existing run directory was started with (None: no run there yet), so rerunning a
+    command without naming a recipe resumes the run as it began; runs older than the field: "supervised"."""
+    run_dir = Path(run_dir)
+    meta = None
+    if StepCheckpoints(run_dir, RECON_STEPS).latest() is not None:
+        meta = ckpt.read_meta(run_dir)
+    elif (run_dir / "run.json").is_file():
+        try:
+            meta = json.loads((run_dir / "run.json").read_text())
+        except ValueError:
+            meta = None
+    if meta is None:
+        return None
+    return str((meta.get("train") or {}).get("recipe", "supervised"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -174,36 +222,21 @@ def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips:
 # --------------------------------------------------------------------------------------------------
 
 
-def warmup_cosine(warmup_steps: int, steps: int, min_ratio: float):
-    """LR factor per step: linear warm-up, then cosine from 1 down to `min_ratio` at `steps`."""
-    def f(step: int) -> float:
-        if step < warmup_steps:
-            return (step + 1) / (warmup_steps + 1)
-        prog = min(1.0, (step - warmup_steps) / max(1, steps - warmup_steps))
-        return min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * prog))
-
-    return f
-
-
 def _schedule(tcfg: TrainConfig):
-    return warmup_cosine(tcfg.warmup_steps, tcfg.steps, tcfg.min_lr_ratio)
-
-
-def truncate_metrics(path: Path, step: int) -> None:
-    if not path.is_file():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
-    atomic_write_text(path, "".join(ln + "\n" for ln in keep))
+    """Warm-up to full lr on step warmup_steps (ramp over warmup_steps + 1), cosine down to min_lr_ratio."""
+    return warmup_cosine(tcfg.warmup_steps, tcfg.steps, floor=tcfg.min_lr_ratio, ramp_steps=tcfg.warmup_steps + 1)
 
 
 def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfig | None = None,
           init: str | Path | None = None, device: str = "auto", progress: bool = True,
-          extra_meta: dict[str, Any] | None = None, init_overrides: dict[str, Any] | None = None
-          ) -> dict[str, Any]:
+          extra_meta: dict[str, Any] | None = None, init_overrides: dict[str, Any] | None = None,
+          lpips_weights: str | Path | None = None) -> dict[str, Any]:
     """Train into `run_dir`, resuming from its latest checkpoint when there is one.
 
     A fresh run starts from `init` (a checkpoint, for finetuning) or from `model_cfg` (pretraining).
     `init_overrides` changes config fields of `init` that leave its weights valid (e.g. scale_cap).
+    `lpips_weights`: LPIPS backbone file for the lpips_weight term (gaudp.recon.perceptual; else torch
+    hub's cache, else the term is off and the meta says why).
     `batches` has `.sample(batch_size, generator) -> ReconBatch`. Returns the final summary.
     """
     run_dir = Path(run_dir)
@@ -213,7 +246,8 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
     gen = torch.Generator().manual_seed(tcfg.seed)
     state = None
     meta_path = run_dir / "run.json"
-    if (run_dir / ckpt.LATEST).is_file():
+    last_good = StepCheckpoints(run_dir, RECON_STEPS).latest()
+    if last_good is not None:
         loaded = ckpt.load_checkpoint(run_dir, device=dev, with_state=True)
         model, state = loaded.model, loaded.state
         old = from_dict(TrainConfig, loaded.meta["train"])
@@ -243,45 +277,41 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
         gen.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
         step = int(state["step"])
-    metrics_path = run_dir / "metrics.jsonl"
-    truncate_metrics(metrics_path, step)
-    status = lpips_status()
-    lp = Lpips(dev) if status.available and tcfg.lpips_weight > 0 else None
-    meta = {"train": to_dict(tcfg), "stage": tcfg.stage, "init": str(init) if init else None,
+    metrics = MetricsLog(run_dir / "metrics.jsonl")
+    metrics.resume_at(step)
+    lp, status = load_lpips(dev, lpips_weights) if tcfg.lpips_weight > 0 else (None, lpips_status(lpips_weights))
+    meta = {"train": to_dict(tcfg), "stage": tcfg.stage, "recipe": tcfg.recipe, "init": str(init) if init else None,
             "lpips": {"used": lp is not None, "reason": status.reason}, **(extra_meta or {})}
     if not meta_path.exists():
         atomic_write_json(meta_path, {**meta, "model": to_dict(model.cfg), "device": str(dev)})
 
-    def save(at: int) -> None:
+    def save(at: int) -> Path:
         st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
               "torch_rng": torch.get_rng_state(), "step": at}
-        ckpt.save_step(run_dir, model, {**meta, "step": at}, st, tcfg.keep_checkpoints)
+        return ckpt.save_step(run_dir, model, {**meta, "step": at}, st, tcfg.keep_checkpoints)
 
     from tqdm.auto import tqdm
 
     bar = tqdm(total=tcfg.steps, initial=step, desc=f"recon {tcfg.stage}", disable=not progress)
     last: dict[str, float] = {}
-    with open(metrics_path, "a") as mf:
-        while step < tcfg.steps:
-            t0 = time.perf_counter()
-            batch = batches.sample(tcfg.batch_size, gen).select_render(tcfg.render_views, gen).to(dev)
-            loss, logs = compute_loss(model, batch, tcfg, lp)
-            if not torch.isfinite(loss):
-                raise BadInputError(f"train: non-finite loss at step {step} ({logs}); lower --lr")
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-            opt.step()
-            sched.step()
-            step += 1
-            last = {"step": step, **logs, "grad_norm": float(gnorm), "lr": opt.param_groups[0]["lr"],
-                    "views": batch.num_context, "sec": time.perf_counter() - t0}
-            mf.write(json.dumps(last) + "\n")
-            mf.flush()
-            bar.update(1)
-            bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs.get('psnr_heldout', float('nan')):.1f}")
-            if step % tcfg.ckpt_every == 0 or step == tcfg.steps:
-                save(step)
+    while step < tcfg.steps:
+        t0 = time.perf_counter()
+        batch = batches.sample(tcfg.batch_size, gen).select_render(tcfg.render_views, gen).to(dev)
+        loss, logs = compute_loss(model, batch, tcfg, lp)
+        check_finite_loss(logs["loss"], step=step + 1, run_dir=run_dir, last_good=last_good)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip_norm)
+        opt.step()
+        sched.step()
+        step += 1
+        last = {"step": step, **logs, "grad_norm": float(gnorm), "lr": opt.param_groups[0]["lr"],
+                "views": batch.num_context, "sec": time.perf_counter() - t0}
+        metrics.append(last)
+        bar.update(1)
+        bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs.get('psnr_heldout', float('nan')):.1f}")
+        if step % tcfg.ckpt_every == 0 or step == tcfg.steps:
+            last_good = save(step)
     bar.close()
     final = run_dir / "final.ckpt"
     ckpt.save_checkpoint(final, model, {**meta, "step": step})

@@ -35,7 +35,7 @@ __all__ = [
 
 def check_task(task_id: str) -> TaskSpec:
     if task_id not in TASKS:
-        raise BadInputError(f"TASK: unknown task id {task_id!r}; valid: {', '.join(TASKS)}")
+        raise BadInputError(f"unknown task id {task_id!r}; valid: {', '.join(TASKS)}", field="task")
     return TASKS[task_id]
 
 

@@ -47,5 +47,5 @@ def get_profile(profile: str | RenderProfile) -> RenderProfile:
     if isinstance(profile, RenderProfile):
         return profile
     if profile not in PROFILES:
-        raise BadInputError(f"--profile: unknown render profile {profile!r}; valid: {', '.join(PROFILES)}")
+        raise BadInputError(f"unknown render profile {profile!r}; valid: {', '.join(PROFILES)}", field="profile")
     return PROFILES[profile]

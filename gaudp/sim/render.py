@@ -14,7 +14,7 @@ from gaudp.io import atomic_write_bytes, atomic_write_json
 from gaudp.sim.observe import DEPTH_QUANTUM_M
 
 
-def check_writable_dir(out_dir: str | os.PathLike, flag: str = "--out") -> Path:
+def check_writable_dir(out_dir: str | os.PathLike, field: str = "out") -> Path:
     """Create `out_dir` if needed and prove a file can be written there; else a one-line BadInputError."""
     out = Path(out_dir)
     try:
@@ -22,7 +22,7 @@ def check_writable_dir(out_dir: str | os.PathLike, flag: str = "--out") -> Path:
         with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
             pass
     except OSError as e:
-        raise BadInputError(f"{flag}: cannot write to directory {str(out)!r} ({e.strerror or e})") from None
+        raise BadInputError(f"cannot write to directory {str(out)!r} ({e.strerror or e})", field=field) from None
     return out
 
 

@@ -94,10 +94,11 @@ def agent_cams(*looks, near: float = 0.01, far: float = 10.0, global_pose=None) 
 SEED_LIMIT = 2**32  # numpy's seeds: 0 <= seed < 2**32
 
 
-def check_seed(seed: int, flag: str = "--seed", count: int = 1) -> int:
-    """Refuse, by its flag, a seed (or the run of `count` seeds from it) numpy cannot seed an episode with."""
+def check_seed(seed: int, field: str = "seed", count: int = 1) -> int:
+    """Refuse, naming its field, a seed (or the run of `count` seeds from it) numpy cannot seed an episode with."""
     seed = int(seed)
     if seed < 0 or seed + max(count, 1) > SEED_LIMIT:
         span = "" if count <= 1 else f" (and the {count - 1} after it)"
-        raise BadInputError(f"{flag}: {seed}{span} is not a valid episode seed; expected 0 <= seed < {SEED_LIMIT}")
+        raise BadInputError(f"{seed}{span} is not a valid episode seed; expected 0 <= seed < {SEED_LIMIT}",
+                            field=field)
     return seed

@@ -51,3 +51,17 @@ def test_atomic_write_leaves_old_file_on_failure(tmp_path):
             raise RuntimeError("disk full")
     assert json.loads(p.read_text()) == {"v": 1}
     assert [f for f in os.listdir(tmp_path)] == ["a.json"]
+
+
+def test_checkout_relative_names_a_file_alike_in_two_checkouts(tmp_path):
+    from gaudp.io import checkout_relative
+
+    for name in ("clone", "worktree"):
+        (tmp_path / name / ".git").mkdir(parents=True)
+        (tmp_path / name / "checkpoints" / "gaudp").mkdir(parents=True)
+    a = checkout_relative(tmp_path / "clone" / "checkpoints" / "gaudp")
+    b = checkout_relative(tmp_path / "worktree" / "checkpoints" / ".." / "checkpoints" / "gaudp")
+    assert a == b == "checkpoints/gaudp"
+    (tmp_path / "loose").mkdir()
+    outside = checkout_relative(tmp_path / "loose")
+    assert outside.startswith("/") and outside.endswith("loose")  # no checkout above it: absolute

@@ -18,8 +18,8 @@ from typer.testing import CliRunner
 
 from gaudp.evaluate import HoldSource, ReplaySource, RolloutConfig, rollout
 from gaudp.evaluate.eval import EPISODES_FILE, read_results
+from tests.helpers.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 TASK = "LiftBarrier-rf"
 
 
@@ -75,6 +75,7 @@ def test_chunk_protocol_checks_only_at_chunk_ends(plan_env, expert_run) -> None:
     assert "between chunk checks" in rec.steps[-1].info["failure"]
 
 
+@pytest.mark.slow
 def test_cli_eval_expert_and_hold(tmp_path: Path) -> None:
     from workbench.cli import app
 
@@ -107,6 +108,7 @@ def test_cli_eval_expert_and_hold(tmp_path: Path) -> None:
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
+@pytest.mark.slow
 def test_killed_eval_resumes_to_exactly_n(tmp_path: Path) -> None:
     from workbench.cli import app
 

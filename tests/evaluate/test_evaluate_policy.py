@@ -29,12 +29,7 @@ from gaudp.types import OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM
 TASK = "LiftBarrier-rf"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
@@ -67,6 +62,7 @@ def save_tiny(path: Path, kind: str = "dp", task: str = TASK, num_arms: int = 2,
     return save_checkpoint(path, policy, meta)
 
 
+@pytest.mark.slow
 def test_observation_matches_training_windows(render_env, tmp_path: Path) -> None:
     """A stored frame through WindowDataset == the same live frame through policy_observation, bit for bit."""
     from gaudp.data import EpisodeStore, WindowDataset
@@ -97,6 +93,7 @@ def test_observation_matches_training_windows(render_env, tmp_path: Path) -> Non
     assert obs[OBS_RGB].shape == (1, 2, 3, *cfg.image_size)
 
 
+@pytest.mark.slow
 def test_policy_rollout_calls_once_per_chunk(render_env) -> None:
     torch.manual_seed(0)
     cfg = make_policy_config("dp", "tiny", 2)
@@ -122,6 +119,7 @@ def test_policy_rollout_calls_once_per_chunk(render_env) -> None:
     np.testing.assert_allclose(rec2.steps[0].predicted_chunk, rec.steps[0].predicted_chunk)
 
 
+@pytest.mark.slow
 def test_cli_policy_eval_records_and_overlap_warning(tmp_path: Path) -> None:
     from workbench.app.record_io import load_record
     from workbench.cli import app
@@ -155,6 +153,7 @@ def test_wrong_checkpoint_is_one_line(tmp_path: Path) -> None:
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_gaudp_rollout_records_gaussians(render_env, tmp_path: Path) -> None:
     from gaudp.evaluate import rollout_record
     from gaudp.recon.checkpoint import save_checkpoint as save_recon

@@ -29,6 +29,7 @@ def _frame(env, seed, names):
     return get_observation(env, depth=False), info
 
 
+@pytest.mark.slow
 def test_lighting_seeded_and_visible(env) -> None:
     clean, _ = _frame(env, 1000, [])
     a, ia = _frame(env, 1000, ["lighting"])
@@ -58,6 +59,7 @@ def test_camera_jitter_moves_reported_pose(env) -> None:
     assert set(info["camera-jitter"]["camera_jitter"]) == {n for n in base if "global" not in n}
 
 
+@pytest.mark.slow
 def test_distractors_off_task_objects(env) -> None:
     from gaudp.evaluate import HoldSource, RolloutConfig, rollout
 

@@ -17,8 +17,7 @@ from gaudp.errors import BadInputError
 from gaudp.experiments.jobs import build_jobs
 from gaudp.experiments.plan import load_plan
 from gaudp.experiments.runner import Runner, marker_path
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers.paths import ROOT
 
 TINY_PLAN = """
 name = "tiny-two-cells"
@@ -45,14 +44,17 @@ def _write_plan(tmp_path: Path, text: str = TINY_PLAN) -> Path:
 
 def test_shipped_plans_load_and_span_their_cells():
     plan = load_plan(ROOT / "plans" / "cpu-main.toml")
-    assert len(plan.cells) == 24 and plan.eval[0].episodes == 100
+    assert len(plan.cells) == 36 and plan.eval[0].episodes == 100  # six tasks x the main table's six rows
     jobs = build_jobs(plan, "/w")
-    assert sum(j.stage == "eval" for j in jobs.values()) == 24
+    assert sum(j.stage == "eval" for j in jobs.values()) == 36
     assert sum(j.stage == "collect" for j in jobs.values()) == 6
-    # GauDP waits for its task's reconstructor; DP does not
+    # GauDP waits for its task's reconstructor; DP and the Dense Policies do not
     assert "recon/PlaceFood-rf" in jobs["train/PlaceFood-rf/gaudp"].deps
-    assert not any(d.startswith("recon/") for d in jobs["train/PlaceFood-rf/dp"].deps)
-    assert "--inference-steps" not in jobs["eval/PlaceFood-rf/dp3"].argv  # DP3 keeps its own DDIM steps
+    for method in ("dp", "dense2d", "dense3d"):
+        assert not any(d.startswith("recon/") for d in jobs[f"train/PlaceFood-rf/{method}"].deps)
+    assert jobs["train/PlaceFood-rf/dense3d"].argv[:3] == ["train", "--policy", "dense3d"]
+    for method in ("dp3", "dense2d", "dense3d"):  # DP3 keeps its own DDIM steps; a dense policy has none
+        assert "--inference-steps" not in jobs[f"eval/PlaceFood-rf/{method}"].argv
 
 
 def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):

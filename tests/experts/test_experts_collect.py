@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from gaudp.data.store import MANIFEST, Episode, EpisodeStore
+from gaudp.data.store import MANIFEST, EpisodeStore
 from gaudp.experts.collect import store_spec
 from gaudp.sim.observe import DEPTH_QUANTUM_M
-
-ROOT = Path(__file__).resolve().parents[2]
+from tests.helpers.paths import ROOT
+from tests.helpers.store import spec_episode
 
 
 def _app():
@@ -33,33 +33,20 @@ def _tree(path: Path) -> dict[str, bytes]:
             and not p.name.endswith(".lock")}
 
 
-def _fake_episode(spec, seed: int, T: int = 4) -> Episode:
-    A = spec.num_arms
-    return Episode(
-        seed=seed, success=True,
-        rgb={c: np.zeros((T, h, w, 3), np.uint8) for c, (h, w) in spec.cameras.items()},
-        depth={c: np.ones((T, h, w), np.float32) for c, (h, w) in spec.cameras.items()},
-        K={c: np.tile(np.eye(3, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
-        world_from_cam={c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
-        qpos=np.zeros((T, A, 9), np.float32), state=np.zeros((T, A * 8), np.float32),
-        action=np.zeros((T, A * 8), np.float32),
-    )
-
-
 def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
     runner = CliRunner()
     app = _app()
     store_dir = tmp_path / "lift"
     spec = store_spec("LiftBarrier-rf", "fast")
-    EpisodeStore.create_or_open(store_dir, spec).write_episode(_fake_episode(spec, 0))
+    EpisodeStore.create_or_open(store_dir, spec).write_episode(spec_episode(spec, 0))
     before = _tree(store_dir)
 
     cases = [
-        (["collect", "LiftBarrier-rf", "--episodes", "0", "--out", str(store_dir)], "--episodes"),
-        (["collect", "TwoRobotsStackCube-rf", "--episodes", "2", "--out", str(store_dir)], "task"),
-        (["collect", "LiftBarrier-rf", "--episodes", "2", "--profile", "paper", "--out", str(store_dir)], "profile"),
-        (["collect", "NoSuchTask-rf", "--episodes", "2", "--out", str(tmp_path / "new")], "NoSuchTask-rf"),
-        (["collect", "LiftBarrier-rf", "--episodes", "2", "--profile", "ugly", "--out", str(tmp_path / "new")],
+        (["collect", "--task", "LiftBarrier-rf", "--episodes", "0", "--out", str(store_dir)], "--episodes"),
+        (["collect", "--task", "TwoRobotsStackCube-rf", "--episodes", "2", "--out", str(store_dir)], "task"),
+        (["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--profile", "paper", "--out", str(store_dir)], "profile"),
+        (["collect", "--task", "NoSuchTask-rf", "--episodes", "2", "--out", str(tmp_path / "new")], "NoSuchTask-rf"),
+        (["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--profile", "ugly", "--out", str(tmp_path / "new")],
          "ugly"),
     ]
     for args, needle in cases:
@@ -73,7 +60,7 @@ def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
     # a corrupt (truncated) manifest: a one-line error from both commands, and the bytes stay as they were
     (store_dir / MANIFEST).write_bytes(before[MANIFEST][: len(before[MANIFEST]) // 2])
     damaged = _tree(store_dir)
-    for args in (["collect", "LiftBarrier-rf", "--episodes", "2", "--out", str(store_dir)],
+    for args in (["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--out", str(store_dir)],
                  ["dataset", "info", str(store_dir)]):
         res = runner.invoke(app, args)
         assert res.exit_code == 2 and res.output.startswith("error:") and "store.json" in res.output, res.output
@@ -84,8 +71,8 @@ def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
 def test_dataset_info_prints_counts_and_cameras(tmp_path: Path) -> None:
     spec = store_spec("CameraAlignment-rf", "fast")
     store = EpisodeStore.create_or_open(tmp_path / "s", spec)
-    store.write_episode(_fake_episode(spec, 3, T=5))
-    store.write_episode(_fake_episode(spec, 4, T=7))
+    store.write_episode(spec_episode(spec, 3, T=5))
+    store.write_episode(spec_episode(spec, 4, T=7))
     store.record_failure(5, "task predicate false at the end")
     res = CliRunner().invoke(_app(), ["dataset", "info", str(tmp_path / "s"), "--verify"])
     assert res.exit_code == 0, res.output
@@ -94,7 +81,7 @@ def test_dataset_info_prints_counts_and_cameras(tmp_path: Path) -> None:
 
 
 def _collect_cmd(out: Path, n: int) -> list[str]:
-    return [sys.executable, "-m", "workbench.cli", "collect", "LiftBarrier-rf", "--episodes", str(n), "--out",
+    return [sys.executable, "-m", "workbench.cli", "collect", "--task", "LiftBarrier-rf", "--episodes", str(n), "--out",
             str(out), "--quiet"]
 
 

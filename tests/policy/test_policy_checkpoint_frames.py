@@ -3,11 +3,11 @@
 import json
 
 import pytest
-from policy_testkit import ConvReconstructor
 
 from gaudp.errors import MismatchError
 from gaudp.policy import build_policy, make_policy_config
 from gaudp.policy.checkpoint import load_policy, make_meta, policy_state, save_checkpoint
+from tests.helpers.policy import ConvReconstructor
 
 
 def _saved(tmp_path, ablation="none"):

@@ -6,12 +6,12 @@ import dataclasses
 
 import pytest
 import torch
-from policy_testkit import ConvReconstructor, make_batch, relative_poses
 
 from gaudp.errors import BadInputError
 from gaudp.policy import dispatch, gaussian_grid, make_policy_config, reconstruct_grids
 from gaudp.policy.dispatch import GRID_CHANNEL_NAMES
 from gaudp.types import OBS_K, OBS_RGB, Gaussians
+from tests.helpers.policy import ConvReconstructor, make_batch, relative_poses
 
 
 def _tagged(b=2, v=3, h=4, w=5) -> Gaussians:

@@ -6,18 +6,18 @@ import shutil
 
 import pytest
 import torch
-from test_policy_cli import _run, _store
 
-from gaudp.errors import BadInputError
 from gaudp.policy.checkpoint import load_policy
 from gaudp.types import OBS_K, OBS_RGB, OBS_STATE
+from tests.helpers.cli import error_of, invoke
+from tests.helpers.store import synthetic_store
 
 
 def _train(tmp_path, kind: str, extra=()):
-    data = _store(tmp_path / "store") if not (tmp_path / "store").exists() else tmp_path / "store"
+    data = synthetic_store(tmp_path / "store").path if not (tmp_path / "store").exists() else tmp_path / "store"
     out = tmp_path / f"run_{kind}"
-    res = _run(["train", "--policy", kind, "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
-                "--steps", "3", "--device", "cpu", "--out", str(out), "--no-progress", *extra])
+    res = invoke(["train", "--policy", kind, "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
+                  "--steps", "3", "--device", "cpu", "--out", str(out), "--no-progress", *extra])
     assert res.exit_code == 0, res.output
     return out
 
@@ -38,7 +38,7 @@ def _predict(policy, seed=0):
 def test_export_dp_keeps_ema_predictions_and_drops_optimiser_state(tmp_path):
     run = _train(tmp_path, "dp")
     out = tmp_path / "shipped" / "dp"
-    res = _run(["export", str(run), "--out", str(out)])
+    res = invoke(["export", str(run), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "float16" in res.output
     assert sorted(p.name for p in out.iterdir()) == ["meta.json", "model.safetensors"]
@@ -50,7 +50,7 @@ def test_export_dp_keeps_ema_predictions_and_drops_optimiser_state(tmp_path):
     assert (pa - pb).abs().max().item() <= 2e-2 * scale
     # the float32 export is exact
     out32 = tmp_path / "dp32"
-    assert _run(["export", str(run), "--out", str(out32), "--dtype", "float32"]).exit_code == 0
+    assert invoke(["export", str(run), "--out", str(out32), "--dtype", "float32"]).exit_code == 0
     assert torch.equal(_predict(load_policy(out32)[0]), pa)
 
 
@@ -64,10 +64,10 @@ def test_export_gaudp_pair_moves_together(tmp_path):
     recon = save_checkpoint(tmp_path / "recon_run" / "final.ckpt", ReconModel(preset(ReconConfig, "tiny")))
     run = _train(tmp_path, "gaudp", ["--recon", str(recon)])
     ship = tmp_path / "ship"
-    assert _run(["export", str(recon), "--out", str(ship / "recon")]).exit_code == 0
-    res = _run(["export", str(run), "--out", str(ship / "gaudp")])
-    assert isinstance(res.exception, BadInputError) and "--recon" in str(res.exception)
-    res = _run(["export", str(run), "--out", str(ship / "gaudp"), "--recon", str(ship / "recon")])
+    assert invoke(["export", str(recon), "--out", str(ship / "recon")]).exit_code == 0
+    res = invoke(["export", str(run), "--out", str(ship / "gaudp")])
+    assert "--recon" in error_of(res)
+    res = invoke(["export", str(run), "--out", str(ship / "gaudp"), "--recon", str(ship / "recon")])
     assert res.exit_code == 0, res.output
     moved = tmp_path / "elsewhere"
     shutil.move(str(ship), str(moved))
@@ -81,14 +81,14 @@ def test_export_gaudp_pair_moves_together(tmp_path):
 
 
 def test_export_bad_sources_are_one_line_errors(tmp_path):
-    res = _run(["export", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")])
-    assert isinstance(res.exception, BadInputError) and "no such" in str(res.exception)
+    res = invoke(["export", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")])
+    assert "no such" in error_of(res)
     (tmp_path / "junk").mkdir()
-    res = _run(["export", str(tmp_path / "junk"), "--out", str(tmp_path / "o")])
-    assert isinstance(res.exception, BadInputError) and "neither" in str(res.exception)
+    res = invoke(["export", str(tmp_path / "junk"), "--out", str(tmp_path / "o")])
+    assert "neither" in error_of(res)
     run = _train(tmp_path, "dp")
-    res = _run(["export", str(run), "--out", str(tmp_path / "o"), "--dtype", "int8"])
-    assert isinstance(res.exception, BadInputError) and "--dtype" in str(res.exception)
+    res = invoke(["export", str(run), "--out", str(tmp_path / "o"), "--dtype", "int8"])
+    assert "--dtype" in error_of(res)
     assert not (tmp_path / "o").exists()
 
 

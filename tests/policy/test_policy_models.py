@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import pytest
 import torch
-from policy_testkit import ConvReconstructor, make_batch
 
 from gaudp.errors import BadInputError
 from gaudp.policy import ABLATIONS, GRIDS, build_policy, count_parameters, get_variant, make_policy_config
 from gaudp.policy.config import GAUSSIAN_CHANNELS
 from gaudp.policy.unet1d import ConditionalUnet1D
+from tests.helpers.policy import ConvReconstructor, make_batch
 
 VARIANTS = [(kind, abl) for kind, abls in ABLATIONS.items() for abl in abls]
+# over 5 s each to overfit on the 2-core CPU machine (the slow tier runs them): every GauDP variant, DP local
+SLOW_TO_OVERFIT = {(k, a) for k, a in VARIANTS if k == "gaudp"} | {("dp", "local")}
 
 
 def _policy(kind: str, abl: str, arms: int = 2, preset: str = "tiny"):
@@ -41,11 +43,14 @@ def test_unet_parameter_formula():
     assert sum(p.numel() for p in unet.parameters()) == 62_977_408 + 14_336 * 3120 + 1_793 * 16
 
 
-@pytest.mark.parametrize("kind,abl", VARIANTS)
+@pytest.mark.parametrize(
+    "kind,abl",
+    [pytest.param(k, a, marks=pytest.mark.slow) if (k, a) in SLOW_TO_OVERFIT else (k, a) for k, a in VARIANTS],
+)
 def test_every_variant_overfits_one_batch(kind, abl):
     torch.manual_seed(0)
     policy, cfg = _policy(kind, abl)
-    batch = make_batch(cfg, 4, depth=kind == "dp3")
+    batch = make_batch(cfg, 4, depth=cfg.uses_points)
     policy.fit_normalizer([batch])
     opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=2e-3)
     losses = []
@@ -199,5 +204,5 @@ def test_every_variant_reads_its_row():
         assert cfg.uses_gaussians == v.uses_gaussians and cfg.uses_image == v.uses_image
         assert cfg.points.use_color == v.point_color
     assert get_variant("gaudp").frame == "agent" and get_variant("gaudp", "unify_coords").frame == "cam0"
-    with pytest.raises(BadInputError, match="--ablation"):
+    with pytest.raises(BadInputError, match="^ablation: "):
         get_variant("gaudp", "world")

@@ -10,7 +10,6 @@ import socket
 
 import pytest
 import torch
-from policy_testkit import ConvReconstructor, make_batch
 from safetensors.torch import load_file
 
 from gaudp.config import preset
@@ -19,6 +18,7 @@ from gaudp.policy import build_policy, make_policy_config
 from gaudp.policy.checkpoint import load_policy, resolve_checkpoint
 from gaudp.policy.trainer import TrainConfig, TrainingDivergedError, train
 from gaudp.types import OBS_STATE
+from tests.helpers.policy import ConvReconstructor, make_batch
 
 
 class ListDataset(torch.utils.data.Dataset):

@@ -214,5 +214,5 @@ def test_resolve_trunk_dtype_names_the_flag():
     assert resolve_trunk_dtype("float32", "cpu") == torch.float32
     assert resolve_trunk_dtype("bfloat16", "cpu") == torch.bfloat16
     assert resolve_trunk_dtype("auto", "cpu") == (torch.bfloat16 if native_bf16("cpu") else torch.float32)
-    with pytest.raises(BadInputError, match="--recon-dtype"):
+    with pytest.raises(BadInputError, match="^recon_dtype: "):
         resolve_trunk_dtype("fp8", "cpu")

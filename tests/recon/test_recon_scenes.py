@@ -153,8 +153,13 @@ def test_cli_pretrain_finetune_compare(tmp_path):
                          "--device", "cpu"])
     assert r.exit_code == 0, r.output
     res = json.loads((tmp_path / "cmp" / "compare.json").read_text())
-    assert res["novel_view"] == "head_camera_global" and res["frames"] >= 1
-    assert np.isfinite(res["table"]["b"]["psnr_novel"])
+    assert res["global_view"]["camera"] == "head_camera_global" and res["frames"] >= 1
+    assert not res["novel_view"]["available"]  # a fixture store: no simulator scene to replay
+    ft_meta = json.loads((tmp_path / "ft" / "final.ckpt" / "config.json").read_text())
+    assert ft_meta["recipe"] == "paper" and ft_meta["train"]["pose_weight"] == 0
+    trained = set(ft_meta["trained_seeds"]["ReconFixture"])
+    assert res["episode_seeds"] and not trained & set(res["episode_seeds"])
+    assert np.isfinite(res["table"]["b"]["psnr_global"])
     assert (tmp_path / "cmp" / "images" / "sample_00.png").is_file()
     assert "unavailable" in r.output or res["lpips"]["available"]
 

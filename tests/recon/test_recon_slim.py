@@ -7,7 +7,6 @@ import json
 
 import pytest
 import torch
-from test_recon_train import _batch
 
 from gaudp.config import preset
 from gaudp.errors import BadInputError, MismatchError
@@ -16,6 +15,7 @@ from gaudp.recon.config import ReconConfig
 from gaudp.recon.model import ReconModel
 from gaudp.recon.slim import SlimConfig, distill_heads, head_loss, slim_student
 from gaudp.recon.train import TrainConfig, compute_loss
+from tests.recon.test_recon_train import _batch
 
 
 class FixedBatch:
@@ -97,7 +97,7 @@ def test_ssim_term_enters_the_loss():
     assert float((l1 - l0).detach()) == pytest.approx(0.5 * logs1["l_ssim"], rel=1e-4)
     l1.backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
-    with pytest.raises(BadInputError, match="--ssim-weight"):
+    with pytest.raises(BadInputError, match="^ssim_weight: "):
         dataclasses.replace(base, ssim_weight=-1.0)
 
 
@@ -131,6 +131,6 @@ def test_anisotropy_term_enters_the_loss_and_rounds_needles():
         loss.backward()
         opt.step()
     assert logs["l_aniso"] < logs1["l_aniso"]
-    for bad, flag in (({"aniso_weight": -1.0}, "--aniso-weight"), ({"aniso_ratio": 0.5}, "--aniso-ratio")):
+    for bad, flag in (({"aniso_weight": -1.0}, "^aniso_weight: "), ({"aniso_ratio": 0.5}, "^aniso_ratio: ")):
         with pytest.raises(BadInputError, match=flag):
             dataclasses.replace(base, **bad)

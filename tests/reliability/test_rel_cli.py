@@ -8,7 +8,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from rel_kit import synthetic_store, tally, tiny_record
+
+from tests.helpers.records import tiny_record
+from tests.helpers.store import synthetic_store
+from tests.helpers.tally import tally
 
 CASES: list[tuple[str, list[str], str]] = []  # (id, argv with {placeholders}, substring the error must name)
 
@@ -21,23 +24,23 @@ def case(cid: str, argv: str, names: str) -> None:
 case("tasks-bad-flag", "tasks --bogus", "--bogus")
 case("version-bad-flag", "version --x", "--x")
 # render
-case("render-unknown-task", "render NoSuchTask-rf --out {tmp}/r", "NoSuchTask-rf")
-case("render-seed-not-int", "render LiftBarrier-rf --seed abc", "--seed")
-case("render-negative-seed", "render LiftBarrier-rf --seed -1 --out {tmp}/r", "--seed")
-case("render-seed-too-large", "render LiftBarrier-rf --seed 99999999999 --out {tmp}/r", "--seed")
-case("render-bad-profile", "render LiftBarrier-rf --profile ugly --out {tmp}/r", "ugly")
-case("render-out-is-file", "render LiftBarrier-rf --out {garbage}", "garbage")
+case("render-unknown-task", "render --task NoSuchTask-rf --out {tmp}/r", "NoSuchTask-rf")
+case("render-seed-not-int", "render --task LiftBarrier-rf --seed abc", "--seed")
+case("render-negative-seed", "render --task LiftBarrier-rf --seed -1 --out {tmp}/r", "--seed")
+case("render-seed-too-large", "render --task LiftBarrier-rf --seed 99999999999 --out {tmp}/r", "--seed")
+case("render-bad-profile", "render --task LiftBarrier-rf --profile ugly --out {tmp}/r", "ugly")
+case("render-out-is-file", "render --task LiftBarrier-rf --out {garbage}", "garbage")
 # collect
-case("collect-negative-episodes", "collect LiftBarrier-rf --episodes -3 --out {tmp}/c", "--episodes")
-case("collect-episodes-not-int", "collect LiftBarrier-rf --episodes two --out {tmp}/c", "--episodes")
-case("collect-zero-workers", "collect LiftBarrier-rf --episodes 2 --workers 0 --out {tmp}/c", "--workers")
-case("collect-negative-seed", "collect LiftBarrier-rf --episodes 2 --seed-start -1 --out {tmp}/c", "--seed-start")
-case("collect-seed-too-large", "collect LiftBarrier-rf --episodes 2 --seed-start 4294967290 --out {tmp}/c",
+case("collect-negative-episodes", "collect --task LiftBarrier-rf --episodes -3 --out {tmp}/c", "--episodes")
+case("collect-episodes-not-int", "collect --task LiftBarrier-rf --episodes two --out {tmp}/c", "--episodes")
+case("collect-zero-workers", "collect --task LiftBarrier-rf --episodes 2 --workers 0 --out {tmp}/c", "--workers")
+case("collect-negative-seed", "collect --task LiftBarrier-rf --episodes 2 --seed-start -1 --out {tmp}/c", "--seed-start")
+case("collect-seed-too-large", "collect --task LiftBarrier-rf --episodes 2 --seed-start 4294967290 --out {tmp}/c",
      "--seed-start")
-case("collect-out-is-file", "collect LiftBarrier-rf --episodes 2 --out {garbage}", "--out")
-case("collect-store-other-task", "collect ThreeRobotsStackCube-rf --episodes 2 --out {store}", "task")
-case("collect-store-other-profile", "collect LiftBarrier-rf --episodes 2 --profile paper --out {store}", "profile")
-case("collect-missing-out", "collect LiftBarrier-rf --episodes 2", "--out")
+case("collect-out-is-file", "collect --task LiftBarrier-rf --episodes 2 --out {garbage}", "--out")
+case("collect-store-other-task", "collect --task ThreeRobotsStackCube-rf --episodes 2 --out {store}", "task")
+case("collect-store-other-profile", "collect --task LiftBarrier-rf --episodes 2 --profile paper --out {store}", "profile")
+case("collect-missing-out", "collect --task LiftBarrier-rf --episodes 2", "--out")
 # dataset info
 case("dataset-info-missing", "dataset info {tmp}/nowhere", "nowhere")
 case("dataset-info-corrupt", "dataset info {corrupt_store}", "corrupt_store")

@@ -15,9 +15,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from rel_kit import synthetic_store, tally, tiny_record
 
 from gaudp.errors import GaudpError
+from tests.helpers.records import tiny_record
+from tests.helpers.store import spec_episode, synthetic_store
+from tests.helpers.tally import tally
 
 PROBES = (1, 2, 3, 5, 8, 13, 21, 34, 55, 89, 144, 233, 377)  # k-th call that fails, until a write completes
 
@@ -58,19 +60,6 @@ def _tree(path: Path) -> dict[str, bytes]:
             if p.is_file() and not p.name.endswith(skip) and "tmp" not in p.relative_to(path).parts}
 
 
-def _episode(spec, seed: int):
-    from gaudp.data import Episode
-
-    T, A, rng = 4, spec.num_arms, np.random.default_rng(seed)
-    return Episode(seed=seed, success=True,
-                   rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c, (h, w) in spec.cameras.items()},
-                   depth={c: rng.uniform(0.5, 1, (T, h, w)).astype(np.float32) for c, (h, w) in spec.cameras.items()},
-                   K={c: np.tile(np.eye(3, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
-                   world_from_cam={c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
-                   qpos=np.zeros((T, A, 9), np.float32), state=np.zeros((T, A * 8), np.float32),
-                   action=rng.normal(size=(T, A * 8)).astype(np.float32))
-
-
 def _half_zarr_put(path, value, exclusive=False):
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     b = bytes(value.as_buffer_like())
@@ -78,6 +67,7 @@ def _half_zarr_put(path, value, exclusive=False):
 
 
 # -------------------------------------------------------------------------------------------- disk full
+@pytest.mark.slow
 def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeypatch) -> None:
     import zarr.storage._local as zlocal
 
@@ -94,7 +84,7 @@ def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeyp
             with monkeypatch.context() as m:
                 inj = DiskFull(m, mod, name, k, partial)
                 try:
-                    ok = EpisodeStore.open(store.path).write_episode(_episode(store.spec, 100 + tried))
+                    ok = EpisodeStore.open(store.path).write_episode(spec_episode(store.spec, 100 + tried))
                     err = None
                 except OSError as e:
                     ok, err = False, e
@@ -120,7 +110,7 @@ def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeyp
             m["episodes"] = m["episodes"][:1]
             (store.path / "store.json").write_text(json.dumps(m))
             EpisodeStore.open(store.path).clean()
-    assert EpisodeStore.open(store.path).write_episode(_episode(store.spec, 999))  # the disk "has space" again
+    assert EpisodeStore.open(store.path).write_episode(spec_episode(store.spec, 999))  # the disk "has space" again
     tally("faults", "disk_full_store_write", tried, passed)
     assert tried >= 10 and passed == tried, problems
 
@@ -143,6 +133,7 @@ def _half_torch_save(obj, f, *a, **kw):
     Path(f).write_bytes(b"PK\x03\x04partial")
 
 
+@pytest.mark.slow
 def test_disk_full_mid_checkpoint_keeps_last_good(tmp_path: Path, monkeypatch) -> None:
     import gaudp.policy.checkpoint as pc
     from gaudp.policy.checkpoint import load_policy, resolve_checkpoint

@@ -12,10 +12,12 @@ from pathlib import Path
 
 import pytest
 import torch
-from rel_kit import CLI, after, count_lines, kill_at_points, run_ok, synthetic_store, tally
 from safetensors.torch import load_file
 
 from gaudp.data.store import MANIFEST, EpisodeStore
+from tests.helpers.processes import CLI, after, count_lines, kill_at_points, run_ok
+from tests.helpers.store import synthetic_store
+from tests.helpers.tally import tally
 
 
 # ------------------------------------------------------------------------------------------ policy training
@@ -101,7 +103,7 @@ def test_policy_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
 
 # --------------------------------------------------------------------------------------------- collection
 def _collect_cmd(out: Path, n: int) -> list[str]:
-    return [*CLI, "collect", "LiftBarrier-rf", "--episodes", str(n), "--out", str(out), "--quiet"]
+    return [*CLI, "collect", "--task", "LiftBarrier-rf", "--episodes", str(n), "--out", str(out), "--quiet"]
 
 
 def _committed(out: Path) -> int:

@@ -13,9 +13,16 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from rel_kit import CLI, ROOT, child_env, tally, tiny_record
 
 from gaudp.errors import BadInputError
+from tests.helpers.paths import ROOT
+from tests.helpers.processes import CLI, child_env
+from tests.helpers.records import tiny_record
+from tests.helpers.tally import tally
+
+# Each test serves for a few seconds; a server that stops answering (a blocked readline on its output, a
+# connection that never closes) fails here with a traceback instead of holding the run for the global timeout.
+pytestmark = pytest.mark.timeout(180)
 
 
 def _listening(port: int) -> list[str]:

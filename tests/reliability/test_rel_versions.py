@@ -9,9 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from rel_kit import synthetic_store, tally, tiny_record
 
 from gaudp.errors import GaudpError
+from tests.helpers.records import tiny_record
+from tests.helpers.store import synthetic_store
+from tests.helpers.tally import tally
 
 
 def _refused_as_newer(fn) -> str | None:

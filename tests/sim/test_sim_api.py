@@ -51,6 +51,7 @@ def _rollout(env, steps: int = 25):
     return S.get_qpos(env), np.concatenate([np.r_[u.object_pose(k).p, u.object_pose(k).q] for k in sorted(u.objects)])
 
 
+@pytest.mark.slow
 def test_profiles_share_layout_and_physics_and_states_round_trip():
     fast = S.make_env(TASK, profile="fast", render=True, seed=7)
     paper = S.make_env(TASK, profile="paper", render=False, seed=7)  # stock Panda, no renderer
@@ -96,7 +97,7 @@ def test_cli_tasks_lists_all():
 
 def test_cli_render_writes_rgb_and_depth(tmp_path):
     out = tmp_path / "r"
-    res = runner.invoke(app, ["render", "LiftBarrier-rf", "--seed", "2", "--out", str(out), "--width", "64",
+    res = runner.invoke(app, ["render", "--task", "LiftBarrier-rf", "--seed", "2", "--out", str(out), "--width", "64",
                               "--height", "48"])
     assert res.exit_code == 0, res.output
     assert str(out) in res.output
@@ -112,8 +113,8 @@ def test_cli_render_writes_rgb_and_depth(tmp_path):
 @pytest.mark.parametrize(
     "args, needle",
     [
-        (["render", "Nope-rf"], "'Nope-rf'"),
-        (["render", "LiftBarrier-rf", "--profile", "slow"], "'slow'"),
+        (["render", "--task", "Nope-rf"], "'Nope-rf'"),
+        (["render", "--task", "LiftBarrier-rf", "--profile", "slow"], "'slow'"),
     ],
 )
 def test_cli_render_bad_input(tmp_path, args, needle):
@@ -126,7 +127,7 @@ def test_cli_render_bad_input(tmp_path, args, needle):
 def test_cli_render_unwritable_out(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    res = runner.invoke(app, ["render", "LiftBarrier-rf", "--out", str(blocker / "sub")])
+    res = runner.invoke(app, ["render", "--task", "LiftBarrier-rf", "--out", str(blocker / "sub")])
     assert res.exit_code == 2
     lines = [ln for ln in res.output.strip().splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "--out" in lines[0] and str(blocker / "sub") in lines[0]

@@ -1,6 +1,6 @@
 import pytest
-from wb_records import sim_record
 
+from tests.helpers.records import sim_record
 from workbench.app.record_io import load_record, save_record
 
 

@@ -2,11 +2,15 @@ import threading
 
 import numpy as np
 import pytest
-from wb_records import analytic_record
 
+from tests.helpers.records import analytic_record
 from workbench.app import views
 from workbench.app.record_io import save_record
 from workbench.app.server import AppConfig, start_server
+
+# In-process server and render threads: each test takes seconds; a hang (a thread that never goes idle, a
+# server that does not stop) fails here with a traceback instead of holding the run for the global timeout.
+pytestmark = pytest.mark.timeout(120)
 
 
 @pytest.fixture

@@ -3,14 +3,16 @@
 import shutil
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tests.helpers import paths
+from workbench.app.record_io import load_record
+from workbench.app.replays import ResultsSource
 from workbench.app.server import AppConfig, start_server
 
-ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts" / "workbench"
+ARTIFACTS = paths.ARTIFACTS / "workbench"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 pytestmark = [
     pytest.mark.slow,
@@ -20,6 +22,18 @@ pytestmark = [
 
 def _coverage(rgba: np.ndarray) -> float:
     return float((rgba[..., 3] > 0).mean())
+
+
+def _launch(p):
+    return p.chromium.launch(executable_path=CHROMIUM, headless=True,
+                             args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
+
+
+def _until(cond, timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert time.monotonic() < deadline, what
+        time.sleep(0.2)
 
 
 def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
@@ -74,6 +88,7 @@ def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
                 time.sleep(0.1)
             assert app.state.step == 4, "the slider typed in the browser did not reach the server"
             app.wait_idle()
+            page.get_by_text("Rollout", exact=True).click()  # the page opens on the Results tab
             page.get_by_text("4 / 5").first.wait_for(timeout=30_000)  # the status panel shows the new step
             time.sleep(2.0)
             later = client.get_render(240, 320, transport_format="png", timeout=90)
@@ -81,6 +96,60 @@ def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
             page.get_by_text("Dispatch", exact=True).click()
             time.sleep(1.0)
             page.screenshot(path=str(ARTIFACTS / "workbench_step4_dispatch.png"))
+            browser.close()
+    finally:
+        app.close()
+        server.stop()
+
+
+def test_browser_opens_on_the_field_then_a_cell_and_its_failure_in_two_clicks(tmp_path):
+    """What bare `serve` opens (the bundled record, the results view first), in a 1600x1000 window: the opening
+    view shows the Gaussians, then one click on a row and one on a failure put its replay on the timeline."""
+    playwright = pytest.importorskip("playwright.sync_api")
+    rec = load_record(paths.ROOT / "recordings" / "sample_LiftBarrier-rf_seed1000.npz")
+    results = ResultsSource(paths.ROOT / "results" / "cpu-lb-frames", tmp_path / "replays")
+    server, app = start_server(rec, port=0, config=AppConfig(), results=results)
+    ready = threading.Event()
+    server.on_client_connect(lambda _c: ready.set())
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    try:
+        app.wait_idle()
+        with playwright.sync_playwright() as p:
+            browser = _launch(p)
+            page = browser.new_page(viewport={"width": 1600, "height": 1000})
+            page.goto(f"http://127.0.0.1:{server.get_port()}")
+            assert ready.wait(90), "the page never opened a websocket"
+            client = next(iter(server.get_clients().values()))
+            page.get_by_text("LiftBarrier-rf", exact=False).first.wait_for(timeout=60_000)
+            time.sleep(4.0)  # splat fade-in and first sort
+            # the opening view, as a new user gets it (the camera is not moved): the Gaussians are in sight,
+            # left of the control panel, not hidden behind a frustum's picture
+            with_splats = client.get_render(300, 480, transport_format="png", timeout=90)
+            app.splats.visible = False
+            time.sleep(3.0)
+            without = client.get_render(300, 480, transport_format="png", timeout=90)
+            app.splats.visible = True
+            from PIL import Image
+
+            Image.fromarray(with_splats).save(ARTIFACTS / "opening_view.png")
+            Image.fromarray(without).save(ARTIFACTS / "opening_view_without_gaussians.png")
+            free = slice(0, int(480 * (1 - 380 / 1600)))  # left of the control panel
+            changed = np.abs(with_splats[..., :3].astype(int) - without[..., :3].astype(int)).sum(-1) > 30
+            assert changed[:, free].mean() > 0.1, changed[:, free].mean()
+            assert _coverage(with_splats) > _coverage(without) + 0.05, (_coverage(with_splats), _coverage(without))
+            # the results view is the first tab: a row, then a failure of that row
+            page.get_by_text("DP · 84/100", exact=False).first.click()
+            page.get_by_text("✗ seed 1069 · failure · 500 steps").first.click()
+            _until(lambda: app.record is not rec and app.record.seed == 1069, 900, "the failure was not replayed")
+            page.get_by_text("matches the log").first.wait_for(timeout=60_000)
+            page.get_by_text("seed 1069, policy:dp, 500 steps, failure", exact=False).first.wait_for(timeout=30_000)
+            page.screenshot(path=str(ARTIFACTS / "results_failure_open.png"))
+            # the timeline moves: play from the page, and the step box in the page follows
+            box = next(b for b in page.locator("input:visible").all() if b.input_value() == "0")
+            page.locator("input[type=checkbox]:visible").first.check()
+            _until(lambda: app.state.step >= 5, 60, "play in the page did not move the timeline")
+            _until(lambda: box.input_value() not in ("", "0"), 30, "the page's step box did not follow")
+            page.locator("input[type=checkbox]:visible").first.uncheck()
             browser.close()
     finally:
         app.close()

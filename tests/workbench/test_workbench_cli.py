@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 from typer.testing import CliRunner
-from wb_records import analytic_record
 
 from gaudp.data import Episode, EpisodeStore, StoreSpec
 from gaudp.errors import BadInputError
+from tests.helpers.records import analytic_record
 from workbench.app.record_io import load_record, save_record
 from workbench.cli import app
 from workbench.commands.serve import list_records, resolve_in

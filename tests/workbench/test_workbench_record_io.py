@@ -3,9 +3,9 @@ import zipfile
 
 import numpy as np
 import pytest
-from wb_records import analytic_record
 
 from gaudp.errors import BadInputError, CorruptArtifactError
+from tests.helpers.records import analytic_record
 from workbench.app.record_io import load_record, save_record
 
 

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import rerun as rr
 from rerun.chunk import RrdReader
-from wb_records import analytic_record
 
 from gaudp.errors import BadInputError
+from tests.helpers.records import analytic_record
 from workbench.rerun_log import write_rrd
 
 

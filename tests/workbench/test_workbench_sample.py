@@ -133,7 +133,7 @@ def test_bad_inputs(lift_barrier_record, two_models):
     rec, _, _ = lift_barrier_record
     with pytest.raises(BadInputError, match="every"):
         add_reconstructions(copy.deepcopy(rec), two_models, every=0)
-    with pytest.raises(BadInputError, match="reference-step"):
+    with pytest.raises(BadInputError, match="^reference_step: "):
         add_reconstructions(copy.deepcopy(rec), two_models, reference_step=99)
     with pytest.raises(BadInputError, match="dispatch_model"):
         add_reconstructions(copy.deepcopy(rec), two_models, dispatch_model="nope")
@@ -161,6 +161,6 @@ def test_record_cli_adds_reconstructions(lift_barrier_record, two_models, tmp_pa
     assert back.meta["recon"]["checkpoints"] == {"pretrained": str(pre), "finetuned": str(ft)}
     r = CliRunner().invoke(app, ["record", "--record", str(npz), "--recon-b", str(tmp_path / "missing.ckpt"),
                                  "--out", str(out_rrd)])
-    assert r.exit_code != 0 and "--recon-b" in str(r.exception)
+    assert r.exit_code == 2 and "--recon-b" in r.output
     r = CliRunner().invoke(app, ["record", "--rollout", "--out", str(out_rrd)])
-    assert r.exit_code != 0 and "--task" in str(r.exception)
+    assert r.exit_code == 2 and "--task" in r.output

@@ -1,15 +1,14 @@
 """The shipped sample record shows GauDP as the paper defines it: every agent's dispatched Gaussians are in
 that agent's own camera frame, so projected with its own intrinsics they land on the pixels they came from."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
+from tests.helpers.paths import ROOT
 from workbench.app import views
 from workbench.app.record_io import load_record
 
-SAMPLE = sorted(Path(__file__).resolve().parents[2].glob("recordings/sample_*.npz"))
+SAMPLE = sorted(ROOT.glob("recordings/sample_*.npz"))
 
 
 @pytest.mark.parametrize("path", SAMPLE, ids=[p.name for p in SAMPLE])

@@ -8,14 +8,15 @@ from __future__ import annotations
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+import pytest
+
+from tests.helpers.paths import ROOT
 
 
 def _run(code: str) -> str:
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, capture_output=True, text=True,
-                         timeout=240, env={"PYTHONPATH": f"{ROOT}:{ROOT / 'tests' / 'workbench'}", "PATH": "/usr/bin"})
+                         timeout=240, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin"})
     assert out.returncode == 0, out.stderr[-2000:]
     return out.stdout
 
@@ -29,10 +30,11 @@ def test_cli_import_leaves_torch_and_sapien_out():
     assert out.strip() == "[]"
 
 
+@pytest.mark.slow
 def test_first_frame_does_not_wait_for_kinematics_and_overlays_follow():
     out = _run("""
         import sys
-        from wb_records import analytic_record
+        from tests.helpers.records import analytic_record
         from workbench.app import kinematics
         from workbench.app.server import AppConfig, start_server
 

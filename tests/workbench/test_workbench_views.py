@@ -1,11 +1,11 @@
 import numpy as np
 import torch
-from wb_records import analytic_record, look_at
 
+from gaudp.evaluate.rollout import base_pose
 from gaudp.types import Camera, Gaussians, intrinsics_from_fov
+from tests.helpers.records import analytic_record, look_at
 from workbench.app import kinematics, views
 from workbench.app.depth_gaussians import gaussians_from_depth
-from workbench.app.replay import base_pose
 
 
 def test_covariances_match_the_library_type():

@@ -127,3 +127,29 @@ def chunk_ee_path(record: EpisodeRecord, index: int) -> np.ndarray | None:
     if chunk is None:
         return None
     return _to_world(PandaFK.tcp_positions(np.asarray(chunk)[..., :7]), base_poses(record))
+
+
+class RecordPaths:
+    """One record's overlay paths, made once per record and shared by every panel that draws them.
+
+    Kinematics load late (after the first frame): until then `executed` is NaN where only joint values are
+    known, `wants_fk` says whether loading would fill it in, and `chunk` answers None.
+    """
+
+    def __init__(self, record: EpisodeRecord) -> None:
+        self.record = record
+        self.with_fk = PandaFK.ready()
+        self.executed = executed_ee_path(record, use_fk=self.with_fk)  # (T, A, 3)
+        self._chunks: dict[int, np.ndarray | None] = {}
+
+    @property
+    def wants_fk(self) -> bool:
+        return not self.with_fk and needs_fk(self.record)
+
+    def chunk(self, index: int) -> np.ndarray | None:
+        """(A, Ta, 3) path of the chunk predicted at step `index` (cached); None without one, or before FK."""
+        if index < 0 or not PandaFK.ready():
+            return None
+        if index not in self._chunks:
+            self._chunks[index] = chunk_ee_path(self.record, index)
+        return self._chunks[index]

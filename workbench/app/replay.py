@@ -16,15 +16,6 @@ from gaudp.types import Camera, EpisodeRecord, StepRecord
 from workbench.app.depth_gaussians import gaussians_from_depth, stack_views
 
 
-def base_pose(p, yaw_deg: float) -> np.ndarray:
-    """world_from_base (4, 4) for a base on the table at p with a yaw about +z."""
-    c, s = np.cos(np.deg2rad(yaw_deg)), np.sin(np.deg2rad(yaw_deg))
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
-    T[:3, 3] = p
-    return T
-
-
 def episode_to_record(
     episode: Any, *, task: str, agent_cameras: list[str], base_poses: np.ndarray | None = None,
     gaussians_every: int = 0, gaussian_stride: int = 2, control_dt: float = 0.05,

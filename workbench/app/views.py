@@ -106,9 +106,12 @@ def _to_half(a: np.ndarray) -> np.ndarray:
     import sys
 
     torch = sys.modules.get("torch")
-    if torch is None:
-        return np.ascontiguousarray(a, dtype=np.float16)
-    return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).half().numpy()
+    if torch is not None:
+        try:
+            return torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32)).half().numpy()
+        except AttributeError:  # another thread is still importing torch (a replay, a rollout): not ready yet
+            pass
+    return np.ascontiguousarray(a, dtype=np.float16)
 
 
 # World-frame box (metres) the "crop to workspace" view keeps: DP3's workspace crop (gaudp.policy.config.

@@ -1,1 +1,1 @@
-"""CLI command groups; each module defines `register(app: typer.Typer)`."""
+"""CLI commands, one module per area; `workbench.cli` lists every command and group once."""

@@ -2,18 +2,20 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from gaudp.errors import GaudpError
 from workbench.errors import fail
+from workbench.options import Task
 
 dataset_app = typer.Typer(help="Inspect episode stores written by `collect`.", no_args_is_help=True)
 
 
 def collect(
-    task: str = typer.Argument(..., help="task id, e.g. TwoRobotsStackCube-rf (see `gaudp-workbench tasks`)"),
+    task: Task,
     episodes: int = typer.Option(..., "--episodes", help="successful episodes the store should hold"),
-    out: str = typer.Option(..., "--out", help="episode store directory (created, or resumed if it exists)"),
+    out: Path = typer.Option(..., "--out", help="episode store directory (created, or resumed if it exists)"),
     profile: str = typer.Option("fast", "--profile", help="render profile: fast | paper"),
     workers: int = typer.Option(1, "--workers", help="worker processes on disjoint seed shards"),
     seed_start: int = typer.Option(0, "--seed-start", help="first seed; seeds run seed_start, seed_start+1, ..."),
@@ -26,12 +28,9 @@ def collect(
     from gaudp.experts.collect import CollectConfig
     from gaudp.experts.collect import collect as run
 
-    try:
-        cfg = CollectConfig(task=task, episodes=episodes, profile=profile, workers=workers, seed_start=seed_start,
-                            two_pass=not one_pass, max_seeds=max_seeds)
-        rep = run(cfg, out, progress=not quiet)
-    except GaudpError as e:
-        fail(str(e))
+    cfg = CollectConfig(task=task, episodes=episodes, profile=profile, workers=workers, seed_start=seed_start,
+                        two_pass=not one_pass, max_seeds=max_seeds)
+    rep = run(cfg, out, progress=not quiet)
     typer.echo(f"{rep.path}: {rep.stored}/{episodes} episodes stored ({rep.new} new), "
                f"{rep.failed_new} failed expert seeds this run ({rep.failed_total} in total, not stored), "
                f"{rep.seconds:.1f} s")
@@ -42,20 +41,17 @@ def collect(
 
 @dataset_app.command("info")
 def info(
-    path: str = typer.Argument(..., help="episode store directory"),
+    path: Path = typer.Argument(..., help="episode store directory"),
     verify: bool = typer.Option(False, "--verify", help="decode every chunk and check its checksum"),
 ) -> None:
     """Episodes, steps, success counts, cameras and resolutions of an episode store."""
     from gaudp.data.store import EpisodeStore
 
-    try:
-        store = EpisodeStore.open(path)
-        store.verify_layout()
-        if verify:
-            store.verify()
-        s = store.summary()
-    except GaudpError as e:
-        fail(str(e))
+    store = EpisodeStore.open(path)
+    store.verify_layout()
+    if verify:
+        store.verify()
+    s = store.summary()
     lengths = s["length_min_mean_max"]
     typer.echo(f"store     {s['path']} (format v{s['format_version']})")
     typer.echo(f"task      {s['task']}  profile {s['profile']}  arms {s['arms']}")
@@ -67,8 +63,3 @@ def info(
     typer.echo("agent cameras (policy inputs, agent order): " + ", ".join(s["agent_cameras"]))
     if verify:
         typer.echo("verify    every chunk decoded, checksums ok")
-
-
-def register(app: typer.Typer) -> None:
-    app.command("collect")(collect)
-    app.add_typer(dataset_app, name="dataset")

@@ -11,9 +11,7 @@ from pathlib import Path
 
 import typer
 
-from gaudp.errors import GaudpError
-from workbench.errors import fail
-from workbench.options import Device, Progress, Threads
+from workbench.options import Device, Progress, Task, Threads
 
 
 def write_episode_files(record, stem: Path) -> list[str]:
@@ -28,8 +26,8 @@ def write_episode_files(record, stem: Path) -> list[str]:
 
 
 def eval_cmd(
-    ckpt: str = typer.Option(None, "--ckpt", help="policy checkpoint dir or run dir (gaudp-workbench train)"),
-    task: str = typer.Option(..., "--task", help="task id, e.g. LiftBarrier-rf"),
+    task: Task,
+    ckpt: Path = typer.Option(None, "--ckpt", help="policy checkpoint dir or run dir (gaudp-workbench train)"),
     episodes: int = typer.Option(100, "--episodes", help="number of episodes (RoboFactory: 100)"),
     seed_start: int = typer.Option(1000, "--seed-start", help="first seed (RoboFactory: 1000)"),
     out: Path = typer.Option(..., "--out", help="eval output directory (resumed if it exists)"),
@@ -38,12 +36,12 @@ def eval_cmd(
     robustness: list[str] = typer.Option(None, "--robustness", help="lighting | distractors | camera-jitter (repeat)"),
     device: Device = "auto",
     source: str = typer.Option("policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"),
-    recon: str = typer.Option(None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"),
+    recon: Path = typer.Option(None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"),
     max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
     profile: str = typer.Option(None, "--profile", help="render profile (default: the checkpoint's, else fast)"),
     success_check: str = typer.Option("step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"),
     inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
-    train_data: str = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
+    train_data: Path = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
     threads: Threads = 1,
     recon_dtype: str = typer.Option("auto", "--recon-dtype",
                                     help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16"),
@@ -52,17 +50,14 @@ def eval_cmd(
     """Evaluate a policy (or the expert / do-nothing baselines) in closed loop; writes results.json and .md."""
     from gaudp.evaluate.eval import EvalConfig, evaluate
 
-    try:
-        cfg = EvalConfig(task=task, episodes=episodes, seed_start=seed_start, workers=workers, record=record,
-                         robustness=tuple(robustness or ()), device=device, max_steps=max_steps, profile=profile,
-                         success_check=success_check, inference_steps=inference_steps, threads=threads,
-                         recon_dtype=recon_dtype)
-        with warnings.catch_warnings():  # the same notes come back in rep.warnings, printed once below
-            warnings.simplefilter("ignore", UserWarning)
-            rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
-                           train_data=train_data, progress=progress)
-    except GaudpError as e:
-        fail(str(e))
+    cfg = EvalConfig(task=task, episodes=episodes, seed_start=seed_start, workers=workers, record=record,
+                     robustness=tuple(robustness or ()), device=device, max_steps=max_steps, profile=profile,
+                     success_check=success_check, inference_steps=inference_steps, threads=threads,
+                     recon_dtype=recon_dtype)
+    with warnings.catch_warnings():  # the same notes come back in rep.warnings, printed once below
+        warnings.simplefilter("ignore", UserWarning)
+        rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
+                       train_data=train_data, progress=progress)
     for note in rep.warnings:
         typer.echo(note, err=True)
     s = rep.summary
@@ -78,14 +73,6 @@ def results_cmd(
     """Paper tables (main, ablations, efficiency, robustness) with our numbers beside the paper's, plus a bar plot."""
     from gaudp.evaluate.tables import write_tables
 
-    try:
-        info = write_tables(root, out)
-    except GaudpError as e:
-        fail(str(e))
+    info = write_tables(root, out)
     typer.echo(info["text"])
     typer.echo(f"{info['results']} result files; tables {info['markdown']}; plot {info['plot']}")
-
-
-def register(app: typer.Typer) -> None:
-    app.command("eval")(eval_cmd)
-    app.command("results")(results_cmd)

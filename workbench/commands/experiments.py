@@ -47,49 +47,47 @@ def _table(runner):
     return t
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("reproduce")
-    def reproduce_cmd(
-        plan: Path = typer.Argument(..., help="plan file, e.g. plans/cpu-main.toml"),
-        workdir: Path = typer.Option(None, "--workdir", help="stores, runs and evals (default runs/experiments/<plan>)"),
-        results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
-        jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
-        engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
-        commit: bool = typer.Option(False, "--commit/--no-commit", help="git-commit each cell's results as it ends"),
-        only: list[str] = typer.Option([], "--only", help="run only these job ids or globs (repeat), e.g. 'eval/*/gaudp*'; "
-                                       "the jobs they wait for come along"),
-        dry_run: bool = typer.Option(False, "--dry-run", help="print the jobs and their commands, run nothing"),
-        live: bool = typer.Option(True, "--live/--no-live", help="a live table (else one line per change)"),
-    ) -> None:
-        """Run a plan's cells (collect, reconstructor, train, eval, export); rerun to resume after any stop."""
-        from gaudp.experiments.plan import load_plan
-        from gaudp.experiments.runner import Runner
+def reproduce_cmd(
+    plan: Path = typer.Argument(..., help="plan file, e.g. plans/cpu-main.toml"),
+    workdir: Path = typer.Option(None, "--workdir", help="stores, runs and evals (default runs/experiments/<plan>)"),
+    results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
+    jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
+    engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
+    commit: bool = typer.Option(False, "--commit/--no-commit", help="git-commit each cell's results as it ends"),
+    only: list[str] = typer.Option([], "--only", help="run only these job ids or globs (repeat), e.g. 'eval/*/gaudp*'; "
+                                   "the jobs they wait for come along"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="print the jobs and their commands, run nothing"),
+    live: bool = typer.Option(True, "--live/--no-live", help="a live table (else one line per change)"),
+) -> None:
+    """Run a plan's cells (collect, reconstructor, train, eval, export); rerun to resume after any stop."""
+    from gaudp.experiments.plan import load_plan
+    from gaudp.experiments.runner import Runner
 
-        p = load_plan(plan)
-        wd = workdir or Path("runs") / "experiments" / p.name
-        keep = (lambda j: any(fnmatch.fnmatchcase(j.id, o) for o in only)) if only else None
-        runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
-        if dry_run:
-            for s in runner.states.values():
-                deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
-                state = "committed" if s.published else s.status
-                typer.echo(f"[{state}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
-            return
-        if live:
-            from rich.live import Live
+    p = load_plan(plan)
+    wd = workdir or Path("runs") / "experiments" / p.name
+    keep = (lambda j: any(fnmatch.fnmatchcase(j.id, o) for o in only)) if only else None
+    runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
+    if dry_run:
+        for s in runner.states.values():
+            deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
+            state = "committed" if s.published else s.status
+            typer.echo(f"[{state}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
+        return
+    if live:
+        from rich.live import Live
 
-            with Live(_table(runner), refresh_per_second=1) as view:
-                report = runner.run(on_change=lambda r: view.update(_table(r)))
-                view.update(_table(runner))
-        else:
-            def line(r):
-                c = {k: sum(s.status == k for s in r.states.values()) for k in ("done", "running", "queued", "failed")}
-                typer.echo(f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed; "
-                           f"ETA {_fmt_s(r.eta_s())}")
+        with Live(_table(runner), refresh_per_second=1) as view:
+            report = runner.run(on_change=lambda r: view.update(_table(r)))
+            view.update(_table(runner))
+    else:
+        def line(r):
+            c = {k: sum(s.status == k for s in r.states.values()) for k in ("done", "running", "queued", "failed")}
+            typer.echo(f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed; "
+                       f"ETA {_fmt_s(r.eta_s())}")
 
-            report = runner.run(on_change=line)
-        typer.echo(f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, "
-                   f"{len(report.failed)} failed")
-        if report.failed:
-            typer.echo(f"error: failed: {', '.join(report.failed)}; logs in {wd / 'logs'}", err=True)
-            raise typer.Exit(1)
+        report = runner.run(on_change=line)
+    typer.echo(f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, "
+               f"{len(report.failed)} failed")
+    if report.failed:
+        typer.echo(f"error: failed: {', '.join(report.failed)}; logs in {wd / 'logs'}", err=True)
+        raise typer.Exit(1)

@@ -7,28 +7,26 @@ from pathlib import Path
 import typer
 
 
-def register(app: typer.Typer) -> None:
-    @app.command("export")
-    def export_cmd(
-        src: Path = typer.Argument(..., help="policy run / checkpoint dir, or reconstructor run / checkpoint dir"),
-        out: Path = typer.Option(..., "--out", help="where the compact checkpoint directory goes"),
-        dtype: str = typer.Option("float16", "--dtype", help="float16 | float32 for the large weight tensors"),
-        recon: Path = typer.Option(
-            None, "--recon", help="GauDP: its exported reconstructor, recorded relative to --out"
-        ),
-    ) -> None:
-        """Write EMA weights + meta (no optimiser state) so a checkpoint can be shipped or shared."""
-        from gaudp.errors import BadInputError
-        from gaudp.export import artifact_kind, export_policy, export_recon
+def export_cmd(
+    src: Path = typer.Argument(..., help="policy run / checkpoint dir, or reconstructor run / checkpoint dir"),
+    out: Path = typer.Option(..., "--out", help="where the compact checkpoint directory goes"),
+    dtype: str = typer.Option("float16", "--dtype", help="float16 | float32 for the large weight tensors"),
+    recon: Path = typer.Option(
+        None, "--recon", help="GauDP: its exported reconstructor, recorded relative to --out"
+    ),
+) -> None:
+    """Write EMA weights + meta (no optimiser state) so a checkpoint can be shipped or shared."""
+    from gaudp.errors import BadInputError
+    from gaudp.export import artifact_kind, export_policy, export_recon
 
-        if out.resolve() == src.resolve():
-            raise BadInputError("--out: must differ from the source checkpoint")
-        kind = artifact_kind(src)
-        if kind == "policy":
-            path = export_policy(src, out, dtype=dtype, recon=recon)
-        else:
-            if recon is not None:
-                raise BadInputError("--recon: only for exporting a GauDP policy")
-            path = export_recon(src, out, dtype=dtype)
-        size = sum(f.stat().st_size for f in path.iterdir()) / 1e6
-        typer.echo(f"exported {kind} checkpoint to {path} ({size:.1f} MB, {dtype})")
+    if out.resolve() == src.resolve():
+        raise BadInputError("--out: must differ from the source checkpoint")
+    kind = artifact_kind(src)
+    if kind == "policy":
+        path = export_policy(src, out, dtype=dtype, recon=recon)
+    else:
+        if recon is not None:
+            raise BadInputError("--recon: only for exporting a GauDP policy")
+        path = export_recon(src, out, dtype=dtype)
+    size = sum(f.stat().st_size for f in path.iterdir()) / 1e6
+    typer.echo(f"exported {kind} checkpoint to {path} ({size:.1f} MB, {dtype})")

@@ -1,4 +1,4 @@
-"""`gaudp-workbench train-recon scenes|pretrain|finetune` and `gaudp-workbench compare`: glue over gaudp.recon."""
+"""`gaudp-workbench train-recon scenes|pretrain|finetune|slim|curves`: glue over gaudp.recon's training."""
 
 from __future__ import annotations
 
@@ -19,198 +19,210 @@ def _threads(n: int | None) -> None:
         torch.set_num_threads(n)
 
 
-def _train_cfg(preset_name: str, stage: str, **overrides):
+def _train_cfg(preset_name: str, stage: str, recipe: str | None, out: Path, **overrides):
+    """The preset's TrainConfig under `recipe` (default: the run's own when `out` holds one, else paper),
+    then the flags given."""
     from gaudp.config import preset
-    from gaudp.recon.train import TrainConfig
+    from gaudp.recon.train import TrainConfig, recipe_overrides, run_recipe
 
+    if recipe is None:
+        recipe = run_recipe(out) or "paper"
     cfg = preset(TrainConfig, preset_name)
-    kw = {k: v for k, v in overrides.items() if v is not None}
-    return dataclasses.replace(cfg, stage=stage, **kw)
+    kw = {**recipe_overrides(recipe, stage), **{k: v for k, v in overrides.items() if v is not None}}
+    return dataclasses.replace(cfg, stage=stage, recipe=recipe, **kw)
 
 
-def register(app: typer.Typer) -> None:
-    group = typer.Typer(help="Train the pose-free reconstructor: procedural scenes, pretraining, finetuning.",
-                        no_args_is_help=True)
-    app.add_typer(group, name="train-recon")
+RECIPE_HELP = ("paper: RGB losses only at pretrain, L_rgb + alpha * L_depth at finetune (GauDP eq. 4) | "
+               "supervised: adds depth at pretrain and a pose loss at both (the shipped models'); "
+               "default: a resumed run's own, else paper")
+LPIPS_HELP = "LPIPS backbone weights for the lpips term (default: torch hub's cache, else the term is off)"
 
-    @group.command("scenes")
-    def scenes(
-        out: Path = typer.Option(..., "--out", help="scene dataset directory (resumable)"),
-        preset: Preset = "cpu",
-        num_scenes: int = typer.Option(None, "--num-scenes", help="override the preset's scene count"),
-        seed: Seed = 0,
-        progress: Progress = True,
-    ) -> None:
-        """Render (or finish rendering) the procedural multi-view SAPIEN pretraining scenes."""
-        from gaudp.recon.scenes import generate_scenes
 
-        cfg = _scene_cfg(preset, num_scenes)
-        generate_scenes(out, cfg, seed=seed, progress=progress)
-        typer.echo(f"scenes: {cfg.num_scenes} in {out}")
+app = typer.Typer(help="Train the pose-free reconstructor: procedural scenes, pretraining, finetuning.",
+                  no_args_is_help=True)
 
-    @group.command("pretrain")
-    def pretrain(
-        scenes: Path = typer.Option(..., "--scenes", help="scene dataset dir; rendered first if missing/incomplete"),
-        out: Path = typer.Option(Path("runs/recon/pretrain"), "--out", help="run directory (resumes if present)"),
-        preset: Preset = "cpu",
-        num_scenes: int = typer.Option(None, "--num-scenes"),
-        steps: int = typer.Option(None, "--steps"),
-        batch_size: int = typer.Option(None, "--batch-size"),
-        lr: float = typer.Option(None, "--lr"),
-        alpha_depth: float = typer.Option(None, "--alpha-depth", help="weight of the L1 depth loss (metres)"),
-        pose_weight: float = typer.Option(None, "--pose-weight", help="weight of the relative-pose loss"),
-        ssim_weight: float = typer.Option(
-            None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
-        ),
-        ckpt_every: int = typer.Option(None, "--ckpt-every"),
-        device: Device = "auto",
-        seed: Seed = 0,
-        threads: Threads = None,
-        progress: Progress = True,
-    ) -> None:
-        """Pretrain on procedural scenes (photometric MSE on context + held-out views, + depth, + pose)."""
-        from gaudp.config import preset as get_preset
-        from gaudp.recon.config import ReconConfig
-        from gaudp.recon.data import SceneBatches
-        from gaudp.recon.scenes import SceneDataset, generate_scenes
-        from gaudp.recon.train import train
 
-        _threads(threads)
-        generate_scenes(scenes, _scene_cfg(preset, num_scenes), seed=seed, progress=progress)
-        mcfg = get_preset(ReconConfig, preset)
-        tcfg = _train_cfg(preset, "pretrain", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
-                          pose_weight=pose_weight, ssim_weight=ssim_weight, ckpt_every=ckpt_every, seed=seed)
-        summary = train(out, tcfg, SceneBatches(SceneDataset(scenes), mcfg), model_cfg=mcfg, device=device,
-                        progress=progress, extra_meta={"scenes": str(scenes)})
-        typer.echo(json.dumps(summary, indent=2))
+@app.command("scenes")
+def scenes(
+    out: Path = typer.Option(..., "--out", help="scene dataset directory (resumable)"),
+    preset: Preset = "cpu",
+    num_scenes: int = typer.Option(None, "--num-scenes", help="override the preset's scene count"),
+    seed: Seed = 0,
+    progress: Progress = True,
+) -> None:
+    """Render (or finish rendering) the procedural multi-view SAPIEN pretraining scenes."""
+    from gaudp.recon.scenes import generate_scenes
 
-    @group.command("finetune")
-    def finetune(
-        init: Path = typer.Option(..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"),
-        data: Path = typer.Option(..., "--data", help="episode store (gaudp-workbench collect)"),
-        out: Path = typer.Option(Path("runs/recon/finetune"), "--out", help="run directory (resumes if present)"),
-        preset: Preset = "cpu",
-        steps: int = typer.Option(None, "--steps"),
-        batch_size: int = typer.Option(None, "--batch-size"),
-        lr: float = typer.Option(None, "--lr"),
-        alpha_depth: float = typer.Option(None, "--alpha-depth", help="alpha in L = L_rgb + alpha * L_depth"),
-        pose_weight: float = typer.Option(None, "--pose-weight"),
-        ssim_weight: float = typer.Option(
-            None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
-        ),
-        aniso_weight: float = typer.Option(
-            None, "--aniso-weight", help="weight of the penalty on Gaussians longer than --aniso-ratio x their width"
-        ),
-        aniso_ratio: float = typer.Option(None, "--aniso-ratio", help="longest / shortest scale allowed unpenalised"),
-        val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
-        frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
-        ckpt_every: int = typer.Option(None, "--ckpt-every"),
-        scale_cap: str = typer.Option(
-            None, "--scale-cap", help="soft | clamp: how max_scale bounds Gaussian scales (default: the init's)"
-        ),
-        device: Device = "auto",
-        seed: Seed = 0,
-        threads: Threads = None,
-        progress: Progress = True,
-    ) -> None:
-        """Finetune on task episodes with L = L_rgb + alpha * L_depth, rendering the agent views and the global view."""
-        from gaudp.data.sampler import split_episodes
-        from gaudp.data.store import EpisodeStore
-        from gaudp.recon.checkpoint import load_checkpoint
-        from gaudp.recon.config import SCALE_CAPS
-        from gaudp.recon.data import EpisodeBatches
-        from gaudp.recon.train import train
+    cfg = _scene_cfg(preset, num_scenes)
+    generate_scenes(out, cfg, seed=seed, progress=progress)
+    typer.echo(f"scenes: {cfg.num_scenes} in {out}")
 
-        if scale_cap is not None and scale_cap not in SCALE_CAPS:  # before episodes are loaded, not after
-            raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
-        _threads(threads)
-        tcfg = _train_cfg(preset, "finetune", steps=steps, batch_size=batch_size, lr=lr, alpha_depth=alpha_depth,
-                          pose_weight=pose_weight, ssim_weight=ssim_weight, aniso_weight=aniso_weight,
-                          aniso_ratio=aniso_ratio, val_ratio=val_ratio, frame_stride=frame_stride,
-                          ckpt_every=ckpt_every, seed=seed)
-        store = EpisodeStore.open(data)
-        train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
-        mcfg = load_checkpoint(init).model.cfg
-        batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
-        summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
-                        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps},
-                        init_overrides={"scale_cap": scale_cap} if scale_cap else None)
-        typer.echo(json.dumps(summary, indent=2))
 
-    @group.command("slim")
-    def slim(
-        init: Path = typer.Option(..., "--init", help="trained reconstructor checkpoint (the teacher)"),
-        data: Path = typer.Option(..., "--data", help="episode store whose training episodes drive the distillation"),
-        out: Path = typer.Option(Path("runs/recon/slim"), "--out", help="run directory (resumes if present)"),
-        preset: Preset = "cpu",
-        head_channels: int = typer.Option(None, "--head-channels", help="the slim heads' width (teacher's: 32)"),
-        steps: int = typer.Option(None, "--steps"),
-        batch_size: int = typer.Option(None, "--batch-size"),
-        lr: float = typer.Option(None, "--lr"),
-        ckpt_every: int = typer.Option(None, "--ckpt-every"),
-        device: Device = "auto",
-        seed: Seed = 0,
-        threads: Threads = None,
-        progress: Progress = True,
-    ) -> None:
-        """Distil the heads into narrower ones (faster GauDP inference); finetune the result after."""
-        from gaudp.config import from_dict
-        from gaudp.config import preset as get_preset
-        from gaudp.data.sampler import split_episodes
-        from gaudp.data.store import EpisodeStore
-        from gaudp.recon.checkpoint import read_meta
-        from gaudp.recon.config import ReconConfig
-        from gaudp.recon.data import EpisodeBatches
-        from gaudp.recon.slim import SlimConfig, distill_heads
+@app.command("pretrain")
+def pretrain(
+    scenes: Path = typer.Option(..., "--scenes", help="scene dataset dir; rendered first if missing/incomplete"),
+    out: Path = typer.Option(Path("runs/recon/pretrain"), "--out", help="run directory (resumes if present)"),
+    preset: Preset = "cpu",
+    num_scenes: int = typer.Option(None, "--num-scenes"),
+    steps: int = typer.Option(None, "--steps"),
+    batch_size: int = typer.Option(None, "--batch-size"),
+    lr: float = typer.Option(None, "--lr"),
+    alpha_depth: float = typer.Option(None, "--alpha-depth", help="weight of the L1 depth loss (metres)"),
+    pose_weight: float = typer.Option(None, "--pose-weight", help="weight of the relative-pose loss"),
+    ssim_weight: float = typer.Option(
+        None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
+    ),
+    ckpt_every: int = typer.Option(None, "--ckpt-every"),
+    recipe: str = typer.Option(None, "--recipe", help=RECIPE_HELP),
+    other_views: str = typer.Option(
+        None, "--other-views", help="pose_depth (default: depth + a predicted pose per view) | xyz (NoPoSplat's "
+        "point map in view 0's frame; GauDP's per-agent frames need the pose, so xyz serves unify_coords only)"),
+    lpips_weights: Path = typer.Option(None, "--lpips-weights", help=LPIPS_HELP),
+    device: Device = "auto",
+    seed: Seed = 0,
+    threads: Threads = None,
+    progress: Progress = True,
+) -> None:
+    """Pretrain on procedural scenes (photometric MSE on context + held-out views; supervised: + depth, + pose)."""
+    from gaudp.config import preset as get_preset
+    from gaudp.recon.config import OTHER_VIEW_MODES, ReconConfig
+    from gaudp.recon.data import SceneBatches
+    from gaudp.recon.scenes import SceneDataset, generate_scenes
+    from gaudp.recon.train import train
 
-        _threads(threads)
-        kw = {"head_channels": head_channels, "steps": steps, "batch_size": batch_size, "lr": lr,
-              "ckpt_every": ckpt_every, "seed": seed}
-        scfg = dataclasses.replace(get_preset(SlimConfig, preset), **{k: v for k, v in kw.items() if v is not None})
-        meta = read_meta(init)
-        teacher_cfg = from_dict(ReconConfig, meta["model"])
-        teacher_channels = teacher_cfg.head_channels
-        if scfg.head_channels >= teacher_channels:  # before episodes are loaded, not after
-            raise BadInputError(f"--head-channels {scfg.head_channels}: must be below the teacher's {teacher_channels}")
-        store = EpisodeStore.open(data)
-        # the teacher's own training episodes when it records them, so its held-out split stays unseen
-        train_eps = meta.get("train_episodes") or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
-        heldout = [e for e in range(len(store)) if e not in set(train_eps)]
-        batches = EpisodeBatches(store, train_eps, teacher_cfg, progress=progress)
-        summary = distill_heads(out, init, batches, scfg, device=device, progress=progress,
-                                extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": heldout})
-        typer.echo(json.dumps(summary, indent=2))
+    if other_views is not None and other_views not in OTHER_VIEW_MODES:
+        raise BadInputError(f"expected one of {', '.join(OTHER_VIEW_MODES)}, got {other_views!r}", field="other_views")
+    _threads(threads)
+    tcfg = _train_cfg(preset, "pretrain", recipe, out, steps=steps, batch_size=batch_size, lr=lr,
+                      alpha_depth=alpha_depth, pose_weight=pose_weight, ssim_weight=ssim_weight,
+                      ckpt_every=ckpt_every, seed=seed)
+    generate_scenes(scenes, _scene_cfg(preset, num_scenes), seed=seed, progress=progress)
+    mcfg = get_preset(ReconConfig, preset)
+    if other_views is not None:
+        mcfg = dataclasses.replace(mcfg, other_views=other_views)
+    summary = train(out, tcfg, SceneBatches(SceneDataset(scenes), mcfg), model_cfg=mcfg, device=device,
+                    progress=progress, extra_meta={"scenes": str(scenes), "trained_seeds": {}, "trained_unresolved": []},
+                    lpips_weights=lpips_weights)
+    typer.echo(json.dumps(summary, indent=2))
 
-    @group.command("curves")
-    def curves(
-        run: Path = typer.Option(..., "--run", help="run directory (holds metrics.jsonl)"),
-        out: Path = typer.Option(None, "--out", help="PNG path (default RUN/curves.png)"),
-        window: int = typer.Option(25, "--window", help="moving-average window in steps"),
-    ) -> None:
-        """Plot a run's loss / held-out PSNR / depth / pose curves to a PNG."""
-        from gaudp.recon.curves import plot_curves
 
-        typer.echo(str(plot_curves(run, out or run / "curves.png", window=window)))
+@app.command("finetune")
+def finetune(
+    init: Path = typer.Option(..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"),
+    data: Path = typer.Option(..., "--data", help="episode store (gaudp-workbench collect)"),
+    out: Path = typer.Option(Path("runs/recon/finetune"), "--out", help="run directory (resumes if present)"),
+    preset: Preset = "cpu",
+    steps: int = typer.Option(None, "--steps"),
+    batch_size: int = typer.Option(None, "--batch-size"),
+    lr: float = typer.Option(None, "--lr"),
+    alpha_depth: float = typer.Option(None, "--alpha-depth", help="alpha in L = L_rgb + alpha * L_depth"),
+    pose_weight: float = typer.Option(None, "--pose-weight"),
+    ssim_weight: float = typer.Option(
+        None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
+    ),
+    aniso_weight: float = typer.Option(
+        None, "--aniso-weight", help="weight of the penalty on Gaussians longer than --aniso-ratio x their width"
+    ),
+    aniso_ratio: float = typer.Option(None, "--aniso-ratio", help="longest / shortest scale allowed unpenalised"),
+    val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
+    frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
+    ckpt_every: int = typer.Option(None, "--ckpt-every"),
+    scale_cap: str = typer.Option(
+        None, "--scale-cap", help="soft | clamp: how max_scale bounds Gaussian scales (default: the init's)"
+    ),
+    recipe: str = typer.Option(None, "--recipe", help=RECIPE_HELP),
+    lpips_weights: Path = typer.Option(None, "--lpips-weights", help=LPIPS_HELP),
+    device: Device = "auto",
+    seed: Seed = 0,
+    threads: Threads = None,
+    progress: Progress = True,
+) -> None:
+    """Finetune on task episodes with L = L_rgb + alpha * L_depth, rendering the agent views and the global view."""
+    from gaudp.data.sampler import split_episodes
+    from gaudp.data.store import EpisodeStore
+    from gaudp.recon.checkpoint import load_checkpoint
+    from gaudp.recon.config import SCALE_CAPS
+    from gaudp.recon.data import EpisodeBatches
+    from gaudp.recon.heldout import run_lineage
+    from gaudp.recon.train import train
 
-    @app.command("compare")
-    def compare_cmd(
-        a: Path = typer.Option(..., "--a", help="checkpoint A (e.g. pretrained)"),
-        b: Path = typer.Option(..., "--b", help="checkpoint B (e.g. finetuned; its held-out split is used)"),
-        data: Path = typer.Option(..., "--data", help="episode store"),
-        out: Path = typer.Option(Path("runs/recon/compare"), "--out"),
-        frames: int = typer.Option(4, "--frames", help="frames per held-out episode"),
-        max_episodes: int = typer.Option(None, "--max-episodes"),
-        images: int = typer.Option(4, "--images", help="side-by-side images to write"),
-        device: Device = "auto",
-        seed: Seed = 0,
-    ) -> None:
-        """Reconstruct held-out episodes from two reference views; PSNR/SSIM/LPIPS on reference + novel views."""
-        from gaudp.recon.compare import compare, format_table
+    if scale_cap is not None and scale_cap not in SCALE_CAPS:  # before episodes are loaded, not after
+        raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
+    _threads(threads)
+    tcfg = _train_cfg(preset, "finetune", recipe, out, steps=steps, batch_size=batch_size, lr=lr,
+                      alpha_depth=alpha_depth, pose_weight=pose_weight, ssim_weight=ssim_weight,
+                      aniso_weight=aniso_weight, aniso_ratio=aniso_ratio, val_ratio=val_ratio,
+                      frame_stride=frame_stride, ckpt_every=ckpt_every, seed=seed)
+    store = EpisodeStore.open(data)
+    train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
+    loaded = load_checkpoint(init)
+    mcfg = loaded.model.cfg
+    batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
+    seeds = run_lineage(loaded.meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps])
+    summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
+                    extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps, **seeds},
+                    init_overrides={"scale_cap": scale_cap} if scale_cap else None, lpips_weights=lpips_weights)
+    typer.echo(json.dumps(summary, indent=2))
 
-        result = compare(a, b, data, out, frames_per_episode=frames, max_episodes=max_episodes, device=device,
-                         seed=seed, images=images)
-        typer.echo(format_table(result))
-        typer.echo(f"images and compare.json in {out}")
+
+@app.command("slim")
+def slim(
+    init: Path = typer.Option(..., "--init", help="trained reconstructor checkpoint (the teacher)"),
+    data: Path = typer.Option(..., "--data", help="episode store whose training episodes drive the distillation"),
+    out: Path = typer.Option(Path("runs/recon/slim"), "--out", help="run directory (resumes if present)"),
+    preset: Preset = "cpu",
+    head_channels: int = typer.Option(None, "--head-channels", help="the slim heads' width (teacher's: 32)"),
+    steps: int = typer.Option(None, "--steps"),
+    batch_size: int = typer.Option(None, "--batch-size"),
+    lr: float = typer.Option(None, "--lr"),
+    ckpt_every: int = typer.Option(None, "--ckpt-every"),
+    device: Device = "auto",
+    seed: Seed = 0,
+    threads: Threads = None,
+    progress: Progress = True,
+) -> None:
+    """Distil the heads into narrower ones (faster GauDP inference); finetune the result after."""
+    from gaudp.config import from_dict
+    from gaudp.config import preset as get_preset
+    from gaudp.data.sampler import split_episodes
+    from gaudp.data.store import EpisodeStore
+    from gaudp.recon.checkpoint import read_meta
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.data import EpisodeBatches
+    from gaudp.recon.heldout import run_lineage
+    from gaudp.recon.slim import SlimConfig, distill_heads
+
+    _threads(threads)
+    kw = {"head_channels": head_channels, "steps": steps, "batch_size": batch_size, "lr": lr,
+          "ckpt_every": ckpt_every, "seed": seed}
+    scfg = dataclasses.replace(get_preset(SlimConfig, preset), **{k: v for k, v in kw.items() if v is not None})
+    meta = read_meta(init)
+    teacher_cfg = from_dict(ReconConfig, meta["model"])
+    teacher_channels = teacher_cfg.head_channels
+    if scfg.head_channels >= teacher_channels:  # before episodes are loaded, not after
+        raise BadInputError(f"--head-channels {scfg.head_channels}: must be below the teacher's {teacher_channels}")
+    store = EpisodeStore.open(data)
+    # the teacher's own training episodes when it records them, so its held-out split stays unseen
+    train_eps = meta.get("train_episodes") or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
+    heldout = [e for e in range(len(store)) if e not in set(train_eps)]
+    batches = EpisodeBatches(store, train_eps, teacher_cfg, progress=progress)
+    seeds = run_lineage(meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps])
+    summary = distill_heads(out, init, batches, scfg, device=device, progress=progress,
+                            extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": heldout,
+                                        **seeds})
+    typer.echo(json.dumps(summary, indent=2))
+
+
+@app.command("curves")
+def curves(
+    run: Path = typer.Option(..., "--run", help="run directory (holds metrics.jsonl)"),
+    out: Path = typer.Option(None, "--out", help="PNG path (default RUN/curves.png)"),
+    window: int = typer.Option(25, "--window", help="moving-average window in steps"),
+) -> None:
+    """Plot a run's loss / held-out PSNR / depth / pose curves to a PNG."""
+    from gaudp.recon.curves import plot_curves
+
+    typer.echo(str(plot_curves(run, out or run / "curves.png", window=window)))
 
 
 def _scene_cfg(preset_name: str, num_scenes: int | None):

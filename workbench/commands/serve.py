@@ -2,7 +2,9 @@
 
 Glue only: resolve and check paths, build the rollout source the app is given, call the library.
 Records and checkpoints load only from paths given on the command line or from the configured record
-folders (--records-dir, default recordings/); the browser can only pick names from that list.
+folders (--records-dir, default recordings/); the browser can only pick names from that list. Replays run only
+for the evaluations found under --results (default: the repository's results/), each with the checkpoint
+gaudp.evaluate.resolve finds for it; `record --compare A B` replays two checkpoint dirs on one seed.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 import typer
 
 from gaudp.errors import BadInputError
-from workbench.options import Device, Preset
+from workbench.options import Device, Preset, Seed, Task
 
 DEFAULT_RECORDS_DIR = Path("recordings")
 
@@ -65,7 +67,7 @@ def _base_poses(task: str) -> np.ndarray | None:
     spec = TASKS.get(task)
     if spec is None:
         return None
-    from workbench.app.replay import base_pose
+    from gaudp.evaluate.rollout import base_pose
 
     return np.stack([base_pose(a.p, a.yaw_deg) for a in spec.arms])
 
@@ -131,21 +133,47 @@ def shipped_policy(task: str) -> Path | None:
     return p if (p / "meta.json").is_file() else None
 
 
+def default_results() -> Path | None:
+    """The repository's results/ folder (every committed plan), what the Results tab opens without --results."""
+    from workbench.demo import ROOT
+
+    p = ROOT / "results"
+    return p if p.is_dir() else None
+
+
+def results_source(results: Path | None, cache_dir: Path | None):
+    """What the Results and Compare tabs browse: `results` (default: default_results()), replays cached in
+    `cache_dir` (default: gaudp.evaluate.replay.default_cache_dir())."""
+    from workbench.app.replays import ResultsSource
+
+    if results is not None and not Path(os.path.expanduser(str(results))).is_dir():
+        raise BadInputError(f"expected a folder of evaluations (results/<plan>), got {str(results)!r}", field="results")
+    if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
+        raise BadInputError(f"expected a folder, got the file {str(cache_dir)!r}", field="cache_dir")
+    folder = Path(os.path.expanduser(str(results))) if results is not None else default_results()
+    return ResultsSource(folder, cache_dir)
+
+
 def serve_cmd(
     record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) to show."),
     ckpt: Path = typer.Option(None, "--ckpt", help="Policy checkpoint: the page's button runs its rollouts."),
-    task: str = typer.Option(None, "--task", help="Task id for rollouts (without --ckpt: the expert)."),
+    task: Task = None,
     host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind; loopback unless you say otherwise."),
     port: int = typer.Option(8080, "--port", help="Port (viser moves to the next free one if busy)."),
     records_dir: list[Path] = typer.Option(None, "--records-dir", help="Folders whose records the page may offer."),
-    seed: int = typer.Option(1000, "--seed", help="First rollout seed when no --record is given."),
+    seed: Seed = 1000,
     preset: Preset = "cpu",
     profile: str = typer.Option("fast", "--profile", help="Render profile for expert rollouts."),
     device: Device = "auto",
     max_seconds: float = typer.Option(0.0, "--max-seconds", help="Stop after this long (0 = run until Ctrl-C)."),
+    results: Path = typer.Option(None, "--results", help="Evaluations the Results tab lists and replays "
+                                 "(e.g. results/cpu-main; default: the repository's results/, every plan)."),
+    cache_dir: Path = typer.Option(None, "--cache-dir", help="Where replays are cached "
+                                   "(default: $GAUDP_CACHE/replays, i.e. ~/.cache/gaudp/replays)."),
 ) -> None:
     """Serve the workbench: Gaussians, cameras, dispatched grids, action chunks and recon metrics on one timeline."""
     t_start = time.monotonic()
+    browse = results_source(results, cache_dir)
     if record is None and task is None and ckpt is None:  # a bare `serve` opens what `make demo` opens
         record, ckpt, task = bundled_default()
         if record is None and task is None:
@@ -182,9 +210,11 @@ def serve_cmd(
 
         # with a record to show, the page gets it first and the policy (torch, the simulator) loads after
         rollout_fn = make_rollout_fn() if rec is None else None
-        app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu)
+        app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu, results=browse)
         app.wait_idle(120, overlays=False)
         typer.echo(f"workbench: first frame ready {time.monotonic() - t_start:.2f} s after start")
+        if browse.results_dir is not None:
+            typer.echo(f"workbench: results from {browse.results_dir}, replays cached in {browse.cache_dir}")
         if rec is not None and (later := make_rollout_fn()) is not None:
             app.set_rollout_fn(later)
             typer.echo("workbench: rollouts ready")
@@ -211,8 +241,8 @@ def record_cmd(
     episode: int = typer.Option(0, "--episode", help="Episode index in the store."),
     record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) instead of a store."),
     rollout: bool = typer.Option(False, "--rollout", help="Run a new episode (--task, --seed; --ckpt or the expert)."),
-    task: str = typer.Option(None, "--task", help="--rollout: task id."),
-    seed: int = typer.Option(1000, "--seed", help="--rollout: episode seed (1000+ are evaluation seeds)."),
+    task: Task = None,
+    seed: Seed = 1000,
     ckpt: Path = typer.Option(None, "--ckpt", help="--rollout: policy run or checkpoint dir (default: the expert)."),
     max_steps: int = typer.Option(None, "--max-steps", help="--rollout: step limit (default: the task's)."),
     recon_a: Path = typer.Option(None, "--recon-a", help="Reconstructor checkpoint shown as `pretrained`."),
@@ -224,17 +254,32 @@ def record_cmd(
     gaussians_every: int = typer.Option(4, "--gaussians-every", help="Store replay: depth Gaussians every k steps (0 = none)."),
     rrd_gaussians_every: int = typer.Option(1, "--rrd-gaussians-every", help="Log every k-th Gaussian field in the .rrd."),
     max_gaussians: int = typer.Option(200_000, "--max-gaussians", help="Cap per logged Gaussian field."),
+    compare: tuple[Path, Path] | None = typer.Option(None, "--compare", metavar="A B",
+                                              help="Two policy checkpoint dirs of --task, replayed on --seed "
+                                                   "and written as one A/B .rrd."),
+    inference_steps: int = typer.Option(None, "--inference-steps", min=1,
+                                        help="--compare: denoising steps (default: each policy's own)."),
+    cache_dir: Path = typer.Option(None, "--cache-dir", help="--compare: replay cache (default: serve's)."),
 ) -> None:
     """Write an .rrd (rerun) of an expert episode from a store, a saved record, or a new rollout.
 
     With --recon-a/--recon-b the reconstructors' own Gaussians (pretrained / finetuned), the dispatched grids
-    and a recon panel (renders, PSNR / SSIM / LPIPS) replace whatever fields the episode had.
+    and a recon panel (renders, PSNR / SSIM / LPIPS) replace whatever fields the episode had. With
+    --compare A B, two policies on one seed as one A/B recording whose blueprint opens on the comparison.
     """
     from workbench.app.record_io import load_record, save_record
     from workbench.rerun_log import write_rrd
 
+    pair = [p for p in (compare or ()) if p is not None]
+    if pair:
+        if sum([store is not None, record is not None, rollout]) or len(pair) != 2:
+            raise BadInputError("record: --compare A B takes two checkpoint dirs, without --store, --record or "
+                                "--rollout")
+        return compare_rrd(pair, task, seed, out, inference_steps=inference_steps, max_steps=max_steps,
+                           device=device, cache_dir=cache_dir, max_gaussians=max_gaussians)
     if sum([store is not None, record is not None, rollout]) != 1:
-        raise BadInputError("record: pass exactly one of --store STORE (with --episode I), --record PATH or --rollout")
+        raise BadInputError("record: pass exactly one of --store STORE (with --episode I), --record PATH, --rollout "
+                            "or --compare A B")
     if rollout and task is None:
         raise BadInputError("--rollout: also pass --task TASK")
     if not rollout and ckpt is not None:
@@ -286,6 +331,49 @@ def record_cmd(
                f"{'success' if rec.success else 'failure'})")
 
 
-def register(app: typer.Typer) -> None:
-    app.command("serve")(serve_cmd)
-    app.command("record")(record_cmd)
+def _compare_choice(path: Path, who: str, task: str, protocol):
+    """A --compare checkpoint as a PolicyChoice; a missing dir or another task's policy is a one-line error."""
+    import json
+
+    from workbench.app.replays import PolicyChoice
+
+    p = Path(os.path.expanduser(str(path)))
+    try:
+        meta = json.loads((p / "meta.json").read_text())
+    except (OSError, ValueError):
+        raise BadInputError(f"{who} {str(path)!r} is not a policy checkpoint dir (no readable meta.json)",
+                            field="compare") from None
+    if meta.get("task") != task:
+        raise BadInputError(f"{who} {str(path)!r} is a policy of {meta.get('task')}, not of --task {task}",
+                            field="compare")
+    ablation = meta.get("ablation", "none")
+    kind = f"{meta.get('policy_kind')}" + ("" if ablation == "none" else f"/{ablation}")
+    return PolicyChoice(f"{kind} · {p.name}", task, p.resolve(), protocol, f"`{p}`")
+
+
+def compare_rrd(pair: list[Path], task: str | None, seed: int, out: Path | None, *, inference_steps: int | None,
+                max_steps: int | None, device: str, cache_dir: Path | None, max_gaussians: int) -> None:
+    """`record --compare A B`: both policies replayed on `seed` (through the replay cache), one A/B .rrd."""
+    from gaudp.evaluate.replay import Protocol
+    from gaudp.sim import check_task
+    from workbench.app.replays import ResultsSource
+    from workbench.rerun_compare import write_compare_rrd
+
+    if task is None:
+        raise BadInputError("--compare: also pass --task TASK")
+    check_task(task)
+    if out is not None and out.suffix != ".rrd":
+        raise BadInputError(f"--out: expected a .rrd file name, got {str(out)!r}")
+    if device == "auto":
+        import torch
+
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    proto = Protocol(task, inference_steps=inference_steps, max_steps=max_steps, device=device.split(":")[0])
+    a, b = (_compare_choice(p, who, task, proto) for p, who in zip(pair, ("A", "B"), strict=True))
+    ra, rb = ResultsSource(None, cache_dir).compare(a, b, seed)
+    for who, rep in (("A", ra), ("B", rb)):
+        rec = rep.record
+        typer.echo(f"{who}: {rec.source}, {'success' if rec.success else 'failure'} in {rec.meta.get('steps')} steps "
+                   f"({'from the cache' if rep.cached else f'replayed in {rep.seconds:.0f} s'}: {rep.path})")
+    path = write_compare_rrd(ra.record, rb.record, out, labels=(a.label, b.label), max_gaussians=max_gaussians)
+    typer.echo(f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB)")

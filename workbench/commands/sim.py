@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from gaudp.errors import GaudpError
-from workbench.errors import fail
+from workbench.options import Seed, Task
 
 
 def tasks() -> None:
@@ -21,26 +22,18 @@ def tasks() -> None:
 
 
 def render(
-    task: str = typer.Argument(..., help="task id, e.g. LiftBarrier-rf (see `gaudp-workbench tasks`)"),
-    seed: int = typer.Option(0, "--seed", help="episode seed (fixes the layout)"),
+    task: Task,
+    seed: Seed = 0,
     profile: str = typer.Option("fast", "--profile", help="render profile: fast | paper"),
-    out: str = typer.Option("renders", "--out", help="output directory"),
+    out: Path = typer.Option(Path("renders"), "--out", help="output directory"),
     width: int = typer.Option(None, "--width", help="override the profile's image width"),
     height: int = typer.Option(None, "--height", help="override the profile's image height"),
     sim_backend: str = typer.Option("cpu", "--sim-backend", help="cpu | gpu | auto"),
 ) -> None:
-    """Reset TASK with --seed and write every camera's RGB, depth (16-bit mm) and a depth preview as PNGs."""
+    """Reset --task with --seed and write every camera's RGB, depth (16-bit mm) and a depth preview as PNGs."""
     from gaudp.sim.render import render_task
 
-    try:
-        paths = render_task(task, seed, out, profile=profile, sim_backend=sim_backend, width=width, height=height)
-    except GaudpError as e:
-        fail(str(e))
+    paths = render_task(task, seed, out, profile=profile, sim_backend=sim_backend, width=width, height=height)
     typer.echo(f"wrote {len(paths)} files to {paths[0].parent}")
     for p in paths:
         typer.echo(f"  {p}")
-
-
-def register(app: typer.Typer) -> None:
-    app.command("tasks")(tasks)
-    app.command("render")(render)

@@ -18,7 +18,7 @@ def solution_for(task: str) -> Callable:
     from gaudp.sim import TASK_FILES
 
     if task not in TASK_FILES:
-        raise BadInputError(f"TASK: no expert solution for {task!r}; valid: {', '.join(TASK_FILES)}")
+        raise BadInputError(f"no expert solution for {task!r}; valid: {', '.join(TASK_FILES)}", field="task")
     return importlib.import_module(f"gaudp.experts.solutions.{TASK_FILES[task]}").solve
 
 

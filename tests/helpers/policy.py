@@ -1,4 +1,4 @@
-"""Shared helpers for the policy tests: batches of the right shapes and a tiny real reconstructor."""
+"""Policy test helpers: batches of the right shapes and a tiny real reconstructor."""
 
 from __future__ import annotations
 

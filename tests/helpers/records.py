@@ -1,5 +1,5 @@
-"""Test records for the workbench tests: an analytic table-plane scene (exact depth, known geometry) and,
-when gaudp.sim provides make_env/get_observation, real simulator steps."""
+"""Episode records for the tests: an analytic table-plane scene (exact depth, known geometry), a tiny record
+with a Gaussian field, and, when gaudp.sim provides make_env/get_observation, real simulator steps."""
 
 from __future__ import annotations
 
@@ -139,3 +139,29 @@ def sim_record(task: str = "LiftBarrier-rf", steps: int = 6, seed: int = 0, ever
     rec = EpisodeRecord(task, seed, cams, [f"panda-{i}" for i in range(A)], recs, success=False, source="test-sim",
                         meta={"agent_base_poses": np.stack(bases), "control_dt": 1.0 / 20})
     return rec, np.stack(tcp)
+
+
+def tiny_record(T: int = 3, A: int = 2, H: int = 16, W: int = 20, task: str = "LiftBarrier-rf"):
+    """A small EpisodeRecord with cameras, images, joints and a Gaussian field (for server / record tests)."""
+    rng = np.random.default_rng(0)
+    K = np.array([[20.0, 0, W / 2], [0, 20.0, H / 2], [0, 0, 1]])
+    pose = np.eye(4)
+    pose[:3, 3] = (0.0, 0.0, 1.0)
+    pose[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    cams = {f"head_camera_agent{a}": Camera(K=K, world_from_cam=pose, width=W, height=H,
+                                            name=f"head_camera_agent{a}") for a in range(A)}
+    steps = []
+    for t in range(T):
+        n = 50
+        g = {"means": rng.normal(size=(n, 3)).astype(np.float32) * 0.1,
+             "quats": np.tile(np.array([1, 0, 0, 0], np.float32), (n, 1)),
+             "scales": np.full((n, 3), 0.01, np.float32), "opacities": np.full(n, 0.9, np.float32),
+             "colors": rng.uniform(size=(n, 3)).astype(np.float32)}
+        steps.append(StepRecord(
+            step=t, success=t == T - 1,
+            rgb={c: rng.integers(0, 255, (H, W, 3), dtype=np.uint8) for c in cams},
+            depth={c: np.ones((H, W), np.float32) for c in cams},
+            qpos=np.zeros((A, 9), np.float32), action=np.zeros((A, 8), np.float32),
+            gaussians=g if t == 0 else None, gaussians_frame_world_from=np.eye(4) if t == 0 else None))
+    return EpisodeRecord(task=task, seed=0, cameras=cams, agent_names=[f"panda-{a}" for a in range(A)],
+                         steps=steps, success=True, source="test")

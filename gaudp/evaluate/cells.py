@@ -1,0 +1,132 @@
+"""Evaluated cells: one results folder (`results/<plan>/<task>/<method>[@protocol]/`) per row of a results view.
+
+A cell is what `gaudp eval` left behind (results.json and episodes.jsonl), read as the row a researcher
+starts from: task, method, successes with the Wilson interval, the paper's number for the same task and
+method, and its episodes with failures first, which is where "why did this fail?" begins.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+from gaudp.evaluate.tables import ABLATION_ROWS, MAIN_ROWS, TASK_ORDER, find_results, method_name, protocol_of
+
+_METHOD_ORDER = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One logged episode: the line of episodes.jsonl a replay has to reproduce."""
+
+    seed: int
+    success: bool
+    steps: int
+    first_success_step: int | None
+
+    @property
+    def label(self) -> str:
+        if self.success:
+            return f"✓ seed {self.seed} · success at step {self.first_success_step} · {self.steps} steps"
+        return f"✗ seed {self.seed} · failure · {self.steps} steps"
+
+
+@dataclass(frozen=True, eq=False)
+class Cell:
+    """One evaluation: `folder` holds its results.json (read into `result`) and episodes.jsonl."""
+
+    folder: Path
+    result: dict
+    root: Path  # the results folder it was found under (names it in the UI)
+
+    @property
+    def task(self) -> str:
+        return str(self.result["task"])
+
+    @property
+    def method(self) -> str:
+        """The paper's row name for this policy kind and ablation (GauDP, DP, w/ unify coor., ...)."""
+        return method_name(self.result)
+
+    @property
+    def protocol(self) -> str:
+        """The plan's eval protocol name ('' for the plan's main one)."""
+        return protocol_of(self.result)
+
+    @property
+    def plan(self) -> str:
+        return str((self.result.get("plan") or {}).get("name") or self.folder.parent.parent.name)
+
+    @property
+    def name(self) -> str:
+        """A stable id: the cell's folder relative to the results folder (what a browser may send back)."""
+        return self.folder.relative_to(self.root).as_posix() if self.folder.is_relative_to(self.root) else str(self.folder)
+
+    @property
+    def successes(self) -> int:
+        return int(self.result["successes"])
+
+    @property
+    def episodes(self) -> int:
+        return int(self.result["episodes"])
+
+    @property
+    def wilson(self) -> tuple[float, float]:
+        lo, hi = self.result["wilson95"]
+        return float(lo), float(hi)
+
+    @property
+    def paper(self) -> int | None:
+        """The paper's success rate (%) for this task and method, None where the paper has no such row."""
+        from gaudp.sim import TASKS
+
+        spec = TASKS.get(self.task)
+        return None if spec is None else spec.paper_success.get(self.method)
+
+    @property
+    def sampler(self) -> str:
+        steps = self.result.get("inference_steps")
+        return "the policy's own denoising steps" if steps is None else f"{steps} denoising steps"
+
+    def summary(self) -> str:
+        """'94/100 = 94.0 % [87.5, 97.2]' (Wilson 95 %)."""
+        lo, hi = self.wilson
+        return (f"{self.successes}/{self.episodes} = {100 * self.successes / self.episodes:.1f} % "
+                f"[{100 * lo:.1f}, {100 * hi:.1f}]")
+
+    @property
+    def row_label(self) -> str:
+        """One short line per row (it is a button's label): method (and protocol), successes with the interval
+        in whole percent, the paper's number."""
+        lo, hi = self.wilson
+        paper = "paper -" if self.paper is None else f"paper {self.paper}%"
+        proto = f"@{self.protocol}" if self.protocol else ""
+        return f"{self.method}{proto} · {self.successes}/{self.episodes} [{100 * lo:.0f}–{100 * hi:.0f}%] · {paper}"
+
+    @cached_property
+    def logged(self) -> list[Episode]:
+        """The cell's episodes, failures first, each group by seed."""
+        from gaudp.evaluate.eval import EPISODES_FILE, read_results
+
+        rows, _ = read_results(self.folder / EPISODES_FILE)
+        eps = [Episode(int(r["seed"]), bool(r["success"]), int(r["steps"]),
+                       None if r.get("first_success_step") is None else int(r["first_success_step"])) for r in rows]
+        return sorted(eps, key=lambda e: (e.success, e.seed))
+
+    def episode(self, seed: int) -> Episode | None:
+        return next((e for e in self.logged if e.seed == int(seed)), None)
+
+
+def _order(cell: Cell) -> tuple:
+    task = TASK_ORDER.index(cell.task) if cell.task in TASK_ORDER else len(TASK_ORDER)
+    return cell.plan, task, _METHOD_ORDER.get(cell.method, len(_METHOD_ORDER)), cell.method, cell.protocol
+
+
+def find_cells(root: str | os.PathLike) -> list[Cell]:
+    """Every finished evaluation under `root` (a plan's results folder or a folder of plans), in table order:
+    plan, then the paper's task order, then the paper's method order, then protocol."""
+    root = Path(root).resolve()
+    cells = [Cell(Path(r.pop("path")), r, root) for r in find_results(root) if r.get("source", "policy") == "policy"]
+    return sorted(cells, key=_order)

@@ -1,0 +1,128 @@
+"""Evaluated cells read from the committed results, the checkpoint rule for a cell, and the replay protocol and
+cache key. Expected numbers are the committed results' own, as the README quotes them."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from gaudp.errors import BadInputError
+from gaudp.evaluate.cells import find_cells
+from gaudp.evaluate.replay import Protocol, replay_key
+from gaudp.evaluate.resolve import resolve_cell_checkpoint
+from tests.helpers.paths import ROOT
+
+LB_FRAMES = ROOT / "results" / "cpu-lb-frames"
+DP = ROOT / "checkpoints" / "dp_LiftBarrier-rf_cpu"
+GAUDP = ROOT / "checkpoints" / "gaudp_LiftBarrier-rf_cpu"
+RUN = Path("runs") / "gaudp" / "checkpoints" / "step_00008000"
+
+
+def test_cells_of_the_committed_lb_frames_plan():
+    cells = find_cells(LB_FRAMES)
+    rows = [(c.name, c.successes, c.episodes, c.paper) for c in cells]
+    assert rows == [  # the paper's method order (DP before GauDP, ablations last), each protocol after the main one
+        ("LiftBarrier-rf/dp", 84, 100, 9), ("LiftBarrier-rf/dp@ddpm100", 36, 50, 9),
+        ("LiftBarrier-rf/gaudp", 94, 100, 72), ("LiftBarrier-rf/gaudp@ddpm100", 47, 50, 72),
+        ("LiftBarrier-rf/gaudp-unify_coords", 98, 100, 30),
+    ]
+    gaudp = cells[2]
+    assert gaudp.row_label == "GauDP · 94/100 [88–97%] · paper 72%"
+    assert gaudp.summary() == "94/100 = 94.0 % [87.5, 97.2]"
+    assert [e.seed for e in gaudp.logged[:7]] == [1012, 1029, 1031, 1040, 1041, 1046, 1000]  # failures first
+    assert all(not e.success and e.steps == 500 for e in gaudp.logged[:6])
+    first = gaudp.episode(1000)
+    assert (first.success, first.steps, first.first_success_step) == (True, 83, 82)
+    assert first.label == "✓ seed 1000 · success at step 82 · 83 steps"
+    assert gaudp.episode(999) is None
+
+
+def _repo(tmp_path: Path, plan_entry: str | None = None) -> Path:
+    """A repository with the shipped DP and GauDP exports' meta.json (enough to be found), one plan; the GauDP
+    export names RUN (which does not exist) as the run it was exported from."""
+    for src in (DP, GAUDP):
+        meta = json.loads((src / "meta.json").read_text())
+        if src == GAUDP:
+            meta["exported"]["from"] = str(tmp_path / RUN)
+        (tmp_path / "checkpoints" / src.name).mkdir(parents=True)
+        (tmp_path / "checkpoints" / src.name / "meta.json").write_text(json.dumps(meta))
+    (tmp_path / "plans").mkdir()
+    table = f'[checkpoints]\n"LiftBarrier-rf/gaudp" = "{plan_entry}"\n' if plan_entry else ""
+    (tmp_path / "plans" / "p.toml").write_text(f'name = "p"\n{table}')
+    return tmp_path
+
+
+def _result(kind: str, ckpt: str | None, plan: str = "p") -> dict:
+    return {"task": "LiftBarrier-rf", "policy_kind": kind, "ablation": "none", "ckpt": ckpt,
+            "plan": {"name": plan, "method": kind, "preset": "cpu"}}
+
+
+def test_checkpoint_rule_recorded_then_this_repository_then_plan_then_shipped(tmp_path):
+    root = _repo(tmp_path, plan_entry="checkpoints/gaudp_LiftBarrier-rf_cpu")
+    cell = root / "results" / "p" / "LiftBarrier-rf" / "dp"
+    relative = resolve_cell_checkpoint(_result("dp", "checkpoints/dp_LiftBarrier-rf_cpu"), cell, root)
+    assert (relative.rule, relative.path) == ("recorded", root / "checkpoints" / "dp_LiftBarrier-rf_cpu")
+    assert relative.evaluated and not relative.export_of_evaluated
+    absolute = resolve_cell_checkpoint(_result("dp", str(root / "checkpoints" / "dp_LiftBarrier-rf_cpu")), cell, root)
+    assert absolute.rule == "recorded"
+    moved = resolve_cell_checkpoint(_result("dp", "/elsewhere/clone/checkpoints/dp_LiftBarrier-rf_cpu"), cell, root)
+    assert (moved.rule, moved.path.name) == ("recorded, under this repository", "dp_LiftBarrier-rf_cpu")
+    assert "found in this repository" in moved.describe(root)
+
+    by_plan = resolve_cell_checkpoint(_result("gaudp", str(root / RUN)), cell, root)  # the run is not here
+    assert (by_plan.rule, by_plan.path.name) == ("plan", "gaudp_LiftBarrier-rf_cpu")
+    assert by_plan.export_of_evaluated and not by_plan.evaluated
+    assert "the float16 export of the evaluated run" in by_plan.describe(root)
+    other_run = resolve_cell_checkpoint(_result("gaudp", str(root / "runs" / "other" / "step_1")), cell, root)
+    assert other_run.rule == "plan" and not other_run.export_of_evaluated
+
+    shipped = resolve_cell_checkpoint(_result("dp", "/nowhere/run/step_1"), cell, root)
+    assert (shipped.rule, shipped.path.name) == ("shipped", "dp_LiftBarrier-rf_cpu")
+    assert not shipped.export_of_evaluated and "not the evaluated checkpoint" in shipped.describe(root)
+
+
+def test_checkpoint_rule_skips_another_tasks_policy_and_says_when_nothing_fits(tmp_path):
+    root = _repo(tmp_path, plan_entry="checkpoints/dp_LiftBarrier-rf_cpu")  # a DP where the GauDP should be
+    cell = root / "results" / "p" / "LiftBarrier-rf" / "gaudp"
+    skipped = resolve_cell_checkpoint(_result("gaudp", "/nowhere/run/step_1"), cell, root)
+    assert (skipped.rule, skipped.path.name) == ("shipped", "gaudp_LiftBarrier-rf_cpu")
+    other = {**_result("gaudp", "/nowhere/run/step_1"), "task": "PlaceFood-rf"}
+    with pytest.raises(BadInputError, match=r"results\.json: its checkpoint '/nowhere/run/step_1' is not on this"):
+        resolve_cell_checkpoint(other, cell, root)
+
+
+def test_the_committed_gaudp_cell_names_the_export_it_replays_with():
+    cell = next(c for c in find_cells(LB_FRAMES) if c.name == "LiftBarrier-rf/gaudp")
+    if Path(cell.result["ckpt"]).exists():
+        pytest.skip("the evaluated run's own checkpoint is on this machine")
+    ck = resolve_cell_checkpoint(cell.result, cell.folder)
+    assert ck.path == GAUDP.resolve() and ck.rule == "plan" and ck.export_of_evaluated
+
+
+def test_protocol_is_what_the_eval_recorded():
+    cells = {c.name: c for c in find_cells(LB_FRAMES)}
+    dp = Protocol.of_result(cells["LiftBarrier-rf/dp"].result)
+    assert dp == Protocol("LiftBarrier-rf", inference_steps=10, max_steps=None, profile="fast", success_check="step",
+                          recon_dtype="auto", robustness=(), device="cpu", threads=1)
+    gaudp = Protocol.of_result(cells["LiftBarrier-rf/gaudp@ddpm100"].result)
+    assert (gaudp.inference_steps, gaudp.recon_dtype) == (100, "float32")
+    assert gaudp.describe() == ("100 denoising steps, the task's step limit, profile fast, success checked every "
+                                "step, reconstructor float32, cpu")
+
+
+def test_replay_key_follows_checkpoint_bytes_seed_and_protocol(tmp_path):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    shutil.copy(DP / "meta.json", ckpt / "meta.json")
+    (ckpt / "model.safetensors").write_bytes(b"weights v1")
+    p = Protocol("LiftBarrier-rf", inference_steps=10)
+    key = replay_key(ckpt, 1012, p)
+    assert key == replay_key(ckpt, 1012, Protocol("LiftBarrier-rf", inference_steps=10))
+    others = {replay_key(ckpt, 1013, p), replay_key(ckpt, 1012, Protocol("LiftBarrier-rf", inference_steps=100)),
+              replay_key(ckpt, 1012, p, depth=True)}
+    (ckpt / "model.safetensors").write_bytes(b"weights v2")
+    others.add(replay_key(ckpt, 1012, p))
+    assert key not in others and len(others) == 4

@@ -1,0 +1,21 @@
+"""The `gaudp-workbench` command line invoked in-process."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from typer.testing import CliRunner
+
+
+def invoke(args: Sequence[str]):
+    """Run `gaudp-workbench ARGS` through Typer's CliRunner; returns its Result (exit_code, output)."""
+    from workbench.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def error_of(result) -> str:
+    """The one `error:` line a failed command printed (exit code 2); fails the test if there is not exactly one."""
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    assert result.exit_code == 2 and len(lines) == 1, (result.exit_code, result.output, result.exception)
+    return lines[0]
