@@ -55,15 +55,22 @@ def main() -> None:
         r = measure(args.task, args.profile, seeds, two_pass)
         rows[name] = r
         per_ep = r["wall_s"] / max(len(seeds), 1)
-        shares = {k: 100 * r[k] / r["wall_s"] for k in ("plan_s", "physics_s", "render_s", "store_s", "other_s")}
-        print(f"{name:>20}: {3600 / per_ep:6.1f} episodes/h ({per_ep:.1f} s/episode, {r['ok']}/{len(seeds)} ok, "
-              f"{r['steps'] / max(r['ok'], 1):.0f} steps, env setup {r['setup_s']:.1f} s); time share: "
-              + ", ".join(f"{k[:-2]} {v:.0f}%" for k, v in shares.items()), flush=True)
+        shares = {
+            k: 100 * r[k] / r["wall_s"] for k in ("plan_s", "physics_s", "render_s", "store_s", "other_s")
+        }
+        print(
+            f"{name:>20}: {3600 / per_ep:6.1f} episodes/h ({per_ep:.1f} s/episode, {r['ok']}/{len(seeds)} ok, "
+            f"{r['steps'] / max(r['ok'], 1):.0f} steps, env setup {r['setup_s']:.1f} s); time share: "
+            + ", ".join(f"{k[:-2]} {v:.0f}%" for k, v in shares.items()),
+            flush=True,
+        )
     base, new = rows["one-pass (baseline)"], rows["two-pass"]
     ratio = base["wall_s"] / new["wall_s"]
     t50 = 50 * new["wall_s"] / len(seeds) / 60
-    print(f"two-pass / one-pass speed ratio: {ratio:.2f}x; 50 demos with one worker ~ {t50:.0f} min "
-          f"({'meets' if t50 <= 60 else 'misses'} the 1 h goal)")
+    print(
+        f"two-pass / one-pass speed ratio: {ratio:.2f}x; 50 demos with one worker ~ {t50:.0f} min "
+        f"({'meets' if t50 <= 60 else 'misses'} the 1 h goal)"
+    )
 
 
 if __name__ == "__main__":

@@ -26,10 +26,21 @@ def main(argv: list[str] | None = None) -> int:
         r = survey(task, range(a, b))
         lo, hi = (min(r.lengths), max(r.lengths)) if r.lengths else (0, 0)
         fails = ", ".join(f"{s}: {why}" for s, why in r.failures.items()) or "-"
-        print(f"| {task} | {r.successes}/{len(r.seeds)} | {r.mean_length:.0f} ({lo}-{hi}) | "
-              f"{TASKS[task].robofactory_length} | {r.seconds / len(r.seeds):.2f} | {fails} |", flush=True)
-        rows.append({"task": task, "successes": r.successes, "seeds": len(r.seeds), "lengths": r.lengths,
-                     "failures": r.failures, "seconds": r.seconds})
+        print(
+            f"| {task} | {r.successes}/{len(r.seeds)} | {r.mean_length:.0f} ({lo}-{hi}) | "
+            f"{TASKS[task].robofactory_length} | {r.seconds / len(r.seeds):.2f} | {fails} |",
+            flush=True,
+        )
+        rows.append(
+            {
+                "task": task,
+                "successes": r.successes,
+                "seeds": len(r.seeds),
+                "lengths": r.lengths,
+                "failures": r.failures,
+                "seconds": r.seconds,
+            }
+        )
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=1)

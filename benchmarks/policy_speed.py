@@ -87,19 +87,30 @@ def make_recon(preset_name: str, device, path: str | None = None):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="cpu")
-    ap.add_argument("--kinds", default=",".join(KINDS), help="comma-separated policy kinds (dp is always timed)")
+    ap.add_argument(
+        "--kinds", default=",".join(KINDS), help="comma-separated policy kinds (dp is always timed)"
+    )
     ap.add_argument("--arms", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--inference-repeats", type=int, default=7, help="median over this many calls per kind")
     ap.add_argument("--device", default="auto")
-    ap.add_argument("--keep-denormals", action="store_true",
-                    help="leave subnormal floats on (rollouts flush them; see gaudp.policy.diffusion.flush_denormals)")
-    ap.add_argument("--recon", default=None, help="GauDP's reconstructor checkpoint (default: the preset's, random)")
-    ap.add_argument("--recon-dtype", default="auto", choices=TRUNK_DTYPE_CHOICES,
-                    help="GauDP's reconstructor blocks (auto: bfloat16 where native, as rollouts run them); "
-                         "when not float32, a float32 GauDP is timed beside it as gaudp_fp32")
+    ap.add_argument(
+        "--keep-denormals",
+        action="store_true",
+        help="leave subnormal floats on (rollouts flush them; see gaudp.policy.diffusion.flush_denormals)",
+    )
+    ap.add_argument(
+        "--recon", default=None, help="GauDP's reconstructor checkpoint (default: the preset's, random)"
+    )
+    ap.add_argument(
+        "--recon-dtype",
+        default="auto",
+        choices=TRUNK_DTYPE_CHOICES,
+        help="GauDP's reconstructor blocks (auto: bfloat16 where native, as rollouts run them); "
+        "when not float32, a float32 GauDP is timed beside it as gaudp_fp32",
+    )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     flushed = False if args.keep_denormals else flush_denormals()
@@ -110,7 +121,9 @@ def main() -> None:
     for kind in kinds:
         torch.manual_seed(0)
         cfg = make_policy_config(kind, args.preset, args.arms)
-        policy = build_policy(cfg, make_recon(args.preset, dev, args.recon) if kind == "gaudp" else None).to(dev)
+        policy = build_policy(cfg, make_recon(args.preset, dev, args.recon) if kind == "gaudp" else None).to(
+            dev
+        )
         batch = make_batch(cfg, args.batch_size, dev)
         one = {k: v[:1] for k, v in batch.items()}
         policy.fit_normalizer([batch])
@@ -139,7 +152,10 @@ def main() -> None:
             results["gaudp_fp32"] = dict(r)
             policy.reconstructor.set_trunk_dtype(trunk_dtype)
         unc = f" (uncached {r['train_step_uncached_s']:.2f} s)" if "train_step_uncached_s" in r else ""
-        print(f"{kind:10s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}", flush=True)
+        print(
+            f"{kind:10s} params {r['params'] / 1e6:7.2f} M  train step {r['train_step_s']:.3f} s{unc}",
+            flush=True,
+        )
     # inference: the kinds take turns within each repeat, so load on a shared machine hits them alike; a dense
     # policy has no sampler, so its one call ("dense": one expansion) is what each DP protocol is compared with
     times = {(k, c): [] for k, (policy, _) in loaded.items() for c in CALLS[policy.cfg.head]}
@@ -156,15 +172,17 @@ def main() -> None:
                     elif how is None:
                         policy.predict_chunk(one, torch.Generator().manual_seed(0))
                     else:
-                        policy.predict_chunk(one, torch.Generator().manual_seed(0), num_inference_steps=how[1],
-                                             sampler=how[0])
+                        policy.predict_chunk(
+                            one, torch.Generator().manual_seed(0), num_inference_steps=how[1], sampler=how[0]
+                        )
                     if rep:
                         times[(kind, c)].append(time.perf_counter() - t0)
     for (kind, c), v in times.items():
         results[kind]["encode_s" if c == "encode" else f"chunk_{c}_s"] = statistics.median(v)
     for kind, r in results.items():
-        chunks = "  ".join(f"{label} {r[f'chunk_{c}_s']:.3f} s" for c, label in CALL_LABELS.items()
-                           if f"chunk_{c}_s" in r)
+        chunks = "  ".join(
+            f"{label} {r[f'chunk_{c}_s']:.3f} s" for c, label in CALL_LABELS.items() if f"chunk_{c}_s" in r
+        )
         print(f"{kind:10s} encode {r['encode_s'] * 1e3:6.1f} ms  {chunks} (medians)", flush=True)
     dp, ratios = results["dp"], {}
     if "gaudp" in results:
@@ -181,13 +199,17 @@ def main() -> None:
         for c in ("ddpm100", "ddpm10", "ddim10"):
             ratios[f"{kind}_over_dp_calls_per_s_vs_dp_{c}"] = dp[f"chunk_{c}_s"] / d["chunk_dense_s"]
     if "gaudp_fp32" in results:
-        ratios["gaudp_fp32_over_dp_calls_per_s_ddpm100"] = dp["chunk_ddpm100_s"] / results["gaudp_fp32"]["chunk_ddpm100_s"]
+        ratios["gaudp_fp32_over_dp_calls_per_s_ddpm100"] = (
+            dp["chunk_ddpm100_s"] / results["gaudp_fp32"]["chunk_ddpm100_s"]
+        )
     for k, v in ratios.items():
         print(f"{k}: {v:.3f}")
     if "gaudp" in results:
         r = ratios["gaudp_over_dp_calls_per_s_ddpm100"]
-        print(f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {trunk_dtype_name(trunk_dtype)}): "
-              f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)")
+        print(
+            f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {trunk_dtype_name(trunk_dtype)}): "
+            f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)"
+        )
     print(
         json.dumps(
             {

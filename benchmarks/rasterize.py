@@ -29,8 +29,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 # (label, batch, source views, rendered views, width, height)
-GOAL_CASES = [("goal", 1, 2, 2, 128, 96), ("goal", 1, 2, 4, 128, 96), ("goal", 1, 4, 2, 128, 96),
-         ("goal", 1, 4, 4, 128, 96)]
+GOAL_CASES = [
+    ("goal", 1, 2, 2, 128, 96),
+    ("goal", 1, 2, 4, 128, 96),
+    ("goal", 1, 4, 2, 128, 96),
+    ("goal", 1, 4, 4, 128, 96),
+]
 RECON = [("recon", 2, 3, 3, 64, 48), ("recon", 1, 3, 3, 128, 96)]
 
 
@@ -41,7 +45,9 @@ def _scene(batch: int, src_views: int, views: int, W: int, H: int, seed: int = 0
     from gaudp.types import Gaussians
 
     gs = [
-        pixel_aligned_gaussians(ring_cameras(src_views, W, H), torch.Generator().manual_seed(seed + b)).flatten(1)
+        pixel_aligned_gaussians(
+            ring_cameras(src_views, W, H), torch.Generator().manual_seed(seed + b)
+        ).flatten(1)
         for b in range(batch)
     ]
     g = Gaussians(**{k: torch.cat([x.as_dict()[k] for x in gs]) for k in gs[0].as_dict()})
@@ -150,8 +156,10 @@ def main() -> None:
     configs = [GOAL_CASES[-1], RECON[0]] if args.quick else GOAL_CASES + RECON
     backends = ["numba", "torch", *(["torch-compiled"] if args.compile else []), "torch-autograd"]
     backends += [] if args.no_dense else ["dense"]
-    print(f"rasterize benchmark: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, "
-          f"{args.threads or 'default'} torch thread(s)")
+    print(
+        f"rasterize benchmark: load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs, "
+        f"{args.threads or 'default'} torch thread(s)"
+    )
     print(
         f"{'case':>6} {'BxWxH':>9} {'N':>6} {'V':>2} {'backend':>15} {'rows':>4} {'fwd s':>7} "
         f"{'fwd+bwd s':>9} {'cpu s':>6} {'1st s':>6} {'peak MB':>7} {'pairs':>8} {'dense/this':>10}"

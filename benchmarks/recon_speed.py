@@ -47,18 +47,28 @@ def _policy_baseline(views: int, repeats: int):
     d = views * cfg.arm_dim  # the normalizer's ranges only scale numbers; random ones time the same
     policy.normalizer.fit({"state": torch.rand(64, d) * 2 - 1, "action": torch.rand(64, d) * 2 - 1})
     g = torch.Generator().manual_seed(0)
-    obs = {OBS_RGB: torch.rand(1, cfg.n_obs_steps, views, 3, cfg.image_height, cfg.image_width, generator=g),
-           OBS_STATE: torch.zeros(1, cfg.n_obs_steps, views * cfg.arm_dim)}
-    return _time(lambda: policy.predict_chunk(obs, generator=torch.Generator().manual_seed(0)), repeats), cfg.n_obs_steps
+    obs = {
+        OBS_RGB: torch.rand(1, cfg.n_obs_steps, views, 3, cfg.image_height, cfg.image_width, generator=g),
+        OBS_STATE: torch.zeros(1, cfg.n_obs_steps, views * cfg.arm_dim),
+    }
+    return _time(
+        lambda: policy.predict_chunk(obs, generator=torch.Generator().manual_seed(0)), repeats
+    ), cfg.n_obs_steps
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=15)
-    ap.add_argument("--recon", default=None, help="a trained checkpoint (e.g. the slim one) instead of the preset")
-    ap.add_argument("--recon-dtype", default="auto", choices=TRUNK_DTYPE_CHOICES,
-                    help="the transformer blocks' dtype (gaudp.recon.model.ReconModel.set_trunk_dtype)")
+    ap.add_argument(
+        "--recon", default=None, help="a trained checkpoint (e.g. the slim one) instead of the preset"
+    )
+    ap.add_argument(
+        "--recon-dtype",
+        default="auto",
+        choices=TRUNK_DTYPE_CHOICES,
+        help="the transformer blocks' dtype (gaudp.recon.model.ReconModel.set_trunk_dtype)",
+    )
     args = ap.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -75,24 +85,37 @@ def main() -> None:
     if dtype != torch.float32:
         fp32_model = copy.deepcopy(model)
         model.set_trunk_dtype(dtype)
-    print(f"{what}: {cfg.image_height}x{cfg.image_width}, patch {cfg.patch_size}, head channels {cfg.head_channels}, "
-          f"{model.num_parameters() / 1e6:.2f} M params, torch threads {torch.get_num_threads()}")
-    K = torch.tensor([[cfg.image_width / 2, 0, cfg.image_width / 2], [0, cfg.image_width / 2, cfg.image_height / 2],
-                      [0, 0, 1.0]])
+    print(
+        f"{what}: {cfg.image_height}x{cfg.image_width}, patch {cfg.patch_size}, head channels {cfg.head_channels}, "
+        f"{model.num_parameters() / 1e6:.2f} M params, torch threads {torch.get_num_threads()}"
+    )
+    K = torch.tensor(
+        [
+            [cfg.image_width / 2, 0, cfg.image_width / 2],
+            [0, cfg.image_width / 2, cfg.image_height / 2],
+            [0, 0, 1.0],
+        ]
+    )
     for v in (2, 3, 4):
-        images = torch.rand(1, v, 3, cfg.image_height, cfg.image_width, generator=torch.Generator().manual_seed(v))
+        images = torch.rand(
+            1, v, 3, cfg.image_height, cfg.image_width, generator=torch.Generator().manual_seed(v)
+        )
         Kv = K.expand(1, v, 3, 3)
         t = _time(lambda images=images, Kv=Kv: reconstruct(model, images, Kv), args.repeats)
-        line = (f"views {v}: reconstruct {t * 1000:7.1f} ms per observation, blocks in {trunk_dtype_name(dtype)} "
-                f"(goal <= 100 ms: {'met' if t <= 0.1 else 'NOT met'})")
+        line = (
+            f"views {v}: reconstruct {t * 1000:7.1f} ms per observation, blocks in {trunk_dtype_name(dtype)} "
+            f"(goal <= 100 ms: {'met' if t <= 0.1 else 'NOT met'})"
+        )
         if fp32_model is not None:
             t32 = _time(lambda images=images, Kv=Kv: reconstruct(fp32_model, images, Kv), args.repeats)
             line += f" | float32 {t32 * 1000:7.1f} ms ({t32 / t:.2f}x)"
         try:
             t_dp, to = _policy_baseline(v, max(3, args.repeats // 3))
             share = to * t / (to * t + t_dp)
-            line += (f" | DP predict_chunk {t_dp * 1000:7.1f} ms; GauDP chunk = To={to} reconstructions + policy: "
-                     f"recon share {share:.0%}, ratio recon/DP {to * t / t_dp:.2f}")
+            line += (
+                f" | DP predict_chunk {t_dp * 1000:7.1f} ms; GauDP chunk = To={to} reconstructions + policy: "
+                f"recon share {share:.0%}, ratio recon/DP {to * t / t_dp:.2f}"
+            )
         except Exception as e:  # noqa: BLE001 - the baseline is another room's code; report, do not hide
             line += f" | policy baseline unavailable ({type(e).__name__}: {e})"
         print(line)

@@ -35,8 +35,15 @@ def _stock_env(width: int, height: int):
         def _default_sensor_configs(self):
             return [CameraConfig(c.uid, camera_pose(c), width, height, c.fovy, c.near, c.far) for c in cams]
 
-    return gym.make("GaudpBenchStockTwoRobotStackCube-v1", robot_uids=("panda", "panda"), obs_mode="rgb+depth",
-                    control_mode="pd_joint_pos", render_backend="cpu", sim_backend="physx_cpu", num_envs=1)
+    return gym.make(
+        "GaudpBenchStockTwoRobotStackCube-v1",
+        robot_uids=("panda", "panda"),
+        obs_mode="rgb+depth",
+        control_mode="pd_joint_pos",
+        render_backend="cpu",
+        sim_backend="physx_cpu",
+        num_envs=1,
+    )
 
 
 def _actions(env, n: int, seed: int) -> list[dict]:
@@ -83,8 +90,12 @@ def main() -> None:
 
     m_ours, m_stock = float(np.median(t_ours)), float(np.median(t_stock))
     print(f"cameras: 3 x {args.width}x{args.height}, 2 arms, {args.blocks} blocks x {args.steps} steps")
-    print(f"ours  (fast profile, {TASK}):           {1 / m_ours:7.1f} steps/s  (median {1e3 * m_ours:.1f} ms/step)")
-    print(f"stock (TwoRobotStackCube-v1, 2x panda):        {1 / m_stock:7.1f} steps/s  (median {1e3 * m_stock:.1f} ms/step)")
+    print(
+        f"ours  (fast profile, {TASK}):           {1 / m_ours:7.1f} steps/s  (median {1e3 * m_ours:.1f} ms/step)"
+    )
+    print(
+        f"stock (TwoRobotStackCube-v1, 2x panda):        {1 / m_stock:7.1f} steps/s  (median {1e3 * m_stock:.1f} ms/step)"
+    )
     print(f"ratio ours/stock: {m_stock / m_ours:.1f}x")
 
 

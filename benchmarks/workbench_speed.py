@@ -31,15 +31,25 @@ from workbench.app.record_io import save_record  # noqa: E402
 from workbench.app.server import AppConfig, start_server  # noqa: E402
 
 
-def make_record(T: int = 500, every: int = 8, gh: int = 125, gw: int = 200, A: int = 2, seed: int = 0) -> EpisodeRecord:
+def make_record(
+    T: int = 500, every: int = 8, gh: int = 125, gw: int = 200, A: int = 2, seed: int = 0
+) -> EpisodeRecord:
     """T steps, 96x128 cameras, a new A x gh x gw (= 50k for 2 x 125 x 200) field at every policy call."""
     rng = np.random.default_rng(seed)
     W, H = 128, 96
     eyes = [(-0.5, 0.1, 0.4), (0.5, -0.1, 0.4)]
-    cams = {f"head_camera_agent{i}": Camera(intrinsics_from_fov(np.pi / 2, W, H), look_at(eyes[i], (0, 0, 0)), W, H)
-            for i in range(A)}
-    cams["head_camera_global"] = Camera(intrinsics_from_fov(np.pi / 2, W, H), look_at((0, -0.7, 0.6), (0, 0, 0)), W, H)
-    gcams = {n: Camera(intrinsics_from_fov(np.pi / 2, gw, gh), c.world_from_cam, gw, gh) for n, c in cams.items()}
+    cams = {
+        f"head_camera_agent{i}": Camera(
+            intrinsics_from_fov(np.pi / 2, W, H), look_at(eyes[i], (0, 0, 0)), W, H
+        )
+        for i in range(A)
+    }
+    cams["head_camera_global"] = Camera(
+        intrinsics_from_fov(np.pi / 2, W, H), look_at((0, -0.7, 0.6), (0, 0, 0)), W, H
+    )
+    gcams = {
+        n: Camera(intrinsics_from_fov(np.pi / 2, gw, gh), c.world_from_cam, gw, gh) for n, c in cams.items()
+    }
     gdepth = {n: plane_depth(c) for n, c in gcams.items()}
     depth = {n: plane_depth(c) for n, c in cams.items()}
     home = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4])
@@ -52,18 +62,43 @@ def make_record(T: int = 500, every: int = 8, gh: int = 125, gw: int = 200, A: i
         call = t % every == 0
         g = None
         if call:
-            g = stack_views([
-                gaussians_from_depth(rng.integers(0, 255, (gh, gw, 3), dtype=np.uint8),
-                                     gdepth[n] * (1 + 0.01 * rng.standard_normal((gh, gw))).astype(np.float32), gcams[n])
-                for n in list(cams)[:A]])
+            g = stack_views(
+                [
+                    gaussians_from_depth(
+                        rng.integers(0, 255, (gh, gw, 3), dtype=np.uint8),
+                        gdepth[n] * (1 + 0.01 * rng.standard_normal((gh, gw))).astype(np.float32),
+                        gcams[n],
+                    )
+                    for n in list(cams)[:A]
+                ]
+            )
         q = np.concatenate([home + 0.3 * np.sin(t / 40), [0.04, 0.04]])
-        chunk = np.concatenate([np.tile(home, (A, 8, 1)) + 0.02 * np.arange(8)[None, :, None], np.ones((A, 8, 1))], -1)
-        steps.append(StepRecord(step=t, rgb=rgb, depth=depth, qpos=np.tile(q, (A, 1)),
-                                action=np.tile(np.append(q[:7], 1.0), (A, 1)), predicted_chunk=chunk if call else None,
-                                gaussians=g, gaussians_frame_world_from=np.eye(4) if call else None,
-                                policy_latency_s=0.05 if call else None))
-    return EpisodeRecord("Bench", seed, cams, [f"panda-{i}" for i in range(A)], steps, success=False,
-                         source="bench", meta={"agent_base_poses": bases})
+        chunk = np.concatenate(
+            [np.tile(home, (A, 8, 1)) + 0.02 * np.arange(8)[None, :, None], np.ones((A, 8, 1))], -1
+        )
+        steps.append(
+            StepRecord(
+                step=t,
+                rgb=rgb,
+                depth=depth,
+                qpos=np.tile(q, (A, 1)),
+                action=np.tile(np.append(q[:7], 1.0), (A, 1)),
+                predicted_chunk=chunk if call else None,
+                gaussians=g,
+                gaussians_frame_world_from=np.eye(4) if call else None,
+                policy_latency_s=0.05 if call else None,
+            )
+        )
+    return EpisodeRecord(
+        "Bench",
+        seed,
+        cams,
+        [f"panda-{i}" for i in range(A)],
+        steps,
+        success=False,
+        source="bench",
+        meta={"agent_base_poses": bases},
+    )
 
 
 def scrub(app, order) -> float:
@@ -85,12 +120,17 @@ def naive_scrub(server, record: EpisodeRecord, order) -> float:
     t0 = time.perf_counter()
     for t in order:
         s = record.steps[gsteps[t]]
-        g = Gaussians.from_numpy({k: v.reshape(-1, v.shape[-1]) if k != "opacities" else v.reshape(-1)
-                                  for k, v in s.gaussians.items()})
+        g = Gaussians.from_numpy(
+            {
+                k: v.reshape(-1, v.shape[-1]) if k != "opacities" else v.reshape(-1)
+                for k, v in s.gaussians.items()
+            }
+        )
         with torch.no_grad():
             cov = g.covariances().numpy()
-        h = server.scene.add_gaussian_splats("/naive", g.means.numpy(), cov, g.colors.numpy(),
-                                             g.opacities.numpy()[:, None])
+        h = server.scene.add_gaussian_splats(
+            "/naive", g.means.numpy(), cov, g.colors.numpy(), g.opacities.numpy()[:, None]
+        )
         for name in record.cameras:
             server.scene.add_camera_frustum(f"/naive_cam/{name}", 1.0, 1.3, image=record.steps[t].rgb[name])
         h.remove()
@@ -112,8 +152,11 @@ def first_frame(path: Path, timeout: float = 60.0) -> dict:
         port = s.getsockname()[1]
     exe = ROOT / ".venv" / "bin" / "gaudp-workbench"
     with sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=chromium, headless=True,
-                                    args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
+        browser = p.chromium.launch(
+            executable_path=chromium,
+            headless=True,
+            args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
+        )
         page = browser.new_page(viewport={"width": 800, "height": 600})
         cdp = page.context.new_cdp_session(page)  # raw CDP captures: ~2x cheaper than page.screenshot here
         marks: dict[str, float] = {}
@@ -121,11 +164,18 @@ def first_frame(path: Path, timeout: float = 60.0) -> dict:
 
         def on_socket(ws) -> None:
             marks.setdefault("ws_open_s", time.perf_counter() - t0)
-            ws.on("framereceived", lambda _f: marks.setdefault("ws_first_message_s", time.perf_counter() - t0))
+            ws.on(
+                "framereceived", lambda _f: marks.setdefault("ws_first_message_s", time.perf_counter() - t0)
+            )
 
         page.on("websocket", on_socket)
-        proc = subprocess.Popen([str(exe), "serve", "--record", str(path), "--port", str(port), "--preset", "cpu"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, cwd=ROOT, text=True)
+        proc = subprocess.Popen(
+            [str(exe), "serve", "--record", str(path), "--port", str(port), "--preset", "cpu"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            cwd=ROOT,
+            text=True,
+        )
 
         def watch() -> None:
             for line in proc.stdout:
@@ -155,17 +205,28 @@ def first_frame(path: Path, timeout: float = 60.0) -> dict:
             shots, shot_s = 0, []
             while time.perf_counter() - t0 < timeout:
                 ts = time.perf_counter()
-                r = cdp.send("Page.captureScreenshot", {"format": "jpeg", "quality": 60, "optimizeForSpeed": True,
-                                                        "clip": {"x": 0, "y": 150, "width": 400, "height": 400,
-                                                                 "scale": 0.5}})
+                r = cdp.send(
+                    "Page.captureScreenshot",
+                    {
+                        "format": "jpeg",
+                        "quality": 60,
+                        "optimizeForSpeed": True,
+                        "clip": {"x": 0, "y": 150, "width": 400, "height": 400, "scale": 0.5},
+                    },
+                )
                 img = cv2.imdecode(np.frombuffer(base64.b64decode(r["data"]), np.uint8), cv2.IMREAD_COLOR)
                 shots += 1
                 shot_s.append(time.perf_counter() - ts)
                 sat = (img.max(-1).astype(int) - img.min(-1).astype(int)) > 60  # coloured splats, not grey UI
                 if sat.mean() > 0.02:
                     # the splats were on screen at most one capture earlier than this returned
-                    return {"http_s": t_http, **marks, "first_frame_s": time.perf_counter() - t0,
-                            "captures": shots, "capture_s_median": float(np.median(shot_s))}
+                    return {
+                        "http_s": t_http,
+                        **marks,
+                        "first_frame_s": time.perf_counter() - t0,
+                        "captures": shots,
+                        "capture_s_median": float(np.median(shot_s)),
+                    }
                 time.sleep(0.05)
             return {"http_s": t_http, **marks, "error": "no frame with Gaussians within the timeout"}
         finally:
@@ -178,9 +239,11 @@ def main() -> None:
     t0 = time.perf_counter()
     record = make_record()
     n = record.steps[0].gaussians["opacities"].size
-    print(f"record: {record.num_steps} steps, {n} Gaussians per field, "
-          f"{(views.gaussian_steps(record) == np.arange(record.num_steps)).sum()} fields, built in "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(
+        f"record: {record.num_steps} steps, {n} Gaussians per field, "
+        f"{(views.gaussian_steps(record) == np.arange(record.num_steps)).sum()} fields, built in "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
     server, app = start_server(record, port=0, config=AppConfig(max_gaussians=None))
     try:
         seq = scrub(app, range(record.num_steps))
@@ -202,9 +265,13 @@ def main() -> None:
         ff = first_frame(path)
     print(f"first frame after `serve` starts (100 steps, 24.6k Gaussians, headless SwiftShader): {ff}")
     if "first_frame_s" in ff:
-        print(f"goal <= 5 s (browser shows the Gaussians): {'met' if ff['first_frame_s'] <= 5 else 'NOT met'}")
+        print(
+            f"goal <= 5 s (browser shows the Gaussians): {'met' if ff['first_frame_s'] <= 5 else 'NOT met'}"
+        )
     if "server_frame_ready_s" in ff:
-        print(f"server side, first frame drawn and queued: {ff['server_frame_ready_s']:.2f} s after process start")
+        print(
+            f"server side, first frame drawn and queued: {ff['server_frame_ready_s']:.2f} s after process start"
+        )
 
 
 if __name__ == "__main__":

@@ -30,7 +30,9 @@ def preset(cls: type[C], name: str) -> C:
     """The named preset of `cls`; an unknown name raises a one-line error listing the valid ones."""
     table = _PRESETS.get(cls, {})
     if name not in table:
-        raise BadInputError(f"unknown preset {name!r} for {cls.__name__}; valid: {', '.join(table)}", field="preset")
+        raise BadInputError(
+            f"unknown preset {name!r} for {cls.__name__}; valid: {', '.join(table)}", field="preset"
+        )
     value = table[name]
     value = value() if callable(value) and not dataclasses.is_dataclass(value) else value
     return dataclasses.replace(value)

@@ -24,8 +24,10 @@ def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tenso
     if dtype not in DTYPES:
         raise BadInputError(f"expected one of {', '.join(DTYPES)}, got {dtype!r}", field="dtype")
     to = DTYPES[dtype]
-    return {k: (v.to(to) if v.is_floating_point() and v.numel() > SMALL_TENSOR else v).contiguous()
-            for k, v in state.items()}
+    return {
+        k: (v.to(to) if v.is_floating_point() and v.numel() > SMALL_TENSOR else v).contiguous()
+        for k, v in state.items()
+    }
 
 
 def artifact_kind(path: str | os.PathLike) -> str:
@@ -53,18 +55,27 @@ def export_recon(src: str | os.PathLike, out: str | os.PathLike, dtype: str = "f
     from gaudp.recon import checkpoint as recon_ckpt
 
     loaded = recon_ckpt.load_checkpoint(src)
-    meta = {k: v for k, v in loaded.meta.items() if k not in ("kind", "format_version", "model", "num_parameters",
-                                                              "versions")}
+    meta = {
+        k: v
+        for k, v in loaded.meta.items()
+        if k not in ("kind", "format_version", "model", "num_parameters", "versions")
+    }
     meta["exported"] = {"from": str(recon_ckpt.resolve(src).resolve()), "dtype": dtype}
     if "trained_seeds" not in meta:  # read index records now, while the training store is still on disk
         from gaudp.recon.heldout import lineage
 
         meta.update(lineage(meta, str(src)).to_meta())
-    return recon_ckpt.save_checkpoint(out, loaded.model, meta, tensors=compact(loaded.model.state_dict(), dtype))
+    return recon_ckpt.save_checkpoint(
+        out, loaded.model, meta, tensors=compact(loaded.model.state_dict(), dtype)
+    )
 
 
-def export_policy(src: str | os.PathLike, out: str | os.PathLike, dtype: str = "float16",
-                  recon: str | os.PathLike | None = None) -> Path:
+def export_policy(
+    src: str | os.PathLike,
+    out: str | os.PathLike,
+    dtype: str = "float16",
+    recon: str | os.PathLike | None = None,
+) -> Path:
     """EMA weights of the checkpoint `src` resolves to -> `out`. GauDP: `recon` (an exported reconstructor)
     is recorded relative to `out`, so the pair can move together (e.g. into the repository)."""
     from gaudp.policy.checkpoint import load_policy, policy_state, resolve_checkpoint, save_checkpoint
@@ -74,9 +85,15 @@ def export_policy(src: str | os.PathLike, out: str | os.PathLike, dtype: str = "
     meta["exported"] = {"from": str(resolve_checkpoint(src).resolve()), "weights": "ema", "dtype": dtype}
     if policy.cfg.uses_gaussians:
         if recon is None:
-            raise BadInputError("a GauDP checkpoint needs its (exported) reconstructor to travel with it", field="recon")
+            raise BadInputError(
+                "a GauDP checkpoint needs its (exported) reconstructor to travel with it", field="recon"
+            )
         if artifact_kind(recon) != "recon":
             raise BadInputError(f"{recon}: not a reconstructor checkpoint", field="recon")
         rel = os.path.relpath(Path(recon).resolve(), Path(out).resolve())
-        meta["recon"] = {**(meta.get("recon") or {}), "path": rel, "trained_with": (meta.get("recon") or {}).get("path")}
+        meta["recon"] = {
+            **(meta.get("recon") or {}),
+            "path": rel,
+            "trained_with": (meta.get("recon") or {}).get("path"),
+        }
     return save_checkpoint(out, policy, meta, tensors=compact(policy_state(policy), dtype))

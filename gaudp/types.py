@@ -62,8 +62,9 @@ class Camera:
         dtype = dtype or torch.float32
         return replace(
             self,
-            K=torch.as_tensor(np.asarray(self.K) if not isinstance(self.K, torch.Tensor) else self.K)
-            .to(device=device, dtype=dtype),
+            K=torch.as_tensor(np.asarray(self.K) if not isinstance(self.K, torch.Tensor) else self.K).to(
+                device=device, dtype=dtype
+            ),
             world_from_cam=torch.as_tensor(
                 np.asarray(self.world_from_cam)
                 if not isinstance(self.world_from_cam, torch.Tensor)
@@ -99,9 +100,15 @@ def quat_to_rotmat(quats: Tensor) -> Tensor:
     w, x, y, z = q.unbind(-1)
     return torch.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
         ],
         dim=-1,
     ).reshape(*q.shape[:-1], 3, 3)
@@ -113,14 +120,42 @@ def rotmat_to_quat(R: Tensor) -> Tensor:
     trace = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     cands = torch.stack(
         [
-            torch.stack([1 + trace, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                         m[..., 1, 0] - m[..., 0, 1]], -1),
-            torch.stack([m[..., 2, 1] - m[..., 1, 2], 1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
-                         m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-            torch.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0],
-                         1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2], m[..., 1, 2] + m[..., 2, 1]], -1),
-            torch.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0],
-                         m[..., 1, 2] + m[..., 2, 1], 1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2]], -1),
+            torch.stack(
+                [
+                    1 + trace,
+                    m[..., 2, 1] - m[..., 1, 2],
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 1, 0] - m[..., 0, 1],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 2, 1] - m[..., 1, 2],
+                    1 + m[..., 0, 0] - m[..., 1, 1] - m[..., 2, 2],
+                    m[..., 0, 1] + m[..., 1, 0],
+                    m[..., 0, 2] + m[..., 2, 0],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 0, 2] - m[..., 2, 0],
+                    m[..., 0, 1] + m[..., 1, 0],
+                    1 - m[..., 0, 0] + m[..., 1, 1] - m[..., 2, 2],
+                    m[..., 1, 2] + m[..., 2, 1],
+                ],
+                -1,
+            ),
+            torch.stack(
+                [
+                    m[..., 1, 0] - m[..., 0, 1],
+                    m[..., 0, 2] + m[..., 2, 0],
+                    m[..., 1, 2] + m[..., 2, 1],
+                    1 - m[..., 0, 0] - m[..., 1, 1] + m[..., 2, 2],
+                ],
+                -1,
+            ),
         ],
         dim=-2,
     )
@@ -156,11 +191,11 @@ class Gaussians:
         for name, last in expect.items():
             t = getattr(self, name)
             if t.shape[:-1] != lead or t.shape[-1] != last:
-                raise ValueError(
-                    f"Gaussians.{name}: expected shape {(*lead, last)}, got {tuple(t.shape)}"
-                )
+                raise ValueError(f"Gaussians.{name}: expected shape {(*lead, last)}, got {tuple(t.shape)}")
         if self.opacities.shape != lead:
-            raise ValueError(f"Gaussians.opacities: expected shape {tuple(lead)}, got {tuple(self.opacities.shape)}")
+            raise ValueError(
+                f"Gaussians.opacities: expected shape {tuple(lead)}, got {tuple(self.opacities.shape)}"
+            )
 
     # -- shape helpers ------------------------------------------------------------------------
     @property
@@ -202,13 +237,17 @@ class Gaussians:
     def view_grid(self, view: int) -> Gaussians:
         """Pixel-aligned (B, V, H, W) -> the (B, H, W) grid that came from view `view` (dispatch)."""
         if len(self.batch_shape) != 4:
-            raise ValueError(f"view_grid needs pixel-aligned Gaussians (B, V, H, W), got {tuple(self.batch_shape)}")
+            raise ValueError(
+                f"view_grid needs pixel-aligned Gaussians (B, V, H, W), got {tuple(self.batch_shape)}"
+            )
         return self.map(lambda t, n: t[:, view])
 
     @staticmethod
     def cat(items: list[Gaussians], dim: int = 0) -> Gaussians:
         first = items[0]
-        return replace(first, **{n: torch.cat([getattr(g, n) for g in items], dim=dim) for n in first._TENSORS})
+        return replace(
+            first, **{n: torch.cat([getattr(g, n) for g in items], dim=dim) for n in first._TENSORS}
+        )
 
     # -- geometry -----------------------------------------------------------------------------
     def rotmats(self) -> Tensor:
@@ -259,7 +298,9 @@ class StepRecord:
     predicted_chunk: np.ndarray | None = None  # (A, Ta, 8) when a policy call happened at this step
     gaussians: dict[str, np.ndarray] | None = None  # Gaussians.to_numpy() of the flattened field
     gaussians_frame_world_from: np.ndarray | None = None  # (4, 4) world_from_<frame> of the Gaussians
-    dispatched: dict[str, np.ndarray] | None = None  # per-agent grids, key "agent{i}/<channel>" -> (H, W[, C])
+    dispatched: dict[str, np.ndarray] | None = (
+        None  # per-agent grids, key "agent{i}/<channel>" -> (H, W[, C])
+    )
     success: bool = False
     policy_latency_s: float | None = None
     info: dict[str, Any] = field(default_factory=dict)

@@ -64,8 +64,10 @@ class Variant:
 
     def __post_init__(self) -> None:
         if self.frame not in (None, *DISPATCH_FRAMES) or self.fusion not in FUSIONS or self.head not in HEADS:
-            raise ValueError(f"Variant {self.kind}/{self.ablation}: bad frame {self.frame!r}, fusion {self.fusion!r} "
-                             f"or head {self.head!r}")
+            raise ValueError(
+                f"Variant {self.kind}/{self.ablation}: bad frame {self.frame!r}, fusion {self.fusion!r} "
+                f"or head {self.head!r}"
+            )
         if self.uses_gaussians != (self.frame is not None):
             raise ValueError(f"Variant {self.kind}/{self.ablation}: a dispatch frame iff Gaussians are used")
 
@@ -76,41 +78,133 @@ class Variant:
 
 
 _GAUDP = dict(kind="gaudp", extra_keys=(OBS_K,), uses_gaussians=True)
-_DP3 = dict(kind="dp3", extra_keys=(OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM), uses_image=False,
-            uses_gaussians=False, frame=None, fusion="points")
+_DP3 = dict(
+    kind="dp3",
+    extra_keys=(OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM),
+    uses_image=False,
+    uses_gaussians=False,
+    frame=None,
+    fusion="points",
+)
 _DENSE = dict(ablation="none", head="dense", uses_gaussians=False, frame=None)
 
 VARIANTS: tuple[Variant, ...] = (
     Variant("dp", "none", "DP", (), True, False, None, "image", summary="one ResNet per agent camera"),
-    Variant("dp", "local", "Local DP", (), True, False, None, "image", local=True,
-            summary="one DP per arm on its own camera and state"),
-    Variant("dp", "large", "LargeDP", (), True, False, None, "image", widened=True,
-            summary="DP with a UNet widened to GauDP-full's parameter count (policy + reconstructor)"),
-    Variant(ablation="none", label="GauDP", uses_image=True, frame="agent", fusion="prefuse", **_GAUDP,
-            summary="each agent's Gaussians in its own camera frame, prefused with its image"),
-    Variant(ablation="unify_coords", label="w/ unify coor.", uses_image=True, frame="cam0", fusion="prefuse",
-            **_GAUDP, summary="every agent's grid in the first view's frame"),
-    Variant(ablation="no_prefuse", label="w/o prefuse", uses_image=True, frame="agent", fusion="separate",
-            **_GAUDP, summary="the grid through its own ResNet, features concatenated"),
-    Variant(ablation="no_image", label="w/o Image", uses_image=False, frame="agent", fusion="grid_only",
-            **_GAUDP, summary="the Gaussian grid alone"),
-    Variant("gaudp", "no_gaussian", "w/o Gaussian", (), True, False, None, "image",
-            summary="no reconstructor: DP's inputs under GauDP's name"),
-    Variant(ablation="local", label="Local GauDP", uses_image=True, frame="agent", fusion="prefuse", local=True,
-            **_GAUDP, summary="one GauDP per arm; the reconstruction still sees every view"),
+    Variant(
+        "dp",
+        "local",
+        "Local DP",
+        (),
+        True,
+        False,
+        None,
+        "image",
+        local=True,
+        summary="one DP per arm on its own camera and state",
+    ),
+    Variant(
+        "dp",
+        "large",
+        "LargeDP",
+        (),
+        True,
+        False,
+        None,
+        "image",
+        widened=True,
+        summary="DP with a UNet widened to GauDP-full's parameter count (policy + reconstructor)",
+    ),
+    Variant(
+        ablation="none",
+        label="GauDP",
+        uses_image=True,
+        frame="agent",
+        fusion="prefuse",
+        **_GAUDP,
+        summary="each agent's Gaussians in its own camera frame, prefused with its image",
+    ),
+    Variant(
+        ablation="unify_coords",
+        label="w/ unify coor.",
+        uses_image=True,
+        frame="cam0",
+        fusion="prefuse",
+        **_GAUDP,
+        summary="every agent's grid in the first view's frame",
+    ),
+    Variant(
+        ablation="no_prefuse",
+        label="w/o prefuse",
+        uses_image=True,
+        frame="agent",
+        fusion="separate",
+        **_GAUDP,
+        summary="the grid through its own ResNet, features concatenated",
+    ),
+    Variant(
+        ablation="no_image",
+        label="w/o Image",
+        uses_image=False,
+        frame="agent",
+        fusion="grid_only",
+        **_GAUDP,
+        summary="the Gaussian grid alone",
+    ),
+    Variant(
+        "gaudp",
+        "no_gaussian",
+        "w/o Gaussian",
+        (),
+        True,
+        False,
+        None,
+        "image",
+        summary="no reconstructor: DP's inputs under GauDP's name",
+    ),
+    Variant(
+        ablation="local",
+        label="Local GauDP",
+        uses_image=True,
+        frame="agent",
+        fusion="prefuse",
+        local=True,
+        **_GAUDP,
+        summary="one GauDP per arm; the reconstruction still sees every view",
+    ),
     Variant(ablation="none", label="DP3(XYZ)", **_DP3, summary="world-frame point cloud, xyz"),
-    Variant(ablation="xyzrgb", label="DP3(XYZ+RGB)", point_color=True, **_DP3,
-            summary="world-frame point cloud, xyz + rgb"),
-    Variant(kind="dense2d", label="2D Dense Policy", extra_keys=(), uses_image=True, fusion="image", **_DENSE,
-            summary="DP's per-camera ResNets; actions expanded coarse to fine by a bidirectional transformer"),
-    Variant(kind="dense3d", label="3D Dense Policy", extra_keys=_DP3["extra_keys"], uses_image=False,
-            fusion="points", point_color=True, **_DENSE,
-            summary="DP3's xyz + rgb cloud encoder (the authors' 3-D Dense Policy reads coloured clouds); "
-                    "actions expanded coarse to fine"),
+    Variant(
+        ablation="xyzrgb",
+        label="DP3(XYZ+RGB)",
+        point_color=True,
+        **_DP3,
+        summary="world-frame point cloud, xyz + rgb",
+    ),
+    Variant(
+        kind="dense2d",
+        label="2D Dense Policy",
+        extra_keys=(),
+        uses_image=True,
+        fusion="image",
+        **_DENSE,
+        summary="DP's per-camera ResNets; actions expanded coarse to fine by a bidirectional transformer",
+    ),
+    Variant(
+        kind="dense3d",
+        label="3D Dense Policy",
+        extra_keys=_DP3["extra_keys"],
+        uses_image=False,
+        fusion="points",
+        point_color=True,
+        **_DENSE,
+        summary="DP3's xyz + rgb cloud encoder (the authors' 3-D Dense Policy reads coloured clouds); "
+        "actions expanded coarse to fine",
+    ),
 )
 
 POLICY_KINDS: tuple[str, ...] = tuple(dict.fromkeys(v.kind for v in VARIANTS))
-ABLATIONS: dict[str, tuple[str, ...]] = {k: tuple(v.ablation for v in VARIANTS if v.kind == k) for k in POLICY_KINDS}
+ABLATIONS: dict[str, tuple[str, ...]] = {
+    k: tuple(v.ablation for v in VARIANTS if v.kind == k) for k in POLICY_KINDS
+}
 _BY_KEY = {(v.kind, v.ablation): v for v in VARIANTS}
 
 
@@ -122,7 +216,8 @@ def get_variant(kind: str, ablation: str = "none") -> Variant:
         return _BY_KEY[(kind, ablation)]
     except KeyError:
         raise BadInputError(
-            f"{ablation!r} is not an ablation of {kind}; valid: {', '.join(ABLATIONS[kind])}", field="ablation"
+            f"{ablation!r} is not an ablation of {kind}; valid: {', '.join(ABLATIONS[kind])}",
+            field="ablation",
         ) from None
 
 
@@ -134,12 +229,16 @@ def ablation_help() -> str:
 
 def variant_table_markdown() -> str:
     """The table as markdown (README and `gaudp-workbench variants`)."""
-    rows = ["| variant | paper row | inputs | image | Gaussians (frame) | fusion | actions | what it is |",
-            "|---" * 8 + "|"]
+    rows = [
+        "| variant | paper row | inputs | image | Gaussians (frame) | fusion | actions | what it is |",
+        "|---" * 8 + "|",
+    ]
     for v in VARIANTS:
         reads_rgb = v.uses_image or v.uses_gaussians or v.point_color  # the reconstructor reads RGB too
         inputs = ", ".join((*(("rgb",) if reads_rgb else ()), "state", *v.extra_keys))
         gauss = v.frame or "-"
-        rows.append(f"| `{v.name}` | {v.label} | {inputs} | {'yes' if v.uses_image else 'no'} | {gauss} | "
-                    f"{v.fusion}{' (per arm)' if v.local else ''} | {v.head} | {v.summary} |")
+        rows.append(
+            f"| `{v.name}` | {v.label} | {inputs} | {'yes' if v.uses_image else 'no'} | {gauss} | "
+            f"{v.fusion}{' (per arm)' if v.local else ''} | {v.head} | {v.summary} |"
+        )
     return "\n".join(rows)

@@ -44,11 +44,15 @@ def main(argv: list[str] | None = None) -> None:
     if chromium is None:
         sys.exit("error: needs Debian's chromium (apt-get install -y chromium)")
     rec = load_record(args.record)
-    server, app = start_server(rec, port=0, config=AppConfig(), results=ResultsSource(args.results, args.cache_dir))
+    server, app = start_server(
+        rec, port=0, config=AppConfig(), results=ResultsSource(args.results, args.cache_dir)
+    )
     ready = threading.Event()
     server.on_client_connect(lambda _c: ready.set())
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    out = {name: args.out_dir / f"readme_{name}.jpg" for name in ("opening", "results_tab", "failure", "compare")}
+    out = {
+        name: args.out_dir / f"readme_{name}.jpg" for name in ("opening", "results_tab", "failure", "compare")
+    }
 
     def shot(page, name: str) -> None:
         for close in page.locator("#webgl-software-rendering button").all():  # the software-WebGL notice
@@ -67,8 +71,11 @@ def main(argv: list[str] | None = None) -> None:
     try:
         app.wait_idle()
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, headless=True,
-                                         args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
+            browser = pw.chromium.launch(
+                executable_path=chromium,
+                headless=True,
+                args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
+            )
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             if not ready.wait(90):

@@ -44,9 +44,17 @@ def main(argv: list[str] | None = None) -> None:
     try:
         app.wait_idle()
         with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, headless=True,
-                                         args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-                                               "--disable-background-networking", "--disable-component-update"])
+            browser = pw.chromium.launch(
+                executable_path=chromium,
+                headless=True,
+                args=[
+                    "--no-sandbox",
+                    "--enable-unsafe-swiftshader",
+                    "--use-angle=swiftshader",
+                    "--disable-background-networking",
+                    "--disable-component-update",
+                ],
+            )
             page = browser.new_page(viewport={"width": w, "height": h})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             if not ready.wait(90):

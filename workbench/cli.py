@@ -91,7 +91,9 @@ def main() -> None:
         typer.echo("error: aborted", err=True)
         sys.exit(1)
     except typer.TyperException as e:  # a usage error (bad flag, choice, type, range): one line naming it
-        message = (e.format_message() if hasattr(e, "format_message") else str(e)).replace("Value error, ", "")
+        message = (e.format_message() if hasattr(e, "format_message") else str(e)).replace(
+            "Value error, ", ""
+        )
         if message:  # empty when a group without arguments has just printed its help
             ctx = getattr(e, "ctx", None)
             hint = f" (`{ctx.command_path} --help` lists the options)" if ctx is not None else ""

@@ -15,7 +15,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-SHIPPED_POLICIES = ("gaudp_LiftBarrier-rf_cpu", "dp_LiftBarrier-rf_cpu")  # first found drives the rollout button
+SHIPPED_POLICIES = (
+    "gaudp_LiftBarrier-rf_cpu",
+    "dp_LiftBarrier-rf_cpu",
+)  # first found drives the rollout button
 
 
 def _shown(p: Path) -> str:

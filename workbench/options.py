@@ -29,10 +29,14 @@ def _check_device(value: str | None) -> str | None:
     return value
 
 
-Preset = Annotated[PresetName, typer.Option("--preset", help="scale: tiny (tests) | cpu (this machine) | paper")]
+Preset = Annotated[
+    PresetName, typer.Option("--preset", help="scale: tiny (tests) | cpu (this machine) | paper")
+]
 Device = Annotated[str, typer.Option("--device", help="auto | cpu | cuda | cuda:N", callback=_check_device)]
 Threads = Annotated[int | None, typer.Option("--threads", min=1, help="torch CPU threads (default: torch's)")]
 Seed = Annotated[int, typer.Option("--seed", min=0, max=SEED_MAX, help="random seed")]
 Progress = Annotated[bool, typer.Option("--progress/--no-progress", help="progress bars")]
-Task = Annotated[str, typer.Option("--task", help="task id, e.g. LiftBarrier-rf (`gaudp-workbench tasks` lists them)")]
+Task = Annotated[
+    str, typer.Option("--task", help="task id, e.g. LiftBarrier-rf (`gaudp-workbench tasks` lists them)")
+]
 Policy = Annotated[PolicyKind, typer.Option("--policy", help="policy kind (`gaudp-workbench variants`)")]

@@ -30,18 +30,27 @@ def compare_blueprint(a: EpisodeRecord):
     import rerun.blueprint as rrb
 
     def world(me: str, other: str):
-        return rrb.Spatial3DView(origin="/world", name=f"{me}: field + both chunks",
-                                 contents=["+ /world/**", f"- /world/{other}/gaussians/**"])
+        return rrb.Spatial3DView(
+            origin="/world",
+            name=f"{me}: field + both chunks",
+            contents=["+ /world/**", f"- /world/{other}/gaussians/**"],
+        )
 
-    cams = [rrb.Spatial2DView(origin=f"/cams/{c}/{who}", name=f"{c} · {who}") for c in a.cameras for who in cv.NAMES]
+    cams = [
+        rrb.Spatial2DView(origin=f"/cams/{c}/{who}", name=f"{c} · {who}")
+        for c in a.cameras
+        for who in cv.NAMES
+    ]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(world("A", "B"), world("B", "A")),
             rrb.Vertical(
                 rrb.Grid(*cams, grid_columns=2),
-                rrb.Horizontal(rrb.TextDocumentView(origin="/legend", name="legend"),
-                               rrb.TimeSeriesView(origin="/metrics", name="success"),
-                               rrb.TextLogView(origin="/log", name="events")),
+                rrb.Horizontal(
+                    rrb.TextDocumentView(origin="/legend", name="legend"),
+                    rrb.TimeSeriesView(origin="/metrics", name="success"),
+                    rrb.TextLogView(origin="/log", name="events"),
+                ),
                 row_shares=[4, 1],
             ),
             column_shares=[2, 3],
@@ -53,18 +62,29 @@ def compare_blueprint(a: EpisodeRecord):
 
 def legend_text(labels: tuple[str, str], records: tuple[EpisodeRecord, EpisodeRecord]) -> str:
     a = records[0]
-    return (f"### {a.task}, seed {a.seed}\n\n" + cv.legend_markdown(labels, records)
-            + "\n\nEach camera shows A's picture and B's, both with both policies' predicted chunks.")
+    return (
+        f"### {a.task}, seed {a.seed}\n\n"
+        + cv.legend_markdown(labels, records)
+        + "\n\nEach camera shows A's picture and B's, both with both policies' predicted chunks."
+    )
 
 
-def write_compare_rrd(a: EpisodeRecord, b: EpisodeRecord, path: str | os.PathLike | None = None, *,
-                      labels: tuple[str, str] = cv.NAMES, max_gaussians: int | None = 100_000,
-                      jpeg_quality: int = 85) -> Path:
+def write_compare_rrd(
+    a: EpisodeRecord,
+    b: EpisodeRecord,
+    path: str | os.PathLike | None = None,
+    *,
+    labels: tuple[str, str] = cv.NAMES,
+    max_gaussians: int | None = 100_000,
+    jpeg_quality: int = 85,
+) -> Path:
     """Write the comparison of `a` and `b` (same task and seed) as one .rrd (atomic). Returns the path."""
     import rerun as rr
 
     if a.task != b.task or a.seed != b.seed:
-        raise BadInputError(f"compare: A is {a.task} seed {a.seed} and B {b.task} seed {b.seed}; need the same")
+        raise BadInputError(
+            f"compare: A is {a.task} seed {a.seed} and B {b.task} seed {b.seed}; need the same"
+        )
     if a.num_steps == 0 or b.num_steps == 0:
         raise BadInputError("compare: a record has no steps")
     path = Path(path) if path is not None else DEFAULT_DIR / f"{a.task}_seed{a.seed}_compare.rrd"
@@ -101,18 +121,38 @@ def _log_static(rec, pair: tuple[EpisodeRecord, EpisodeRecord], labels: tuple[st
         for who in cv.NAMES:
             ent = f"/cams/{name}/{who}"
             rec.log(ent, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
-            rec.log(ent, rr.Pinhole(image_from_camera=np.asarray(cam.K, dtype=np.float64),
-                                    resolution=[cam.width, cam.height], camera_xyz=rr.ViewCoordinates.RDF),
-                    static=True)
-    rec.log("/legend", rr.TextDocument(legend_text(labels, pair), media_type=rr.MediaType.MARKDOWN), static=True)
+            rec.log(
+                ent,
+                rr.Pinhole(
+                    image_from_camera=np.asarray(cam.K, dtype=np.float64),
+                    resolution=[cam.width, cam.height],
+                    camera_xyz=rr.ViewCoordinates.RDF,
+                ),
+                static=True,
+            )
+    rec.log(
+        "/legend", rr.TextDocument(legend_text(labels, pair), media_type=rr.MediaType.MARKDOWN), static=True
+    )
     for i, who in enumerate(cv.NAMES):
-        rec.log(f"/metrics/{who}/success", rr.SeriesLines(colors=[cv.COMPARE_COLORS[i]], names=[f"{who} success"]),
-                static=True)
+        rec.log(
+            f"/metrics/{who}/success",
+            rr.SeriesLines(colors=[cv.COMPARE_COLORS[i]], names=[f"{who} success"]),
+            static=True,
+        )
         rec.log("/log", rr.TextLog(f"{who}: {labels[i]}: {cv.outcome(pair[i])}"), static=True)
 
 
-def _log_step(rec, r: EpisodeRecord, i: int, t: int, executed: np.ndarray, chunks: list, fresh: list[bool],
-              max_gaussians: int | None, jpeg_quality: int) -> None:
+def _log_step(
+    rec,
+    r: EpisodeRecord,
+    i: int,
+    t: int,
+    executed: np.ndarray,
+    chunks: list,
+    fresh: list[bool],
+    max_gaussians: int | None,
+    jpeg_quality: int,
+) -> None:
     import rerun as rr
 
     who, col = cv.NAMES[i], cv.COMPARE_COLORS[i]
@@ -123,12 +163,24 @@ def _log_step(rec, r: EpisodeRecord, i: int, t: int, executed: np.ndarray, chunk
         for j, chunk in enumerate(chunks):
             if chunk is not None and fresh[j]:  # each chunk drawn into both pictures when it is predicted
                 strips = [views.project_path(cam, p) for p in chunk]
-                rec.log(f"/cams/{name}/{who}/pred_{cv.NAMES[j]}", rr.LineStrips2D(
-                    [st[np.isfinite(st).all(-1)] for st in strips], colors=[cv.COMPARE_COLORS[j]] * len(strips),
-                    labels=[f"{cv.NAMES[j]} {a}" for a in r.agent_names[: len(strips)]]))
+                rec.log(
+                    f"/cams/{name}/{who}/pred_{cv.NAMES[j]}",
+                    rr.LineStrips2D(
+                        [st[np.isfinite(st).all(-1)] for st in strips],
+                        colors=[cv.COMPARE_COLORS[j]] * len(strips),
+                        labels=[f"{cv.NAMES[j]} {a}" for a in r.agent_names[: len(strips)]],
+                    ),
+                )
     if fresh[i] and chunks[i] is not None:
-        rec.log(f"/world/{who}/pred", rr.LineStrips3D(list(chunks[i]), colors=[col] * len(chunks[i]), radii=0.004,
-                                                     labels=[f"{who} {a}" for a in r.agent_names]))
+        rec.log(
+            f"/world/{who}/pred",
+            rr.LineStrips3D(
+                list(chunks[i]),
+                colors=[col] * len(chunks[i]),
+                radii=0.004,
+                labels=[f"{who} {a}" for a in r.agent_names],
+            ),
+        )
     path = [p[np.isfinite(p).all(-1)] for p in executed[: t + 1].transpose(1, 0, 2)]
     if any(len(p) for p in path):
         rec.log(f"/world/{who}/exec", rr.LineStrips3D(path, colors=[col // 2 + 60] * len(path), radii=0.003))
@@ -136,9 +188,15 @@ def _log_step(rec, r: EpisodeRecord, i: int, t: int, executed: np.ndarray, chunk
     if r.first_success_step() == s.step:
         rec.log("/log", rr.TextLog(f"{who}: success at step {s.step}", level=rr.TextLogLevel.INFO))
     if t == r.num_steps - 1 and not r.success:
-        rec.log("/log", rr.TextLog(f"{who}: ended without success at step {s.step}", level=rr.TextLogLevel.WARN))
+        rec.log(
+            "/log", rr.TextLog(f"{who}: ended without success at step {s.step}", level=rr.TextLogLevel.WARN)
+        )
     models = views.models_at(s)
-    T = np.eye(4) if s.gaussians_frame_world_from is None else np.asarray(s.gaussians_frame_world_from, np.float64)
+    T = (
+        np.eye(4)
+        if s.gaussians_frame_world_from is None
+        else np.asarray(s.gaussians_frame_world_from, np.float64)
+    )
     for model, g in models.items():
         idx = np.flatnonzero(g["opacities"].reshape(-1) > 1.0 / 255)
         if max_gaussians is not None and len(idx) > max_gaussians:
@@ -146,6 +204,12 @@ def _log_step(rec, r: EpisodeRecord, i: int, t: int, executed: np.ndarray, chunk
         rgba = np.concatenate([g["colors"].reshape(-1, 3)[idx], g["opacities"].reshape(-1, 1)[idx]], -1)
         ent = f"/world/{who}/gaussians/{model}"
         rec.log(ent, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-        rec.log(ent, rr.GaussianSplats3D(centers=g["means"].reshape(-1, 3)[idx], scales=g["scales"].reshape(-1, 3)[idx],
-                                         quaternions=_wxyz_to_xyzw(g["quats"].reshape(-1, 4)[idx]),
-                                         colors=(np.clip(rgba, 0, 1) * 255).astype(np.uint8)))
+        rec.log(
+            ent,
+            rr.GaussianSplats3D(
+                centers=g["means"].reshape(-1, 3)[idx],
+                scales=g["scales"].reshape(-1, 3)[idx],
+                quaternions=_wxyz_to_xyzw(g["quats"].reshape(-1, 4)[idx]),
+                colors=(np.clip(rgba, 0, 1) * 255).astype(np.uint8),
+            ),
+        )

@@ -33,8 +33,11 @@ def blueprint(record: EpisodeRecord):
 
     cams = [rrb.Spatial2DView(origin=f"/world/cams/{c}", name=c) for c in record.cameras]
     dispatch = [
-        rrb.Grid(*[rrb.Spatial2DView(origin=f"/dispatch/{a}/{c}", name=c) for c in views.GRID_CHANNELS],
-                 name=f"dispatch {a}", grid_columns=3)
+        rrb.Grid(
+            *[rrb.Spatial2DView(origin=f"/dispatch/{a}/{c}", name=c) for c in views.GRID_CHANNELS],
+            name=f"dispatch {a}",
+            grid_columns=3,
+        )
         for a in record.agent_names
     ]
     return rrb.Blueprint(
@@ -59,8 +62,13 @@ def blueprint(record: EpisodeRecord):
 
 
 def write_rrd(
-    record: EpisodeRecord, path: str | os.PathLike | None = None, *, gaussians_every: int = 1,
-    max_gaussians: int | None = 200_000, depth: bool = True, jpeg_quality: int = 90,
+    record: EpisodeRecord,
+    path: str | os.PathLike | None = None,
+    *,
+    gaussians_every: int = 1,
+    max_gaussians: int | None = 200_000,
+    depth: bool = True,
+    jpeg_quality: int = 90,
     recording_id: str | None = None,
 ) -> Path:
     """Write `record` as an .rrd (atomic). Returns the path.
@@ -74,7 +82,11 @@ def write_rrd(
         raise BadInputError("write_rrd record: it has no steps")
     if gaussians_every < 1:
         raise BadInputError(f"write_rrd gaussians_every: expected >= 1, got {gaussians_every}")
-    path = Path(path) if path is not None else DEFAULT_DIR / f"{record.task}_seed{record.seed}_{record.source}.rrd"
+    path = (
+        Path(path)
+        if path is not None
+        else DEFAULT_DIR / f"{record.task}_seed{record.seed}_{record.source}.rrd"
+    )
     path = path if path.suffix == ".rrd" else path.with_suffix(".rrd")
     rid = recording_id or f"{record.task}-{record.seed}-{record.source}"
     dt = float(record.meta.get("control_dt", 0.05))
@@ -109,10 +121,18 @@ def _log_static(rec, record: EpisodeRecord) -> None:
     for name, cam in record.cameras.items():
         T = np.asarray(cam.world_from_cam, dtype=np.float64)
         rec.log(f"/world/cams/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
-        rec.log(f"/world/cams/{name}", rr.Pinhole(image_from_camera=np.asarray(cam.K, dtype=np.float64),
-                                                  resolution=[cam.width, cam.height],
-                                                  camera_xyz=rr.ViewCoordinates.RDF), static=True)
-    rec.log("/recon", rr.TextDocument(views.recon_markdown(record), media_type=rr.MediaType.MARKDOWN), static=True)
+        rec.log(
+            f"/world/cams/{name}",
+            rr.Pinhole(
+                image_from_camera=np.asarray(cam.K, dtype=np.float64),
+                resolution=[cam.width, cam.height],
+                camera_xyz=rr.ViewCoordinates.RDF,
+            ),
+            static=True,
+        )
+    rec.log(
+        "/recon", rr.TextDocument(views.recon_markdown(record), media_type=rr.MediaType.MARKDOWN), static=True
+    )
     recon = record.meta.get("recon") or {}
     for group in ("inputs", "gt"):
         for cam, img in (recon.get(group) or {}).items():
@@ -123,9 +143,16 @@ def _log_static(rec, record: EpisodeRecord) -> None:
     names = [f"q{j}" for j in range(9)]
     for a in record.agent_names:
         rec.log(f"/robot/{a}/qpos", rr.SeriesLines(names=names), static=True)
-        rec.log(f"/robot/{a}/action", rr.SeriesLines(names=[f"a{j}" for j in range(7)] + ["grip"]), static=True)
-    rec.log("/log", rr.TextLog(f"{record.task} seed {record.seed} ({record.source}): "
-                               f"{'success' if record.success else 'failure'} in {record.num_steps} steps"))
+        rec.log(
+            f"/robot/{a}/action", rr.SeriesLines(names=[f"a{j}" for j in range(7)] + ["grip"]), static=True
+        )
+    rec.log(
+        "/log",
+        rr.TextLog(
+            f"{record.task} seed {record.seed} ({record.source}): "
+            f"{'success' if record.success else 'failure'} in {record.num_steps} steps"
+        ),
+    )
 
 
 def _log_cameras(rec, record: EpisodeRecord, i: int, depth: bool, jpeg_quality: int) -> None:
@@ -137,12 +164,18 @@ def _log_cameras(rec, record: EpisodeRecord, i: int, depth: bool, jpeg_quality: 
         if name in s.rgb:
             rec.log(f"/world/cams/{name}/rgb", rr.Image(s.rgb[name]).compress(jpeg_quality=jpeg_quality))
         if depth and name in s.depth:
-            rec.log(f"/world/cams/{name}/depth", rr.DepthImage(np.asarray(s.depth[name], np.float32), meter=1.0))
+            rec.log(
+                f"/world/cams/{name}/depth", rr.DepthImage(np.asarray(s.depth[name], np.float32), meter=1.0)
+            )
         if chunk is not None:
             strips = [views.project_path(cam, p) for p in chunk]
-            rec.log(f"/world/cams/{name}/pred", rr.LineStrips2D(
-                [st[np.isfinite(st).all(-1)] for st in strips],
-                colors=[views.agent_color(a) for a in range(len(strips))]))
+            rec.log(
+                f"/world/cams/{name}/pred",
+                rr.LineStrips2D(
+                    [st[np.isfinite(st).all(-1)] for st in strips],
+                    colors=[views.agent_color(a) for a in range(len(strips))],
+                ),
+            )
 
 
 def _log_robot(rec, record: EpisodeRecord, i: int, exec_path: np.ndarray) -> None:
@@ -163,8 +196,15 @@ def _log_robot(rec, record: EpisodeRecord, i: int, exec_path: np.ndarray) -> Non
             rec.log(f"/world/ee/{name}", rr.Points3D(path[-1:], colors=[col], radii=0.008))
     if s.predicted_chunk is not None:
         chunk = kinematics.chunk_ee_path(record, i)
-        rec.log("/world/pred", rr.LineStrips3D(list(chunk), colors=[views.agent_color(a) for a in range(len(chunk))],
-                                               radii=0.004, labels=list(record.agent_names)))
+        rec.log(
+            "/world/pred",
+            rr.LineStrips3D(
+                list(chunk),
+                colors=[views.agent_color(a) for a in range(len(chunk))],
+                radii=0.004,
+                labels=list(record.agent_names),
+            ),
+        )
     if s.policy_latency_s is not None:
         rec.log("/metrics/policy_latency_s", rr.Scalars(float(s.policy_latency_s)))
     rec.log("/metrics/success", rr.Scalars(float(s.success)))
@@ -185,10 +225,15 @@ def _log_gaussians(rec, record: EpisodeRecord, i: int, models: dict, max_gaussia
         rgba = np.concatenate([g["colors"].reshape(-1, 3)[idx], g["opacities"].reshape(-1, 1)[idx]], -1)
         ent = f"/world/gaussians/{model}"
         rec.log(ent, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-        rec.log(ent, rr.GaussianSplats3D(
-            centers=means[idx], scales=g["scales"].reshape(-1, 3)[idx],
-            quaternions=_wxyz_to_xyzw(g["quats"].reshape(-1, 4)[idx]),
-            colors=(np.clip(rgba, 0, 1) * 255).astype(np.uint8)))
+        rec.log(
+            ent,
+            rr.GaussianSplats3D(
+                centers=means[idx],
+                scales=g["scales"].reshape(-1, 3)[idx],
+                quaternions=_wxyz_to_xyzw(g["quats"].reshape(-1, 4)[idx]),
+                colors=(np.clip(rgba, 0, 1) * 255).astype(np.uint8),
+            ),
+        )
     for a, grids in views.dispatched_grids(s, len(record.agent_names)).items():
         name = record.agent_names[a] if a < len(record.agent_names) else f"agent{a}"
         for chan, grid in grids.items():
@@ -202,6 +247,10 @@ def _log_events(rec, record: EpisodeRecord, i: int) -> None:
     if record.first_success_step() == s.step:
         rec.log("/log", rr.TextLog(f"success at step {s.step}", level=rr.TextLogLevel.INFO))
     if s.info and s.info.get("failure"):
-        rec.log("/log", rr.TextLog(f"failure at step {s.step}: {s.info['failure']}", level=rr.TextLogLevel.ERROR))
+        rec.log(
+            "/log", rr.TextLog(f"failure at step {s.step}: {s.info['failure']}", level=rr.TextLogLevel.ERROR)
+        )
     if i == record.num_steps - 1 and not record.success:
-        rec.log("/log", rr.TextLog(f"episode ended without success at step {s.step}", level=rr.TextLogLevel.WARN))
+        rec.log(
+            "/log", rr.TextLog(f"episode ended without success at step {s.step}", level=rr.TextLogLevel.WARN)
+        )

@@ -52,7 +52,9 @@ class LimitsNormalizer(nn.Module):
             lo, hi = flat.min(0).values, flat.max(0).values
             rng = hi - lo
             const = rng < self.range_eps
-            scale = torch.where(const, torch.ones_like(rng), 2.0 / torch.where(const, torch.ones_like(rng), rng))
+            scale = torch.where(
+                const, torch.ones_like(rng), 2.0 / torch.where(const, torch.ones_like(rng), rng)
+            )
             offset = torch.where(const, -lo, -1.0 - scale * lo)
             self._set(key, {"scale": scale, "offset": offset, "min": lo, "max": hi})
         return self
@@ -90,13 +92,14 @@ class LimitsNormalizer(nn.Module):
     def unnormalize_image(y: torch.Tensor) -> torch.Tensor:
         return (y + 1.0) * 0.5
 
-    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys,
-                              unexpected_keys, error_msgs):
+    def _load_from_state_dict(
+        self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+    ):
         found: dict[str, dict[str, torch.Tensor]] = {}
         for name, value in state_dict.items():
             if not name.startswith(prefix):
                 continue
-            rest = name[len(prefix):]
+            rest = name[len(prefix) :]
             if "." in rest or "__" not in rest:
                 continue
             key, f = rest.rsplit("__", 1)
@@ -105,5 +108,6 @@ class LimitsNormalizer(nn.Module):
         for key, vals in found.items():
             if set(vals) == set(_FIELDS) and key not in self._keys:
                 self._set(key, vals)
-        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys,
-                                      unexpected_keys, error_msgs)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )

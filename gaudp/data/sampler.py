@@ -41,8 +41,9 @@ def padded_take(arr: np.ndarray, start: int, horizon: int) -> np.ndarray:
     return arr[idx]
 
 
-def split_episodes(n: int, val_ratio: float = 0.0, max_train: int | None = None, seed: int = 0
-                   ) -> tuple[list[int], list[int]]:
+def split_episodes(
+    n: int, val_ratio: float = 0.0, max_train: int | None = None, seed: int = 0
+) -> tuple[list[int], list[int]]:
     """Seeded train/val episode split (DP's rule: at least one val episode if the ratio > 0, never all)."""
     if n < 1:
         raise BadInputError(f"split_episodes: need at least one episode, got {n}")
@@ -82,7 +83,9 @@ class WindowDataset(torch.utils.data.Dataset):
         if isinstance(store, (str, bytes)) or hasattr(store, "__fspath__"):
             store = EpisodeStore.open(store)
         if obs_steps < 1 or horizon < obs_steps:
-            raise BadInputError(f"WindowDataset: need 1 <= obs_steps <= horizon, got To={obs_steps}, H={horizon}")
+            raise BadInputError(
+                f"WindowDataset: need 1 <= obs_steps <= horizon, got To={obs_steps}, H={horizon}"
+            )
         bad = [k for k in extra_keys if k not in OPTIONAL_KEYS]
         if bad:
             raise BadInputError(f"WindowDataset.extra_keys: unknown {bad}; valid: {list(OPTIONAL_KEYS)}")
@@ -91,7 +94,9 @@ class WindowDataset(torch.utils.data.Dataset):
         self.cameras = list(cameras) if cameras is not None else list(store.spec.agent_cameras)
         unknown = [c for c in self.cameras if c not in store.spec.cameras]
         if unknown:
-            raise BadInputError(f"WindowDataset.cameras: {unknown} not in store cameras {list(store.spec.cameras)}")
+            raise BadInputError(
+                f"WindowDataset.cameras: {unknown} not in store cameras {list(store.spec.cameras)}"
+            )
         self.episodes = list(range(len(store))) if episodes is None else list(episodes)
         if not self.episodes:
             raise BadInputError(f"{store.path}: no episodes to sample from")
@@ -107,8 +112,10 @@ class WindowDataset(torch.utils.data.Dataset):
         import cv2
 
         s = self.store
-        out = {OBS_STATE: s.read_array(ep, "state").astype(np.float32),
-               ACTION: s.read_array(ep, "action").astype(np.float32)}
+        out = {
+            OBS_STATE: s.read_array(ep, "state").astype(np.float32),
+            ACTION: s.read_array(ep, "action").astype(np.float32),
+        }
         rgbs, depths, Ks, poses = [], [], [], []
         for cam in self.cameras:
             rgb = s.read_array(ep, f"rgb/{cam}")  # (T, H, W, 3)
@@ -129,7 +136,9 @@ class WindowDataset(torch.utils.data.Dataset):
                 depths.append(depth.astype(np.float32))
             if OBS_WORLD_FROM_CAM in self.extra_keys:
                 poses.append(s.read_array(ep, f"world_from_cam/{cam}").astype(np.float32))
-        out[OBS_RGB] = np.ascontiguousarray(np.stack(rgbs, 1).transpose(0, 1, 4, 2, 3))  # (T, V, 3, h, w) uint8
+        out[OBS_RGB] = np.ascontiguousarray(
+            np.stack(rgbs, 1).transpose(0, 1, 4, 2, 3)
+        )  # (T, V, 3, h, w) uint8
         if OBS_K in self.extra_keys:
             out[OBS_K] = np.stack(Ks, 1)
         if depths:

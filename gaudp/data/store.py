@@ -105,8 +105,15 @@ class Episode:
         return out
 
 
-_DTYPES = {"rgb": np.uint8, "depth": np.float32, "K": np.float32, "world_from_cam": np.float32,
-           "qpos": np.float32, "state": np.float32, "action": np.float32}
+_DTYPES = {
+    "rgb": np.uint8,
+    "depth": np.float32,
+    "K": np.float32,
+    "world_from_cam": np.float32,
+    "qpos": np.float32,
+    "state": np.float32,
+    "action": np.float32,
+}
 
 
 def _check_episode(ep: Episode, spec: StoreSpec) -> None:
@@ -115,8 +122,14 @@ def _check_episode(ep: Episode, spec: StoreSpec) -> None:
         raise BadInputError("episode: expected at least one step, got 0")
     want = {"qpos": (T, A, 9), "state": (T, A * 8), "action": (T, A * 8)}
     for cam, (h, w) in spec.cameras.items():
-        want.update({f"rgb/{cam}": (T, h, w, 3), f"depth/{cam}": (T, h, w),
-                     f"K/{cam}": (T, 3, 3), f"world_from_cam/{cam}": (T, 4, 4)})
+        want.update(
+            {
+                f"rgb/{cam}": (T, h, w, 3),
+                f"depth/{cam}": (T, h, w),
+                f"K/{cam}": (T, 3, 3),
+                f"world_from_cam/{cam}": (T, 4, 4),
+            }
+        )
     got = {k: tuple(v.shape) for k, v in ep.arrays().items()}
     if set(got) != set(want):
         raise BadInputError(f"episode arrays: expected keys {sorted(want)}, got {sorted(got)}")
@@ -201,7 +214,9 @@ class EpisodeStore:
             for key in ("task", "profile", "num_arms", "cameras", "agent_cameras"):
                 a, b = getattr(have, key), getattr(spec, key)
                 if a != b:
-                    raise MismatchError(f"{path}: store holds {key}={a!r}, this run has {key}={b!r}", field="out")
+                    raise MismatchError(
+                        f"{path}: store holds {key}={a!r}, this run has {key}={b!r}", field="out"
+                    )
         store = cls(path, manifest)
         store.verify_layout()
         return store
@@ -281,8 +296,14 @@ class EpisodeStore:
                 dtype = _DTYPES[key.split("/")[0]]
                 a = np.ascontiguousarray(arr, dtype=dtype)
                 # write_empty_chunks: every chunk exists on disk, so a missing file always means damage
-                z = g.create_array(key, shape=a.shape, dtype=dtype, chunks=_chunks(key, a.shape),
-                                   compressors=_codecs(), config={"write_empty_chunks": True})
+                z = g.create_array(
+                    key,
+                    shape=a.shape,
+                    dtype=dtype,
+                    chunks=_chunks(key, a.shape),
+                    compressors=_codecs(),
+                    config={"write_empty_chunks": True},
+                )
                 z[...] = a
             meta = {
                 "format_version": FORMAT_VERSION,
@@ -365,8 +386,15 @@ class EpisodeStore:
         per = {key: {cam: get(f"{key}/{cam}") for cam in spec.cameras} for key in PER_CAMERA_KEYS}
         attrs = self.episode_meta(index)
         meta = {k: v for k, v in attrs.items() if k not in ("seed", "success")}
-        return Episode(seed=int(attrs["seed"]), success=bool(attrs["success"]), qpos=get("qpos"),
-                       state=get("state"), action=get("action"), meta=meta, **per)
+        return Episode(
+            seed=int(attrs["seed"]),
+            success=bool(attrs["success"]),
+            qpos=get("qpos"),
+            state=get("state"),
+            action=get("action"),
+            meta=meta,
+            **per,
+        )
 
     def verify(self) -> None:
         """Decode every chunk of every episode (checksums included); raise on the first damage."""
@@ -413,14 +441,18 @@ def _read_manifest(path: Path) -> dict[str, Any] | None:
     try:
         m = json.loads(f.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CorruptArtifactError(f"{f}: manifest is not valid JSON ({e.msg if hasattr(e, 'msg') else e})") from None
+        raise CorruptArtifactError(
+            f"{f}: manifest is not valid JSON ({e.msg if hasattr(e, 'msg') else e})"
+        ) from None
     if not isinstance(m, dict) or m.get("format") != FORMAT_NAME:
         raise CorruptArtifactError(f"{f}: not a {FORMAT_NAME} manifest")
     v = m.get("format_version")
     if not isinstance(v, int):
         raise CorruptArtifactError(f"{f}: format_version missing")
     if v > FORMAT_VERSION:
-        raise MismatchError(f"{f}: store format version {v} is newer than this code's {FORMAT_VERSION}; upgrade gaudp")
+        raise MismatchError(
+            f"{f}: store format version {v} is newer than this code's {FORMAT_VERSION}; upgrade gaudp"
+        )
     for key in ("spec", "episodes"):
         if key not in m:
             raise CorruptArtifactError(f"{f}: manifest lacks {key!r}")

@@ -62,7 +62,11 @@ class Cell:
     @property
     def name(self) -> str:
         """A stable id: the cell's folder relative to the results folder (what a browser may send back)."""
-        return self.folder.relative_to(self.root).as_posix() if self.folder.is_relative_to(self.root) else str(self.folder)
+        return (
+            self.folder.relative_to(self.root).as_posix()
+            if self.folder.is_relative_to(self.root)
+            else str(self.folder)
+        )
 
     @property
     def successes(self) -> int:
@@ -93,8 +97,10 @@ class Cell:
     def summary(self) -> str:
         """'94/100 = 94.0 % [87.5, 97.2]' (Wilson 95 %)."""
         lo, hi = self.wilson
-        return (f"{self.successes}/{self.episodes} = {100 * self.successes / self.episodes:.1f} % "
-                f"[{100 * lo:.1f}, {100 * hi:.1f}]")
+        return (
+            f"{self.successes}/{self.episodes} = {100 * self.successes / self.episodes:.1f} % "
+            f"[{100 * lo:.1f}, {100 * hi:.1f}]"
+        )
 
     @property
     def row_label(self) -> str:
@@ -111,8 +117,15 @@ class Cell:
         from gaudp.evaluate.eval import EPISODES_FILE, read_results
 
         rows, _ = read_results(self.folder / EPISODES_FILE)
-        eps = [Episode(int(r["seed"]), bool(r["success"]), int(r["steps"]),
-                       None if r.get("first_success_step") is None else int(r["first_success_step"])) for r in rows]
+        eps = [
+            Episode(
+                int(r["seed"]),
+                bool(r["success"]),
+                int(r["steps"]),
+                None if r.get("first_success_step") is None else int(r["first_success_step"]),
+            )
+            for r in rows
+        ]
         return sorted(eps, key=lambda e: (e.success, e.seed))
 
     def episode(self, seed: int) -> Episode | None:
@@ -128,5 +141,9 @@ def find_cells(root: str | os.PathLike) -> list[Cell]:
     """Every finished evaluation under `root` (a plan's results folder or a folder of plans), in table order:
     plan, then the paper's task order, then the paper's method order, then protocol."""
     root = Path(root).resolve()
-    cells = [Cell(Path(r.pop("path")), r, root) for r in find_results(root) if r.get("source", "policy") == "policy"]
+    cells = [
+        Cell(Path(r.pop("path")), r, root)
+        for r in find_results(root)
+        if r.get("source", "policy") == "policy"
+    ]
     return sorted(cells, key=_order)

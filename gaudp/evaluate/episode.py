@@ -13,9 +13,18 @@ from gaudp.evaluate.rollout import RolloutConfig, rollout
 from gaudp.types import EpisodeRecord
 
 
-def record_episode(task: str, seed: int, *, ckpt: str | Path | None = None, recon: str | Path | None = None,
-                   device: str = "auto", max_steps: int | None = None, profile: str = "fast",
-                   depth: bool = True, inference_steps: int | None = None) -> EpisodeRecord:
+def record_episode(
+    task: str,
+    seed: int,
+    *,
+    ckpt: str | Path | None = None,
+    recon: str | Path | None = None,
+    device: str = "auto",
+    max_steps: int | None = None,
+    profile: str = "fast",
+    depth: bool = True,
+    inference_steps: int | None = None,
+) -> EpisodeRecord:
     """Roll out `ckpt` (a policy run or checkpoint dir; None = the expert) on `task` from reset(seed).
 
     recon overrides a GauDP policy's reconstructor; max_steps None = the task's limit. Depth is recorded
@@ -25,12 +34,24 @@ def record_episode(task: str, seed: int, *, ckpt: str | Path | None = None, reco
     from gaudp.sim import check_task, make_env
 
     check_task(task)
-    spec = ({"source": "expert", "task": task} if ckpt is None else
-            {"source": "policy", "task": task, "ckpt": str(ckpt), "recon": None if recon is None else str(recon),
-             "device": device, "record_gaussians": False, "inference_steps": inference_steps})
+    spec = (
+        {"source": "expert", "task": task}
+        if ckpt is None
+        else {
+            "source": "policy",
+            "task": task,
+            "ckpt": str(ckpt),
+            "recon": None if recon is None else str(recon),
+            "device": device,
+            "record_gaussians": False,
+            "inference_steps": inference_steps,
+        }
+    )
     source = build_source(spec)
     env = make_env(task, profile=profile, render=True)
     try:
-        return rollout(env, source, int(seed), RolloutConfig(max_steps=max_steps, record_frames=True, record_depth=depth))
+        return rollout(
+            env, source, int(seed), RolloutConfig(max_steps=max_steps, record_frames=True, record_depth=depth)
+        )
     finally:
         env.close()

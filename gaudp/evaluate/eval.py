@@ -43,9 +43,23 @@ from gaudp.types import EpisodeRecord
 SOURCES = ("policy", "expert", "hold")
 RECORD_MODES = ("failures", "all", "none")
 DEVICES = ("auto", "cpu", "cuda")
-EVAL_FILE, EPISODES_FILE, RESULTS_FILE, RESULTS_MD = "eval.json", "episodes.jsonl", "results.json", "results.md"
-RESUME_KEYS = ("task", "source", "ckpt", "robustness", "max_steps", "success_check", "profile", "inference_steps",
-               "recon_dtype")
+EVAL_FILE, EPISODES_FILE, RESULTS_FILE, RESULTS_MD = (
+    "eval.json",
+    "episodes.jsonl",
+    "results.json",
+    "results.md",
+)
+RESUME_KEYS = (
+    "task",
+    "source",
+    "ckpt",
+    "robustness",
+    "max_steps",
+    "success_check",
+    "profile",
+    "inference_steps",
+    "recon_dtype",
+)
 
 RecordWriter = Callable[[EpisodeRecord, Path], list[str]]
 
@@ -66,7 +80,9 @@ class EvalConfig:
     success_check: str = "step"
     inference_steps: int | None = None
     threads: int = 1  # torch threads per worker: 1 s vs 4.5 s per cpu-preset DP call on the shared 2-core box
-    recon_dtype: str = "auto"  # GauDP's reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16
+    recon_dtype: str = (
+        "auto"  # GauDP's reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16
+    )
 
     def __post_init__(self) -> None:
         from gaudp.recon.config import TRUNK_DTYPE_CHOICES
@@ -74,7 +90,9 @@ class EvalConfig:
 
         check_task(self.task)
         if self.episodes < 1:
-            raise BadInputError(f"expected a positive number of episodes, got {self.episodes}", field="episodes")
+            raise BadInputError(
+                f"expected a positive number of episodes, got {self.episodes}", field="episodes"
+            )
         from gaudp.sim.spec import check_seed
 
         check_seed(self.seed_start, "seed_start", self.episodes)
@@ -85,15 +103,21 @@ class EvalConfig:
         if self.device not in DEVICES:
             raise BadInputError(f"{self.device!r} is not one of {', '.join(DEVICES)}", field="device")
         if self.success_check not in SUCCESS_CHECKS:
-            raise BadInputError(f"{self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}", field="success_check")
+            raise BadInputError(
+                f"{self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}", field="success_check"
+            )
         if self.max_steps is not None and self.max_steps < 1:
-            raise BadInputError(f"expected a positive number of steps, got {self.max_steps}", field="max_steps")
+            raise BadInputError(
+                f"expected a positive number of steps, got {self.max_steps}", field="max_steps"
+            )
         if self.profile is not None:
             get_profile(self.profile)
         if self.threads < 1:
             raise BadInputError(f"expected >= 1, got {self.threads}", field="threads")
         if self.recon_dtype not in TRUNK_DTYPE_CHOICES:
-            raise BadInputError(f"{self.recon_dtype!r} is not one of {', '.join(TRUNK_DTYPE_CHOICES)}", field="recon_dtype")
+            raise BadInputError(
+                f"{self.recon_dtype!r} is not one of {', '.join(TRUNK_DTYPE_CHOICES)}", field="recon_dtype"
+            )
         self.robustness = check_perturbations(tuple(self.robustness))
 
     @property
@@ -101,11 +125,14 @@ class EvalConfig:
         return list(range(self.seed_start, self.seed_start + self.episodes))
 
 
-register_presets(EvalConfig, {
-    "tiny": EvalConfig(episodes=2, max_steps=20, record="none"),
-    "cpu": EvalConfig(episodes=100),
-    "paper": EvalConfig(episodes=100, profile="paper", success_check="chunk"),
-})
+register_presets(
+    EvalConfig,
+    {
+        "tiny": EvalConfig(episodes=2, max_steps=20, record="none"),
+        "cpu": EvalConfig(episodes=100),
+        "paper": EvalConfig(episodes=100, profile="paper", success_check="chunk"),
+    },
+)
 
 
 @dataclass
@@ -125,8 +152,13 @@ def resolve_device(device: str):
     return _rd(device)
 
 
-def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", recon: str | os.PathLike | None = None,
-                     recon_dtype: str = "auto"):
+def load_eval_policy(
+    ckpt: str | os.PathLike,
+    task: str,
+    device: str = "auto",
+    recon: str | os.PathLike | None = None,
+    recon_dtype: str = "auto",
+):
     """(policy, meta, ckpt_dir) for `task`: a checkpoint of another task or arm count is a one-line MismatchError.
 
     GauDP's frozen reconstructor comes from `recon`, else from the path recorded in the checkpoint meta; its
@@ -144,21 +176,30 @@ def load_eval_policy(ckpt: str | os.PathLike, task: str, device: str = "auto", r
     spec = check_task(task)
     ckpt_dir = resolve_checkpoint(ckpt)
     if ckpt_dir is None:
-        raise BadInputError(f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)", field="ckpt")
+        raise BadInputError(
+            f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)",
+            field="ckpt",
+        )
     meta = read_meta(ckpt_dir)
     check_meta(meta, ckpt_dir, task=task, num_arms=spec.num_arms)
     reconstructor = None
     if uses_reconstructor(meta):
         path = recon or recorded_recon_path(meta, ckpt_dir)
         if not path:
-            raise BadInputError(f"{ckpt_dir} is a GauDP policy and records no reconstructor path; pass --recon", field="recon")
+            raise BadInputError(
+                f"{ckpt_dir} is a GauDP policy and records no reconstructor path; pass --recon", field="recon"
+            )
         if not Path(path).exists():
-            raise BadInputError(f"reconstructor checkpoint {path} (from the policy meta) does not exist", field="recon")
+            raise BadInputError(
+                f"reconstructor checkpoint {path} (from the policy meta) does not exist", field="recon"
+            )
         from gaudp.recon.checkpoint import load_checkpoint
 
         reconstructor = load_checkpoint(path).model
     dev = resolve_device(device)
-    policy, meta = load_policy(ckpt_dir, reconstructor=reconstructor, device=dev, task=task, num_arms=spec.num_arms)
+    policy, meta = load_policy(
+        ckpt_dir, reconstructor=reconstructor, device=dev, task=task, num_arms=spec.num_arms
+    )
     if getattr(policy, "reconstructor", None) is not None:
         from gaudp.recon.model import resolve_trunk_dtype
 
@@ -176,16 +217,25 @@ def build_source(spec: dict):
         return HoldSource()
     if kind == "expert":
         return ExpertReplaySource(spec["task"])
-    policy, meta, _ = load_eval_policy(spec["ckpt"], spec["task"], spec["device"], spec.get("recon"),
-                                       spec.get("recon_dtype", "auto"))
-    name = f"policy:{meta.get('policy_kind')}" + ("" if meta.get("ablation", "none") == "none" else f"-{meta['ablation']}")
-    return PolicySource(policy, agent_cameras(spec["task"]), device=next(policy.parameters()).device, name=name,
-                        record_gaussians=spec.get("record_gaussians", False),
-                        num_inference_steps=spec.get("inference_steps"))
+    policy, meta, _ = load_eval_policy(
+        spec["ckpt"], spec["task"], spec["device"], spec.get("recon"), spec.get("recon_dtype", "auto")
+    )
+    name = f"policy:{meta.get('policy_kind')}" + (
+        "" if meta.get("ablation", "none") == "none" else f"-{meta['ablation']}"
+    )
+    return PolicySource(
+        policy,
+        agent_cameras(spec["task"]),
+        device=next(policy.parameters()).device,
+        name=name,
+        record_gaussians=spec.get("record_gaussians", False),
+        num_inference_steps=spec.get("inference_steps"),
+    )
 
 
-def training_seeds(meta: dict, ckpt_dir: Path | None, train_data: str | os.PathLike | None = None
-                   ) -> tuple[set[int] | None, str]:
+def training_seeds(
+    meta: dict, ckpt_dir: Path | None, train_data: str | os.PathLike | None = None
+) -> tuple[set[int] | None, str]:
     """Seeds the policy was trained on, from meta ("train_seeds" or a "data" store path), the run's
     config.json, or an explicit store; (None, "") when nothing records them."""
     from gaudp.data import EpisodeStore
@@ -265,16 +315,29 @@ def episode_row(record: EpisodeRecord, wall_s: float, files: list[str]) -> dict:
     m = record.meta
     fail = record.steps[-1].info.get("failure") if record.steps and not record.success else None
     return {
-        "seed": record.seed, "success": bool(record.success), "steps": int(m["steps"]),
-        "first_success_step": m.get("first_success_step"), "policy_calls": int(m.get("policy_calls", 0)),
-        "policy_time_s": float(sum(m.get("policy_latency_s") or [])), "wall_s": float(wall_s),
+        "seed": record.seed,
+        "success": bool(record.success),
+        "steps": int(m["steps"]),
+        "first_success_step": m.get("first_success_step"),
+        "policy_calls": int(m.get("policy_calls", 0)),
+        "policy_time_s": float(sum(m.get("policy_latency_s") or [])),
+        "wall_s": float(wall_s),
         "timings": {k: round(float(v), 4) for k, v in m.get("timings", {}).items()},
-        "failure": fail, "records": files, "source": record.source,
+        "failure": fail,
+        "records": files,
+        "source": record.source,
     }
 
 
-def _run_seeds(cfg: EvalConfig, out: Path, source_spec: dict, seeds: list[int], record_writer: RecordWriter | None,
-               profile: str, bar=None) -> int:
+def _run_seeds(
+    cfg: EvalConfig,
+    out: Path,
+    source_spec: dict,
+    seeds: list[int],
+    record_writer: RecordWriter | None,
+    profile: str,
+    bar=None,
+) -> int:
     import torch
 
     threads = torch.get_num_threads()
@@ -293,7 +356,9 @@ def _run_seeds_inner(cfg, out, source_spec, seeds, record_writer, profile, bar) 
     visual = any(p in cfg.robustness for p in ("lighting", "camera-jitter"))  # need the render system
     render = source.needs_observation or record_frames or visual
     env = make_env(cfg.task, profile=profile, render=render)
-    rcfg = RolloutConfig(max_steps=cfg.max_steps, record_frames=record_frames, success_check=cfg.success_check)
+    rcfg = RolloutConfig(
+        max_steps=cfg.max_steps, record_frames=record_frames, success_check=cfg.success_check
+    )
     perturb = make_perturbation(cfg.robustness)
     path = out / EPISODES_FILE
     n = 0
@@ -312,7 +377,9 @@ def _run_seeds_inner(cfg, out, source_spec, seeds, record_writer, profile, bar) 
     return n
 
 
-def _worker_main(cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int], record_writer, profile: str) -> None:
+def _worker_main(
+    cfg: EvalConfig, out: str, source_spec: dict, seeds: list[int], record_writer, profile: str
+) -> None:
     die_with_parent()
     _run_seeds(cfg, Path(out), source_spec, seeds, record_writer, profile)
 
@@ -338,9 +405,17 @@ def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses
         from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name
 
         recon_dtype = trunk_dtype_name(resolve_trunk_dtype(cfg.recon_dtype, resolve_device(cfg.device)))
-    return {"task": cfg.task, "source": source, "ckpt": str(Path(ckpt).resolve()) if ckpt else None,
-            "robustness": list(cfg.robustness), "max_steps": cfg.max_steps, "success_check": cfg.success_check,
-            "profile": profile, "inference_steps": cfg.inference_steps, "recon_dtype": recon_dtype}
+    return {
+        "task": cfg.task,
+        "source": source,
+        "ckpt": str(Path(ckpt).resolve()) if ckpt else None,
+        "robustness": list(cfg.robustness),
+        "max_steps": cfg.max_steps,
+        "success_check": cfg.success_check,
+        "profile": profile,
+        "inference_steps": cfg.inference_steps,
+        "recon_dtype": recon_dtype,
+    }
 
 
 def _same_identity_value(key: str, old, new) -> bool:
@@ -372,31 +447,42 @@ def evaluate(
     ckpt_dir = None
     if source == "policy":
         if ckpt is None:
-            raise BadInputError("a policy evaluation needs a policy checkpoint (or use --source expert|hold)", field="ckpt")
+            raise BadInputError(
+                "a policy evaluation needs a policy checkpoint (or use --source expert|hold)", field="ckpt"
+            )
         from gaudp.policy.checkpoint import check_meta, read_meta, recorded_recon_path, resolve_checkpoint
         from gaudp.sim import TASKS
 
         ckpt_dir = resolve_checkpoint(ckpt)
         if ckpt_dir is None:
-            raise BadInputError(f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)", field="ckpt")
+            raise BadInputError(
+                f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)",
+                field="ckpt",
+            )
         meta = read_meta(ckpt_dir)
         check_meta(meta, ckpt_dir, task=cfg.task, num_arms=TASKS[cfg.task].num_arms)
         train, where = training_seeds(meta, ckpt_dir, train_data)
         if train is None:
-            notes.append(f"{ckpt_dir}: no training seeds recorded; cannot check overlap (pass --train-data STORE)")
+            notes.append(
+                f"{ckpt_dir}: no training seeds recorded; cannot check overlap (pass --train-data STORE)"
+            )
         else:
             overlap = sorted(train & set(cfg.seeds))
             if overlap:
-                msg = (f"seeds {cfg.seed_start}-{cfg.seed_start + cfg.episodes - 1} overlap {len(overlap)} training "
-                       f"seeds of {where} (e.g. {overlap[:5]}): these episodes are not held out")
+                msg = (
+                    f"seeds {cfg.seed_start}-{cfg.seed_start + cfg.episodes - 1} overlap {len(overlap)} training "
+                    f"seeds of {where} (e.g. {overlap[:5]}): these episodes are not held out"
+                )
                 warnings.warn(msg, stacklevel=2)
                 notes.append("warning: " + msg)
         if uses_reconstructor(meta):
             rpath = recon or recorded_recon_path(meta, ckpt_dir)
             if not rpath or not Path(rpath).exists():
-                raise BadInputError(f"GauDP policy {ckpt_dir} needs its reconstructor checkpoint "
-                                    f"({'none recorded' if not rpath else f'{rpath} does not exist'}); pass one",
-                                    field="recon")
+                raise BadInputError(
+                    f"GauDP policy {ckpt_dir} needs its reconstructor checkpoint "
+                    f"({'none recorded' if not rpath else f'{rpath} does not exist'}); pass one",
+                    field="recon",
+                )
     elif train_data is not None:
         raise BadInputError("only meaningful with --source policy", field="train_data")
     profile = cfg.profile or meta.get("profile") or meta.get("render_profile") or "fast"
@@ -407,9 +493,14 @@ def evaluate(
         old = json.loads(eval_file.read_text()).get("identity", {})
         for k in RESUME_KEYS:
             if not _same_identity_value(k, old.get(k), ident.get(k)):
-                raise MismatchError(f"{out}: holds an eval with {k}={old.get(k)!r}, this run has {ident.get(k)!r}; "
-                                    "use a new output directory", field="out")
-    atomic_write_json(eval_file, {"identity": ident, "config": to_dict(cfg), "package_versions": package_versions()})
+                raise MismatchError(
+                    f"{out}: holds an eval with {k}={old.get(k)!r}, this run has {ident.get(k)!r}; "
+                    "use a new output directory",
+                    field="out",
+                )
+    atomic_write_json(
+        eval_file, {"identity": ident, "config": to_dict(cfg), "package_versions": package_versions()}
+    )
 
     path = out / EPISODES_FILE
     rows, dirty = read_results(path)
@@ -417,18 +508,30 @@ def evaluate(
         atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
     done = {int(r["seed"]) for r in rows}
     todo = [s for s in cfg.seeds if s not in done]
-    source_spec = {"source": source, "task": cfg.task, "ckpt": str(ckpt_dir) if ckpt_dir else None,
-                   "recon": str(recon) if recon else None, "device": cfg.device,
-                   "record_gaussians": cfg.record != "none", "inference_steps": cfg.inference_steps,
-                   "recon_dtype": cfg.recon_dtype}
+    source_spec = {
+        "source": source,
+        "task": cfg.task,
+        "ckpt": str(ckpt_dir) if ckpt_dir else None,
+        "recon": str(recon) if recon else None,
+        "device": cfg.device,
+        "record_gaussians": cfg.record != "none",
+        "inference_steps": cfg.inference_steps,
+        "recon_dtype": cfg.recon_dtype,
+    }
     t0 = time.perf_counter()
     if todo:
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=cfg.episodes, initial=cfg.episodes - len(todo), desc=f"eval {cfg.task}", unit="ep",
-                       file=sys.stderr, dynamic_ncols=True)
+            bar = tqdm(
+                total=cfg.episodes,
+                initial=cfg.episodes - len(todo),
+                desc=f"eval {cfg.task}",
+                unit="ep",
+                file=sys.stderr,
+                dynamic_ncols=True,
+            )
         workers = min(cfg.workers, len(todo))
         if workers == 1:
             _run_seeds(cfg, out, source_spec, todo, record_writer, profile, bar)
@@ -449,8 +552,14 @@ def evaluate(
 
 def _run_workers(cfg, out, source_spec, todo, record_writer, profile, workers, bar) -> None:
     ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_worker_main, args=(cfg, str(out), source_spec, todo[w::workers], record_writer,
-                                                    profile), daemon=True) for w in range(workers)]
+    procs = [
+        ctx.Process(
+            target=_worker_main,
+            args=(cfg, str(out), source_spec, todo[w::workers], record_writer, profile),
+            daemon=True,
+        )
+        for w in range(workers)
+    ]
     for p in procs:
         p.start()
     path = out / EPISODES_FILE
@@ -490,14 +599,28 @@ def _train_info(ckpt_dir: Path | None) -> dict:
     return {}
 
 
-def build_summary(cfg: EvalConfig, ident: dict, rows: list[dict], meta: dict, ckpt_dir: Path | None,
-                  notes: list[str], wall_s: float) -> dict:
+def build_summary(
+    cfg: EvalConfig,
+    ident: dict,
+    rows: list[dict],
+    meta: dict,
+    ckpt_dir: Path | None,
+    notes: list[str],
+    wall_s: float,
+) -> dict:
     s = summarize_episodes(rows)
     info: dict[str, Any] = {
-        **ident, "seed_start": cfg.seed_start, "seed_end": cfg.seed_start + cfg.episodes - 1,
-        "policy_kind": meta.get("policy_kind", ident["source"]), "ablation": meta.get("ablation", "none"),
-        "num_arms": meta.get("num_arms"), "image_size": meta.get("image_size"), "train_step": meta.get("step"),
-        **s, "notes": notes, "eval_wall_s_this_run": wall_s,
+        **ident,
+        "seed_start": cfg.seed_start,
+        "seed_end": cfg.seed_start + cfg.episodes - 1,
+        "policy_kind": meta.get("policy_kind", ident["source"]),
+        "ablation": meta.get("ablation", "none"),
+        "num_arms": meta.get("num_arms"),
+        "image_size": meta.get("image_size"),
+        "train_step": meta.get("step"),
+        **s,
+        "notes": notes,
+        "eval_wall_s_this_run": wall_s,
         "device": str(resolve_device(cfg.device)) if ident["source"] == "policy" else "cpu",
         "package_versions": package_versions(),
     }
@@ -520,10 +643,12 @@ def results_markdown(s: dict) -> str:
     steps = s.get("mean_steps_to_success")
     rob = ", ".join(s.get("robustness") or []) or "none"
     head = "| task | source | episodes | success | 95% Wilson | mean steps to success | policy calls/s | robustness |"
-    row = (f"| {s['task']} | {s['policy_kind']}{'' if s['ablation'] == 'none' else '/' + s['ablation']} | "
-           f"{s['episodes']} (seeds {s['seed_start']}-{s['seed_end']}) | {s['successes']}/{s['episodes']} = "
-           f"{_pct(s['success_rate'])} | [{_pct(lo)}, {_pct(hi)}] | {'-' if steps is None else f'{steps:.1f}'} | "
-           f"{'-' if calls is None else f'{calls:.2f}'} | {rob} |")
+    row = (
+        f"| {s['task']} | {s['policy_kind']}{'' if s['ablation'] == 'none' else '/' + s['ablation']} | "
+        f"{s['episodes']} (seeds {s['seed_start']}-{s['seed_end']}) | {s['successes']}/{s['episodes']} = "
+        f"{_pct(s['success_rate'])} | [{_pct(lo)}, {_pct(hi)}] | {'-' if steps is None else f'{steps:.1f}'} | "
+        f"{'-' if calls is None else f'{calls:.2f}'} | {rob} |"
+    )
     lines = [head, "|" + "---|" * 8, row]
     if s.get("notes"):
         lines += ["", *[f"- {n}" for n in s["notes"]]]
@@ -533,8 +658,15 @@ def results_markdown(s: dict) -> str:
 _SERVE_CACHE: dict[tuple, tuple] = {}
 
 
-def rollout_record(ckpt: str, task: str, seed: int, device: str = "auto", recon: str | None = None,
-                   profile: str | None = None, max_steps: int | None = None) -> EpisodeRecord:
+def rollout_record(
+    ckpt: str,
+    task: str,
+    seed: int,
+    device: str = "auto",
+    recon: str | None = None,
+    profile: str | None = None,
+    max_steps: int | None = None,
+) -> EpisodeRecord:
     """One recorded closed-loop episode of a checkpoint (what `gaudp-workbench serve --ckpt` shows).
 
     The policy and the rendering env are kept for the next call with the same arguments (the viewer asks
@@ -546,8 +678,16 @@ def rollout_record(ckpt: str, task: str, seed: int, device: str = "auto", recon:
         for old_env, _ in _SERVE_CACHE.values():
             old_env.close()
         _SERVE_CACHE.clear()
-        source = build_source({"source": "policy", "task": task, "ckpt": ckpt, "recon": recon, "device": device,
-                               "record_gaussians": True})
+        source = build_source(
+            {
+                "source": "policy",
+                "task": task,
+                "ckpt": ckpt,
+                "recon": recon,
+                "device": device,
+                "record_gaussians": True,
+            }
+        )
         _SERVE_CACHE[key] = (make_env(task, profile=profile or "fast", render=True), source)
     env, source = _SERVE_CACHE[key]
     return rollout(env, source, int(seed), RolloutConfig(max_steps=max_steps, record_frames=True))

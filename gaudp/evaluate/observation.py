@@ -39,7 +39,9 @@ def policy_state(qpos: np.ndarray, gripper: np.ndarray) -> np.ndarray:
     qpos = np.asarray(qpos)
     gripper = np.asarray(gripper, dtype=np.float64).reshape(-1)
     if qpos.ndim != 2 or qpos.shape[1] < ARM_DOF or len(gripper) != qpos.shape[0]:
-        raise BadInputError(f"policy_state: expected qpos (A, 9) and gripper (A,), got {qpos.shape} and {gripper.shape}")
+        raise BadInputError(
+            f"policy_state: expected qpos (A, 9) and gripper (A,), got {qpos.shape} and {gripper.shape}"
+        )
     parts = [np.concatenate([qpos[i, :ARM_DOF], [gripper[i]]]) for i in range(qpos.shape[0])]
     return np.asarray(np.concatenate(parts), dtype=np.float32)
 
@@ -62,7 +64,9 @@ def policy_observation(
 
     missing = [c for c in cameras if c not in frame.get("cameras", {})]
     if missing:
-        raise BadInputError(f"policy_observation: frame lacks cameras {missing}; has {list(frame.get('cameras', {}))}")
+        raise BadInputError(
+            f"policy_observation: frame lacks cameras {missing}; has {list(frame.get('cameras', {}))}"
+        )
     rgbs, Ks, depths, poses = [], [], [], []
     for cam in cameras:
         c = frame["cameras"][cam]

@@ -50,8 +50,10 @@ def agent_camera_names(record: EpisodeRecord) -> list[str]:
         names = [f"head_camera_agent{i}" for i in range(A)]
     missing = [c for c in names if c not in record.cameras]
     if missing or len(names) != A:
-        raise BadInputError(f"record: expected {A} agent cameras, found {names} (missing {missing}) among "
-                            f"{list(record.cameras)}")
+        raise BadInputError(
+            f"record: expected {A} agent cameras, found {names} (missing {missing}) among "
+            f"{list(record.cameras)}"
+        )
     return names
 
 
@@ -68,8 +70,12 @@ def _views(record: EpisodeRecord, i: int, cams: list[str], size: tuple[int, int]
 
     s = record.steps[i]
     rgb = np.stack([s.rgb[c] for c in cams])
-    depth = np.stack([np.asarray(s.depth[c], np.float32) if c in s.depth else np.zeros(rgb.shape[1:3], np.float32)
-                      for c in cams])
+    depth = np.stack(
+        [
+            np.asarray(s.depth[c], np.float32) if c in s.depth else np.zeros(rgb.shape[1:3], np.float32)
+            for c in cams
+        ]
+    )
     K = np.stack([np.asarray(record.cameras[c].K, np.float32) for c in cams])
     return resize_views(rgb, depth, K, *size)
 
@@ -96,8 +102,13 @@ def _grids(g, dtype) -> dict[str, np.ndarray]:
     out = {}
     for a in range(grids.shape[0]):
         c = grids[a]
-        parts = {"colour": np.clip(c[..., 11:14], 0, 1), "depth": c[..., 2], "opacity": c[..., 3],
-                 "scale": np.exp(c[..., 4:7]), "position": c[..., 0:3]}
+        parts = {
+            "colour": np.clip(c[..., 11:14], 0, 1),
+            "depth": c[..., 2],
+            "opacity": c[..., 3],
+            "scale": np.exp(c[..., 4:7]),
+            "position": c[..., 0:3],
+        }
         out.update({f"agent{a}/{k}": np.ascontiguousarray(v, dtype=dtype) for k, v in parts.items()})
     return out
 
@@ -133,12 +144,16 @@ def add_reconstructions(
     cams = agent_camera_names(record)
     for name, m in models.items():
         if not m.cfg.min_views <= len(cams) <= m.cfg.max_views:
-            raise MismatchError(f"reconstructor {name!r} takes {m.cfg.min_views}..{m.cfg.max_views} views, the record "
-                                f"has {len(cams)} agent cameras")
+            raise MismatchError(
+                f"reconstructor {name!r} takes {m.cfg.min_views}..{m.cfg.max_views} views, the record "
+                f"has {len(cams)} agent cameras"
+            )
     size = _model_size(models)
     ref = record.num_steps // 2 if reference_step is None else int(reference_step)
     if not 0 <= ref < record.num_steps:
-        raise BadInputError(f"expected 0..{record.num_steps - 1}, got {reference_step}", field="reference_step")
+        raise BadInputError(
+            f"expected 0..{record.num_steps - 1}, got {reference_step}", field="reference_step"
+        )
     world_from_cam0 = np.asarray(record.cameras[cams[0]].world_from_cam, np.float64)
     chosen = set(range(0, record.num_steps, every)) | {ref}
     for i, s in enumerate(record.steps):
@@ -165,8 +180,13 @@ def add_reconstructions(
     return record
 
 
-def recon_panel(record: EpisodeRecord, models: Mapping[str, Any], step: int, cams: list[str] | None = None,
-                novel_camera: str | None = None) -> dict[str, Any]:
+def recon_panel(
+    record: EpisodeRecord,
+    models: Mapping[str, Any],
+    step: int,
+    cams: list[str] | None = None,
+    novel_camera: str | None = None,
+) -> dict[str, Any]:
     """Reconstruct from step `step`'s agent views; render each model at those views and at the novel camera.
 
     Returns {"metrics": {name: {psnr, ssim, lpips, psnr_ref, psnr_novel, ssim_ref, ssim_novel, [depth_*]}},
@@ -200,8 +220,12 @@ def recon_panel(record: EpisodeRecord, models: Mapping[str, Any], step: int, cam
             out = render(g, torch.from_numpy(K)[None].to(dev), cam0_from_cam.to(dev), m.cfg)
         pred = out.rgb.clamp(0, 1).permute(0, 1, 4, 2, 3).float().cpu()  # (1, R, 3, h, w)
         p, q = psnr(pred, gt)[0], ssim(pred, gt)[0]
-        row: dict[str, Any] = {"psnr": _mean(p), "ssim": _mean(q), "psnr_ref": _mean(p[:nref]),
-                               "ssim_ref": _mean(q[:nref])}
+        row: dict[str, Any] = {
+            "psnr": _mean(p),
+            "ssim": _mean(q),
+            "psnr_ref": _mean(p[:nref]),
+            "ssim_ref": _mean(q[:nref]),
+        }
         if len(shown) > nref:
             row.update(psnr_novel=float(p[-1]), ssim_novel=float(q[-1]))
         row["lpips"] = _mean(lp(pred[0], gt[0])) if lp is not None else None

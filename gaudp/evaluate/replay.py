@@ -58,21 +58,32 @@ class Protocol:
     def of_result(cls, result: dict) -> Protocol:
         """The protocol of the eval that wrote `result` (a results.json)."""
         device = str(result.get("device") or "cpu")
-        return cls(task=str(result["task"]), inference_steps=result.get("inference_steps"),
-                   max_steps=result.get("max_steps"), profile=str(result.get("profile") or "fast"),
-                   success_check=str(result.get("success_check") or "step"),
-                   recon_dtype=str(result.get("recon_dtype") or "auto"),
-                   robustness=tuple(result.get("robustness") or ()),
-                   device="cuda" if device.startswith("cuda") else "cpu")
+        return cls(
+            task=str(result["task"]),
+            inference_steps=result.get("inference_steps"),
+            max_steps=result.get("max_steps"),
+            profile=str(result.get("profile") or "fast"),
+            success_check=str(result.get("success_check") or "step"),
+            recon_dtype=str(result.get("recon_dtype") or "auto"),
+            robustness=tuple(result.get("robustness") or ()),
+            device="cuda" if device.startswith("cuda") else "cpu",
+        )
 
     def as_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "robustness": list(self.robustness)}
 
     def describe(self) -> str:
-        steps = "the policy's own denoising steps" if self.inference_steps is None else \
-            f"{self.inference_steps} denoising steps"
+        steps = (
+            "the policy's own denoising steps"
+            if self.inference_steps is None
+            else f"{self.inference_steps} denoising steps"
+        )
         limit = "the task's step limit" if self.max_steps is None else f"at most {self.max_steps} steps"
-        check = "success checked every step" if self.success_check == "step" else "success checked after each chunk"
+        check = (
+            "success checked every step"
+            if self.success_check == "step"
+            else "success checked after each chunk"
+        )
         extra = [f"reconstructor {self.recon_dtype}"] if self.recon_dtype != "auto" else []
         if self.robustness:
             extra.append("perturbations " + ", ".join(self.robustness))
@@ -117,8 +128,13 @@ def checkpoint_digest(ckpt_dir: str | os.PathLike) -> str:
 
 def replay_key(ckpt_dir: str | os.PathLike, seed: int, protocol: Protocol, depth: bool = False) -> str:
     """What a cached replay is filed under: checkpoint digest + seed + protocol (+ whether depth is kept)."""
-    ident = {"format": CACHE_FORMAT, "ckpt": checkpoint_digest(ckpt_dir), "seed": int(seed),
-             "protocol": protocol.as_dict(), "depth": bool(depth)}
+    ident = {
+        "format": CACHE_FORMAT,
+        "ckpt": checkpoint_digest(ckpt_dir),
+        "seed": int(seed),
+        "protocol": protocol.as_dict(),
+        "depth": bool(depth),
+    }
     return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()
 
 
@@ -134,7 +150,9 @@ class Replayer:
         self._source: tuple[tuple, Any] | None = None
         self._env: tuple[tuple, Any] | None = None
 
-    def run(self, ckpt_dir: str | os.PathLike, seed: int, protocol: Protocol, depth: bool = False) -> EpisodeRecord:
+    def run(
+        self, ckpt_dir: str | os.PathLike, seed: int, protocol: Protocol, depth: bool = False
+    ) -> EpisodeRecord:
         """The episode `seed` of `ckpt_dir` under `protocol`, with every camera's frames, the predicted chunks
         and, for GauDP, the reconstructed field and the dispatched grids (depth too when asked)."""
         import torch
@@ -147,8 +165,12 @@ class Replayer:
             threads = torch.get_num_threads()
             torch.set_num_threads(protocol.threads)
             try:
-                cfg = RolloutConfig(max_steps=protocol.max_steps, record_frames=True, record_depth=depth,
-                                    success_check=protocol.success_check)
+                cfg = RolloutConfig(
+                    max_steps=protocol.max_steps,
+                    record_frames=True,
+                    record_depth=depth,
+                    success_check=protocol.success_check,
+                )
                 return rollout(env, source, int(seed), cfg, make_perturbation(protocol.robustness))
             finally:
                 torch.set_num_threads(threads)
@@ -159,9 +181,21 @@ class Replayer:
         key = (str(ckpt_dir), p.task, p.device, p.inference_steps, p.recon_dtype)
         if self._source is None or self._source[0] != key:
             self._source = None  # let the previous policy go before the next one loads
-            self._source = (key, build_source({
-                "source": "policy", "task": p.task, "ckpt": str(ckpt_dir), "recon": None, "device": p.device,
-                "record_gaussians": True, "inference_steps": p.inference_steps, "recon_dtype": p.recon_dtype}))
+            self._source = (
+                key,
+                build_source(
+                    {
+                        "source": "policy",
+                        "task": p.task,
+                        "ckpt": str(ckpt_dir),
+                        "recon": None,
+                        "device": p.device,
+                        "record_gaussians": True,
+                        "inference_steps": p.inference_steps,
+                        "recon_dtype": p.recon_dtype,
+                    }
+                ),
+            )
         return self._source[1]
 
     def _get_env(self, p: Protocol):
@@ -193,18 +227,31 @@ class ReplayCache:
     `load` reports as corrupt is replayed again and overwritten.
     """
 
-    def __init__(self, folder: str | os.PathLike, save: Callable[[EpisodeRecord, Path], Any],
-                 load: Callable[[Path], EpisodeRecord], replayer: Replayer | None = None) -> None:
+    def __init__(
+        self,
+        folder: str | os.PathLike,
+        save: Callable[[EpisodeRecord, Path], Any],
+        load: Callable[[Path], EpisodeRecord],
+        replayer: Replayer | None = None,
+    ) -> None:
         self.folder = Path(folder)
         self._save, self._load = save, load
         self.replayer = replayer or Replayer()
 
-    def path_for(self, ckpt_dir: str | os.PathLike, seed: int, protocol: Protocol, depth: bool = False) -> Path:
+    def path_for(
+        self, ckpt_dir: str | os.PathLike, seed: int, protocol: Protocol, depth: bool = False
+    ) -> Path:
         key = replay_key(ckpt_dir, seed, protocol, depth)
         return self.folder / protocol.task / f"seed{int(seed)}_{key[:20]}.npz"
 
-    def get(self, ckpt_dir: str | os.PathLike, seed: int, protocol: Protocol, depth: bool = False,
-            finish: Callable[[EpisodeRecord], None] | None = None) -> Replay:
+    def get(
+        self,
+        ckpt_dir: str | os.PathLike,
+        seed: int,
+        protocol: Protocol,
+        depth: bool = False,
+        finish: Callable[[EpisodeRecord], None] | None = None,
+    ) -> Replay:
         """The cached replay, else a new one (finish(record) runs on a new one before it is saved)."""
         t0 = time.perf_counter()
         path = self.path_for(ckpt_dir, seed, protocol, depth)
@@ -214,8 +261,12 @@ class ReplayCache:
             except CorruptArtifactError:
                 pass  # a torn or outdated file: replay it again
         record = self.replayer.run(ckpt_dir, seed, protocol, depth)
-        record.meta["replay"] = {"ckpt": str(Path(ckpt_dir).resolve()), "seed": int(seed),
-                                 "protocol": protocol.as_dict(), "depth": bool(depth)}
+        record.meta["replay"] = {
+            "ckpt": str(Path(ckpt_dir).resolve()),
+            "seed": int(seed),
+            "protocol": protocol.as_dict(),
+            "depth": bool(depth),
+        }
         if finish is not None:
             finish(record)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -45,8 +45,12 @@ class ResolvedCheckpoint:
     @property
     def export_of_evaluated(self) -> bool:
         """Whether this is a float16 export of the run the eval ran, found in its place (rules 3 and 4)."""
-        return (not self.evaluated and self.exported_from is not None and self.recorded is not None
-                and _same_path(self.exported_from, self.recorded))
+        return (
+            not self.evaluated
+            and self.exported_from is not None
+            and self.recorded is not None
+            and _same_path(self.exported_from, self.recorded)
+        )
 
     def describe(self, root: Path | None = None) -> str:
         """One line for the UI: which checkpoint, why, and whether it is the evaluated one."""
@@ -58,10 +62,14 @@ class ResolvedCheckpoint:
             return f"{shown}: the evaluated checkpoint, found in this repository (results.json names `{self.recorded}`)"
         where = "the plan's [checkpoints] entry" if self.rule == "plan" else "the shipped export"
         if self.export_of_evaluated:
-            return (f"{shown} ({where}): the float16 export of the evaluated run `{self.recorded}`, which is not on "
-                    "this machine; float16 rounding can change an episode")
-        return (f"{shown} ({where}): not the evaluated checkpoint (`{self.recorded}` is not on this machine); "
-                "episodes can differ from the log")
+            return (
+                f"{shown} ({where}): the float16 export of the evaluated run `{self.recorded}`, which is not on "
+                "this machine; float16 rounding can change an episode"
+            )
+        return (
+            f"{shown} ({where}): not the evaluated checkpoint (`{self.recorded}` is not on this machine); "
+            "episodes can differ from the log"
+        )
 
 
 def _same_path(a: str, b: str) -> bool:
@@ -100,8 +108,11 @@ def _meta(path: Path) -> dict | None:
 
 
 def _fits(meta: dict, result: dict) -> bool:
-    return (meta.get("task") == result.get("task") and meta.get("policy_kind") == result.get("policy_kind")
-            and str(meta.get("ablation", "none")) == str(result.get("ablation", "none")))
+    return (
+        meta.get("task") == result.get("task")
+        and meta.get("policy_kind") == result.get("policy_kind")
+        and str(meta.get("ablation", "none")) == str(result.get("ablation", "none"))
+    )
 
 
 def _plan_entry(result: dict, root: Path) -> Path | None:
@@ -140,8 +151,9 @@ def candidates(result: dict, root: Path) -> list[tuple[str, Path]]:
     return out
 
 
-def resolve_cell_checkpoint(result: dict, where: str | os.PathLike, root: str | os.PathLike | None = None
-                            ) -> ResolvedCheckpoint:
+def resolve_cell_checkpoint(
+    result: dict, where: str | os.PathLike, root: str | os.PathLike | None = None
+) -> ResolvedCheckpoint:
     """The checkpoint that replays the cell whose results.json (read into `result`) lies in `where`.
 
     root: the repository (default: `repository_of(where)`). A cell none of the rules finds is a one-line
@@ -153,6 +165,8 @@ def resolve_cell_checkpoint(result: dict, where: str | os.PathLike, root: str | 
         if meta is not None and _fits(meta, result):
             exported = (meta.get("exported") or {}).get("from")
             return ResolvedCheckpoint(Path(meta["__dir__"]).resolve(), rule, result.get("ckpt"), exported)
-    raise BadInputError(f"{Path(where) / 'results.json'}: its checkpoint {result.get('ckpt')!r} is not on this "
-                        f"machine, and neither the plan's [checkpoints] entry nor checkpoints/{export_dirname(result)} "
-                        "holds this task's policy")
+    raise BadInputError(
+        f"{Path(where) / 'results.json'}: its checkpoint {result.get('ckpt')!r} is not on this "
+        f"machine, and neither the plan's [checkpoints] entry nor checkpoints/{export_dirname(result)} "
+        "holds this task's policy"
+    )

@@ -32,7 +32,9 @@ def check_perturbations(names: Sequence[str]) -> tuple[str, ...]:
     out = []
     for n in names:
         if n not in PERTURBATIONS:
-            raise BadInputError(f"unknown perturbation {n!r}; valid: {', '.join(PERTURBATIONS)}", field="robustness")
+            raise BadInputError(
+                f"unknown perturbation {n!r}; valid: {', '.join(PERTURBATIONS)}", field="robustness"
+            )
         if n not in out:
             out.append(n)
     return tuple(out)
@@ -53,8 +55,14 @@ def _random_rotation(rng: np.random.Generator, max_deg: float) -> np.ndarray:
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
 def _per_scene(u, key: str, build):
@@ -75,10 +83,18 @@ def perturb_lighting(env, seed: int) -> dict:
 
     u = env.unwrapped
     rs = u.scene.sub_scenes[0].render_system
-    orig = _per_scene(u, "_gaudp_eval_lights", lambda: {
-        "ambient": np.asarray(rs.ambient_light, np.float64).copy(),
-        "lights": [(lt, np.asarray(lt.color, np.float64).copy(), lt.entity.pose)
-                   for lt in rs.lights if lt.entity is not None]})
+    orig = _per_scene(
+        u,
+        "_gaudp_eval_lights",
+        lambda: {
+            "ambient": np.asarray(rs.ambient_light, np.float64).copy(),
+            "lights": [
+                (lt, np.asarray(lt.color, np.float64).copy(), lt.entity.pose)
+                for lt in rs.lights
+                if lt.entity is not None
+            ],
+        },
+    )
     rng = _rng(seed, 1)
     scale = float(rng.uniform(*LIGHT_INTENSITY))
     tint = 1.0 - LIGHT_TINT * rng.uniform(0.0, 1.0, 3)
@@ -185,6 +201,7 @@ def perturb_cameras(env, seed: int) -> dict:
 
     u = env.unwrapped
     names = [c for c in u.SPEC.camera_names if "global" not in c]
+
     def originals() -> dict:
         out = {}
         for n in names:
@@ -208,7 +225,9 @@ def perturb_cameras(env, seed: int) -> dict:
 
 
 _FUNCS: dict[str, Callable[[object, int], dict]] = {
-    "lighting": perturb_lighting, "distractors": perturb_distractors, "camera-jitter": perturb_cameras,
+    "lighting": perturb_lighting,
+    "distractors": perturb_distractors,
+    "camera-jitter": perturb_cameras,
 }
 
 

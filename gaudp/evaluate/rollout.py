@@ -35,9 +35,13 @@ class RolloutConfig:
 
     def __post_init__(self) -> None:
         if self.max_steps is not None and self.max_steps < 1:
-            raise BadInputError(f"expected a positive number of steps, got {self.max_steps}", field="max_steps")
+            raise BadInputError(
+                f"expected a positive number of steps, got {self.max_steps}", field="max_steps"
+            )
         if self.success_check not in SUCCESS_CHECKS:
-            raise BadInputError(f"{self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}", field="success_check")
+            raise BadInputError(
+                f"{self.success_check!r} is not one of {', '.join(SUCCESS_CHECKS)}", field="success_check"
+            )
 
 
 def base_pose(p, yaw_deg: float) -> np.ndarray:
@@ -52,7 +56,9 @@ def base_pose(p, yaw_deg: float) -> np.ndarray:
 def _success(env) -> bool:
     info = env.unwrapped.evaluate()
     s = info["success"]
-    return bool(s.reshape(-1)[0].item()) if isinstance(s, torch.Tensor) else bool(np.asarray(s).reshape(-1)[0])
+    return (
+        bool(s.reshape(-1)[0].item()) if isinstance(s, torch.Tensor) else bool(np.asarray(s).reshape(-1)[0])
+    )
 
 
 def _tcp_positions(env) -> np.ndarray:
@@ -90,7 +96,11 @@ def rollout(
     latencies: list[float] = []
     for t in range(max_steps):
         t0 = time.perf_counter()
-        obs = get_observation(env, depth=cfg.record_depth or _needs_depth(source)) if render else {"qpos": get_qpos(env)}
+        obs = (
+            get_observation(env, depth=cfg.record_depth or _needs_depth(source))
+            if render
+            else {"qpos": get_qpos(env)}
+        )
         t1 = time.perf_counter()
         act = source.act(obs)
         t2 = time.perf_counter()
@@ -106,24 +116,33 @@ def rollout(
             first_success = t
         info = {"tcp_pos": tcp, **act.info}
         frames = obs.get("cameras", {}) if cfg.record_frames else {}
-        steps.append(StepRecord(
-            step=t, rgb={k: v["rgb"] for k, v in frames.items()},
-            depth={k: v["depth"] for k, v in frames.items() if cfg.record_depth and "depth" in v},
-            qpos=np.asarray(obs["qpos"], np.float32), action=action, predicted_chunk=act.chunk,
-            gaussians=act.gaussians if cfg.record_frames else None,
-            gaussians_frame_world_from=act.gaussians_world_from if cfg.record_frames else None,
-            dispatched=act.dispatched if cfg.record_frames else None, success=ok,
-            policy_latency_s=act.latency_s, info=info,
-        ))
+        steps.append(
+            StepRecord(
+                step=t,
+                rgb={k: v["rgb"] for k, v in frames.items()},
+                depth={k: v["depth"] for k, v in frames.items() if cfg.record_depth and "depth" in v},
+                qpos=np.asarray(obs["qpos"], np.float32),
+                action=action,
+                predicted_chunk=act.chunk,
+                gaussians=act.gaussians if cfg.record_frames else None,
+                gaussians_frame_world_from=act.gaussians_world_from if cfg.record_frames else None,
+                dispatched=act.dispatched if cfg.record_frames else None,
+                success=ok,
+                policy_latency_s=act.latency_s,
+                info=info,
+            )
+        )
         checked = cfg.success_check == "step" or act.chunk_end
         if ok and checked:
             success = True
             if cfg.stop_on_success:
                 break
     if not success:
-        steps[-1].info["failure"] = (f"no success within {len(steps)} steps"
-                                     + (f" (success seen at step {first_success} between chunk checks)"
-                                        if first_success is not None else ""))
+        steps[-1].info["failure"] = f"no success within {len(steps)} steps" + (
+            f" (success seen at step {first_success} between chunk checks)"
+            if first_success is not None
+            else ""
+        )
     meta = {
         "control_dt": 1.0 / spec.control_freq,
         "agent_base_poses": np.stack([base_pose(a.p, a.yaw_deg) for a in spec.arms]),
@@ -134,11 +153,24 @@ def rollout(
         "success_check": cfg.success_check,
         "policy_calls": len(latencies),
         "policy_latency_s": latencies,
-        "timings": {"render_s": t_render, "act_s": t_act, "sim_s": t_sim, "total_s": time.perf_counter() - t_start},
+        "timings": {
+            "render_s": t_render,
+            "act_s": t_act,
+            "sim_s": t_sim,
+            "total_s": time.perf_counter() - t_start,
+        },
         "perturbations": perturb_info,
     }
-    return EpisodeRecord(task=spec.id, seed=int(seed), cameras=dict(cams), agent_names=list(spec.agent_names),
-                         steps=steps, success=success, source=source.name, meta=meta)
+    return EpisodeRecord(
+        task=spec.id,
+        seed=int(seed),
+        cameras=dict(cams),
+        agent_names=list(spec.agent_names),
+        steps=steps,
+        success=success,
+        source=source.name,
+        meta=meta,
+    )
 
 
 def _needs_depth(source) -> bool:

@@ -75,7 +75,9 @@ class ReplaySource:
     def __init__(self, actions: np.ndarray, num_arms: int) -> None:
         a = np.asarray(actions, np.float32)
         if a.ndim != 2 or a.shape[1] != num_arms * ARM_ACTION_DIM or len(a) == 0:
-            raise BadInputError(f"ReplaySource actions: expected (T, {num_arms * ARM_ACTION_DIM}), got {a.shape}")
+            raise BadInputError(
+                f"ReplaySource actions: expected (T, {num_arms * ARM_ACTION_DIM}), got {a.shape}"
+            )
         self.actions = a.reshape(len(a), num_arms, ARM_ACTION_DIM)
         self._t = 0
 
@@ -108,13 +110,19 @@ class ExpertReplaySource:
 
         run = run_expert(self._env, int(seed), save_states=False)
         self.plan_reason = run.reason
-        acts = run.actions if len(run.actions) else np.zeros((0, self.spec.num_arms * ARM_ACTION_DIM), np.float32)
+        acts = (
+            run.actions
+            if len(run.actions)
+            else np.zeros((0, self.spec.num_arms * ARM_ACTION_DIM), np.float32)
+        )
         self._replay = ReplaySource(acts, self.spec.num_arms) if len(acts) else None
 
     def act(self, obs: dict) -> Act:
         if self._replay is None:  # the planner failed before the first action: hold still
             q = np.asarray(obs["qpos"], np.float32)
-            return Act(action=np.concatenate([q[:, :7], np.full((q.shape[0], 1), GRIPPER_OPEN, np.float32)], 1))
+            return Act(
+                action=np.concatenate([q[:, :7], np.full((q.shape[0], 1), GRIPPER_OPEN, np.float32)], 1)
+            )
         return self._replay.act(obs)
 
 
@@ -129,24 +137,39 @@ class PolicySource:
 
     needs_observation = True
 
-    def __init__(self, policy, cameras: list[str], device: str | torch.device = "cpu", name: str = "policy",
-                 record_gaussians: bool = False, num_inference_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        policy,
+        cameras: list[str],
+        device: str | torch.device = "cpu",
+        name: str = "policy",
+        record_gaussians: bool = False,
+        num_inference_steps: int | None = None,
+    ) -> None:
         self.policy = policy
         self.cfg = policy.cfg
         self.cameras = list(cameras)
         if len(self.cameras) != self.cfg.num_arms:
-            raise BadInputError(f"PolicySource cameras: expected {self.cfg.num_arms} agent cameras, got {self.cameras}")
+            raise BadInputError(
+                f"PolicySource cameras: expected {self.cfg.num_arms} agent cameras, got {self.cameras}"
+            )
         self.device = torch.device(device)
         self.name = name
         self.keys = policy_input_keys(self.cfg)
-        self.record_gaussians = record_gaussians and self.cfg.uses_gaussians and policy.reconstructor is not None
+        self.record_gaussians = (
+            record_gaussians and self.cfg.uses_gaussians and policy.reconstructor is not None
+        )
         if num_inference_steps is not None and self.cfg.head != "diffusion":
-            raise BadInputError(f"{self.cfg.kind} expands its actions in one pass: it has no denoising steps",
-                                field="inference_steps")
+            raise BadInputError(
+                f"{self.cfg.kind} expands its actions in one pass: it has no denoising steps",
+                field="inference_steps",
+            )
         if num_inference_steps is not None:  # select_action has no such argument: the config is what it reads
             n = int(num_inference_steps)
             if not 1 <= n <= self.cfg.diffusion.num_train_timesteps:
-                raise BadInputError(f"expected 1..{self.cfg.diffusion.num_train_timesteps}, got {n}", field="inference_steps")
+                raise BadInputError(
+                    f"expected 1..{self.cfg.diffusion.num_train_timesteps}, got {n}", field="inference_steps"
+                )
             self.cfg.diffusion.num_inference_steps = n
         self._gen = torch.Generator()
         self._grip = np.full(self.cfg.num_arms, GRIPPER_OPEN)
@@ -196,8 +219,11 @@ class PolicySource:
         grids = grids_to_size(dispatch(field, self.cfg.variant.frame), self.cfg.image_size)
         f = {k: v[0] for k, v in field.to_numpy().items()}  # (V, h, w, ...)
         out.gaussians = {
-            "means": f["means"].copy(), "opacities": f["opacities"].copy(), "scales": f["scales"].copy(),
-            "quats": f["quats"].copy(), "colors": np.clip(f["colors"], 0, 1),
+            "means": f["means"].copy(),
+            "opacities": f["opacities"].copy(),
+            "scales": f["scales"].copy(),
+            "quats": f["quats"].copy(),
+            "colors": np.clip(f["colors"], 0, 1),
         }
         out.gaussians_world_from = np.asarray(obs["cameras"][self.cameras[0]]["world_from_cam"], np.float64)
         g = grids[0].permute(0, 2, 3, 1).float().cpu().numpy()  # (V, H, W, 14)

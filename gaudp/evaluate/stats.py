@@ -34,7 +34,10 @@ def summarize_episodes(rows: Iterable[dict]) -> dict:
     calls = sum(int(r.get("policy_calls", 0)) for r in rows)
     busy = sum(float(r.get("policy_time_s", 0.0)) for r in rows)
     return {
-        "episodes": n, "successes": k, "success_rate": k / n, "wilson95": [lo, hi],
+        "episodes": n,
+        "successes": k,
+        "success_rate": k / n,
+        "wilson95": [lo, hi],
         "mean_steps_to_success": (sum(steps) / len(steps)) if steps else None,
         "mean_steps": sum(int(r["steps"]) for r in rows) / n,
         "policy_calls": calls,

@@ -52,7 +52,8 @@ PAPER_ROBUSTNESS = {"task": "Grab Roller", "DP": 20, "DP3(XYZ)": 46, "GauDP": 50
 
 METHOD_NAMES = {
     **{(v.kind, v.ablation): v.label for v in VARIANTS},
-    ("expert", "none"): "Expert (scripted replay)", ("hold", "none"): "Do nothing (hold)",
+    ("expert", "none"): "Expert (scripted replay)",
+    ("hold", "none"): "Do nothing (hold)",
 }
 
 
@@ -80,8 +81,11 @@ def find_results(root: str | os.PathLike) -> list[dict]:
 
 def _best(results: list[dict], method: str, task: str, robust: bool) -> dict | None:
     """The result with the most episodes for (method, task), clean or perturbed."""
-    cands = [r for r in results if method_name(r) == method and r["task"] == task
-             and bool(r.get("robustness")) == robust]
+    cands = [
+        r
+        for r in results
+        if method_name(r) == method and r["task"] == task and bool(r.get("robustness")) == robust
+    ]
     return max(cands, key=lambda r: (r["episodes"], r.get("train_step") or 0), default=None)
 
 
@@ -92,9 +96,16 @@ def _ours(r: dict | None) -> str:
     return f"{100 * r['success_rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] n={r['episodes']}"
 
 
-def _success_table(title: str, paper: dict[str, tuple], results: list[dict], extra_methods: list[str]) -> list[str]:
+def _success_table(
+    title: str, paper: dict[str, tuple], results: list[dict], extra_methods: list[str]
+) -> list[str]:
     cols = " | ".join(f"{TASK_LABELS[t]} paper | ours" for t in TASK_ORDER)
-    lines = [f"### {title}", "", f"| Method | {cols} | Avg paper | Avg ours |", "|---" * (2 + 2 * len(TASK_ORDER) + 1) + "|"]
+    lines = [
+        f"### {title}",
+        "",
+        f"| Method | {cols} | Avg paper | Avg ours |",
+        "|---" * (2 + 2 * len(TASK_ORDER) + 1) + "|",
+    ]
     for method in [*paper, *[m for m in extra_methods if m not in paper]]:
         p = paper.get(method)
         cells, ours_rates = [], []
@@ -104,7 +115,9 @@ def _success_table(title: str, paper: dict[str, tuple], results: list[dict], ext
             if r is not None:
                 ours_rates.append(r["success_rate"])
         avg_p = "-" if p is None else f"{sum(p) / len(p):.2f}%"
-        avg_o = f"{100 * sum(ours_rates) / len(ours_rates):.1f}% ({len(ours_rates)} tasks)" if ours_rates else "-"
+        avg_o = (
+            f"{100 * sum(ours_rates) / len(ours_rates):.1f}% ({len(ours_rates)} tasks)" if ours_rates else "-"
+        )
         lines.append(f"| {method} | {' | '.join(cells)} | {avg_p} | {avg_o} |")
     return lines
 
@@ -128,42 +141,63 @@ def _describe(results: list[dict]) -> str:
 def build_tables(results: list[dict]) -> str:
     """Markdown: main comparison and ablations per eval protocol, efficiency, robustness; paper columns beside
     ours."""
-    parts = ["# Results: paper vs this reproduction", "",
-             "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated.", ""]
+    parts = [
+        "# Results: paper vs this reproduction",
+        "",
+        "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated.",
+        "",
+    ]
     for proto in sorted({protocol_of(r) for r in results}) or [""]:
         rs = [r for r in results if protocol_of(r) == proto]
         tag = f" [protocol {proto}: {_describe(rs)}]" if proto else (f" [{_describe(rs)}]" if rs else "")
         ours_methods = sorted({method_name(r) for r in rs})
         main_extra = [m for m in ours_methods if m not in PAPER_ABLATION or m == "GauDP"]
-        parts += _success_table(f"Main comparison (paper Table: success rate across tasks){tag}", PAPER_MAIN, rs,
-                                main_extra)
+        parts += _success_table(
+            f"Main comparison (paper Table: success rate across tasks){tag}", PAPER_MAIN, rs, main_extra
+        )
         parts += [""]
-        parts += _success_table(f"Ablations (paper ablation table + global vs local appendix){tag}", PAPER_ABLATION,
-                                rs, [])
+        parts += _success_table(
+            f"Ablations (paper ablation table + global vs local appendix){tag}", PAPER_ABLATION, rs, []
+        )
         parts += [""]
-    results = [r for r in results if protocol_of(r) == ""] or results  # efficiency and plot: the main protocol
-    parts += ["### Efficiency (Lift Barrier)", "",
-              "| Method | train GPU h (paper, A100) | train h (ours) | inference FPS (paper, RTX 5090) | "
-              "policy calls/s (ours) | params 2-arm (paper) | params (ours) | ours device |",
-              "|---|---|---|---|---|---|---|---|"]
+    results = [
+        r for r in results if protocol_of(r) == ""
+    ] or results  # efficiency and plot: the main protocol
+    parts += [
+        "### Efficiency (Lift Barrier)",
+        "",
+        "| Method | train GPU h (paper, A100) | train h (ours) | inference FPS (paper, RTX 5090) | "
+        "policy calls/s (ours) | params 2-arm (paper) | params (ours) | ours device |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for method, p in PAPER_EFFICIENCY.items():
         r = _best(results, method, "LiftBarrier-rf", robust=False)
         th = "-" if r is None or r.get("train_hours") is None else f"{r['train_hours']:.2f}"
         cps = "-" if r is None or r.get("policy_calls_per_s") is None else f"{r['policy_calls_per_s']:.2f}"
-        parts.append(f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {_fmt_params(p['params_2arm'])} | "
-                     f"{_fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |")
-    parts += ["", "### Robustness (random lighting, distractors, camera jitter)", "",
-              f"Paper ({PAPER_ROBUSTNESS['task']}, lighting + 10 distractors): DP {PAPER_ROBUSTNESS['DP']}%, "
-              f"DP3 {PAPER_ROBUSTNESS['DP3(XYZ)']}%, GauDP {PAPER_ROBUSTNESS['GauDP']}%. Grab Roller is not one of "
-              "the six simulated tasks, so ours are on the tasks we have.", "",
-              "| Method | task | perturbations | paper | ours (clean) | ours (perturbed) |", "|---|---|---|---|---|---|"]
+        parts.append(
+            f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {_fmt_params(p['params_2arm'])} | "
+            f"{_fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |"
+        )
+    parts += [
+        "",
+        "### Robustness (random lighting, distractors, camera jitter)",
+        "",
+        f"Paper ({PAPER_ROBUSTNESS['task']}, lighting + 10 distractors): DP {PAPER_ROBUSTNESS['DP']}%, "
+        f"DP3 {PAPER_ROBUSTNESS['DP3(XYZ)']}%, GauDP {PAPER_ROBUSTNESS['GauDP']}%. Grab Roller is not one of "
+        "the six simulated tasks, so ours are on the tasks we have.",
+        "",
+        "| Method | task | perturbations | paper | ours (clean) | ours (perturbed) |",
+        "|---|---|---|---|---|---|",
+    ]
     robust = [r for r in results if r.get("robustness")]
     for r in sorted(robust, key=lambda r: (method_name(r), r["task"], ",".join(r["robustness"]))):
         m = method_name(r)
         clean = _best(results, m, r["task"], robust=False)
         paper = PAPER_ROBUSTNESS.get(m)
-        parts.append(f"| {m} | {r['task']} | {', '.join(r['robustness'])} | "
-                     f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_ours(clean)} | {_ours(r)} |")
+        parts.append(
+            f"| {m} | {r['task']} | {', '.join(r['robustness'])} | "
+            f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_ours(clean)} | {_ours(r)} |"
+        )
     if not robust:
         parts.append("| - | - | - | - | - | - |")
     return "\n".join(parts) + "\n"
@@ -191,8 +225,15 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
             series.append((f"{m} (paper)", [float(v) for v in paper[m]], [None] * len(TASK_ORDER), False, ci))
         if methods:
             rs = [_best(results, m, t, robust=False) for t in TASK_ORDER]
-            series.append((f"{m} (ours)", [None if r is None else 100 * r["success_rate"] for r in rs],
-                           [None if r is None else tuple(100 * x for x in r["wilson95"]) for r in rs], True, ci))
+            series.append(
+                (
+                    f"{m} (ours)",
+                    [None if r is None else 100 * r["success_rate"] for r in rs],
+                    [None if r is None else tuple(100 * x for x in r["wilson95"]) for r in rs],
+                    True,
+                    ci,
+                )
+            )
     colours = plt.get_cmap("tab10").colors
     x = np.arange(len(TASK_ORDER))
     w = 0.8 / max(1, len(series))
@@ -200,16 +241,29 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
     for i, (label, vals, cis, ours, ci) in enumerate(series):
         xs = x + (i - (len(series) - 1) / 2) * w
         v = [0.0 if a is None else a for a in vals]
-        bars = ax.bar(xs, v, w, label=label, color=colours[ci % len(colours)], alpha=1.0 if ours else 0.45,
-                      hatch="//" if ours else None, edgecolor="black", linewidth=0.4)
+        bars = ax.bar(
+            xs,
+            v,
+            w,
+            label=label,
+            color=colours[ci % len(colours)],
+            alpha=1.0 if ours else 0.45,
+            hatch="//" if ours else None,
+            edgecolor="black",
+            linewidth=0.4,
+        )
         for b, a in zip(bars, vals, strict=True):
             if a is None:
                 b.set_visible(False)
         have = [(xx, a, c) for xx, a, c in zip(xs, vals, cis, strict=True) if a is not None and c is not None]
         if have:
             xx, a, c = zip(*have, strict=True)
-            err = np.array([[ai - lo for ai, (lo, _) in zip(a, c, strict=True)],
-                            [hi - ai for ai, (_, hi) in zip(a, c, strict=True)]])
+            err = np.array(
+                [
+                    [ai - lo for ai, (lo, _) in zip(a, c, strict=True)],
+                    [hi - ai for ai, (_, hi) in zip(a, c, strict=True)],
+                ]
+            )
             ax.errorbar(xx, a, yerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
     ax.set_xticks(x, [TASK_LABELS[t] for t in TASK_ORDER], fontsize=8)
     ax.set_ylabel("success rate (%)")
@@ -237,7 +291,9 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}
 
 
-def parameter_table_markdown(presets: tuple[str, ...] = ("paper", "cpu"), arms: tuple[int, ...] = (2, 3, 4)) -> str:
+def parameter_table_markdown(
+    presets: tuple[str, ...] = ("paper", "cpu"), arms: tuple[int, ...] = (2, 3, 4)
+) -> str:
     """The paper's parameter table beside ours, counted from the models at each preset (millions)."""
     from gaudp.policy.params import parameter_rows
 

@@ -61,17 +61,69 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
     needs_recon = any(method_variant(m).uses_gaussians for m in plan.methods)
     for task in plan.tasks:
         store = w / "data" / task
-        add(Job(f"collect/{task}", "collect", task, None,
-                ["collect", "--task", task, "--episodes", str(c.episodes), "--out", str(store), "--profile", c.profile,
-                 "--seed-start", str(c.seed_start), "--workers", str(c.workers), "--quiet"], out=str(store)))
+        add(
+            Job(
+                f"collect/{task}",
+                "collect",
+                task,
+                None,
+                [
+                    "collect",
+                    "--task",
+                    task,
+                    "--episodes",
+                    str(c.episodes),
+                    "--out",
+                    str(store),
+                    "--profile",
+                    c.profile,
+                    "--seed-start",
+                    str(c.seed_start),
+                    "--workers",
+                    str(c.workers),
+                    "--quiet",
+                ],
+                out=str(store),
+            )
+        )
         recon_ckpt, recon_deps = r.init, []
         if needs_recon and r.steps > 0:
             rdir = w / "recon" / task
-            add(Job(f"recon/{task}", "recon", task, None,
-                    ["train-recon", "finetune", "--init", r.init, "--data", str(store), "--out", str(rdir),
-                     "--preset", r.preset or plan.preset, "--steps", str(r.steps), "--alpha-depth", str(r.alpha_depth),
-                     "--ssim-weight", str(r.ssim_weight), "--aniso-weight", str(r.aniso_weight), "--recipe", r.recipe,
-                     "--threads", "1", "--no-progress"], deps=[f"collect/{task}"], out=str(rdir)))
+            add(
+                Job(
+                    f"recon/{task}",
+                    "recon",
+                    task,
+                    None,
+                    [
+                        "train-recon",
+                        "finetune",
+                        "--init",
+                        r.init,
+                        "--data",
+                        str(store),
+                        "--out",
+                        str(rdir),
+                        "--preset",
+                        r.preset or plan.preset,
+                        "--steps",
+                        str(r.steps),
+                        "--alpha-depth",
+                        str(r.alpha_depth),
+                        "--ssim-weight",
+                        str(r.ssim_weight),
+                        "--aniso-weight",
+                        str(r.aniso_weight),
+                        "--recipe",
+                        r.recipe,
+                        "--threads",
+                        "1",
+                        "--no-progress",
+                    ],
+                    deps=[f"collect/{task}"],
+                    out=str(rdir),
+                )
+            )
             recon_ckpt, recon_deps = str(rdir / "final.ckpt"), [f"recon/{task}"]
         for method in plan.methods:
             v = method_variant(method)
@@ -79,8 +131,24 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             tdir = Path(fixed) if fixed else w / "train" / task / method_dirname(method)
             train_deps = []
             if not fixed:
-                argv = ["train", "--policy", v.kind, "--ablation", v.ablation, "--task", task, "--data", str(store),
-                        "--preset", plan.preset, "--out", str(tdir), "--seed", str(t.seed), "--no-progress"]
+                argv = [
+                    "train",
+                    "--policy",
+                    v.kind,
+                    "--ablation",
+                    v.ablation,
+                    "--task",
+                    task,
+                    "--data",
+                    str(store),
+                    "--preset",
+                    plan.preset,
+                    "--out",
+                    str(tdir),
+                    "--seed",
+                    str(t.seed),
+                    "--no-progress",
+                ]
                 argv += ["--steps", str(t.steps)] if t.steps else []
                 argv += ["--batch-size", str(t.batch_size)] if t.batch_size else []
                 deps = [f"collect/{task}"]
@@ -92,21 +160,49 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             for e in (e for e in plan.eval if not e.methods or method in e.methods):
                 cell = cell_dirname(method, e.name)
                 edir = w / "eval" / task / cell
-                argv = ["eval", "--ckpt", str(tdir), "--task", task, "--episodes", str(e.episodes), "--seed-start",
-                        str(e.seed_start), "--out", str(edir), "--workers", str(e.workers), "--record", "none"]
+                argv = [
+                    "eval",
+                    "--ckpt",
+                    str(tdir),
+                    "--task",
+                    task,
+                    "--episodes",
+                    str(e.episodes),
+                    "--seed-start",
+                    str(e.seed_start),
+                    "--out",
+                    str(edir),
+                    "--workers",
+                    str(e.workers),
+                    "--record",
+                    "none",
+                ]
                 argv += [] if fixed else ["--train-data", str(store)]
                 steps = e.inference_steps.get(v.kind)
                 argv += ["--inference-steps", str(steps)] if steps else []
                 argv += ["--max-steps", str(e.max_steps)] if e.max_steps else []
                 jid = f"eval/{task}/{method}" + (f"@{e.name}" if e.name else "")
-                protocol = {"episodes": e.episodes, "seed_start": e.seed_start, "max_steps": e.max_steps or None}
+                protocol = {
+                    "episodes": e.episodes,
+                    "seed_start": e.seed_start,
+                    "max_steps": e.max_steps or None,
+                }
                 protocol |= {"inference_steps": steps} if steps else {}
                 add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(x.out) / f"recon_{task}_{plan.preset}"
         if any(method_variant(m).uses_gaussians for m in exported):
-            add(Job(f"export-recon/{task}", "export-recon", task, None, ["export", recon_ckpt, "--out", str(recon_export)],
-                    list(recon_deps), out=str(recon_export)))
+            add(
+                Job(
+                    f"export-recon/{task}",
+                    "export-recon",
+                    task,
+                    None,
+                    ["export", recon_ckpt, "--out", str(recon_export)],
+                    list(recon_deps),
+                    out=str(recon_export),
+                )
+            )
         for method in exported:
             v = method_variant(method)
             out = Path(x.out) / export_name(method, task, plan.preset)

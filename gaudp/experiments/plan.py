@@ -52,7 +52,9 @@ class ReconStage:
 
     def __post_init__(self) -> None:
         if self.recipe not in RECON_RECIPES:
-            raise BadInputError(f"[recon] recipe: expected one of {', '.join(RECON_RECIPES)}, got {self.recipe!r}")
+            raise BadInputError(
+                f"[recon] recipe: expected one of {', '.join(RECON_RECIPES)}, got {self.recipe!r}"
+            )
 
 
 @dataclass
@@ -114,15 +116,22 @@ class Plan:
         return [(t, m) for t in self.tasks for m in self.methods]
 
 
-_STAGES = {"collect": CollectStage, "recon": ReconStage, "train": TrainStage, "eval": EvalStage,
-           "export": ExportStage}
+_STAGES = {
+    "collect": CollectStage,
+    "recon": ReconStage,
+    "train": TrainStage,
+    "eval": EvalStage,
+    "export": ExportStage,
+}
 
 
 def _build(cls, data: dict, where: str):
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise BadInputError(f"{where}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
+        raise BadInputError(
+            f"{where}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
+        )
     try:
         return cls(**data)
     except TypeError as e:
@@ -150,7 +159,9 @@ def load_plan(path: str | os.PathLike) -> Plan:
         raise BadInputError(f"PLAN {path}: not valid TOML ({e})") from None
     evals = data.pop("eval", {})
     stages = {k: _build(cls, data.pop(k, {}), f"{path} [{k}]") for k, cls in _STAGES.items() if k != "eval"}
-    stages["eval"] = [_build(EvalStage, e, f"{path} [eval]") for e in (evals if isinstance(evals, list) else [evals])]
+    stages["eval"] = [
+        _build(EvalStage, e, f"{path} [eval]") for e in (evals if isinstance(evals, list) else [evals])
+    ]
     plan = _build(Plan, {**data, **stages, "path": str(path)}, str(path))
     if plan.preset not in PRESET_NAMES:
         raise BadInputError(f"{path}: preset {plan.preset!r} is not one of {', '.join(PRESET_NAMES)}")
@@ -169,18 +180,25 @@ def load_plan(path: str | os.PathLike) -> Plan:
     for e in plan.eval:
         stray = [m for m in e.methods if m not in plan.methods]
         if stray:
-            raise BadInputError(f"{path} [eval {e.name or 'main'}]: methods {stray} are not in the plan's methods")
+            raise BadInputError(
+                f"{path} [eval {e.name or 'main'}]: methods {stray} are not in the plan's methods"
+            )
     names = [e.name for e in plan.eval]
     if len(set(names)) != len(names):
         raise BadInputError(f"{path} [[eval]]: protocols need distinct names, got {names}")
     bad = sorted(set(plan.checkpoints) - {f"{t}/{m}" for t, m in plan.cells})
     if bad:
         raise BadInputError(f"{path} [checkpoints]: {bad} are not cells (task/method) of this plan")
-    for name, n in (("collect.episodes", plan.collect.episodes), *(("eval.episodes", e.episodes) for e in plan.eval)):
+    for name, n in (
+        ("collect.episodes", plan.collect.episodes),
+        *(("eval.episodes", e.episodes) for e in plan.eval),
+    ):
         if n < 1:
             raise BadInputError(f"{path}: {name} must be >= 1, got {n}")
     for e in plan.eval:
         if plan.collect.seed_start + 2 * plan.collect.episodes + 20 > e.seed_start:
-            raise BadInputError(f"{path}: expert seeds from {plan.collect.seed_start} may reach the evaluation "
-                                f"seeds from {e.seed_start}; move eval.seed_start up")
+            raise BadInputError(
+                f"{path}: expert seeds from {plan.collect.seed_start} may reach the evaluation "
+                f"seeds from {e.seed_start}; move eval.seed_start up"
+            )
     return plan

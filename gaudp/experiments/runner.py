@@ -31,8 +31,14 @@ from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
 
 # rough single-core seconds per job, for the ETA until a stage has a measured job in this plan
-DEFAULT_ESTIMATE_S = {"collect": 900.0, "recon": 600.0, "train": 3600.0, "eval": 1800.0, "export-recon": 10.0,
-                      "export": 10.0}
+DEFAULT_ESTIMATE_S = {
+    "collect": 900.0,
+    "recon": 600.0,
+    "train": 3600.0,
+    "eval": 1800.0,
+    "export-recon": 10.0,
+    "export": 10.0,
+}
 
 
 class JobFailed(GaudpError):
@@ -84,8 +90,14 @@ class LocalEngine:
         fh = open(log, "ab")
         fh.write(f"\n$ gaudp-workbench {' '.join(job.argv)}\n".encode())
         fh.flush()
-        proc = subprocess.Popen(cli_command(job.argv), stdout=fh, stderr=subprocess.STDOUT, env=env,
-                                preexec_fn=die_with_parent, start_new_session=False)
+        proc = subprocess.Popen(
+            cli_command(job.argv),
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            env=env,
+            preexec_fn=die_with_parent,
+            start_new_session=False,
+        )
         fh.close()
         return proc
 
@@ -161,9 +173,16 @@ def make_engine(name: str, workdir: Path):
 class Runner:
     """Schedules a plan's jobs on an engine; see the module docstring for the guarantees."""
 
-    def __init__(self, plan: Plan, workdir: str | os.PathLike, results_root: str | os.PathLike = "results",
-                 jobs: int | None = None, engine: str = "local", commit: bool = False,
-                 only: Callable[[Job], bool] | None = None) -> None:
+    def __init__(
+        self,
+        plan: Plan,
+        workdir: str | os.PathLike,
+        results_root: str | os.PathLike = "results",
+        jobs: int | None = None,
+        engine: str = "local",
+        commit: bool = False,
+        only: Callable[[Job], bool] | None = None,
+    ) -> None:
         if jobs is not None and jobs < 1:
             raise BadInputError(f"expected >= 1, got {jobs}", field="jobs")
         self.plan = plan
@@ -194,8 +213,11 @@ class Runner:
         # rebuilt, and a cell with a fixed checkpoint needs no store at all
         explicit = {jid for jid, j in self.all_jobs.items() if only is not None and only(j)}
         needed: set[str] = set()
-        stack = [jid for jid, st in states.items() if st.status != "done"
-                 and (jid in explicit or st.job.stage in ("eval", "export"))]
+        stack = [
+            jid
+            for jid, st in states.items()
+            if st.status != "done" and (jid in explicit or st.job.stage in ("eval", "export"))
+        ]
         while stack:
             jid = stack.pop()
             if jid in needed or states[jid].status == "done":
@@ -220,8 +242,11 @@ class Runner:
 
     # -- queries ----------------------------------------------------------------------------------
     def ready(self) -> list[JobState]:
-        return [s for s in self.states.values() if s.status == "queued"
-                and all(self._dep_done(d) for d in s.job.deps)]
+        return [
+            s
+            for s in self.states.values()
+            if s.status == "queued" and all(self._dep_done(d) for d in s.job.deps)
+        ]
 
     def _dep_done(self, jid: str) -> bool:
         st = self.states.get(jid)
@@ -241,16 +266,22 @@ class Runner:
         return out
 
     def estimate_s(self, st: JobState) -> float:
-        done = [s.wall_s for s in self.states.values() if s.status == "done" and s.job.stage == st.job.stage
-                and s.wall_s > 0]
+        done = [
+            s.wall_s
+            for s in self.states.values()
+            if s.status == "done" and s.job.stage == st.job.stage and s.wall_s > 0
+        ]
         return sorted(done)[len(done) // 2] if done else DEFAULT_ESTIMATE_S[st.job.stage]
 
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
         now = time.time()
         left = sum(self.estimate_s(s) for s in self.states.values() if s.status == "queued")
-        left += sum(max(0.0, self.estimate_s(s) - (now - s.started)) for s in self.states.values()
-                    if s.status == "running")
+        left += sum(
+            max(0.0, self.estimate_s(s) - (now - s.started))
+            for s in self.states.values()
+            if s.status == "running"
+        )
         return left / self.slots
 
     # -- running ----------------------------------------------------------------------------------
@@ -292,14 +323,26 @@ class Runner:
     def _finish(self, st: JobState) -> None:
         job = st.job
         st.status = "done"
-        rec = {"id": job.id, "stage": job.stage, "task": job.task, "method": job.method,
-               "argv": job.argv, "wall_s": round(st.wall_s, 1), "cpu_s": round(st.cpu_s, 1),
-               "finished": time.strftime("%Y-%m-%dT%H:%M:%S"), "engine": self.engine.name}
+        rec = {
+            "id": job.id,
+            "stage": job.stage,
+            "task": job.task,
+            "method": job.method,
+            "argv": job.argv,
+            "wall_s": round(st.wall_s, 1),
+            "cpu_s": round(st.cpu_s, 1),
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
+            "engine": self.engine.name,
+        }
         self.results.mkdir(parents=True, exist_ok=True)
         ledger = self.results / "ledger.jsonl"
         with open(ledger, "a") as fh:
-            fh.write(json.dumps({k: rec[k] for k in ("id", "stage", "task", "method", "wall_s", "cpu_s",
-                                                      "finished")}) + "\n")
+            fh.write(
+                json.dumps(
+                    {k: rec[k] for k in ("id", "stage", "task", "method", "wall_s", "cpu_s", "finished")}
+                )
+                + "\n"
+            )
         changed = [ledger]
         if job.stage == "eval":
             changed += self._publish_cell(job)
@@ -328,12 +371,20 @@ class Runner:
         dst = self.results / job.task / src.name  # the cell's folder: method[@protocol]
         dst.mkdir(parents=True, exist_ok=True)
         res = _read_json(src / "results.json")
-        for key in ("ckpt", "run_dir"):  # inside the checkout: relative, so the file reads the same on any clone
+        for key in (
+            "ckpt",
+            "run_dir",
+        ):  # inside the checkout: relative, so the file reads the same on any clone
             if res.get(key):
                 res[key] = _repo_relative(res[key])
         res["compute"] = self.cell_compute(job.id)
         protocol = job.id.partition("@")[2]
-        res["plan"] = {"name": self.plan.name, "preset": self.plan.preset, "method": job.method, "protocol": protocol}
+        res["plan"] = {
+            "name": self.plan.name,
+            "preset": self.plan.preset,
+            "method": job.method,
+            "protocol": protocol,
+        }
         atomic_write_json(dst / "results.json", res)
         shutil.copyfile(src / "episodes.jsonl", dst / "episodes.jsonl")
         return [dst / "results.json", dst / "episodes.jsonl"]
@@ -344,8 +395,9 @@ def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
     Another git process holding the index (a second runner, an editor) is waited for; a commit that still
     fails is reported, never raised: the result files stay on disk for the next commit."""
     paths = [Path(p).resolve() for p in paths]
-    top = subprocess.run(["git", "rev-parse", "--show-toplevel"], cwd=paths[0].parent, capture_output=True,
-                         text=True)
+    top = subprocess.run(
+        ["git", "rev-parse", "--show-toplevel"], cwd=paths[0].parent, capture_output=True, text=True
+    )
     if top.returncode != 0:
         return False
     root = top.stdout.strip()
@@ -353,8 +405,9 @@ def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
     for _ in range(attempts):
         add = subprocess.run(["git", "add", "--", *rel], cwd=root, capture_output=True, text=True)
         if add.returncode == 0:
-            done = subprocess.run(["git", "commit", "-q", "-m", message, "--", *rel], cwd=root, capture_output=True,
-                                  text=True)
+            done = subprocess.run(
+                ["git", "commit", "-q", "-m", message, "--", *rel], cwd=root, capture_output=True, text=True
+            )
             if done.returncode == 0 or "nothing" in done.stdout + done.stderr:
                 return True
             if "index.lock" not in done.stderr:

@@ -47,7 +47,9 @@ class CollectConfig:
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
-            raise BadInputError(f"expected a positive number of episodes, got {self.episodes}", field="episodes")
+            raise BadInputError(
+                f"expected a positive number of episodes, got {self.episodes}", field="episodes"
+            )
         if self.workers < 1:
             raise BadInputError(f"expected >= 1, got {self.workers}", field="workers")
         from gaudp.sim.spec import check_seed
@@ -65,11 +67,14 @@ class CollectConfig:
         return range(self.seed_start + worker, self.seed_start + self.seed_budget, self.workers)
 
 
-register_presets(CollectConfig, {
-    "tiny": CollectConfig(episodes=2),
-    "cpu": CollectConfig(episodes=50),
-    "paper": CollectConfig(episodes=150, profile="paper"),
-})
+register_presets(
+    CollectConfig,
+    {
+        "tiny": CollectConfig(episodes=2),
+        "cpu": CollectConfig(episodes=50),
+        "paper": CollectConfig(episodes=150, profile="paper"),
+    },
+)
 
 
 @dataclass
@@ -131,13 +136,22 @@ def run_expert(env, seed: int, *, save_states: bool = True, render: bool = False
         reason = "task predicate false at the end"
     T = len(acts)
     return ExpertRun(
-        seed=int(seed), success=success, length=T,
+        seed=int(seed),
+        success=success,
+        length=T,
         actions=np.asarray(acts, np.float32).reshape(T, A * 8),
         state=np.asarray(states, np.float32).reshape(T, A * 8),
         qpos=np.asarray(qposes, np.float32).reshape(T, A, 9),
-        env_states=env_states, frames=frames, reason=reason,
-        timings={"reset_s": t_reset, "plan_s": planner.plan_time_s, "physics_s": ex.step_time_s,
-                 "render_s": render_s, "expert_total_s": total},
+        env_states=env_states,
+        frames=frames,
+        reason=reason,
+        timings={
+            "reset_s": t_reset,
+            "plan_s": planner.plan_time_s,
+            "physics_s": ex.step_time_s,
+            "render_s": render_s,
+            "expert_total_s": total,
+        },
     )
 
 
@@ -158,12 +172,16 @@ def to_episode(run: ExpertRun, frames: list[dict], meta: dict[str, Any]) -> Epis
     cams = list(frames[0]["cameras"])
     stack = lambda cam, key, dt: np.stack([f["cameras"][cam][key] for f in frames]).astype(dt)  # noqa: E731
     return Episode(
-        seed=run.seed, success=run.success,
+        seed=run.seed,
+        success=run.success,
         rgb={c: stack(c, "rgb", np.uint8) for c in cams},
         depth={c: stack(c, "depth", np.float32) for c in cams},
         K={c: stack(c, "K", np.float32) for c in cams},
         world_from_cam={c: stack(c, "world_from_cam", np.float32) for c in cams},
-        qpos=run.qpos, state=run.state, action=run.actions, meta=meta,
+        qpos=run.qpos,
+        state=run.state,
+        action=run.actions,
+        meta=meta,
     )
 
 
@@ -253,8 +271,12 @@ def collect(cfg: CollectConfig, out: str | os.PathLike, progress: bool = True) -
             _update_bar(bar, store)
             bar.close()
         return CollectReport(
-            stored=len(store), new=len(store) - start_n, failed_total=len(store.failed),
-            failed_new=len(store.failed) - start_f, seconds=time.perf_counter() - t0, path=str(out),
+            stored=len(store),
+            new=len(store) - start_n,
+            failed_total=len(store.failed),
+            failed_new=len(store.failed) - start_f,
+            seconds=time.perf_counter() - t0,
+            path=str(out),
             exhausted=len(store) < cfg.episodes,
         )
     finally:
@@ -266,8 +288,14 @@ def _bar(cfg: CollectConfig, initial: int, progress: bool):
         return None
     from tqdm import tqdm
 
-    return tqdm(total=cfg.episodes, initial=initial, desc=f"collect {cfg.task}", unit="ep", file=sys.stderr,
-                dynamic_ncols=True)
+    return tqdm(
+        total=cfg.episodes,
+        initial=initial,
+        desc=f"collect {cfg.task}",
+        unit="ep",
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
 
 
 def _update_bar(bar, store: EpisodeStore) -> None:
@@ -299,7 +327,9 @@ def _run_inline(cfg: CollectConfig, store: EpisodeStore, bar) -> None:
 
 def _run_workers(cfg: CollectConfig, out: Path, store: EpisodeStore, bar) -> None:
     ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_worker_main, args=(cfg, str(out), w), daemon=True) for w in range(cfg.workers)]
+    procs = [
+        ctx.Process(target=_worker_main, args=(cfg, str(out), w), daemon=True) for w in range(cfg.workers)
+    ]
     for p in procs:
         p.start()
     try:

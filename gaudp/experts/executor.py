@@ -31,13 +31,21 @@ class LockstepExecutor:
     is still current), which is where collection records frames. `max_steps` guards the episode limit.
     """
 
-    def __init__(self, env, planner: MultiArmPlanner, on_step: Callable[[dict], None] | None = None,
-                 max_steps: int | None = None):
+    def __init__(
+        self,
+        env,
+        planner: MultiArmPlanner,
+        on_step: Callable[[dict], None] | None = None,
+        max_steps: int | None = None,
+    ):
         self.env = env
         self.planner = planner
         # the env's own keys, in agent order ("panda-i"; "panda_lowpoly-i" with the low-poly robot)
-        self.uids = list(env.unwrapped.agent.agents_dict) if hasattr(env.unwrapped.agent, "agents_dict") \
+        self.uids = (
+            list(env.unwrapped.agent.agents_dict)
+            if hasattr(env.unwrapped.agent, "agents_dict")
             else [f"panda-{i}" for i in range(len(planner))]
+        )
         self.targets = np.stack([k.qpos()[:ARM_DOF] for k in planner.arms]).astype(np.float64)  # (A, 7)
         self.grip = np.full(len(planner), GRIPPER_OPEN)
         self.on_step = on_step
@@ -47,8 +55,10 @@ class LockstepExecutor:
         self.last_info: dict = {}
 
     def action(self) -> dict[str, np.ndarray]:
-        return {u: np.concatenate([self.targets[i], [self.grip[i]]]).astype(np.float32)
-                for i, u in enumerate(self.uids)}
+        return {
+            u: np.concatenate([self.targets[i], [self.grip[i]]]).astype(np.float32)
+            for i, u in enumerate(self.uids)
+        }
 
     def _step(self) -> None:
         if self.max_steps is not None and self.steps >= self.max_steps:
@@ -77,7 +87,9 @@ class LockstepExecutor:
             self._step()
         return n
 
-    def gripper(self, arms: list[int], close: bool, steps: int = GRIPPER_STEPS, goal: float | None = None) -> None:
+    def gripper(
+        self, arms: list[int], close: bool, steps: int = GRIPPER_STEPS, goal: float | None = None
+    ) -> None:
         """Ramp the listed grippers toward closed (-1) or open (+1), 0.1 per step, for `steps` steps.
 
         `goal` stops the ramp at another command (a partial close: the finger target then sits just inside
@@ -87,7 +99,9 @@ class LockstepExecutor:
             goal = GRIPPER_CLOSED if close else GRIPPER_OPEN
         for _ in range(steps):
             for a in arms:
-                self.grip[a] = round(float(np.clip(self.grip[a] + np.sign(goal - self.grip[a]) * 0.1, -1, 1)), 6)
+                self.grip[a] = round(
+                    float(np.clip(self.grip[a] + np.sign(goal - self.grip[a]) * 0.1, -1, 1)), 6
+                )
                 if abs(self.grip[a] - goal) < 1e-6:
                     self.grip[a] = goal
             self._step()

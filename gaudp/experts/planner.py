@@ -89,8 +89,9 @@ def _twist(target: sapien.Pose, cur: sapien.Pose) -> np.ndarray:
     return np.concatenate([dp, (qt * qc.inv()).as_rotvec()])
 
 
-def screw_path(kin: ArmKinematics, q_start: np.ndarray, target_world: sapien.Pose,
-               cfg: ScrewConfig = ScrewConfig()) -> np.ndarray | None:
+def screw_path(
+    kin: ArmKinematics, q_start: np.ndarray, target_world: sapien.Pose, cfg: ScrewConfig = ScrewConfig()
+) -> np.ndarray | None:
     """Joint waypoints (N, 7) from q_start's arm joints to the target TCP pose; None if IK does not converge."""
     q = np.asarray(q_start, dtype=np.float64).copy()
     target = kin.root_inv * target_world
@@ -130,7 +131,9 @@ def time_parameterize(path: np.ndarray, cfg: ScrewConfig = ScrewConfig()) -> np.
     pc_acc = constraint.JointAccelerationConstraint(np.stack([-a, a], 1))
     inst = algo.TOPPRA([pc_vel, pc_acc], spline, parametrizer="ParametrizeConstAccel")
     traj = inst.compute_trajectory()
-    if traj is None:  # TOPP failed: fall back to the raw waypoints, one per step (RoboFactory: one direct step)
+    if (
+        traj is None
+    ):  # TOPP failed: fall back to the raw waypoints, one per step (RoboFactory: one direct step)
         return path[1:].copy()
     n = max(int(traj.duration / cfg.dt), 1)
     ts = np.linspace(0.0, traj.duration, n)
@@ -154,7 +157,9 @@ class MultiArmPlanner:
         kin = self.arms[arm]
         return kin.tcp_pose(kin.qpos() if q is None else q)
 
-    def plan_screw(self, arm: int, target: sapien.Pose, q_start: np.ndarray | None = None) -> np.ndarray | None:
+    def plan_screw(
+        self, arm: int, target: sapien.Pose, q_start: np.ndarray | None = None
+    ) -> np.ndarray | None:
         """Joint targets (M, 7), one per env step, ending at the target TCP pose; None if IK fails."""
         t0 = time.perf_counter()
         kin = self.arms[arm]

@@ -115,7 +115,9 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path | None:
         name = read_marker(base / LATEST_FILE)
         if name is not None:
             if not (base / name / META_FILE).exists():
-                raise CorruptArtifactError(f"{base / LATEST_FILE}: points at {name!r}, which has no {META_FILE}")
+                raise CorruptArtifactError(
+                    f"{base / LATEST_FILE}: points at {name!r}, which has no {META_FILE}"
+                )
             return base / name
     return None
 

@@ -127,7 +127,9 @@ class DenseConfig:
                 field="d_model",
             )
         if not 0.0 <= self.dropout < 1.0:
-            raise BadInputError(f"DenseConfig: expected 0 <= dropout < 1, got {self.dropout}", field="dropout")
+            raise BadInputError(
+                f"DenseConfig: expected 0 <= dropout < 1, got {self.dropout}", field="dropout"
+            )
         if not 0.0 <= self.state_mask_ratio < 1.0:
             raise BadInputError(
                 f"DenseConfig: expected 0 <= state_mask_ratio < 1, got {self.state_mask_ratio}",

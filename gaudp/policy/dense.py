@@ -48,7 +48,9 @@ def level_lengths(horizon: int) -> list[int]:
 
 def upsample2x(x: torch.Tensor) -> torch.Tensor:
     """(B, L, D) -> (B, 2L, D) by linear interpolation in time (cell centres kept fixed)."""
-    return F.interpolate(x.transpose(1, 2), scale_factor=2, mode="linear", align_corners=False).transpose(1, 2)
+    return F.interpolate(x.transpose(1, 2), scale_factor=2, mode="linear", align_corners=False).transpose(
+        1, 2
+    )
 
 
 def time_codes(length: int, padded: int, dim: int, device=None) -> torch.Tensor:
@@ -62,7 +64,9 @@ def time_codes(length: int, padded: int, dim: int, device=None) -> torch.Tensor:
 class DenseHead(nn.Module):
     """Conditioning (B, G) + state (B, S) -> action window (B, H, Da), grown coarse to fine."""
 
-    def __init__(self, cond_dim: int, state_dim: int, action_dim: int, horizon: int, cfg: DenseConfig) -> None:
+    def __init__(
+        self, cond_dim: int, state_dim: int, action_dim: int, horizon: int, cfg: DenseConfig
+    ) -> None:
         super().__init__()
         d = cfg.d_model
         self.horizon = horizon
@@ -77,7 +81,9 @@ class DenseHead(nn.Module):
         # pre-norm (with a final norm) rather than the authors' post-norm BERT: the cpu recipe trains every
         # method at lr 1e-3 after a 300-step warm-up, and pre-norm transformers train stably without a warm-up
         # tuned to them; the parameter count is the same but for that last norm
-        self.refiner = nn.TransformerEncoder(layer, cfg.num_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False)
+        self.refiner = nn.TransformerEncoder(
+            layer, cfg.num_layers, norm=nn.LayerNorm(d), enable_nested_tensor=False
+        )
         self.action_proj = nn.Linear(d, action_dim)
         nn.init.normal_(self.cond_type, std=0.02)
         nn.init.normal_(self.level_embed.weight, std=0.02)
@@ -87,7 +93,9 @@ class DenseHead(nn.Module):
 
     def expand(self, cond: torch.Tensor, state: torch.Tensor) -> list[torch.Tensor]:
         """Every level's refined latents: [(B, 1, D), (B, 2, D), ..., (B, P, D)]."""
-        tokens = torch.stack([self.obs_proj(cond), self.state_proj(state)], dim=1) + self.cond_type  # (B, 2, D)
+        tokens = (
+            torch.stack([self.obs_proj(cond), self.state_proj(state)], dim=1) + self.cond_type
+        )  # (B, 2, D)
         x = cond.new_zeros(cond.shape[0], 1, tokens.shape[-1])  # (B, 1, D)
         levels = []
         for i, n in enumerate(self.lengths):

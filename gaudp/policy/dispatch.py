@@ -115,7 +115,9 @@ def resize_for_recon(recon, images: torch.Tensor, K: torch.Tensor) -> tuple[torc
     if size is None or size == (h, w):
         return images, K
     sy, sx = size[0] / h, size[1] / w
-    images = F.interpolate(images.flatten(0, 1), size=size, mode="bilinear", antialias=True, align_corners=False)
+    images = F.interpolate(
+        images.flatten(0, 1), size=size, mode="bilinear", antialias=True, align_corners=False
+    )
     images = images.clamp(0, 1).unflatten(0, (n, v))
     scale = torch.tensor([[sx, 0, 0], [0, sy, 0], [0, 0, 1]], dtype=K.dtype, device=K.device)
     return images, scale @ K
@@ -124,7 +126,9 @@ def resize_for_recon(recon, images: torch.Tensor, K: torch.Tensor) -> tuple[torc
 def grids_to_size(grids: torch.Tensor, out_size: tuple[int, int]) -> torch.Tensor:
     """(N, V, C, h, w) -> (N, V, C, *out_size), nearest sampling so each cell stays one Gaussian."""
     if grids.shape[-2:] != tuple(out_size):
-        grids = F.interpolate(grids.flatten(0, 1), size=out_size, mode="nearest").unflatten(0, grids.shape[:2])
+        grids = F.interpolate(grids.flatten(0, 1), size=out_size, mode="nearest").unflatten(
+            0, grids.shape[:2]
+        )
     return torch.nan_to_num(grids)
 
 

@@ -60,7 +60,9 @@ def _unet_parameters(action_dim: int, cond_dim: int, unet) -> int:
 
 def _widened(unet, factor: float):
     g = unet.n_groups
-    return dataclasses.replace(unet, down_dims=tuple(max(g, round(d * factor / g) * g) for d in unet.down_dims))
+    return dataclasses.replace(
+        unet, down_dims=tuple(max(g, round(d * factor / g) * g) for d in unet.down_dims)
+    )
 
 
 @cache

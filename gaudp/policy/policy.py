@@ -73,8 +73,11 @@ class PolicyBase(nn.Module):
     def set_reconstructor(self, recon: nn.Module | None) -> None:
         """Attach the frozen reconstructor (kept out of checkpoints and of the trainable parameters). Agent-frame
         dispatch needs its pose estimate, which a point-map ("xyz") reconstructor does not make."""
-        if recon is not None and self.cfg.variant.frame == "agent" and getattr(getattr(recon, "cfg", None),
-                                                                               "other_views", None) == "xyz":
+        if (
+            recon is not None
+            and self.cfg.variant.frame == "agent"
+            and getattr(getattr(recon, "cfg", None), "other_views", None) == "xyz"
+        ):
             raise BadInputError(
                 f"{self.cfg.variant.name} dispatches each agent's Gaussians in its own camera frame, which "
                 "needs the reconstructor's pose estimate; this reconstructor (other_views='xyz') makes none",
@@ -312,6 +315,7 @@ class DiffusionPolicy(ObservationPolicy):
             sampler=sampler,
         )
         return self.normalizer.unnormalize("action", x)
+
 
 class LocalDiffusionPolicy(PolicyBase):
     """The `local` ablation: one policy per arm on its own view and its own state/action slice.

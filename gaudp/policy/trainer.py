@@ -51,7 +51,14 @@ from gaudp.training import (
 )
 from gaudp.types import ACTION, OBS_STATE
 
-__all__ = ["TrainConfig", "TrainResult", "TrainingDivergedError", "load_train_config", "resolve_device", "train"]
+__all__ = [
+    "TrainConfig",
+    "TrainResult",
+    "TrainingDivergedError",
+    "load_train_config",
+    "resolve_device",
+    "train",
+]
 
 
 @renamed_fields(max_steps="steps", checkpoint_every="ckpt_every")  # as saved run configs spell them
@@ -87,15 +94,15 @@ class TrainConfig:
         if not self.lr > 0:
             raise BadInputError(f"expected a positive learning rate, got {self.lr}", field="lr")
         if self.steps <= 0 and self.epochs <= 0:
-            raise BadInputError(f"set steps > 0 or epochs > 0 (got {self.steps} and {self.epochs})", field="steps")
+            raise BadInputError(
+                f"set steps > 0 or epochs > 0 (got {self.steps} and {self.epochs})", field="steps"
+            )
 
 
 register_presets(
     TrainConfig,
     {
-        "tiny": TrainConfig(
-            batch_size=4, steps=8, warmup_steps=2, ckpt_every=4, normalizer_batches=1
-        ),
+        "tiny": TrainConfig(batch_size=4, steps=8, warmup_steps=2, ckpt_every=4, normalizer_batches=1),
         # Measured here: at lr 1e-4 (the paper's, for 100 epochs) 4k steps left DP at loss 0.075 and 1/50
         # LiftBarrier successes; 1e-3 with a short warm-up reached 0.009 and 5/5 by step 5.5k of 8k.
         "cpu": TrainConfig(batch_size=32, steps=8_000, lr=1e-3, warmup_steps=300, ckpt_every=500),
@@ -214,7 +221,9 @@ def train(
         try:
             state = torch.load(existing / TRAIN_STATE_FILE, map_location=dev, weights_only=False)
         except Exception as e:  # noqa: BLE001 - truncated / garbled pickle or zip: one line, not a torch traceback
-            raise CorruptArtifactError(f"{existing / TRAIN_STATE_FILE}: unreadable train state ({e})") from None
+            raise CorruptArtifactError(
+                f"{existing / TRAIN_STATE_FILE}: unreadable train state ({e})"
+            ) from None
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         ema.load_state_dict(
@@ -308,11 +317,15 @@ def _fit_normalizer(policy: PolicyBase, dataset: Dataset, cfg: TrainConfig, seed
     policy.fit_normalizer(batches, frames, cfg.normalizer_batches)
 
 
-def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta=None) -> Path:
+def _checkpoint(
+    policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta=None
+) -> Path:
     steps = StepCheckpoints(run_dir, POLICY_STEPS)
     path = steps.path(step)
     if rank == 0:
-        meta = make_meta(policy, task=task, step=step, recon=recon, extra={"world_size": world, **(data_meta or {})})
+        meta = make_meta(
+            policy, task=task, step=step, recon=recon, extra={"world_size": world, **(data_meta or {})}
+        )
         state = {
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
@@ -321,7 +334,9 @@ def _checkpoint(policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, 
             "torch_rng": torch.get_rng_state(),
             "train_config": to_dict(cfg),
         }
-        steps.save(step, lambda p: save_checkpoint(p, policy, meta, ema.state_dict(), state), cfg.keep_checkpoints)
+        steps.save(
+            step, lambda p: save_checkpoint(p, policy, meta, ema.state_dict(), state), cfg.keep_checkpoints
+        )
     if world > 1:
         dist.barrier()
     return path

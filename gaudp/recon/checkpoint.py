@@ -39,8 +39,13 @@ class LoadedCheckpoint:
     state: dict[str, Any] | None  # state.pt contents when asked for and present
 
 
-def save_checkpoint(path: str | Path, model: ReconModel, meta: dict[str, Any] | None = None,
-                    state: dict[str, Any] | None = None, tensors: dict[str, torch.Tensor] | None = None) -> Path:
+def save_checkpoint(
+    path: str | Path,
+    model: ReconModel,
+    meta: dict[str, Any] | None = None,
+    state: dict[str, Any] | None = None,
+    tensors: dict[str, torch.Tensor] | None = None,
+) -> Path:
     """Write `path` (a directory) atomically; an existing checkpoint there is replaced. `tensors` replaces
     the model's own state dict (gaudp.export writes compacted weights this way)."""
     path = Path(path)
@@ -48,8 +53,14 @@ def save_checkpoint(path: str | Path, model: ReconModel, meta: dict[str, Any] | 
     tmp = path.parent / f".{path.name}.{uuid.uuid4().hex[:8]}.tmp"
     tmp.mkdir()
     try:
-        info = {"kind": ReconModel.kind, "format_version": FORMAT_VERSION, "model": to_dict(model.cfg),
-                "num_parameters": model.num_parameters(), "versions": package_versions(), **(meta or {})}
+        info = {
+            "kind": ReconModel.kind,
+            "format_version": FORMAT_VERSION,
+            "model": to_dict(model.cfg),
+            "num_parameters": model.num_parameters(),
+            "versions": package_versions(),
+            **(meta or {}),
+        }
         atomic_write_json(tmp / "config.json", info)
         if tensors is None:
             tensors = model.state_dict()
@@ -89,14 +100,17 @@ def read_meta(path: str | Path) -> dict[str, Any]:
     except json.JSONDecodeError as e:
         raise CorruptArtifactError(f"{cfg_path}: unreadable JSON ({e})") from None
     if meta.get("kind") != ReconModel.kind:
-        raise MismatchError(f"checkpoint {path}: holds a {meta.get('kind')!r} model, expected {ReconModel.kind!r}")
+        raise MismatchError(
+            f"checkpoint {path}: holds a {meta.get('kind')!r} model, expected {ReconModel.kind!r}"
+        )
     if meta.get("format_version", 0) > FORMAT_VERSION:
         raise MismatchError(f"checkpoint {path}: format {meta['format_version']} is newer than this code's")
     return meta
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", with_state: bool = False
-                    ) -> LoadedCheckpoint:
+def load_checkpoint(
+    path: str | Path, device: str | torch.device = "cpu", with_state: bool = False
+) -> LoadedCheckpoint:
     """Rebuild the model from config.json and load its weights (strictly)."""
     path = resolve(path)
     meta = read_meta(path)
@@ -114,8 +128,10 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", with_s
     bad = [k for k in want if k in tensors and tensors[k].shape != want[k].shape]
     if missing or extra or bad:
         first = (missing or extra or bad)[0]
-        raise MismatchError(f"checkpoint {path}: weights do not match its config "
-                            f"({len(missing)} missing, {len(extra)} unexpected, {len(bad)} mis-shaped; e.g. {first})")
+        raise MismatchError(
+            f"checkpoint {path}: weights do not match its config "
+            f"({len(missing)} missing, {len(extra)} unexpected, {len(bad)} mis-shaped; e.g. {first})"
+        )
     model.load_state_dict(tensors)
     model.to(device)
     state = None
@@ -124,7 +140,9 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu", with_s
     return LoadedCheckpoint(model=model, meta=meta, state=state)
 
 
-def save_step(run_dir: str | Path, model: ReconModel, meta: dict[str, Any], state: dict[str, Any], keep: int) -> Path:
+def save_step(
+    run_dir: str | Path, model: ReconModel, meta: dict[str, Any], state: dict[str, Any], keep: int
+) -> Path:
     """A resumable step checkpoint `step_NNNNNNN.ckpt` (state["step"]), pointed at by `latest`; older ones pruned."""
     steps = StepCheckpoints(run_dir, RECON_STEPS)
     return steps.save(int(state["step"]), lambda p: save_checkpoint(p, model, meta, state), keep)

@@ -39,13 +39,16 @@ VIEW_NAMES = {"ref": "reference", "global": "global camera", "novel": "novel cam
 METRICS = ("psnr", "ssim", "lpips", "depth")
 
 
-def _with_novel(batch: ReconBatch, source: EpisodeBatches, items: list[int], novel: nv.NovelFrames,
-                cfg: ReconConfig) -> ReconBatch:
+def _with_novel(
+    batch: ReconBatch, source: EpisodeBatches, items: list[int], novel: nv.NovelFrames, cfg: ReconConfig
+) -> ReconBatch:
     """`batch` with the novel camera appended as its last render view (pose relative to context view 0)."""
     rgbs, depths, Ks, poses = [], [], [], []
     for i in items:
         f = novel.frames[source.index[i]]
-        rgb, depth, K = resize_views(f["rgb"][None], f["depth"][None], f["K"][None], cfg.image_height, cfg.image_width)
+        rgb, depth, K = resize_views(
+            f["rgb"][None], f["depth"][None], f["K"][None], cfg.image_height, cfg.image_width
+        )
         world_from_cam0 = source.frames[i]["world_from_cam"][0].astype(np.float64)
         poses.append(np.linalg.inv(world_from_cam0) @ f["world_from_cam"].astype(np.float64))
         rgbs.append(rgb[0])
@@ -55,10 +58,16 @@ def _with_novel(batch: ReconBatch, source: EpisodeBatches, items: list[int], nov
     depth_t = torch.from_numpy(np.stack(depths))[:, None].float()  # (B, 1, H, W)
     K_t = torch.from_numpy(np.stack(Ks))[:, None].float()  # (B, 1, 3, 3)
     pose_t = torch.from_numpy(np.stack(poses))[:, None].float()  # (B, 1, 4, 4)
-    return ReconBatch(batch.context_rgb, batch.context_K, torch.cat([batch.render_rgb, rgb_t], 1),
-                      torch.cat([batch.render_depth, depth_t], 1), torch.cat([batch.render_K, K_t], 1),
-                      torch.cat([batch.render_cam0_from_cam, pose_t], 1), batch.context_cam0_from_cam,
-                      batch.num_heldout + 1)
+    return ReconBatch(
+        batch.context_rgb,
+        batch.context_K,
+        torch.cat([batch.render_rgb, rgb_t], 1),
+        torch.cat([batch.render_depth, depth_t], 1),
+        torch.cat([batch.render_K, K_t], 1),
+        torch.cat([batch.render_cam0_from_cam, pose_t], 1),
+        batch.context_cam0_from_cam,
+        batch.num_heldout + 1,
+    )
 
 
 def _evaluate(model, batch: ReconBatch, lp: Lpips | None, has_novel: bool):
@@ -98,7 +107,7 @@ def _evaluate(model, batch: ReconBatch, lp: Lpips | None, has_novel: bool):
 def _depth_image(d: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """Depth (H, W) metres -> (H, W, 3) uint8, near bright, invalid black."""
     t = np.clip((hi - d) / max(hi - lo, 1e-6), 0, 1)
-    img = np.stack([t, t ** 2, 1 - t], -1) * (d > 0)[..., None]
+    img = np.stack([t, t**2, 1 - t], -1) * (d > 0)[..., None]
     return (img * 255).astype(np.uint8)
 
 
@@ -123,10 +132,20 @@ def _span(seeds: list[int]) -> str:
     return f"{seeds[0]}" if len(seeds) == 1 else f"{seeds[0]}..{seeds[-1]}"
 
 
-def compare(a: str | Path, b: str | Path, data: str | Path, out: str | Path, frames_per_episode: int = 4,
-            max_episodes: int | None = None, device: str = "auto", seed: int = 0, images: int = 4,
-            lpips_weights: str | Path | None = None, train_data: str | Path | None = None,
-            novel_view: bool = True) -> dict[str, Any]:
+def compare(
+    a: str | Path,
+    b: str | Path,
+    data: str | Path,
+    out: str | Path,
+    frames_per_episode: int = 4,
+    max_episodes: int | None = None,
+    device: str = "auto",
+    seed: int = 0,
+    images: int = 4,
+    lpips_weights: str | Path | None = None,
+    train_data: str | Path | None = None,
+    novel_view: bool = True,
+) -> dict[str, Any]:
     """Score checkpoints `a` and `b` on the held-out episodes of the store at `data`; write results to `out`.
 
     lpips_weights: LPIPS backbone file (else torch hub's cache; else LPIPS is unavailable). train_data: the
@@ -139,20 +158,27 @@ def compare(a: str | Path, b: str | Path, data: str | Path, out: str | Path, fra
     la, lb = ckpt.load_checkpoint(a, device=dev), ckpt.load_checkpoint(b, device=dev)
     ca, cb = la.model.cfg, lb.model.cfg
     if (ca.image_height, ca.image_width) != (cb.image_height, cb.image_width):
-        raise MismatchError(f"compare: --a takes {ca.image_height}x{ca.image_width} images, --b "
-                            f"{cb.image_height}x{cb.image_width}; compare models of one size")
+        raise MismatchError(
+            f"compare: --a takes {ca.image_height}x{ca.image_width} images, --b "
+            f"{cb.image_height}x{cb.image_width}; compare models of one size"
+        )
     store = EpisodeStore.open(data)
     if len(store.spec.agent_cameras) < REFERENCE_VIEWS:
-        raise MismatchError(f"need >= {REFERENCE_VIEWS} agent cameras, store has {store.spec.agent_cameras}", field="data")
+        raise MismatchError(
+            f"need >= {REFERENCE_VIEWS} agent cameras, store has {store.spec.agent_cameras}", field="data"
+        )
     if len(store.spec.cameras) <= len(store.spec.agent_cameras):
         raise MismatchError("the store has no global (non-agent) camera to render", field="data")
     trained = [trained_seeds(la.meta, "a", a, train_data), trained_seeds(lb.meta, "b", b, train_data)]
     eps = heldout_by_seed(store, trained)
     if not eps:
         seeds = [int(e["seed"]) for e in store.episodes]
-        raise BadInputError(f"none of its {len(seeds)} episode(s) is held out: every seed "
-                            f"({_span(seeds) if seeds else 'none'}) is a training seed of a or b; "
-                            "compare on episodes of other seeds", field="data")
+        raise BadInputError(
+            f"none of its {len(seeds)} episode(s) is held out: every seed "
+            f"({_span(seeds) if seeds else 'none'}) is a training seed of a or b; "
+            "compare on episodes of other seeds",
+            field="data",
+        )
     if max_episodes is not None:
         eps = eps[:max_episodes]
     # frames: evenly spaced over each episode, never only the first (static) frames
@@ -176,7 +202,7 @@ def compare(a: str | Path, b: str | Path, data: str | Path, out: str | Path, fra
     per = {"a": [], "b": []}
     shown = 0
     for start in range(0, len(take), 4):
-        items = take[start:start + 4]
+        items = take[start : start + 4]
         batch = source.batch_of(items)
         if novel is not None:
             batch = _with_novel(batch, source, items, novel, ca)
@@ -188,8 +214,14 @@ def compare(a: str | Path, b: str | Path, data: str | Path, out: str | Path, fra
         for i in range(batch.context_rgb.shape[0]):
             if shown >= images:
                 break
-            img = _sample_image(ra[4][i].cpu().numpy(), ra[5][i].cpu().numpy(), ra[1][i].cpu().numpy(),
-                                ra[2][i].cpu().numpy(), rb[1][i].cpu().numpy(), rb[2][i].cpu().numpy())
+            img = _sample_image(
+                ra[4][i].cpu().numpy(),
+                ra[5][i].cpu().numpy(),
+                ra[1][i].cpu().numpy(),
+                ra[2][i].cpu().numpy(),
+                rb[1][i].cpu().numpy(),
+                rb[2][i].cpu().numpy(),
+            )
             from PIL import Image
 
             big = Image.fromarray(img).resize((img.shape[1] * 3, img.shape[0] * 3), Image.NEAREST)
@@ -205,14 +237,31 @@ def compare(a: str | Path, b: str | Path, data: str | Path, out: str | Path, fra
                 table[name][k] = summarize([r[k] for r in rows]) if rows and k in rows[0] else None
     global_cam = source.cams[len(source.agent_cams)]
     result = {
-        "format": COMPARE_FORMAT, "a": str(a), "b": str(b), "data": str(data), "task": store.spec.task,
-        "episodes": eps, "episode_seeds": [int(store.episodes[e]["seed"]) for e in eps], "frames": len(take),
+        "format": COMPARE_FORMAT,
+        "a": str(a),
+        "b": str(b),
+        "data": str(data),
+        "task": store.spec.task,
+        "episodes": eps,
+        "episode_seeds": [int(store.episodes[e]["seed"]) for e in eps],
+        "frames": len(take),
         "heldout_rule": "every store episode whose seed is not a training seed of a or b (for this task)",
         "reference_views": list(store.spec.agent_cameras[:REFERENCE_VIEWS]),
-        "global_view": {"camera": global_cam, "note": "same pose in every episode; a render target at finetuning"},
-        "novel_view": {"available": True, **novel.info} if novel is not None else {"available": False, "reason": reason},
-        "lpips": {"available": lp is not None, "reason": status.reason, "net": status.net, "backbone": status.backbone},
-        "table": table, "per_frame": per,
+        "global_view": {
+            "camera": global_cam,
+            "note": "same pose in every episode; a render target at finetuning",
+        },
+        "novel_view": {"available": True, **novel.info}
+        if novel is not None
+        else {"available": False, "reason": reason},
+        "lpips": {
+            "available": lp is not None,
+            "reason": status.reason,
+            "net": status.net,
+            "backbone": status.backbone,
+        },
+        "table": table,
+        "per_frame": per,
     }
     atomic_write_json(out / "compare.json", result)
     atomic_write_text(out / "compare.md", format_table(result))
@@ -232,18 +281,26 @@ def format_table(result: dict[str, Any]) -> str:
             cells = " | ".join(cell(row.get(f"{m}_{view}"), m) for m in METRICS)
             lines.append(f"| {name}: {Path(result[name]).name} | {VIEW_NAMES[view]} | {cells} |")
     lines.append("")
-    lines.append(f"{result['frames']} frames from held-out episodes {result['episodes']} (seeds "
-                 f"{result['episode_seeds']}: no seed either model trained on); reference views "
-                 f"{result['reference_views']}.")
-    lines.append(f"Global camera {result['global_view']['camera']!r}: same pose in every episode and a render "
-                 "target at finetuning, so not a novel view.")
+    lines.append(
+        f"{result['frames']} frames from held-out episodes {result['episodes']} (seeds "
+        f"{result['episode_seeds']}: no seed either model trained on); reference views "
+        f"{result['reference_views']}."
+    )
+    lines.append(
+        f"Global camera {result['global_view']['camera']!r}: same pose in every episode and a render "
+        "target at finetuning, so not a novel view."
+    )
     nv_info = result["novel_view"]
     if nv_info["available"]:
-        lines.append(f"Novel camera: {nv_info['rule']}; {nv_info['min_distance_to_store_cameras_m']} m from the "
-                     "nearest store camera; rendered by replaying each episode in the simulator.")
+        lines.append(
+            f"Novel camera: {nv_info['rule']}; {nv_info['min_distance_to_store_cameras_m']} m from the "
+            "nearest store camera; rendered by replaying each episode in the simulator."
+        )
     else:
         lines.append(f"Novel camera unavailable: {nv_info['reason']}.")
     if not result["lpips"]["available"]:
         lines.append(f"LPIPS unavailable: {result['lpips']['reason']}.")
-    lines.append("Images: rows ref 0, ref 1, global, novel (when rendered); columns ground truth, render A, render B, depth GT, A, B.")
+    lines.append(
+        "Images: rows ref 0, ref 1, global, novel (when rendered); columns ground truth, render A, render B, depth GT, A, B."
+    )
     return "\n".join(lines) + "\n"

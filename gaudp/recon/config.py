@@ -64,16 +64,25 @@ class ReconConfig:
         for name in ("image_height", "image_width"):
             v = getattr(self, name)
             if v % self.patch_size:
-                raise BadInputError(f"ReconConfig.{name}={v}: must be a multiple of patch_size={self.patch_size}")
+                raise BadInputError(
+                    f"ReconConfig.{name}={v}: must be a multiple of patch_size={self.patch_size}"
+                )
         if not 2 <= self.min_views <= self.max_views:
             raise BadInputError(
                 f"ReconConfig: need 2 <= min_views <= max_views, got {self.min_views}, {self.max_views}"
             )
-        for dim, heads, name in ((self.enc_dim, self.enc_heads, "enc"), (self.dec_dim, self.dec_heads, "dec")):
+        for dim, heads, name in (
+            (self.enc_dim, self.enc_heads, "enc"),
+            (self.dec_dim, self.dec_heads, "dec"),
+        ):
             if dim % heads or (dim // heads) % 4:
-                raise BadInputError(f"ReconConfig.{name}_dim={dim}: must split into {heads} heads of a multiple of 4")
+                raise BadInputError(
+                    f"ReconConfig.{name}_dim={dim}: must split into {heads} heads of a multiple of 4"
+                )
         if self.other_views not in OTHER_VIEW_MODES:
-            raise BadInputError(f"ReconConfig.other_views={self.other_views!r}: expected one of {OTHER_VIEW_MODES}")
+            raise BadInputError(
+                f"ReconConfig.other_views={self.other_views!r}: expected one of {OTHER_VIEW_MODES}"
+            )
         if not 0 < self.near < self.init_depth < self.far:
             raise BadInputError("ReconConfig: need 0 < near < init_depth < far")
         if not 0 < self.opacity_init < 1:
@@ -95,13 +104,30 @@ register_presets(
         # Sized by measurement on the 2-core machine: 48x64 (the task cameras' 4:3 at half of 96x128),
         # patch 8, width 192: ~30 ms per 3-view reconstruct(), ~0.3 s forward+backward for a batch of 4.
         "cpu": ReconConfig(
-            image_height=48, image_width=64, patch_size=8, enc_dim=192, enc_depth=4, enc_heads=4,
-            dec_dim=192, dec_depth=4, dec_heads=4, head_channels=32,
+            image_height=48,
+            image_width=64,
+            patch_size=8,
+            enc_dim=192,
+            enc_depth=4,
+            enc_heads=4,
+            dec_dim=192,
+            dec_depth=4,
+            dec_heads=4,
+            head_channels=32,
         ),
         # NoPoSplat's ViTLarge_BaseDecoder at 256x256 (patch 16, RoPE100); DPT-lite heads of ~19 M each.
         "paper": ReconConfig(
-            image_height=256, image_width=256, patch_size=16, enc_dim=1024, enc_depth=24, enc_heads=16,
-            dec_dim=768, dec_depth=12, dec_heads=12, head_channels=32, max_views=4,
+            image_height=256,
+            image_width=256,
+            patch_size=16,
+            enc_dim=1024,
+            enc_depth=24,
+            enc_heads=16,
+            dec_dim=768,
+            dec_depth=12,
+            dec_heads=12,
+            head_channels=32,
+            max_views=4,
         ),
     },
 )

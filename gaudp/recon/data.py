@@ -36,7 +36,9 @@ class ReconBatch:
     num_heldout: int = 0  # how many of the render views (the last ones) are not context views
 
     def to(self, device) -> ReconBatch:
-        return ReconBatch(**{k: v.to(device) if isinstance(v, Tensor) else v for k, v in self.__dict__.items()})
+        return ReconBatch(
+            **{k: v.to(device) if isinstance(v, Tensor) else v for k, v in self.__dict__.items()}
+        )
 
     def select_render(self, k: int, gen: torch.Generator) -> ReconBatch:
         """Keep k render views per sample (rasterizing dominates a CPU step): at least one held-out view
@@ -61,8 +63,16 @@ class ReconBatch:
             shape = idx.shape + (1,) * (t.dim() - 2)
             return torch.gather(t, 1, idx.reshape(shape).expand(B, k, *t.shape[2:]).to(t.device))
 
-        return ReconBatch(self.context_rgb, self.context_K, take(self.render_rgb), take(self.render_depth),
-                          take(self.render_K), take(self.render_cam0_from_cam), self.context_cam0_from_cam, n_held)
+        return ReconBatch(
+            self.context_rgb,
+            self.context_K,
+            take(self.render_rgb),
+            take(self.render_depth),
+            take(self.render_K),
+            take(self.render_cam0_from_cam),
+            self.context_cam0_from_cam,
+            n_held,
+        )
 
     @property
     def num_context(self) -> int:
@@ -75,8 +85,9 @@ def relative_poses(world_from_cam: np.ndarray) -> np.ndarray:
     return (inv0[None] @ world_from_cam.astype(np.float64)).astype(np.float32)
 
 
-def resize_views(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, height: int, width: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def resize_views(
+    rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, height: int, width: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Resize (R, h, w, 3) uint8 / (R, h, w) depth / (R, 3, 3) K to (height, width).
 
     RGB is area-averaged (anti-aliased), depth takes the nearest source sample (never blends a
@@ -86,7 +97,9 @@ def resize_views(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, height: int,
     if (h, w) == (height, width):
         return rgb, depth, K
     t = torch.from_numpy(rgb).permute(0, 3, 1, 2).float()
-    rgb_r = F.interpolate(t, size=(height, width), mode="area").round().clamp(0, 255).byte().permute(0, 2, 3, 1)
+    rgb_r = (
+        F.interpolate(t, size=(height, width), mode="area").round().clamp(0, 255).byte().permute(0, 2, 3, 1)
+    )
     ys = np.minimum(((np.arange(height) + 0.5) * h / height).astype(int), h - 1)
     xs = np.minimum(((np.arange(width) + 0.5) * w / width).astype(int), w - 1)
     depth_r = depth[:, ys][:, :, xs]
@@ -99,8 +112,16 @@ def _collate(items: list[dict[str, np.ndarray]], num_context: int) -> ReconBatch
     depth = torch.from_numpy(np.stack([it["depth"] for it in items])).float()
     K = torch.from_numpy(np.stack([it["K"] for it in items])).float()
     poses = torch.from_numpy(np.stack([relative_poses(it["world_from_cam"]) for it in items]))
-    return ReconBatch(rgb[:, :num_context], K[:, :num_context], rgb, depth, K, poses, poses[:, :num_context],
-                      rgb.shape[1] - num_context)
+    return ReconBatch(
+        rgb[:, :num_context],
+        K[:, :num_context],
+        rgb,
+        depth,
+        K,
+        poses,
+        poses[:, :num_context],
+        rgb.shape[1] - num_context,
+    )
 
 
 class SceneBatches:
@@ -111,12 +132,16 @@ class SceneBatches:
         if (dataset.cfg.height, dataset.cfg.width) != (cfg.image_height, cfg.image_width):
             raise MismatchError(
                 f"dataset images are {dataset.cfg.height}x{dataset.cfg.width}, the model takes "
-                f"{cfg.image_height}x{cfg.image_width}; generate scenes at the model's size", field="scenes")
+                f"{cfg.image_height}x{cfg.image_width}; generate scenes at the model's size",
+                field="scenes",
+            )
         self.dataset, self.cfg = dataset, cfg
         self.max_context = min(cfg.max_views, dataset.cfg.context_views)
         if self.max_context < cfg.min_views:
-            raise MismatchError(f"dataset has {dataset.cfg.context_views} context views, model needs "
-                                f">= {cfg.min_views}", field="scenes")
+            raise MismatchError(
+                f"dataset has {dataset.cfg.context_views} context views, model needs >= {cfg.min_views}",
+                field="scenes",
+            )
 
     def sample(self, batch_size: int, gen: torch.Generator) -> ReconBatch:
         v = int(torch.randint(self.cfg.min_views, self.max_context + 1, (1,), generator=gen))
@@ -129,14 +154,17 @@ class EpisodeBatches:
     the context, and every camera (the global one included) is rendered. Frames are preloaded at the
     model's size, every `frame_stride`-th step (neighbouring steps are near duplicates)."""
 
-    def __init__(self, store, episodes: list[int], cfg: ReconConfig, frame_stride: int = 4,
-                 progress: bool = False) -> None:
+    def __init__(
+        self, store, episodes: list[int], cfg: ReconConfig, frame_stride: int = 4, progress: bool = False
+    ) -> None:
         spec = store.spec
         self.agent_cams = list(spec.agent_cameras)
         self.cams = self.agent_cams + [c for c in spec.cameras if c not in self.agent_cams]
         v = len(self.agent_cams)
         if not cfg.min_views <= v <= cfg.max_views:
-            raise MismatchError(f"store has {v} agent cameras, the model takes {cfg.min_views}..{cfg.max_views}", field="data")
+            raise MismatchError(
+                f"store has {v} agent cameras, the model takes {cfg.min_views}..{cfg.max_views}", field="data"
+            )
         if not episodes:
             raise BadInputError("no episodes selected for reconstruction training", field="data")
         self.num_context = v
@@ -147,13 +175,22 @@ class EpisodeBatches:
         for e in tqdm(episodes, desc="loading episodes", disable=not progress):
             n = int(store.episodes[e]["length"])
             sl = slice(0, n, frame_stride)
-            per = {key: np.stack([store.read_array(e, f"{key}/{c}", sl) for c in self.cams], 1)
-                   for key in ("rgb", "depth", "K", "world_from_cam")}  # (T', R, ...)
+            per = {
+                key: np.stack([store.read_array(e, f"{key}/{c}", sl) for c in self.cams], 1)
+                for key in ("rgb", "depth", "K", "world_from_cam")
+            }  # (T', R, ...)
             for t in range(per["rgb"].shape[0]):
-                rgb, depth, K = resize_views(per["rgb"][t], per["depth"][t], per["K"][t],
-                                             cfg.image_height, cfg.image_width)
-                frames.append({"rgb": rgb, "depth": depth.astype(np.float16), "K": K,
-                               "world_from_cam": per["world_from_cam"][t]})
+                rgb, depth, K = resize_views(
+                    per["rgb"][t], per["depth"][t], per["K"][t], cfg.image_height, cfg.image_width
+                )
+                frames.append(
+                    {
+                        "rgb": rgb,
+                        "depth": depth.astype(np.float16),
+                        "K": K,
+                        "world_from_cam": per["world_from_cam"][t],
+                    }
+                )
                 self.index.append((e, t * frame_stride))
         self.frames = frames
 

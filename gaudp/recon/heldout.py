@@ -43,8 +43,10 @@ class TrainedSeeds:
 
     def to_meta(self) -> dict[str, Any]:
         """What a run's meta records (JSON: sorted lists)."""
-        return {"trained_seeds": {t: sorted(s) for t, s in sorted(self.seeds.items())},
-                "trained_unresolved": list(self.unresolved)}
+        return {
+            "trained_seeds": {t: sorted(s) for t, s in sorted(self.seeds.items())},
+            "trained_unresolved": list(self.unresolved),
+        }
 
 
 def _open_store(path):
@@ -71,8 +73,9 @@ def resolve_record(rec: dict[str, Any], train_data: str | Path | None = None) ->
     return None
 
 
-def lineage(meta: dict[str, Any], path: str | None = None, train_data: str | Path | None = None,
-            _depth: int = 0) -> TrainedSeeds:
+def lineage(
+    meta: dict[str, Any], path: str | None = None, train_data: str | Path | None = None, _depth: int = 0
+) -> TrainedSeeds:
     """Every training seed a checkpoint's meta (and its ancestors') records, as far as this machine can
     tell; never raises. What cannot be told is in `.unresolved`."""
     from gaudp.recon.checkpoint import read_meta
@@ -89,7 +92,11 @@ def lineage(meta: dict[str, Any], path: str | None = None, train_data: str | Pat
                 out.add(*got)
         return out
     if meta.get("train_episodes") is not None:
-        rec = {"checkpoint": path, "data": meta.get("data"), "train_episodes": [int(e) for e in meta["train_episodes"]]}
+        rec = {
+            "checkpoint": path,
+            "data": meta.get("data"),
+            "train_episodes": [int(e) for e in meta["train_episodes"]],
+        }
         got = resolve_record(rec, train_data)
         if got is None:
             out.unresolved.append(rec)
@@ -115,8 +122,9 @@ def run_lineage(init_meta: dict[str, Any], init_path: str, task: str, seeds) -> 
     return out.to_meta()
 
 
-def trained_seeds(meta: dict[str, Any], name: str, path: str | Path,
-                  train_data: str | Path | None = None) -> dict[str, set[int]]:
+def trained_seeds(
+    meta: dict[str, Any], name: str, path: str | Path, train_data: str | Path | None = None
+) -> dict[str, set[int]]:
     """The training seeds of checkpoint `path` (`name`: its argument, e.g. "b"); a one-line error when some
     of its training episodes cannot be mapped to seeds here (naming `train_data` when a store would do)."""
     got = lineage(meta, str(path), train_data)
@@ -124,11 +132,14 @@ def trained_seeds(meta: dict[str, Any], name: str, path: str | Path,
         rec = got.unresolved[0]
         who = rec.get("checkpoint") or str(path)
         if rec.get("data") is None:
-            raise MismatchError(f"{who} records no training episodes, so which episodes it never saw is unknown",
-                                field=name)
-        raise MismatchError(f"{who} records its {len(rec['train_episodes'])} training episodes as indices into "
-                            f"{rec['data']}, which cannot be opened here; pass that store (or a copy)",
-                            field="train_data")
+            raise MismatchError(
+                f"{who} records no training episodes, so which episodes it never saw is unknown", field=name
+            )
+        raise MismatchError(
+            f"{who} records its {len(rec['train_episodes'])} training episodes as indices into "
+            f"{rec['data']}, which cannot be opened here; pass that store (or a copy)",
+            field="train_data",
+        )
     return got.seeds
 
 

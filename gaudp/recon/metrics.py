@@ -17,14 +17,25 @@ from torch import Tensor
 from gaudp.errors import BadInputError
 from gaudp.recon.perceptual import VGG16_WEIGHTS, Lpips, LpipsStatus, load_lpips, lpips_status
 
-__all__ = ["VGG16_WEIGHTS", "Lpips", "LpipsStatus", "depth_abs_error", "load_lpips", "lpips_status", "psnr",
-           "ssim", "summarize"]
+__all__ = [
+    "VGG16_WEIGHTS",
+    "Lpips",
+    "LpipsStatus",
+    "depth_abs_error",
+    "load_lpips",
+    "lpips_status",
+    "psnr",
+    "ssim",
+    "summarize",
+]
 
 
 def _check_pair(pred: Tensor, target: Tensor, name: str) -> None:
     if pred.shape != target.shape or pred.dim() < 3 or pred.shape[-3] != 3:
-        raise BadInputError(f"{name}: expected two (..., 3, H, W) images of one shape, got "
-                            f"{tuple(pred.shape)} and {tuple(target.shape)}")
+        raise BadInputError(
+            f"{name}: expected two (..., 3, H, W) images of one shape, got "
+            f"{tuple(pred.shape)} and {tuple(target.shape)}"
+        )
 
 
 def psnr(pred: Tensor, target: Tensor) -> Tensor:

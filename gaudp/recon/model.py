@@ -52,7 +52,9 @@ def resolve_trunk_dtype(name: str, device: str | torch.device) -> torch.dtype:
     if name == "auto":
         return torch.bfloat16 if native_bf16(device) else torch.float32
     if name not in TRUNK_DTYPES:
-        raise BadInputError(f"expected one of {', '.join(TRUNK_DTYPE_CHOICES)}, got {name!r}", field="recon_dtype")
+        raise BadInputError(
+            f"expected one of {', '.join(TRUNK_DTYPE_CHOICES)}, got {name!r}", field="recon_dtype"
+        )
     return TRUNK_DTYPES[name]
 
 
@@ -100,7 +102,9 @@ class Attention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.proj = nn.Linear(dim, dim)
 
-    def forward(self, x: Tensor, y: Tensor, rope_q: tuple[Tensor, Tensor], rope_k: tuple[Tensor, Tensor]) -> Tensor:
+    def forward(
+        self, x: Tensor, y: Tensor, rope_q: tuple[Tensor, Tensor], rope_k: tuple[Tensor, Tensor]
+    ) -> Tensor:
         """x (N, Lq, D) attends to y (N, Lk, D); rope tables (Lq, d) and (Lk, d)."""
         n, lq, d = x.shape
         h = self.heads
@@ -138,7 +142,9 @@ class DecoderBlock(nn.Module):
         self.norm2, self.norm_y, self.cross_attn = nn.LayerNorm(dim), nn.LayerNorm(dim), Attention(dim, heads)
         self.norm3, self.mlp = nn.LayerNorm(dim), _mlp(dim, mlp_ratio)
 
-    def forward(self, x: Tensor, y: Tensor, rope_x: tuple[Tensor, Tensor], rope_y: tuple[Tensor, Tensor]) -> Tensor:
+    def forward(
+        self, x: Tensor, y: Tensor, rope_x: tuple[Tensor, Tensor], rope_y: tuple[Tensor, Tensor]
+    ) -> Tensor:
         h = self.norm1(x)
         x = x + self.self_attn(h, h, rope_x, rope_x)
         x = x + self.cross_attn(self.norm2(x), self.norm_y(y), rope_x, rope_y)
@@ -166,8 +172,10 @@ class GaussianHead(nn.Module):
         self.coarse = nn.Linear(in_dim, channels)
         self.skip = nn.Conv2d(3, channels, 7, padding=3)
         self.refine = nn.Sequential(
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(channels, channels, 3, padding=1),
+            nn.ReLU(),
         )
         self.out = nn.Conv2d(channels, out_ch, 1)
         nn.init.normal_(self.out.weight, std=1e-3)
@@ -327,7 +335,9 @@ class ReconModel(nn.Module):
             shape = tuple(images.shape) if isinstance(images, Tensor) else type(images).__name__
             raise BadInputError(f"images: expected a (B, V, 3, H, W) float tensor, got {shape}")
         if not images.is_floating_point():
-            raise BadInputError(f"images: expected float in [0, 1], got dtype {images.dtype} (divide uint8 by 255)")
+            raise BadInputError(
+                f"images: expected float in [0, 1], got dtype {images.dtype} (divide uint8 by 255)"
+            )
         b, v, _, h, w = images.shape
         if (h, w) != (cfg.image_height, cfg.image_width):
             raise BadInputError(
@@ -366,7 +376,10 @@ class ReconModel(nn.Module):
             x0 = self.dec_blocks[i](x[:, 0], mem, rope, rope_mem)
             mem_rest = torch.stack([x[:, o].reshape(b, (v - 1) * l1, -1) for o in others[1:]], 1)
             xr = self.dec_blocks2[i](
-                x[:, 1:].reshape(b * (v - 1), l1, -1), mem_rest.reshape(b * (v - 1), (v - 1) * l1, -1), rope, rope_mem
+                x[:, 1:].reshape(b * (v - 1), l1, -1),
+                mem_rest.reshape(b * (v - 1), (v - 1) * l1, -1),
+                rope,
+                rope_mem,
             ).reshape(b, v - 1, l1, -1)
             x = torch.cat([x0[:, None], xr], dim=1)
             if i + 1 == self.cfg.dec_depth:
@@ -396,7 +409,9 @@ class ReconModel(nn.Module):
         raw0, raw1 = self.heads(f, images)
         return self.gaussians_from_raw(images, K, raw0, raw1, last)
 
-    def gaussians_from_raw(self, images: Tensor, K: Tensor, raw0: Tensor, raw1: Tensor, last: Tensor) -> Gaussians:
+    def gaussians_from_raw(
+        self, images: Tensor, K: Tensor, raw0: Tensor, raw1: Tensor, last: Tensor
+    ) -> Gaussians:
         """Raw head maps -> Gaussians: depths along the rays, the other views' poses, activations."""
         cfg = self.cfg
         b, v, _, h, w = images.shape
@@ -421,7 +436,9 @@ class ReconModel(nn.Module):
             praw1 = raw1[:, :, 3:]
         depth = torch.cat([depth0[:, None], depth1], dim=1)
         means = torch.cat([means0[:, None], means1], dim=1)
-        praw = torch.cat([raw0[:, None, 1:], praw1], dim=1).permute(0, 1, 3, 4, 2).contiguous()  # (B, V, H, W, 11)
+        praw = (
+            torch.cat([raw0[:, None, 1:], praw1], dim=1).permute(0, 1, 3, 4, 2).contiguous()
+        )  # (B, V, H, W, 11)
         opa, sc, rot, rgb = praw.split([_N_OPA, _N_SCALE, _N_ROT, _N_RGB], dim=-1)
         # pixel-footprint scale: ~scale_px pixels wide at the Gaussian's own depth
         focal = 0.5 * (K[..., 0, 0] + K[..., 1, 1])[:, :, None, None, None]

@@ -29,8 +29,10 @@ from gaudp.errors import MismatchError
 
 GLOBAL_CAMERA = "head_camera_global"
 NOVEL_YAW_DEG = 30.0
-POSE_RULE = (f"{GLOBAL_CAMERA} orbited by {NOVEL_YAW_DEG:g} deg about the world z axis through x = y = 0 "
-             "(height, pitch and distance from the axis kept)")
+POSE_RULE = (
+    f"{GLOBAL_CAMERA} orbited by {NOVEL_YAW_DEG:g} deg about the world z axis through x = y = 0 "
+    "(height, pitch and distance from the axis kept)"
+)
 # replay tolerances: the simulator is deterministic, so a replay of the same store matches to rounding
 MAX_QPOS_ERR_RAD = 1e-3
 MAX_AGENT_RGB_DIFF = 4.0  # mean absolute difference, 0-255 levels
@@ -96,8 +98,14 @@ def render_novel_views(store, wanted: dict[int, list[int]], yaw_deg: float = NOV
     sim = rend = None
     try:
         sim = make_env(task, spec.profile, render=False)
-        rend = make_env(task, spec.profile, render=True, width=w, height=h,
-                        sensor_configs={GLOBAL_CAMERA: {"pose": _novel_pose(task, yaw_deg)}})
+        rend = make_env(
+            task,
+            spec.profile,
+            render=True,
+            width=w,
+            height=h,
+            sensor_configs={GLOBAL_CAMERA: {"pose": _novel_pose(task, yaw_deg)}},
+        )
         uids = list(sim.unwrapped.agent.agents_dict)
         for e, steps in sorted(wanted.items()):
             steps = sorted(set(int(t) for t in steps))
@@ -113,41 +121,66 @@ def render_novel_views(store, wanted: dict[int, list[int]], yaw_deg: float = NOV
                     a = actions[t].reshape(len(uids), -1)  # (A, 8): 7 joint targets + gripper per arm
                     sim.step({u: a[i] for i, u in enumerate(uids)})
             if qpos_err > MAX_QPOS_ERR_RAD:
-                raise MismatchError(f"replaying episode seed {seed} does not reproduce the store (arm joints off by "
-                                    f"{qpos_err:.2g} rad); it was recorded by another simulator", field="data")
+                raise MismatchError(
+                    f"replaying episode seed {seed} does not reproduce the store (arm joints off by "
+                    f"{qpos_err:.2g} rad); it was recorded by another simulator",
+                    field="data",
+                )
             rend.reset(seed=seed)
             if expected is None:
-                expected = orbit_about_vertical(store.read_array(e, f"world_from_cam/{GLOBAL_CAMERA}", slice(0, 1))[0],
-                                                yaw_deg)
+                expected = orbit_about_vertical(
+                    store.read_array(e, f"world_from_cam/{GLOBAL_CAMERA}", slice(0, 1))[0], yaw_deg
+                )
                 got = get_cameras(rend)[GLOBAL_CAMERA].world_from_cam
                 pose_err = float(np.abs(got - expected).max())
                 if pose_err > MAX_POSE_ERR:
-                    raise MismatchError(f"the store's {GLOBAL_CAMERA} is not the task's (the orbited pose is off by "
-                                        f"{pose_err:.2g}); it was recorded with other cameras", field="data")
+                    raise MismatchError(
+                        f"the store's {GLOBAL_CAMERA} is not the task's (the orbited pose is off by "
+                        f"{pose_err:.2g}); it was recorded with other cameras",
+                        field="data",
+                    )
             for t in steps:
                 rend.unwrapped.set_state_dict(states[t])
                 obs = get_observation(rend)["cameras"]
                 for cam in spec.agent_cameras:
                     stored = store.read_array(e, f"rgb/{cam}", slice(t, t + 1))[0].astype(np.float32)
-                    rgb_diff = max(rgb_diff, float(np.abs(obs[cam]["rgb"].astype(np.float32) - stored).mean()))
+                    rgb_diff = max(
+                        rgb_diff, float(np.abs(obs[cam]["rgb"].astype(np.float32) - stored).mean())
+                    )
                 novel = obs[GLOBAL_CAMERA]
-                out.frames[(e, t)] = {"rgb": novel["rgb"], "depth": novel["depth"].astype(np.float32),
-                                      "K": novel["K"].astype(np.float32),
-                                      "world_from_cam": novel["world_from_cam"].astype(np.float32)}
+                out.frames[(e, t)] = {
+                    "rgb": novel["rgb"],
+                    "depth": novel["depth"].astype(np.float32),
+                    "K": novel["K"].astype(np.float32),
+                    "world_from_cam": novel["world_from_cam"].astype(np.float32),
+                }
             if rgb_diff > MAX_AGENT_RGB_DIFF:
-                raise MismatchError(f"replaying episode seed {seed} renders other agent-camera pictures than the "
-                                    f"store's (mean difference {rgb_diff:.1f} of 255); it was recorded by another "
-                                    "simulator or render profile", field="data")
+                raise MismatchError(
+                    f"replaying episode seed {seed} renders other agent-camera pictures than the "
+                    f"store's (mean difference {rgb_diff:.1f} of 255); it was recorded by another "
+                    "simulator or render profile",
+                    field="data",
+                )
     finally:
         for env in (sim, rend):
             if env is not None:
                 env.close()
     centres = [store.read_array(0, f"world_from_cam/{c}", slice(0, 1))[0][:3, 3] for c in spec.cameras]
     out.info = {
-        "camera": f"novel ({POSE_RULE})", "rule": POSE_RULE, "yaw_deg": yaw_deg, "pivot": [0.0, 0.0],
+        "camera": f"novel ({POSE_RULE})",
+        "rule": POSE_RULE,
+        "yaw_deg": yaw_deg,
+        "pivot": [0.0, 0.0],
         "world_from_cam": np.asarray(expected).round(6).tolist(),
-        "min_distance_to_store_cameras_m": round(float(min(np.linalg.norm(expected[:3, 3] - c) for c in centres)), 4),
-        "replay": {"episodes": len(wanted), "frames": len(out.frames), "max_qpos_err_rad": qpos_err,
-                   "max_agent_rgb_mean_abs_diff": rgb_diff, "pose_err": pose_err},
+        "min_distance_to_store_cameras_m": round(
+            float(min(np.linalg.norm(expected[:3, 3] - c) for c in centres)), 4
+        ),
+        "replay": {
+            "episodes": len(wanted),
+            "frames": len(out.frames),
+            "max_qpos_err_rad": qpos_err,
+            "max_agent_rgb_mean_abs_diff": rgb_diff,
+            "pose_err": pose_err,
+        },
     }
     return out

@@ -72,9 +72,13 @@ def _read_state(path: Path) -> dict[str, Tensor]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - pickle, zip and torch errors all mean "not a weights file"
-        raise BadInputError(f"{path}: not a torch weights file ({type(e).__name__})", field="lpips_weights") from None
+        raise BadInputError(
+            f"{path}: not a torch weights file ({type(e).__name__})", field="lpips_weights"
+        ) from None
     if not isinstance(state, dict):
-        raise BadInputError(f"{path}: holds a {type(state).__name__}, expected a state dict", field="lpips_weights")
+        raise BadInputError(
+            f"{path}: holds a {type(state).__name__}, expected a state dict", field="lpips_weights"
+        )
     return state
 
 
@@ -82,7 +86,7 @@ def _split(state: dict[str, Tensor], path: Path) -> tuple[str, dict[str, Tensor]
     """A loaded file -> (net, backbone as lpips `net.` keys without the prefix, linear layers or {})."""
     if "features.0.weight" in state:  # torchvision model: features.N.* -> sliceK.N.* is done at load
         net = _net_of(state, "features.0.weight")
-        backbone = {k[len("features."):]: v for k, v in state.items() if k.startswith("features.")}
+        backbone = {k[len("features.") :]: v for k, v in state.items() if k.startswith("features.")}
         linear: dict[str, Tensor] = {}
     elif "net.slice1.0.weight" in state:  # a whole lpips.LPIPS state dict
         net = _net_of(state, "net.slice1.0.weight")
@@ -91,8 +95,11 @@ def _split(state: dict[str, Tensor], path: Path) -> tuple[str, dict[str, Tensor]
     else:
         net, backbone, linear = None, {}, {}
     if net is None:
-        raise BadInputError(f"{path}: not a VGG16 or AlexNet state dict (no 3-channel first convolution of "
-                            "kernel 3 or 11 under features.0 / net.slice1.0)", field="lpips_weights")
+        raise BadInputError(
+            f"{path}: not a VGG16 or AlexNet state dict (no 3-channel first convolution of "
+            "kernel 3 or 11 under features.0 / net.slice1.0)",
+            field="lpips_weights",
+        )
     return net, backbone, linear
 
 
@@ -111,11 +118,19 @@ def lpips_status(weights: str | Path | None = None) -> LpipsStatus:
             lin = _package_linear(net)
             if lin is None:
                 return LpipsStatus(False, f"the lpips package's {net} linear layers are missing")
-            return LpipsStatus(True, f"lpips {net} from torch hub's cache", net=net, backbone=str(hub / name),
-                               linear=str(lin))
+            return LpipsStatus(
+                True,
+                f"lpips {net} from torch hub's cache",
+                net=net,
+                backbone=str(hub / name),
+                linear=str(lin),
+            )
     names = " or ".join(n for _, n in HUB_BACKBONES)
-    return LpipsStatus(False, f"no backbone weights: pass --lpips-weights PATH or put {names} in {hub} "
-                              "(nothing is downloaded at run time)")
+    return LpipsStatus(
+        False,
+        f"no backbone weights: pass --lpips-weights PATH or put {names} in {hub} "
+        "(nothing is downloaded at run time)",
+    )
 
 
 class Lpips:
@@ -133,8 +148,10 @@ class Lpips:
         if not linear:
             lin_path = _package_linear(net)
             if lin_path is None:
-                raise BadInputError(f"{path}: has no LPIPS linear layers and the lpips package ships none for {net}",
-                                    field="lpips_weights")
+                raise BadInputError(
+                    f"{path}: has no LPIPS linear layers and the lpips package ships none for {net}",
+                    field="lpips_weights",
+                )
             linear, lin_from = _read_state(lin_path), str(lin_path)
         # pretrained=False / pnet_rand=True: build the architecture only; every weight comes from the files
         with warnings.catch_warnings():  # torchvision's notice about lpips's legacy `pretrained=` argument
@@ -143,16 +160,21 @@ class Lpips:
         want = {k.split(".", 1)[1] for k in model.net.state_dict()}  # "sliceK.N.weight" -> "N.weight"
         missing = sorted(want - set(backbone), key=lambda k: int(k.split(".")[0]))
         if missing:
-            raise BadInputError(f"{path}: {net} backbone lacks {', '.join(missing[:3])}", field="lpips_weights")
+            raise BadInputError(
+                f"{path}: {net} backbone lacks {', '.join(missing[:3])}", field="lpips_weights"
+            )
         try:
             model.net.load_state_dict({k: backbone[k.split(".", 1)[1]] for k in model.net.state_dict()})
         except RuntimeError as e:  # mis-shaped tensors
-            raise BadInputError(f"{path}: not a {net} backbone ({str(e).splitlines()[-1].strip()})",
-                                field="lpips_weights") from None
+            raise BadInputError(
+                f"{path}: not a {net} backbone ({str(e).splitlines()[-1].strip()})", field="lpips_weights"
+            ) from None
         lin_keys = [f"lin{i}.model.1.weight" for i in range(_NUM_LINEAR)]
         absent = [k for k in lin_keys if k not in linear]
         if absent:
-            raise BadInputError(f"{lin_from or path}: LPIPS linear layers lack {absent[0]}", field="lpips_weights")
+            raise BadInputError(
+                f"{lin_from or path}: LPIPS linear layers lack {absent[0]}", field="lpips_weights"
+            )
         model.load_state_dict({k: linear[k] for k in lin_keys}, strict=False)
         self.net = model.to(device).eval()
         for p in self.net.parameters():
@@ -162,15 +184,20 @@ class Lpips:
     def __call__(self, pred: Tensor, target: Tensor) -> Tensor:
         """(..., 3, H, W) in [0, 1] -> (...). Differentiable in pred (usable as a loss)."""
         if pred.shape != target.shape or pred.dim() < 3 or pred.shape[-3] != 3:
-            raise BadInputError(f"lpips: expected two (..., 3, H, W) images of one shape, got "
-                                f"{tuple(pred.shape)} and {tuple(target.shape)}")
+            raise BadInputError(
+                f"lpips: expected two (..., 3, H, W) images of one shape, got "
+                f"{tuple(pred.shape)} and {tuple(target.shape)}"
+            )
         lead = pred.shape[:-3]
-        out = self.net(pred.reshape(-1, *pred.shape[-3:]), target.reshape(-1, *target.shape[-3:]), normalize=True)
+        out = self.net(
+            pred.reshape(-1, *pred.shape[-3:]), target.reshape(-1, *target.shape[-3:]), normalize=True
+        )
         return out.reshape(lead)
 
 
-def load_lpips(device: str | torch.device = "cpu", weights: str | Path | None = None
-               ) -> tuple[Lpips | None, LpipsStatus]:
+def load_lpips(
+    device: str | torch.device = "cpu", weights: str | Path | None = None
+) -> tuple[Lpips | None, LpipsStatus]:
     """(Lpips, its status) when weights are on disk, else (None, the reason). A bad given file raises."""
     status = lpips_status(weights)
     if not status.available:

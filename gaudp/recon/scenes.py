@@ -70,10 +70,12 @@ register_presets(
     {
         "tiny": SceneConfig(),
         # 4 context views so each batch can draw 2, 3 or 4 of them; ~20 ms per scene on 2 cores
-        "cpu": SceneConfig(height=48, width=64, context_views=4, target_views=2, num_scenes=4000,
-                           scenes_per_shard=100),
-        "paper": SceneConfig(height=256, width=256, context_views=2, target_views=4, num_scenes=20000,
-                             scenes_per_shard=100),
+        "cpu": SceneConfig(
+            height=48, width=64, context_views=4, target_views=2, num_scenes=4000, scenes_per_shard=100
+        ),
+        "paper": SceneConfig(
+            height=256, width=256, context_views=2, target_views=4, num_scenes=20000, scenes_per_shard=100
+        ),
     },
 )
 
@@ -118,7 +120,7 @@ def _texture(rng: np.random.Generator) -> np.ndarray:
     ij = np.indices((64, 64)).astype(np.float64)
     if kind == 0:
         cell = rng.choice([4, 8, 16])
-        t = ((ij[0] // cell + ij[1] // cell) % 2)
+        t = (ij[0] // cell + ij[1] // cell) % 2
     elif kind == 1:
         ang, freq = rng.uniform(0, np.pi), rng.uniform(0.1, 0.5)
         t = 0.5 + 0.5 * np.sin(freq * (np.cos(ang) * ij[0] + np.sin(ang) * ij[1]))
@@ -140,7 +142,8 @@ def _material(rng: np.random.Generator, texture_prob: float = 0.5):
 
     mat = sapien.render.RenderMaterial(
         base_color=[*rng.uniform(0.05, 1.0, 3).tolist(), 1.0],
-        roughness=float(rng.uniform(0.3, 1.0)), metallic=float(rng.uniform(0.0, 0.3)),
+        roughness=float(rng.uniform(0.3, 1.0)),
+        metallic=float(rng.uniform(0.0, 0.3)),
     )
     if rng.random() < texture_prob:
         mat.base_color = [1.0, 1.0, 1.0, 1.0]
@@ -165,7 +168,9 @@ def render_scene(cfg: SceneConfig, seed: int) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     sapien.render.set_camera_shader_dir(cfg.shader)
     scene = sapien.Scene([sapien.physx.PhysxCpuSystem(), sapien.render.RenderSystem(render_device())])
-    scene.set_ambient_light(rng.uniform(0.15, 0.5, 3).tolist() if rng.random() < 0.3 else [rng.uniform(0.15, 0.5)] * 3)
+    scene.set_ambient_light(
+        rng.uniform(0.15, 0.5, 3).tolist() if rng.random() < 0.3 else [rng.uniform(0.15, 0.5)] * 3
+    )
     for _ in range(rng.integers(1, 3)):
         d = rng.normal(size=3)
         d[2] = -abs(d[2]) - 0.5
@@ -188,8 +193,14 @@ def render_scene(cfg: SceneConfig, seed: int) -> dict[str, np.ndarray]:
     b.add_box_visual(half_size=[half[0], half[1], 0.01], material=_material(rng, 0.3))
     static(b, "ceiling", sapien.Pose([0, 0, top]))
     zc, hz = (floor_z + top) / 2, (top - floor_z) / 2
-    for j, (pos, hs) in enumerate([([half[0], 0, zc], [0.01, half[1], hz]), ([-half[0], 0, zc], [0.01, half[1], hz]),
-                                   ([0, half[1], zc], [half[0], 0.01, hz]), ([0, -half[1], zc], [half[0], 0.01, hz])]):
+    for j, (pos, hs) in enumerate(
+        [
+            ([half[0], 0, zc], [0.01, half[1], hz]),
+            ([-half[0], 0, zc], [0.01, half[1], hz]),
+            ([0, half[1], zc], [half[0], 0.01, hz]),
+            ([0, -half[1], zc], [half[0], 0.01, hz]),
+        ]
+    ):
         b = scene.create_actor_builder()
         b.add_box_visual(half_size=hs, material=_material(rng, 0.5))
         static(b, f"wall{j}", sapien.Pose(pos))
@@ -215,8 +226,10 @@ def render_scene(cfg: SceneConfig, seed: int) -> dict[str, np.ndarray]:
             getattr(b, f"add_{kind}_visual")(radius=size * 0.7, half_length=hl, material=mat)
             z = size * 0.7
         yaw = rng.uniform(0, 2 * np.pi)
-        pose = sapien.Pose([rng.uniform(-tx, tx) * 0.9, rng.uniform(-ty, ty) * 0.9, z],
-                           [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+        pose = sapien.Pose(
+            [rng.uniform(-tx, tx) * 0.9, rng.uniform(-ty, ty) * 0.9, z],
+            [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)],
+        )
         static(b, f"obj{i}", pose)
 
     # camera rig around a look-at point on the table: context cameras spread in azimuth like arm cameras
@@ -268,21 +281,34 @@ def _shard_path(root: Path, i: int) -> Path:
     return root / f"shard_{i:05d}.npz"
 
 
-def generate_scenes(root: str | Path, cfg: SceneConfig, seed: int = 0, progress: bool = True,
-                    max_shards: int | None = None) -> Path:
+def generate_scenes(
+    root: str | Path, cfg: SceneConfig, seed: int = 0, progress: bool = True, max_shards: int | None = None
+) -> Path:
     """Render every missing shard of the dataset at `root` (resumable). Returns `root`.
 
     A dataset made with another config or seed is refused rather than mixed.
     """
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    manifest = {"format": FORMAT, "version": GENERATOR_VERSION, "config": to_dict(cfg), "seed": seed, "versions": package_versions()}
+    manifest = {
+        "format": FORMAT,
+        "version": GENERATOR_VERSION,
+        "config": to_dict(cfg),
+        "seed": seed,
+        "versions": package_versions(),
+    }
     mpath = root / MANIFEST
     if mpath.exists():
         old = json.loads(mpath.read_text())
-        if (old.get("config"), old.get("seed"), old.get("version")) != (manifest["config"], seed, GENERATOR_VERSION):
-            raise MismatchError(f"{mpath}: scene dataset was generated with another config/seed/generator "
-                                f"version; use a new --out")
+        if (old.get("config"), old.get("seed"), old.get("version")) != (
+            manifest["config"],
+            seed,
+            GENERATOR_VERSION,
+        ):
+            raise MismatchError(
+                f"{mpath}: scene dataset was generated with another config/seed/generator "
+                f"version; use a new --out"
+            )
     else:
         atomic_write_json(mpath, manifest)
     todo = [i for i in range(cfg.num_shards) if not _shard_path(root, i).exists()]
@@ -314,8 +340,11 @@ class SceneDataset:
         self.root = Path(root)
         mpath = self.root / MANIFEST
         if not mpath.is_file():
-            raise BadInputError(f"{self.root} is not a scene dataset (no {MANIFEST}); "
-                                "run `gaudp-workbench train-recon scenes` first", field="scenes")
+            raise BadInputError(
+                f"{self.root} is not a scene dataset (no {MANIFEST}); "
+                "run `gaudp-workbench train-recon scenes` first",
+                field="scenes",
+            )
         meta = json.loads(mpath.read_text())
         if meta.get("format") != FORMAT:
             raise MismatchError(f"{mpath}: format {meta.get('format')!r}, expected {FORMAT!r}")

@@ -83,8 +83,9 @@ def slim_student(teacher: ReconModel, head_channels: int) -> ReconModel:
     return student.to(next(teacher.parameters()).device)
 
 
-def head_loss(teacher: ReconModel, student: ReconModel, images: torch.Tensor, K: torch.Tensor
-              ) -> tuple[torch.Tensor, dict[str, float]]:
+def head_loss(
+    teacher: ReconModel, student: ReconModel, images: torch.Tensor, K: torch.Tensor
+) -> tuple[torch.Tensor, dict[str, float]]:
     """L1 between the student's and the teacher's Gaussians on the shared (frozen) features, in the
     quantities GauDP's grid carries: log depth, opacity, log scale, rotation (1 - |<q, q'>|), colour.
     Raw maps would be the wrong target: saturated logits (opacity, colour) differ by units without any
@@ -94,7 +95,9 @@ def head_loss(teacher: ReconModel, student: ReconModel, images: torch.Tensor, K:
         t = teacher.gaussians_from_raw(images, K, *teacher.heads(f, images), last)
     s = student.gaussians_from_raw(images, K, *student.heads(f, images), last)
     terms = {
-        "l_log_depth": (s.meta["depth"].clamp_min(1e-4).log() - t.meta["depth"].clamp_min(1e-4).log()).abs().mean(),
+        "l_log_depth": (s.meta["depth"].clamp_min(1e-4).log() - t.meta["depth"].clamp_min(1e-4).log())
+        .abs()
+        .mean(),
         "l_opacity": (s.opacities - t.opacities).abs().mean(),
         "l_log_scale": (s.scales.log() - t.scales.log()).abs().mean(),
         "l_rotation": (1 - (s.quats * t.quats).sum(-1).abs()).mean(),
@@ -102,12 +105,21 @@ def head_loss(teacher: ReconModel, student: ReconModel, images: torch.Tensor, K:
     }
     loss = sum(terms.values())
     logs = {k: v.item() for k, v in terms.items()}
-    logs["depth_err_m"] = float((s.meta["depth"].detach() - t.meta["depth"]).abs().median())  # what the policy would lose
+    logs["depth_err_m"] = float(
+        (s.meta["depth"].detach() - t.meta["depth"]).abs().median()
+    )  # what the policy would lose
     return loss, logs
 
 
-def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: SlimConfig, device: str = "auto",
-                  progress: bool = True, extra_meta: dict[str, Any] | None = None) -> dict[str, Any]:
+def distill_heads(
+    run_dir: str | Path,
+    teacher_path: str | Path,
+    batches,
+    cfg: SlimConfig,
+    device: str = "auto",
+    progress: bool = True,
+    extra_meta: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Distil `teacher_path`'s heads into `cfg.head_channels`-wide ones, into `run_dir` (resumes there).
 
     `batches.sample(batch_size, generator)` gives ReconBatches; only their context images are used.
@@ -154,7 +166,9 @@ def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: S
     while step < cfg.steps:
         t0 = time.perf_counter()
         batch = batches.sample(cfg.batch_size, gen).to(dev)
-        loss, logs = head_loss(teacher, student, batch.context_rgb, batch.context_K.to(batch.context_rgb.dtype))
+        loss, logs = head_loss(
+            teacher, student, batch.context_rgb, batch.context_K.to(batch.context_rgb.dtype)
+        )
         value = loss.item()
         check_finite_loss(value, step=step + 1, run_dir=run_dir, last_good=last_good)
         opt.zero_grad(set_to_none=True)
@@ -162,20 +176,34 @@ def distill_heads(run_dir: str | Path, teacher_path: str | Path, batches, cfg: S
         opt.step()
         sched.step()
         step += 1
-        last = {"step": step, "loss": value, **logs, "lr": opt.param_groups[0]["lr"],
-                "sec": time.perf_counter() - t0}
+        last = {
+            "step": step,
+            "loss": value,
+            **logs,
+            "lr": opt.param_groups[0]["lr"],
+            "sec": time.perf_counter() - t0,
+        }
         metrics.append(last)
         bar.update(1)
         bar.set_postfix(loss=f"{last['loss']:.4f}", depth_mm=f"{1e3 * logs['depth_err_m']:.1f}")
         if step % cfg.ckpt_every == 0 or step == cfg.steps:
-            st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
-                  "step": step}
+            st = {
+                "optimizer": opt.state_dict(),
+                "scheduler": sched.state_dict(),
+                "generator": gen.get_state(),
+                "step": step,
+            }
             last_good = ckpt.save_step(run_dir, student, {**meta, "step": step}, st, keep=2)
     bar.close()
     final = run_dir / "final.ckpt"
     ckpt.save_checkpoint(final, student, {**meta, "step": step})
-    summary = {"run_dir": str(run_dir), "final": str(final), "step": step, "last": last,
-               "head_channels": {"teacher": teacher.cfg.head_channels, "student": student.cfg.head_channels},
-               "num_parameters": {"teacher": teacher.num_parameters(), "student": student.num_parameters()}}
+    summary = {
+        "run_dir": str(run_dir),
+        "final": str(final),
+        "step": step,
+        "last": last,
+        "head_channels": {"teacher": teacher.cfg.head_channels, "student": student.cfg.head_channels},
+        "num_parameters": {"teacher": teacher.num_parameters(), "student": student.num_parameters()},
+    }
     atomic_write_json(run_dir / "summary.json", summary)
     return summary

@@ -109,12 +109,21 @@ class TrainConfig:
                 raise BadInputError(
                     f"{getattr(self, name)}: the {self.recipe} recipe has {_ZERO_WHY[name]} at {self.stage} "
                     "(RGB alone at pretrain, L_rgb + alpha * L_depth at finetune); use recipe 'supervised' for it",
-                    field=name)
+                    field=name,
+                )
         for name in ("steps", "batch_size", "ckpt_every", "keep_checkpoints", "frame_stride"):
             if getattr(self, name) < 1:
                 raise BadInputError(f"expected >= 1, got {getattr(self, name)}", field=name)
-        for name in ("lr", "alpha_depth", "pose_weight", "lpips_weight", "ssim_weight", "aniso_weight",
-                     "weight_decay", "warmup_steps"):
+        for name in (
+            "lr",
+            "alpha_depth",
+            "pose_weight",
+            "lpips_weight",
+            "ssim_weight",
+            "aniso_weight",
+            "weight_decay",
+            "warmup_steps",
+        ):
             if getattr(self, name) < 0:
                 raise BadInputError(f"expected >= 0, got {getattr(self, name)}", field=name)
         if self.aniso_ratio < 1:
@@ -128,8 +137,9 @@ register_presets(
     {
         "tiny": TrainConfig(),
         # rasterizing dominates a CPU step (~2 M pixel-Gaussian pairs/s each way): render 3 views per sample
-        "cpu": TrainConfig(steps=3000, batch_size=2, warmup_steps=125, ckpt_every=100, render_views=3,
-                           alpha_depth=0.5),
+        "cpu": TrainConfig(
+            steps=3000, batch_size=2, warmup_steps=125, ckpt_every=100, render_views=3, alpha_depth=0.5
+        ),
         "paper": TrainConfig(steps=18751, batch_size=16, warmup_steps=125, ckpt_every=1000),
     },
 )
@@ -170,8 +180,9 @@ def pose_error(pred: Tensor, gt: Tensor) -> tuple[Tensor, Tensor]:
     return rot, trans
 
 
-def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips: Lpips | None = None
-                 ) -> tuple[Tensor, dict[str, float]]:
+def compute_loss(
+    model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips: Lpips | None = None
+) -> tuple[Tensor, dict[str, float]]:
     cfg = model.cfg
     g = model(batch.context_rgb, batch.context_K)
     out = render(g, batch.render_K, batch.render_cam0_from_cam, cfg)
@@ -224,13 +235,23 @@ def compute_loss(model: ReconModel, batch: ReconBatch, tcfg: TrainConfig, lpips:
 
 def _schedule(tcfg: TrainConfig):
     """Warm-up to full lr on step warmup_steps (ramp over warmup_steps + 1), cosine down to min_lr_ratio."""
-    return warmup_cosine(tcfg.warmup_steps, tcfg.steps, floor=tcfg.min_lr_ratio, ramp_steps=tcfg.warmup_steps + 1)
+    return warmup_cosine(
+        tcfg.warmup_steps, tcfg.steps, floor=tcfg.min_lr_ratio, ramp_steps=tcfg.warmup_steps + 1
+    )
 
 
-def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfig | None = None,
-          init: str | Path | None = None, device: str = "auto", progress: bool = True,
-          extra_meta: dict[str, Any] | None = None, init_overrides: dict[str, Any] | None = None,
-          lpips_weights: str | Path | None = None) -> dict[str, Any]:
+def train(
+    run_dir: str | Path,
+    tcfg: TrainConfig,
+    batches,
+    model_cfg: ReconConfig | None = None,
+    init: str | Path | None = None,
+    device: str = "auto",
+    progress: bool = True,
+    extra_meta: dict[str, Any] | None = None,
+    init_overrides: dict[str, Any] | None = None,
+    lpips_weights: str | Path | None = None,
+) -> dict[str, Any]:
     """Train into `run_dir`, resuming from its latest checkpoint when there is one.
 
     A fresh run starts from `init` (a checkpoint, for finetuning) or from `model_cfg` (pretraining).
@@ -252,8 +273,10 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
         model, state = loaded.model, loaded.state
         old = from_dict(TrainConfig, loaded.meta["train"])
         if replace(old, steps=tcfg.steps, ckpt_every=tcfg.ckpt_every) != tcfg:
-            raise MismatchError(f"{run_dir}: resuming a run made with other training settings "
-                                f"(only --steps/--ckpt-every may change); use a new --out")
+            raise MismatchError(
+                f"{run_dir}: resuming a run made with other training settings "
+                f"(only --steps/--ckpt-every may change); use a new --out"
+            )
     elif init is not None:
         model = ckpt.load_checkpoint(init, device=dev).model
         if init_overrides:
@@ -279,15 +302,28 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
         step = int(state["step"])
     metrics = MetricsLog(run_dir / "metrics.jsonl")
     metrics.resume_at(step)
-    lp, status = load_lpips(dev, lpips_weights) if tcfg.lpips_weight > 0 else (None, lpips_status(lpips_weights))
-    meta = {"train": to_dict(tcfg), "stage": tcfg.stage, "recipe": tcfg.recipe, "init": str(init) if init else None,
-            "lpips": {"used": lp is not None, "reason": status.reason}, **(extra_meta or {})}
+    lp, status = (
+        load_lpips(dev, lpips_weights) if tcfg.lpips_weight > 0 else (None, lpips_status(lpips_weights))
+    )
+    meta = {
+        "train": to_dict(tcfg),
+        "stage": tcfg.stage,
+        "recipe": tcfg.recipe,
+        "init": str(init) if init else None,
+        "lpips": {"used": lp is not None, "reason": status.reason},
+        **(extra_meta or {}),
+    }
     if not meta_path.exists():
         atomic_write_json(meta_path, {**meta, "model": to_dict(model.cfg), "device": str(dev)})
 
     def save(at: int) -> Path:
-        st = {"optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "generator": gen.get_state(),
-              "torch_rng": torch.get_rng_state(), "step": at}
+        st = {
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "generator": gen.get_state(),
+            "torch_rng": torch.get_rng_state(),
+            "step": at,
+        }
         return ckpt.save_step(run_dir, model, {**meta, "step": at}, st, tcfg.keep_checkpoints)
 
     from tqdm.auto import tqdm
@@ -305,8 +341,14 @@ def train(run_dir: str | Path, tcfg: TrainConfig, batches, model_cfg: ReconConfi
         opt.step()
         sched.step()
         step += 1
-        last = {"step": step, **logs, "grad_norm": float(gnorm), "lr": opt.param_groups[0]["lr"],
-                "views": batch.num_context, "sec": time.perf_counter() - t0}
+        last = {
+            "step": step,
+            **logs,
+            "grad_norm": float(gnorm),
+            "lr": opt.param_groups[0]["lr"],
+            "views": batch.num_context,
+            "sec": time.perf_counter() - t0,
+        }
         metrics.append(last)
         bar.update(1)
         bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs.get('psnr_heldout', float('nan')):.1f}")

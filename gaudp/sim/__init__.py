@@ -28,8 +28,21 @@ TASK_FILES: dict[str, str] = {m.SPEC.id: m.__name__.rsplit(".", 1)[-1] for m in 
 SIM_BACKENDS = ("cpu", "gpu", "auto")
 
 __all__ = [
-    "PROFILES", "SIM_BACKENDS", "TASKS", "TASK_FILES", "RenderProfile", "RoboFactoryEnv", "TaskSpec", "check_seed", "check_task", "get_cameras",
-    "get_observation", "get_profile", "get_qpos", "make_env", "set_solved",
+    "PROFILES",
+    "SIM_BACKENDS",
+    "TASKS",
+    "TASK_FILES",
+    "RenderProfile",
+    "RoboFactoryEnv",
+    "TaskSpec",
+    "check_seed",
+    "check_task",
+    "get_cameras",
+    "get_observation",
+    "get_profile",
+    "get_qpos",
+    "make_env",
+    "set_solved",
 ]
 
 
@@ -75,8 +88,14 @@ def make_env(
     kwargs.setdefault("reconfiguration_freq", 1)
     render_backend = ("gpu" if backend == "physx_cuda" else "cpu") if render else "none"
     env = gym.make(
-        spec.id, obs_mode="none", control_mode="pd_joint_pos", render_profile=prof, sim_backend=backend,
-        render_backend=render_backend, num_envs=1, **kwargs,
+        spec.id,
+        obs_mode="none",
+        control_mode="pd_joint_pos",
+        render_profile=prof,
+        sim_backend=backend,
+        render_backend=render_backend,
+        num_envs=1,
+        **kwargs,
     )
     if seed is not None:
         env.reset(seed=int(seed))

@@ -105,12 +105,17 @@ GROUND_Z = -0.92
 def build_table(scene):
     """Kinematic box, top at z = 0, plus a ground plane at z = -0.92 (RoboFactory's table scene, no mesh)."""
     table = build_compound(
-        scene, "table", [Part("box", TABLE_HALF, (0, 0, 0), tuple(WOOD))], body="kinematic", initial_p=TABLE_CENTER
+        scene,
+        "table",
+        [Part("box", TABLE_HALF, (0, 0, 0), tuple(WOOD))],
+        body="kinematic",
+        initial_p=TABLE_CENTER,
     )
     g = scene.create_actor_builder()
     g.add_plane_collision(sapien.Pose(p=[0, 0, GROUND_Z], q=[0.7071068, 0, -0.7071068, 0]))
     g.add_box_visual(
-        sapien.Pose(p=[0, 0, GROUND_Z - 0.005]), half_size=[20, 20, 0.005],
+        sapien.Pose(p=[0, 0, GROUND_Z - 0.005]),
+        half_size=[20, 20, 0.005],
         material=sapien.render.RenderMaterial(base_color=[0.30, 0.30, 0.32, 1.0]),
     )
     g.initial_pose = sapien.Pose()
@@ -161,8 +166,10 @@ def build_pot(scene, name: str = "pot"):
     hs = [POT_WALL / 2, half_len, POT_HEIGHT / 2]
     for k in range(POT_WALL_SEGMENTS):
         a = 2 * np.pi * k / POT_WALL_SEGMENTS
-        pose = sapien.Pose(p=[r * np.cos(a), r * np.sin(a), bottom + POT_HEIGHT / 2],
-                           q=[np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)])
+        pose = sapien.Pose(
+            p=[r * np.cos(a), r * np.sin(a), bottom + POT_HEIGHT / 2],
+            q=[np.cos(a / 2), 0.0, 0.0, np.sin(a / 2)],
+        )
         b.add_box_visual(pose, half_size=hs, material=rm)
         b.add_box_collision(pose, half_size=hs, material=mat)
     b.initial_pose = sapien.Pose(p=[0.0, 1.5, 1.0])
@@ -190,7 +197,11 @@ MEAT_HALF = (0.05, 0.025, 0.015)
 
 def build_meat(scene, name: str = "meat", mass: float = 0.5, friction: tuple[float, float] = (0.5, 0.3)):
     return build_compound(
-        scene, name, [Part("box", MEAT_HALF, (0.0, 0.0, 0.0), tuple(MEAT))], mass=mass, friction=friction,
+        scene,
+        name,
+        [Part("box", MEAT_HALF, (0.0, 0.0, 0.0), tuple(MEAT))],
+        mass=mass,
+        friction=friction,
         initial_p=(1.0, 1.5, 1.0),
     )
 
@@ -215,8 +226,12 @@ def build_photo_camera(scene, name: str = "camera", mass: float = 0.001):
         Part("box", h, (0.0, 0.0, h[2]), tuple(DARK)),
         Part("box", CAMERA_TAB_HALF, (-CAMERA_TAB_X, CAMERA_TAB_Y, CAMERA_TAB_Z), tuple(GREY)),
         Part("box", CAMERA_TAB_HALF, (CAMERA_TAB_X, CAMERA_TAB_Y, CAMERA_TAB_Z), tuple(GREY)),
-        Part("cyl", (CAMERA_BUTTON_R, CAMERA_BUTTON_HALF_H), (*CAMERA_BUTTON, 2 * h[2] + CAMERA_BUTTON_HALF_H),
-             tuple(RED)),
+        Part(
+            "cyl",
+            (CAMERA_BUTTON_R, CAMERA_BUTTON_HALF_H),
+            (*CAMERA_BUTTON, 2 * h[2] + CAMERA_BUTTON_HALF_H),
+            tuple(RED),
+        ),
     ]
     b = _compound_with_lens(scene, parts, mass)
     b.initial_pose = sapien.Pose(p=[1.5, 1.5, 1.0])
@@ -239,12 +254,18 @@ def _compound_with_lens(scene, parts: list[Part], mass: float):
         else:
             pose = sapien.Pose(p=list(part.p), q=_Z_UP)
             b.add_cylinder_visual(pose, radius=part.size[0], half_length=part.size[1], material=rm)
-            b.add_cylinder_collision(pose, radius=part.size[0], half_length=part.size[1], material=mat,
-                                     density=density)
-    lens_pose = sapien.Pose(p=[0.03, -(CAMERA_BODY_HALF[1] + lens_half), CAMERA_BODY_HALF[2]],
-                            q=[0.7071068, 0.0, 0.0, -0.7071068])  # cylinder x -> -y
-    b.add_cylinder_visual(lens_pose, radius=lens_r, half_length=lens_half,
-                          material=sapien.render.RenderMaterial(base_color=[0.05, 0.05, 0.05, 1.0]))
+            b.add_cylinder_collision(
+                pose, radius=part.size[0], half_length=part.size[1], material=mat, density=density
+            )
+    lens_pose = sapien.Pose(
+        p=[0.03, -(CAMERA_BODY_HALF[1] + lens_half), CAMERA_BODY_HALF[2]], q=[0.7071068, 0.0, 0.0, -0.7071068]
+    )  # cylinder x -> -y
+    b.add_cylinder_visual(
+        lens_pose,
+        radius=lens_r,
+        half_length=lens_half,
+        material=sapien.render.RenderMaterial(base_color=[0.05, 0.05, 0.05, 1.0]),
+    )
     b.add_cylinder_collision(lens_pose, radius=lens_r, half_length=lens_half, material=mat, density=density)
     return b
 
@@ -255,7 +276,10 @@ PEDESTAL_HALF = 0.06
 def build_pedestal(scene, name: str = "pedestal"):
     """Static grey cube, half of it sunk into the table (top at z = 0.09 when its centre is at z = 0.03)."""
     return build_compound(
-        scene, name, [Part("box", (PEDESTAL_HALF,) * 3, (0.0, 0.0, 0.0), tuple(GREY))], body="kinematic",
+        scene,
+        name,
+        [Part("box", (PEDESTAL_HALF,) * 3, (0.0, 0.0, 0.0), tuple(GREY))],
+        body="kinematic",
         initial_p=(-1.0, 1.5, 1.0),
     )
 
@@ -264,11 +288,19 @@ CUBE_HALF = 0.02
 
 
 def build_cube(scene, name: str, color, initial_p):
-    return actors.build_cube(scene, half_size=CUBE_HALF, color=list(color), name=name,
-                             initial_pose=sapien.Pose(p=list(initial_p)))
+    return actors.build_cube(
+        scene, half_size=CUBE_HALF, color=list(color), name=name, initial_pose=sapien.Pose(p=list(initial_p))
+    )
 
 
 def build_goal(scene, name: str, radius: float):
     """RoboFactory's red/white target: visual only, kinematic; its local x is the disk normal."""
-    return actors.build_red_white_target(scene, radius=radius, thickness=5e-5, name=name, add_collision=False,
-                                         body_type="kinematic", initial_pose=sapien.Pose(p=[0, 0, -5]))
+    return actors.build_red_white_target(
+        scene,
+        radius=radius,
+        thickness=5e-5,
+        name=name,
+        add_collision=False,
+        body_type="kinematic",
+        initial_pose=sapien.Pose(p=[0, 0, -5]),
+    )

@@ -72,8 +72,10 @@ class GraspFrame:
 
 def sp(pose: Pose, i: int = 0) -> sapien.Pose:
     """Row `i` of a batched ManiSkill Pose as a sapien.Pose (CPU numpy)."""
-    return sapien.Pose(p=pose.p[i].detach().cpu().numpy().astype(np.float64),
-                       q=pose.q[i].detach().cpu().numpy().astype(np.float64))
+    return sapien.Pose(
+        p=pose.p[i].detach().cpu().numpy().astype(np.float64),
+        q=pose.q[i].detach().cpu().numpy().astype(np.float64),
+    )
 
 
 class RoboFactoryEnv(BaseEnv):
@@ -107,7 +109,9 @@ class RoboFactoryEnv(BaseEnv):
     def _default_sensor_configs(self):
         pr = self.profile
         return [
-            CameraConfig(c.uid, camera_pose(c), pr.width, pr.height, c.fovy, c.near, c.far, shader_pack=pr.shader)
+            CameraConfig(
+                c.uid, camera_pose(c), pr.width, pr.height, c.fovy, c.near, c.far, shader_pack=pr.shader
+            )
             for c in self.SPEC.cameras
         ]
 
@@ -115,8 +119,16 @@ class RoboFactoryEnv(BaseEnv):
     def _default_human_render_camera_configs(self):
         cam = self.SPEC.cameras[-1]
         pr = self.profile
-        return CameraConfig("render_camera", camera_pose(cam), 2 * pr.width, 2 * pr.height, cam.fovy, 0.01, 100,
-                            shader_pack=pr.shader)
+        return CameraConfig(
+            "render_camera",
+            camera_pose(cam),
+            2 * pr.width,
+            2 * pr.height,
+            cam.fovy,
+            0.01,
+            100,
+            shader_pack=pr.shader,
+        )
 
     # -- building -----------------------------------------------------------------------------------------
     def _load_agent(self, options: dict):
@@ -150,8 +162,9 @@ class RoboFactoryEnv(BaseEnv):
 
     def _random_yaw_quats(self, env_idx: torch.Tensor) -> torch.Tensor:
         """Uniform yaw in [0, 2 pi) from the seeded episode RNG, as wxyz quaternions (b, 4)."""
-        yaw = torch.as_tensor(self._batched_episode_rng[env_idx].rand() * 2 * np.pi, dtype=torch.float32,
-                              device=self.device).reshape(-1)
+        yaw = torch.as_tensor(
+            self._batched_episode_rng[env_idx].rand() * 2 * np.pi, dtype=torch.float32, device=self.device
+        ).reshape(-1)
         q = torch.zeros(len(yaw), 4, device=self.device)
         q[:, 0] = torch.cos(yaw / 2)
         q[:, 3] = torch.sin(yaw / 2)
@@ -216,7 +229,9 @@ class RoboFactoryEnv(BaseEnv):
         """
         table = self._target_poses(env_idx)
         if name not in table:
-            raise BadInputError(f"target_pose: unknown target {name!r} for {self.SPEC.id}; valid: {', '.join(table)}")
+            raise BadInputError(
+                f"target_pose: unknown target {name!r} for {self.SPEC.id}; valid: {', '.join(table)}"
+            )
         return table[name]
 
     def set_solved(self) -> None:
@@ -230,12 +245,16 @@ class RoboFactoryEnv(BaseEnv):
     def _grasp(self, name: str) -> GraspFrame:
         frames = self._grasp_frames()
         if name not in frames:
-            raise BadInputError(f"grasp_pose: unknown grasp {name!r} for {self.SPEC.id}; valid: {', '.join(frames)}")
+            raise BadInputError(
+                f"grasp_pose: unknown grasp {name!r} for {self.SPEC.id}; valid: {', '.join(frames)}"
+            )
         return frames[name]
 
     def _obj(self, name: str):
         if name not in self.objects:
-            raise BadInputError(f"unknown object {name!r} for {self.SPEC.id}; valid: {', '.join(self.objects)}")
+            raise BadInputError(
+                f"unknown object {name!r} for {self.SPEC.id}; valid: {', '.join(self.objects)}"
+            )
         return self.objects[name]
 
     def _grasp_frames(self) -> dict[str, GraspFrame]:

@@ -35,8 +35,9 @@ def _camera_cache(env) -> dict[str, Camera]:
         params = s.get_params()
         K = _np(params["intrinsic_cv"])[0].astype(np.float64)
         world_from_cam = _np(params["cam2world_gl"])[0].astype(np.float64) @ _GL_TO_CV
-        cams[name] = Camera(K=K, world_from_cam=world_from_cam, width=s.config.width, height=s.config.height,
-                            name=name)
+        cams[name] = Camera(
+            K=K, world_from_cam=world_from_cam, width=s.config.width, height=s.config.height, name=name
+        )
     u._gaudp_camera_cache = (key, cams)
     return cams
 
@@ -78,6 +79,8 @@ def get_observation(env, env_idx: int = 0, depth: bool = True) -> dict:
         }
         if depth:
             d = _np(pics["depth"])[env_idx, ..., 0]
-            entry["depth"] = (d.astype(np.float32) * DEPTH_QUANTUM_M) if d.dtype.kind in "iu" else d.astype(np.float32)
+            entry["depth"] = (
+                (d.astype(np.float32) * DEPTH_QUANTUM_M) if d.dtype.kind in "iu" else d.astype(np.float32)
+            )
         out[name] = entry
     return {"cameras": out, "qpos": get_qpos(env, env_idx)}

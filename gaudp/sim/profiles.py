@@ -26,9 +26,13 @@ class RenderProfile:
 
     def __post_init__(self) -> None:
         if self.width < 8 or self.height < 8:
-            raise BadInputError(f"RenderProfile {self.name!r}: width/height must be >= 8, got {self.width}x{self.height}")
+            raise BadInputError(
+                f"RenderProfile {self.name!r}: width/height must be >= 8, got {self.width}x{self.height}"
+            )
         if self.shader not in SHADERS:
-            raise BadInputError(f"RenderProfile {self.name!r}: shader {self.shader!r} not one of {', '.join(SHADERS)}")
+            raise BadInputError(
+                f"RenderProfile {self.name!r}: shader {self.shader!r} not one of {', '.join(SHADERS)}"
+            )
         if self.robot_uid not in ("panda", "panda_lowpoly"):
             raise BadInputError(f"RenderProfile {self.name!r}: robot_uid must be 'panda' or 'panda_lowpoly'")
 
@@ -47,5 +51,7 @@ def get_profile(profile: str | RenderProfile) -> RenderProfile:
     if isinstance(profile, RenderProfile):
         return profile
     if profile not in PROFILES:
-        raise BadInputError(f"unknown render profile {profile!r}; valid: {', '.join(PROFILES)}", field="profile")
+        raise BadInputError(
+            f"unknown render profile {profile!r}; valid: {', '.join(PROFILES)}", field="profile"
+        )
     return PROFILES[profile]

@@ -69,19 +69,40 @@ class TaskSpec:
         return tuple(f"panda-{i}" for i in range(self.num_arms))
 
 
-def make_spec(id: str, max_episode_steps: int, sim_freq: int, arms, cameras, description: str, label: str = "",
-              robofactory_length: str = "", paper_success: dict[str, int] | None = None) -> TaskSpec:
+def make_spec(
+    id: str,
+    max_episode_steps: int,
+    sim_freq: int,
+    arms,
+    cameras,
+    description: str,
+    label: str = "",
+    robofactory_length: str = "",
+    paper_success: dict[str, int] | None = None,
+) -> TaskSpec:
     arms, cameras = tuple(arms), tuple(cameras)
     return TaskSpec(
-        id=id, num_arms=len(arms), max_episode_steps=max_episode_steps, sim_freq=sim_freq, control_freq=20,
-        camera_names=tuple(c.uid for c in cameras), description=description, arms=arms, cameras=cameras,
-        label=label or id, robofactory_length=robofactory_length, paper_success=dict(paper_success or {}),
+        id=id,
+        num_arms=len(arms),
+        max_episode_steps=max_episode_steps,
+        sim_freq=sim_freq,
+        control_freq=20,
+        camera_names=tuple(c.uid for c in cameras),
+        description=description,
+        arms=arms,
+        cameras=cameras,
+        label=label or id,
+        robofactory_length=robofactory_length,
+        paper_success=dict(paper_success or {}),
     )
 
 
 def agent_cams(*looks, near: float = 0.01, far: float = 10.0, global_pose=None) -> list[CamSpec]:
     """head_camera_agent{i} from (eye, target) pairs, plus head_camera_global from (p, q)."""
-    cams = [CamSpec(f"head_camera_agent{i}", eye=e, target=t, near=near, far=far) for i, (e, t) in enumerate(looks)]
+    cams = [
+        CamSpec(f"head_camera_agent{i}", eye=e, target=t, near=near, far=far)
+        for i, (e, t) in enumerate(looks)
+    ]
     if global_pose is not None:
         gp = global_pose
         if len(gp) == 2 and len(gp[0]) == 3 and len(gp[1]) == 4:
@@ -99,6 +120,7 @@ def check_seed(seed: int, field: str = "seed", count: int = 1) -> int:
     seed = int(seed)
     if seed < 0 or seed + max(count, 1) > SEED_LIMIT:
         span = "" if count <= 1 else f" (and the {count - 1} after it)"
-        raise BadInputError(f"{seed}{span} is not a valid episode seed; expected 0 <= seed < {SEED_LIMIT}",
-                            field=field)
+        raise BadInputError(
+            f"{seed}{span} is not a valid episode seed; expected 0 <= seed < {SEED_LIMIT}", field=field
+        )
     return seed

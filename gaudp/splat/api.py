@@ -133,7 +133,9 @@ def _resolve_backend(backend: str, device: torch.device) -> str:
         if device.type != "cpu":
             raise BadInputError(f"rasterize: backend 'numba' runs on CPU tensors, got device {device}")
         if not jit.available():
-            raise BadInputError(f"rasterize: backend 'numba' requested but numba does not import ({jit.unavailable_reason()})")
+            raise BadInputError(
+                f"rasterize: backend 'numba' requested but numba does not import ({jit.unavailable_reason()})"
+            )
     if backend == "gsplat":
         if device.type != "cuda":
             raise BadInputError(f"rasterize: backend 'gsplat' needs CUDA tensors, got device {device}")

@@ -44,8 +44,14 @@ def _k_log_t(cs: Tensor, la: Tensor, base: Tensor, pix: Tensor) -> tuple[Tensor,
 def _k_weights(alpha: Tensor, log_t: Tensor, gid: Tensor, r: Tensor, g: Tensor, b: Tensor, z: Tensor):
     T = torch.exp(log_t)
     w = alpha * T
-    return (T, w, w * r.index_select(0, gid), w * g.index_select(0, gid), w * b.index_select(0, gid),
-            w * z.index_select(0, gid))
+    return (
+        T,
+        w,
+        w * r.index_select(0, gid),
+        w * g.index_select(0, gid),
+        w * b.index_select(0, gid),
+        w * z.index_select(0, gid),
+    )
 
 
 @kernel
@@ -79,7 +85,7 @@ def _log_transmittance(alpha: Tensor, pix: Tensor, counts: Tensor) -> tuple[Tens
     la, la64 = _k_log1m(alpha.detach())
     cs = torch.cumsum(la64, 0)
     starts = (torch.cumsum(counts, 0) - counts).clamp_max(pix.numel() - 1)
-    base = (cs.index_select(0, starts) - la64.index_select(0, starts))  # (P,) log T before each list
+    base = cs.index_select(0, starts) - la64.index_select(0, starts)  # (P,) log T before each list
     return _k_log_t(cs, la, base, pix)
 
 

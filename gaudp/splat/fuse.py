@@ -53,8 +53,11 @@ def kernel(fn: Callable) -> Callable:
             return cfn(*args)
         except Exception as exc:  # noqa: BLE001 - any inductor failure: stay correct, run eager
             _broken.add(name)
-            warnings.warn(f"gaudp.splat: compiled kernel {name} failed ({type(exc).__name__}: {exc}); "
-                          "using eager", RuntimeWarning, stacklevel=2)
+            warnings.warn(
+                f"gaudp.splat: compiled kernel {name} failed ({type(exc).__name__}: {exc}); using eager",
+                RuntimeWarning,
+                stacklevel=2,
+            )
             return fn(*args)
 
     call.eager = fn

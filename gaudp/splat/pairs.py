@@ -134,11 +134,23 @@ def build_pairs(
     s_pix = gb + qb
     # Per-Gaussian columns in class order, so each class below is a slice (no per-class gathers).
     cols = torch.stack(
-        [box_dx, box_dy, 0.5 * conics[:, 0], conics[:, 1], 0.5 * conics[:, 2], thr, opacities, bw.to(dt), bh.to(dt)],
+        [
+            box_dx,
+            box_dy,
+            0.5 * conics[:, 0],
+            conics[:, 1],
+            0.5 * conics[:, 2],
+            thr,
+            opacities,
+            bw.to(dt),
+            bh.to(dt),
+        ],
         1,
     )[order]
     # Key of each Gaussian's box corner: (pixel << s_pix) | (depth rank << qb); a pair adds loc << s_pix.
-    gkey = (((image * HW + boxes[:, 1] * width + boxes[:, 0]) << s_pix) | (torch.arange(G, device=dev) << qb))[order]
+    gkey = (
+        ((image * HW + boxes[:, 1] * width + boxes[:, 0]) << s_pix) | (torch.arange(G, device=dev) << qb)
+    )[order]
     chunks = []  # (first, count, window side); chunks bound the (g, s, s) temporaries
     start = 0
     for k, cnt in enumerate(counts):

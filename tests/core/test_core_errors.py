@@ -15,7 +15,9 @@ def test_field_is_named_in_python_and_as_a_flag_on_the_command_line():
     e = BadInputError("expected >= 1, got 0", field="seed_start")
     assert str(e) == "seed_start: expected >= 1, got 0"
     assert error_line(e) == "--seed-start: expected >= 1, got 0"
-    assert str(BadInputError("no field here")) == error_line(BadInputError("no field here")) == "no field here"
+    assert (
+        str(BadInputError("no field here")) == error_line(BadInputError("no field here")) == "no field here"
+    )
     assert flag_for("preset_name") == "--preset" and flag_for("max_steps") == "--max-steps"
 
 
@@ -30,5 +32,7 @@ def test_config_error_reaches_the_user_as_its_flag():
     with pytest.raises(BadInputError) as ex:
         EvalConfig(task="LiftBarrier-rf", episodes=0)
     assert ex.value.field == "episodes" and str(ex.value).startswith("episodes: ")
-    res = invoke(["eval", "--task", "LiftBarrier-rf", "--source", "hold", "--episodes", "0", "--out", "/nonexistent/x"])
+    res = invoke(
+        ["eval", "--task", "LiftBarrier-rf", "--source", "hold", "--episodes", "0", "--out", "/nonexistent/x"]
+    )
     assert error_of(res).startswith("error: --episodes: expected a positive number")

@@ -24,7 +24,9 @@ def test_quat_rotmat_round_trip():
     q = q / q.norm(dim=-1, keepdim=True)
     q = q * torch.where(q[:, :1] < 0, -1.0, 1.0)
     R = quat_to_rotmat(q)
-    assert torch.allclose(R @ R.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand(100, 3, 3), atol=1e-10)
+    assert torch.allclose(
+        R @ R.transpose(-1, -2), torch.eye(3, dtype=torch.float64).expand(100, 3, 3), atol=1e-10
+    )
     assert torch.allclose(rotmat_to_quat(R), q, atol=1e-8)
 
 

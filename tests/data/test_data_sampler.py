@@ -21,12 +21,19 @@ def ramp_episode(seed: int, T: int) -> Episode:
     """Every array encodes its frame index so padding is visible in the values."""
     t = np.arange(T, dtype=np.float32)
     return Episode(
-        seed=seed, success=True,
-        rgb={c: np.broadcast_to((np.arange(T) * 10 + i).astype(np.uint8)[:, None, None, None], (T, h, w, 3)).copy()
-             for i, (c, (h, w)) in enumerate(CAMS.items())},
+        seed=seed,
+        success=True,
+        rgb={
+            c: np.broadcast_to(
+                (np.arange(T) * 10 + i).astype(np.uint8)[:, None, None, None], (T, h, w, 3)
+            ).copy()
+            for i, (c, (h, w)) in enumerate(CAMS.items())
+        },
         depth={c: np.broadcast_to(t[:, None, None], (T, h, w)).copy() for c, (h, w) in CAMS.items()},
-        K={c: np.tile(np.array([[5, 0, w / 2], [0, 5, h / 2], [0, 0, 1]], np.float32), (T, 1, 1))
-           for c, (h, w) in CAMS.items()},
+        K={
+            c: np.tile(np.array([[5, 0, w / 2], [0, 5, h / 2], [0, 0, 1]], np.float32), (T, 1, 1))
+            for c, (h, w) in CAMS.items()
+        },
         world_from_cam={c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) for c in CAMS},
         qpos=np.zeros((T, 2, 9), np.float32),
         state=np.repeat(t[:, None], 16, 1) + 1000 * seed,
@@ -51,8 +58,13 @@ def test_dataset_windows_shapes_and_edge_replication(tmp_path: Path) -> None:
     store = EpisodeStore.create_or_open(tmp_path / "s", spec)
     store.write_episode(ramp_episode(0, 10))
     store.write_episode(ramp_episode(1, 5))
-    ds = WindowDataset(tmp_path / "s", obs_steps=3, horizon=8,
-                       extra_keys=(OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM), image_size=(4, 5))
+    ds = WindowDataset(
+        tmp_path / "s",
+        obs_steps=3,
+        horizon=8,
+        extra_keys=(OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM),
+        image_size=(4, 5),
+    )
     assert len(ds) == 15
     first = ds[0]
     assert first[OBS_RGB].shape == (3, 2, 3, 4, 5) and first[OBS_RGB].dtype == torch.float32
@@ -69,8 +81,13 @@ def test_dataset_windows_shapes_and_edge_replication(tmp_path: Path) -> None:
     assert last[OBS_STATE][:, 0].tolist() == [7, 8, 9]
     ep1 = ds[14]
     assert ep1[OBS_STATE][0, 0].item() == 1000 + 2 and ep1[ACTION][-1, 0].item() == 1004.5
-    batch = next(iter(torch.utils.data.DataLoader(ds, batch_size=4, shuffle=True,
-                                                  generator=torch.Generator().manual_seed(0))))
+    batch = next(
+        iter(
+            torch.utils.data.DataLoader(
+                ds, batch_size=4, shuffle=True, generator=torch.Generator().manual_seed(0)
+            )
+        )
+    )
     assert batch[OBS_RGB].shape == (4, 3, 2, 3, 4, 5)
     assert ds.all_of(ACTION).shape == (15, 16)
 
@@ -89,7 +106,9 @@ def test_normalizer_round_trip_constant_dims_and_state_dict() -> None:
     norm = LimitsNormalizer().fit({"action": x, "state": x[:, :8]})
     y = norm.normalize("action", x)
     assert y.min() >= -1 - 1e-6 and y.max() <= 1 + 1e-6
-    assert torch.allclose(y[:, 0].min(), torch.tensor(-1.0)) and torch.allclose(y[:, 0].max(), torch.tensor(1.0))
+    assert torch.allclose(y[:, 0].min(), torch.tensor(-1.0)) and torch.allclose(
+        y[:, 0].max(), torch.tensor(1.0)
+    )
     assert torch.all(y[:, 7] == 0) and torch.isfinite(y).all()
     assert torch.allclose(norm.unnormalize("action", y), x, atol=1e-5)
     fresh = LimitsNormalizer()

@@ -26,10 +26,14 @@ def make_episode(seed: int, T: int = 7, success: bool = True) -> Episode:
         success=success,
         rgb={c: rng.integers(0, 256, (T, h, w, 3), dtype=np.uint8) for c, (h, w) in CAMS.items()},
         depth={c: rng.uniform(0.1, 3.0, (T, h, w)).astype(np.float32) for c, (h, w) in CAMS.items()},
-        K={c: np.tile(np.array([[10.0, 0, w / 2], [0, 10.0, h / 2], [0, 0, 1]], np.float32), (T, 1, 1))
-           for c, (h, w) in CAMS.items()},
-        world_from_cam={c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) + rng.normal(size=(T, 4, 4))
-                        .astype(np.float32) for c in CAMS},
+        K={
+            c: np.tile(np.array([[10.0, 0, w / 2], [0, 10.0, h / 2], [0, 0, 1]], np.float32), (T, 1, 1))
+            for c, (h, w) in CAMS.items()
+        },
+        world_from_cam={
+            c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) + rng.normal(size=(T, 4, 4)).astype(np.float32)
+            for c in CAMS
+        },
         qpos=rng.normal(size=(T, 2, 9)).astype(np.float32),
         state=rng.normal(size=(T, 16)).astype(np.float32),
         action=rng.normal(size=(T, 16)).astype(np.float32),
@@ -105,8 +109,14 @@ def test_corrupt_truncated_and_newer_stores_give_one_line_errors(tmp_path: Path)
     path = tmp_path / "s"
     store = EpisodeStore.create_or_open(path, make_spec())
     store.write_episode(make_episode(0))
-    chunk = max((p for p in (path / "episodes" / "ep_0000000" / "rgb").rglob("*") if p.is_file()
-                 and p.name != "zarr.json"), key=lambda p: p.stat().st_size)
+    chunk = max(
+        (
+            p
+            for p in (path / "episodes" / "ep_0000000" / "rgb").rglob("*")
+            if p.is_file() and p.name != "zarr.json"
+        ),
+        key=lambda p: p.stat().st_size,
+    )
     data = chunk.read_bytes()
     chunk.write_bytes(data[: len(data) // 2])  # truncated chunk
     with pytest.raises(CorruptArtifactError) as ei:

@@ -24,11 +24,16 @@ RUN = Path("runs") / "gaudp" / "checkpoints" / "step_00008000"
 def test_cells_of_the_committed_lb_frames_plan():
     cells = find_cells(LB_FRAMES)
     rows = [(c.name, c.successes, c.episodes, c.paper) for c in cells]
-    assert rows == [  # the paper's method order (DP before GauDP, ablations last), each protocol after the main one
-        ("LiftBarrier-rf/dp", 84, 100, 9), ("LiftBarrier-rf/dp@ddpm100", 36, 50, 9),
-        ("LiftBarrier-rf/gaudp", 94, 100, 72), ("LiftBarrier-rf/gaudp@ddpm100", 47, 50, 72),
-        ("LiftBarrier-rf/gaudp-unify_coords", 98, 100, 30),
-    ]
+    assert (
+        rows
+        == [  # the paper's method order (DP before GauDP, ablations last), each protocol after the main one
+            ("LiftBarrier-rf/dp", 84, 100, 9),
+            ("LiftBarrier-rf/dp@ddpm100", 36, 50, 9),
+            ("LiftBarrier-rf/gaudp", 94, 100, 72),
+            ("LiftBarrier-rf/gaudp@ddpm100", 47, 50, 72),
+            ("LiftBarrier-rf/gaudp-unify_coords", 98, 100, 30),
+        ]
+    )
     gaudp = cells[2]
     assert gaudp.row_label == "GauDP · 94/100 [88–97%] · paper 72%"
     assert gaudp.summary() == "94/100 = 94.0 % [87.5, 97.2]"
@@ -56,8 +61,13 @@ def _repo(tmp_path: Path, plan_entry: str | None = None) -> Path:
 
 
 def _result(kind: str, ckpt: str | None, plan: str = "p") -> dict:
-    return {"task": "LiftBarrier-rf", "policy_kind": kind, "ablation": "none", "ckpt": ckpt,
-            "plan": {"name": plan, "method": kind, "preset": "cpu"}}
+    return {
+        "task": "LiftBarrier-rf",
+        "policy_kind": kind,
+        "ablation": "none",
+        "ckpt": ckpt,
+        "plan": {"name": plan, "method": kind, "preset": "cpu"},
+    }
 
 
 def test_checkpoint_rule_recorded_then_this_repository_then_plan_then_shipped(tmp_path):
@@ -66,9 +76,13 @@ def test_checkpoint_rule_recorded_then_this_repository_then_plan_then_shipped(tm
     relative = resolve_cell_checkpoint(_result("dp", "checkpoints/dp_LiftBarrier-rf_cpu"), cell, root)
     assert (relative.rule, relative.path) == ("recorded", root / "checkpoints" / "dp_LiftBarrier-rf_cpu")
     assert relative.evaluated and not relative.export_of_evaluated
-    absolute = resolve_cell_checkpoint(_result("dp", str(root / "checkpoints" / "dp_LiftBarrier-rf_cpu")), cell, root)
+    absolute = resolve_cell_checkpoint(
+        _result("dp", str(root / "checkpoints" / "dp_LiftBarrier-rf_cpu")), cell, root
+    )
     assert absolute.rule == "recorded"
-    moved = resolve_cell_checkpoint(_result("dp", "/elsewhere/clone/checkpoints/dp_LiftBarrier-rf_cpu"), cell, root)
+    moved = resolve_cell_checkpoint(
+        _result("dp", "/elsewhere/clone/checkpoints/dp_LiftBarrier-rf_cpu"), cell, root
+    )
     assert (moved.rule, moved.path.name) == ("recorded, under this repository", "dp_LiftBarrier-rf_cpu")
     assert "found in this repository" in moved.describe(root)
 
@@ -90,7 +104,9 @@ def test_checkpoint_rule_skips_another_tasks_policy_and_says_when_nothing_fits(t
     skipped = resolve_cell_checkpoint(_result("gaudp", "/nowhere/run/step_1"), cell, root)
     assert (skipped.rule, skipped.path.name) == ("shipped", "gaudp_LiftBarrier-rf_cpu")
     other = {**_result("gaudp", "/nowhere/run/step_1"), "task": "PlaceFood-rf"}
-    with pytest.raises(BadInputError, match=r"results\.json: its checkpoint '/nowhere/run/step_1' is not on this"):
+    with pytest.raises(
+        BadInputError, match=r"results\.json: its checkpoint '/nowhere/run/step_1' is not on this"
+    ):
         resolve_cell_checkpoint(other, cell, root)
 
 
@@ -105,12 +121,23 @@ def test_the_committed_gaudp_cell_names_the_export_it_replays_with():
 def test_protocol_is_what_the_eval_recorded():
     cells = {c.name: c for c in find_cells(LB_FRAMES)}
     dp = Protocol.of_result(cells["LiftBarrier-rf/dp"].result)
-    assert dp == Protocol("LiftBarrier-rf", inference_steps=10, max_steps=None, profile="fast", success_check="step",
-                          recon_dtype="auto", robustness=(), device="cpu", threads=1)
+    assert dp == Protocol(
+        "LiftBarrier-rf",
+        inference_steps=10,
+        max_steps=None,
+        profile="fast",
+        success_check="step",
+        recon_dtype="auto",
+        robustness=(),
+        device="cpu",
+        threads=1,
+    )
     gaudp = Protocol.of_result(cells["LiftBarrier-rf/gaudp@ddpm100"].result)
     assert (gaudp.inference_steps, gaudp.recon_dtype) == (100, "float32")
-    assert gaudp.describe() == ("100 denoising steps, the task's step limit, profile fast, success checked every "
-                                "step, reconstructor float32, cpu")
+    assert gaudp.describe() == (
+        "100 denoising steps, the task's step limit, profile fast, success checked every "
+        "step, reconstructor float32, cpu"
+    )
 
 
 def test_replay_key_follows_checkpoint_bytes_seed_and_protocol(tmp_path):
@@ -121,8 +148,11 @@ def test_replay_key_follows_checkpoint_bytes_seed_and_protocol(tmp_path):
     p = Protocol("LiftBarrier-rf", inference_steps=10)
     key = replay_key(ckpt, 1012, p)
     assert key == replay_key(ckpt, 1012, Protocol("LiftBarrier-rf", inference_steps=10))
-    others = {replay_key(ckpt, 1013, p), replay_key(ckpt, 1012, Protocol("LiftBarrier-rf", inference_steps=100)),
-              replay_key(ckpt, 1012, p, depth=True)}
+    others = {
+        replay_key(ckpt, 1013, p),
+        replay_key(ckpt, 1012, Protocol("LiftBarrier-rf", inference_steps=100)),
+        replay_key(ckpt, 1012, p, depth=True),
+    }
     (ckpt / "model.safetensors").write_bytes(b"weights v2")
     others.add(replay_key(ckpt, 1012, p))
     assert key not in others and len(others) == 4

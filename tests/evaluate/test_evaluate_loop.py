@@ -69,8 +69,12 @@ def test_chunk_protocol_checks_only_at_chunk_ends(plan_env, expert_run) -> None:
             a = super().act(obs)
             return Act(action=a.action, chunk_end=False)
 
-    rec = rollout(plan_env, LongChunks(expert_run.actions, 2), 1000,
-                  RolloutConfig(record_frames=False, max_steps=expert_run.length, success_check="chunk"))
+    rec = rollout(
+        plan_env,
+        LongChunks(expert_run.actions, 2),
+        1000,
+        RolloutConfig(record_frames=False, max_steps=expert_run.length, success_check="chunk"),
+    )
     assert not rec.success and rec.meta["first_success_step"] is not None
     assert "between chunk checks" in rec.steps[-1].info["failure"]
 
@@ -80,13 +84,45 @@ def test_cli_eval_expert_and_hold(tmp_path: Path) -> None:
     from workbench.cli import app
 
     runner = CliRunner()
-    res = runner.invoke(app, ["eval", "--task", TASK, "--source", "expert", "--episodes", "2", "--out",
-                              str(tmp_path / "expert"), "--record", "none", "--no-progress"])
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            "--task",
+            TASK,
+            "--source",
+            "expert",
+            "--episodes",
+            "2",
+            "--out",
+            str(tmp_path / "expert"),
+            "--record",
+            "none",
+            "--no-progress",
+        ],
+    )
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "expert" / "results.json").read_text())
     assert s["successes"] == 2 and s["mean_steps_to_success"] > 10
-    res = runner.invoke(app, ["eval", "--task", TASK, "--source", "hold", "--episodes", "2", "--max-steps", "60",
-                              "--out", str(tmp_path / "hold"), "--record", "none", "--no-progress"])
+    res = runner.invoke(
+        app,
+        [
+            "eval",
+            "--task",
+            TASK,
+            "--source",
+            "hold",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "60",
+            "--out",
+            str(tmp_path / "hold"),
+            "--record",
+            "none",
+            "--no-progress",
+        ],
+    )
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "hold" / "results.json").read_text())
     assert s["successes"] == 0 and s["wilson95"][0] == 0.0 and s["mean_steps_to_success"] is None
@@ -113,11 +149,31 @@ def test_killed_eval_resumes_to_exactly_n(tmp_path: Path) -> None:
     from workbench.cli import app
 
     out, n = tmp_path / "ev", 12
-    args = [sys.executable, "-m", "workbench.cli", "eval", "--task", TASK, "--source", "hold", "--episodes", str(n),
-            "--max-steps", "200", "--out", str(out), "--record", "none", "--no-progress", "--workers", "2"]
+    args = [
+        sys.executable,
+        "-m",
+        "workbench.cli",
+        "eval",
+        "--task",
+        TASK,
+        "--source",
+        "hold",
+        "--episodes",
+        str(n),
+        "--max-steps",
+        "200",
+        "--out",
+        str(out),
+        "--record",
+        "none",
+        "--no-progress",
+        "--workers",
+        "2",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
     path = out / EPISODES_FILE
     try:
         deadline = time.monotonic() + 120
@@ -167,9 +223,31 @@ def test_expert_under_every_perturbation_two_workers(tmp_path: Path) -> None:
     from workbench.cli import app
 
     out = tmp_path / "rob"
-    res = CliRunner().invoke(app, ["eval", "--task", TASK, "--source", "expert", "--episodes", "4", "--out", str(out),
-                                   "--workers", "2", "--robustness", "lighting", "--robustness", "distractors",
-                                   "--robustness", "camera-jitter", "--record", "all", "--no-progress"])
+    res = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "--task",
+            TASK,
+            "--source",
+            "expert",
+            "--episodes",
+            "4",
+            "--out",
+            str(out),
+            "--workers",
+            "2",
+            "--robustness",
+            "lighting",
+            "--robustness",
+            "distractors",
+            "--robustness",
+            "camera-jitter",
+            "--record",
+            "all",
+            "--no-progress",
+        ],
+    )
     assert res.exit_code == 0, res.output
     s = json.loads((out / "results.json").read_text())
     assert s["episodes"] == 4 and s["robustness"] == ["lighting", "distractors", "camera-jitter"]

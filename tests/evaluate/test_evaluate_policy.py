@@ -41,23 +41,40 @@ def render_env():
     env.close()
 
 
-def save_tiny(path: Path, kind: str = "dp", task: str = TASK, num_arms: int = 2, extra: dict | None = None,
-              recon=None, recon_meta=None) -> Path:
+def save_tiny(
+    path: Path,
+    kind: str = "dp",
+    task: str = TASK,
+    num_arms: int = 2,
+    extra: dict | None = None,
+    recon=None,
+    recon_meta=None,
+) -> Path:
     torch.manual_seed(0)
     cfg = make_policy_config(kind, "tiny", num_arms)
     policy = build_policy(cfg, recon)
     if cfg.uses_gaussians:
         from gaudp.types import OBS_K as K_
 
-        b = {OBS_RGB: torch.rand(2, cfg.n_obs_steps, num_arms, 3, *cfg.image_size),
-             K_: torch.tensor([[30.0, 0, 20], [0, 30.0, 16], [0, 0, 1]]).expand(2, cfg.n_obs_steps, num_arms, 3, 3),
-             OBS_STATE: torch.rand(2, cfg.n_obs_steps, num_arms * 8), "action": torch.rand(2, cfg.horizon, num_arms * 8)}
+        b = {
+            OBS_RGB: torch.rand(2, cfg.n_obs_steps, num_arms, 3, *cfg.image_size),
+            K_: torch.tensor([[30.0, 0, 20], [0, 30.0, 16], [0, 0, 1]]).expand(
+                2, cfg.n_obs_steps, num_arms, 3, 3
+            ),
+            OBS_STATE: torch.rand(2, cfg.n_obs_steps, num_arms * 8),
+            "action": torch.rand(2, cfg.horizon, num_arms * 8),
+        }
         policy.fit_normalizer([b])
     else:
         g = torch.Generator().manual_seed(0)
         d = num_arms * 8
-        policy.fit_normalizer([], {OBS_STATE: torch.rand(64, d, generator=g) * 2 - 1,
-                                   "action": torch.rand(64, d, generator=g) * 2 - 1})
+        policy.fit_normalizer(
+            [],
+            {
+                OBS_STATE: torch.rand(64, d, generator=g) * 2 - 1,
+                "action": torch.rand(64, d, generator=g) * 2 - 1,
+            },
+        )
     meta = make_meta(policy, task=task, step=1, recon=recon_meta, extra=extra)
     return save_checkpoint(path, policy, meta)
 
@@ -80,11 +97,15 @@ def test_observation_matches_training_windows(render_env, tmp_path: Path) -> Non
 
     cfg = make_policy_config("dp3", "tiny", 2)  # the kind that reads every key
     keys = policy_input_keys(cfg)
-    ds = WindowDataset(tmp_path / "store", cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=keys)
+    ds = WindowDataset(
+        tmp_path / "store", cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=keys
+    )
     item = ds[0]
     render_env.reset(seed=1000)  # a fresh live frame of the same seed
     live = get_observation(render_env)
-    obs = policy_observation(live, policy_state(live["qpos"], np.ones(2)), agent_cameras(TASK), cfg.image_size, keys)
+    obs = policy_observation(
+        live, policy_state(live["qpos"], np.ones(2)), agent_cameras(TASK), cfg.image_size, keys
+    )
     for key in (OBS_RGB, OBS_STATE, OBS_K, OBS_DEPTH, OBS_WORLD_FROM_CAM):
         want = item[key][cfg.n_obs_steps - 1]
         assert obs[key].shape == (1, *want.shape), key
@@ -99,8 +120,13 @@ def test_policy_rollout_calls_once_per_chunk(render_env) -> None:
     cfg = make_policy_config("dp", "tiny", 2)
     policy = build_policy(cfg)
     g = torch.Generator().manual_seed(0)
-    policy.fit_normalizer([], {OBS_STATE: torch.rand(64, 16, generator=g) * 2 - 1,
-                               "action": torch.rand(64, 16, generator=g) * 2 - 1})
+    policy.fit_normalizer(
+        [],
+        {
+            OBS_STATE: torch.rand(64, 16, generator=g) * 2 - 1,
+            "action": torch.rand(64, 16, generator=g) * 2 - 1,
+        },
+    )
     policy.eval()
     src = PolicySource(policy, agent_cameras(TASK))
     ta = cfg.n_action_steps
@@ -125,8 +151,27 @@ def test_cli_policy_eval_records_and_overlap_warning(tmp_path: Path) -> None:
     from workbench.cli import app
 
     ckpt = save_tiny(tmp_path / "ckpt", extra={"train_seeds": [1000, 1001, 5]})
-    res = CliRunner().invoke(app, ["eval", "--ckpt", str(ckpt), "--task", TASK, "--episodes", "1", "--max-steps", "7",
-                                   "--out", str(tmp_path / "ev"), "--record", "all", "--no-progress", "--device", "cpu"])
+    res = CliRunner().invoke(
+        app,
+        [
+            "eval",
+            "--ckpt",
+            str(ckpt),
+            "--task",
+            TASK,
+            "--episodes",
+            "1",
+            "--max-steps",
+            "7",
+            "--out",
+            str(tmp_path / "ev"),
+            "--record",
+            "all",
+            "--no-progress",
+            "--device",
+            "cpu",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert "overlap 1 training seeds" in res.output
     s = json.loads((tmp_path / "ev" / "results.json").read_text())
@@ -146,8 +191,9 @@ def test_wrong_checkpoint_is_one_line(tmp_path: Path) -> None:
     other_task = save_tiny(tmp_path / "other", task="TwoRobotsStackCube-rf")
     three_arms = save_tiny(tmp_path / "three", num_arms=3)
     for ckpt, needle in ((other_task, "task 'TwoRobotsStackCube-rf'"), (three_arms, "arm count 3")):
-        res = CliRunner().invoke(app, ["eval", "--ckpt", str(ckpt), "--task", TASK, "--out", str(tmp_path / "x"),
-                                       "--no-progress"])
+        res = CliRunner().invoke(
+            app, ["eval", "--ckpt", str(ckpt), "--task", TASK, "--out", str(tmp_path / "x"), "--no-progress"]
+        )
         lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
         assert res.exit_code == 2 and len(lines) == 1 and needle in lines[0], res.output
     assert not (tmp_path / "x").exists()
@@ -168,7 +214,11 @@ def test_gaudp_rollout_records_gaussians(render_env, tmp_path: Path) -> None:
     s = rec.steps[0]
     assert rec.source == "policy:gaudp" and s.predicted_chunk is not None and s.policy_latency_s > 0
     assert s.gaussians["means"].shape == (2, 32, 40, 3) and s.gaussians_frame_world_from.shape == (4, 4)
-    assert s.dispatched["agent1/colour"].shape == (32, 40, 3) and s.gaussians["opacities"].shape == (2, 32, 40)
+    assert s.dispatched["agent1/colour"].shape == (32, 40, 3) and s.gaussians["opacities"].shape == (
+        2,
+        32,
+        40,
+    )
     assert rec.steps[1].gaussians is None
 
 
@@ -199,8 +249,12 @@ def test_eval_identity_records_the_resolved_reconstructor_dtype() -> None:
     from gaudp.recon.model import native_bf16
 
     assert "recon_dtype" in RESUME_KEYS
-    ids = {name: _identity(EvalConfig(recon_dtype=name, device="cpu"), "policy", None, "fast", uses_recon=True)
-           for name in ("auto", "float32", "bfloat16")}
+    ids = {
+        name: _identity(EvalConfig(recon_dtype=name, device="cpu"), "policy", None, "fast", uses_recon=True)
+        for name in ("auto", "float32", "bfloat16")
+    }
     assert ids["float32"]["recon_dtype"] == "float32" and ids["bfloat16"]["recon_dtype"] == "bfloat16"
     assert ids["auto"]["recon_dtype"] == ("bfloat16" if native_bf16("cpu") else "float32")
-    assert _identity(EvalConfig(device="cpu"), "policy", None, "fast")["recon_dtype"] is None  # DP, DP3, no_gaussian
+    assert (
+        _identity(EvalConfig(device="cpu"), "policy", None, "fast")["recon_dtype"] is None
+    )  # DP, DP3, no_gaussian

@@ -69,11 +69,19 @@ def test_distractors_off_task_objects(env) -> None:
     assert len(xy) >= 3
     for lo, hi in _footprints(env.unwrapped):
         assert not np.any(np.all((xy > lo) & (xy < hi), axis=1))
-    assert any(np.abs(f["cameras"][c]["rgb"].astype(int) - clean["cameras"][c]["rgb"]).sum() > 0 for c in f["cameras"])
+    assert any(
+        np.abs(f["cameras"][c]["rgb"].astype(int) - clean["cameras"][c]["rgb"]).sum() > 0
+        for c in f["cameras"]
+    )
     # holding still for a while, the barrier does not move: nothing was placed into it
     u = env.unwrapped
-    rec = rollout(env, HoldSource(), 1003, RolloutConfig(max_steps=15, record_frames=False),
-                  make_perturbation(["distractors"]))
+    rec = rollout(
+        env,
+        HoldSource(),
+        1003,
+        RolloutConfig(max_steps=15, record_frames=False),
+        make_perturbation(["distractors"]),
+    )
     assert not rec.success
     p0 = np.asarray(u.object_pose("barrier").p)
     env.reset(seed=1003)

@@ -9,12 +9,15 @@ from gaudp.errors import BadInputError
 from gaudp.evaluate.stats import summarize_episodes, wilson_interval
 
 
-@pytest.mark.parametrize(("k", "n", "lo", "hi"), [
-    (0, 10, 0.0, 0.2775),  # Newcombe (1998) / Agresti & Coull (1998) tables
-    (5, 10, 0.2366, 0.7634),
-    (10, 10, 0.7225, 1.0),
-    (72, 100, 0.6251, 0.7986),
-])
+@pytest.mark.parametrize(
+    ("k", "n", "lo", "hi"),
+    [
+        (0, 10, 0.0, 0.2775),  # Newcombe (1998) / Agresti & Coull (1998) tables
+        (5, 10, 0.2366, 0.7634),
+        (10, 10, 0.7225, 1.0),
+        (72, 100, 0.6251, 0.7986),
+    ],
+)
 def test_wilson_known_values(k: int, n: int, lo: float, hi: float) -> None:
     a, b = wilson_interval(k, n)
     assert a == pytest.approx(lo, abs=1e-4) and b == pytest.approx(hi, abs=1e-4)
@@ -33,9 +36,11 @@ def test_wilson_bad_input() -> None:
 
 
 def test_summary_numbers() -> None:
-    rows = [{"seed": 1, "success": True, "steps": 10, "policy_calls": 2, "policy_time_s": 1.0},
-            {"seed": 2, "success": False, "steps": 50, "policy_calls": 8, "policy_time_s": 4.0},
-            {"seed": 3, "success": True, "steps": 30, "policy_calls": 5, "policy_time_s": 2.0}]
+    rows = [
+        {"seed": 1, "success": True, "steps": 10, "policy_calls": 2, "policy_time_s": 1.0},
+        {"seed": 2, "success": False, "steps": 50, "policy_calls": 8, "policy_time_s": 4.0},
+        {"seed": 3, "success": True, "steps": 30, "policy_calls": 5, "policy_time_s": 2.0},
+    ]
     s = summarize_episodes(rows)
     assert s["successes"] == 2 and s["success_rate"] == pytest.approx(2 / 3)
     assert s["mean_steps_to_success"] == pytest.approx(20.0)

@@ -6,8 +6,14 @@ from gaudp.variants import VARIANTS
 
 
 def test_paper_rows_read_from_the_specs_in_task_order():
-    assert TASK_ORDER == ("LiftBarrier-rf", "PlaceFood-rf", "TwoRobotsStackCube-rf", "CameraAlignment-rf",
-                          "ThreeRobotsStackCube-rf", "TakePhoto-rf")
+    assert TASK_ORDER == (
+        "LiftBarrier-rf",
+        "PlaceFood-rf",
+        "TwoRobotsStackCube-rf",
+        "CameraAlignment-rf",
+        "ThreeRobotsStackCube-rf",
+        "TakePhoto-rf",
+    )
     # the paper's main table and ablation table, as printed
     assert PAPER_MAIN["GauDP"] == (72, 15, 2, 26, 0, 3)
     assert PAPER_MAIN["DP3(XYZ+RGB)"] == (31, 25, 1, 18, 0, 11)
@@ -22,14 +28,27 @@ def test_every_variant_has_a_row_name():
 
 
 def _result(kind, ablation, successes, episodes, protocol=""):
-    return {"task": "LiftBarrier-rf", "policy_kind": kind, "ablation": ablation, "episodes": episodes,
-            "successes": successes, "success_rate": successes / episodes, "wilson95": [0.0, 1.0],
-            "inference_steps": 100 if protocol else 10, "plan": {"protocol": protocol}}
+    return {
+        "task": "LiftBarrier-rf",
+        "policy_kind": kind,
+        "ablation": ablation,
+        "episodes": episodes,
+        "successes": successes,
+        "success_rate": successes / episodes,
+        "wilson95": [0.0, 1.0],
+        "inference_steps": 100 if protocol else 10,
+        "plan": {"protocol": protocol},
+    }
 
 
 def test_protocols_get_their_own_tables():
-    md = build_tables([_result("gaudp", "none", 97, 100), _result("gaudp", "none", 12, 50, "ddpm100"),
-                       _result("gaudp", "unify_coords", 40, 100)])
+    md = build_tables(
+        [
+            _result("gaudp", "none", 97, 100),
+            _result("gaudp", "none", 12, 50, "ddpm100"),
+            _result("gaudp", "unify_coords", 40, 100),
+        ]
+    )
     main, _, rest = md.partition("protocol ddpm100")
     assert "97% [0-100] n=100" in main and "n=50" not in main and "40% [0-100] n=100" in main
     assert "24% [0-100] n=50" in rest and "n=100" not in rest.split("### Efficiency")[0]

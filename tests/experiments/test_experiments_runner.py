@@ -68,13 +68,16 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
     assert {"eval/LiftBarrier-rf/gaudp", "eval/LiftBarrier-rf/dp"} <= committed
 
 
-@pytest.mark.parametrize("old,new,names", [
-    ('methods = ["dp", "gaudp"]', 'methods = ["dp", "gaudp/world"]', "gaudp/world"),
-    ('preset = "tiny"', 'preset = "tiny"\nbogus = 1', "bogus"),
-    ('tasks = ["LiftBarrier-rf"]', 'tasks = ["NoSuchTask-rf"]', "NoSuchTask-rf"),
-    ('preset = "tiny"', 'preset = "huge"', "huge"),
-    ('max_steps = 12', 'max_steps = 12\nmethods = ["dp3"]', "dp3"),
-])
+@pytest.mark.parametrize(
+    "old,new,names",
+    [
+        ('methods = ["dp", "gaudp"]', 'methods = ["dp", "gaudp/world"]', "gaudp/world"),
+        ('preset = "tiny"', 'preset = "tiny"\nbogus = 1', "bogus"),
+        ('tasks = ["LiftBarrier-rf"]', 'tasks = ["NoSuchTask-rf"]', "NoSuchTask-rf"),
+        ('preset = "tiny"', 'preset = "huge"', "huge"),
+        ("max_steps = 12", 'max_steps = 12\nmethods = ["dp3"]', "dp3"),
+    ],
+)
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
     with pytest.raises(BadInputError, match=names):
         load_plan(_write_plan(tmp_path, TINY_PLAN.replace(old, new)))
@@ -100,8 +103,20 @@ def _children_of(pid: int) -> list[int]:
 def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     plan_path = _write_plan(tmp_path)
     workdir, results = tmp_path / "w", tmp_path / "results"
-    argv = [sys.executable, "-m", "workbench.cli", "reproduce", str(plan_path), "--workdir", str(workdir),
-            "--results", str(results), "--jobs", "1", "--no-live"]
+    argv = [
+        sys.executable,
+        "-m",
+        "workbench.cli",
+        "reproduce",
+        str(plan_path),
+        "--workdir",
+        str(workdir),
+        "--results",
+        str(results),
+        "--jobs",
+        "1",
+        "--no-live",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     first_eval = marker_path(workdir, "eval/LiftBarrier-rf/dp")
     proc = subprocess.Popen(argv, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -144,18 +159,31 @@ def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     assert sorted(fresh.states) == ["eval/LiftBarrier-rf/dp", "eval/LiftBarrier-rf/gaudp"]
     assert all(s.status == "done" and s.published for s in fresh.states.values())
     # a changed protocol is not the committed one: its evals run again, with the jobs they need
-    changed = Runner(load_plan(_write_plan(tmp_path, TINY_PLAN.replace("episodes = 2", "episodes = 3"))),
-                     tmp_path / "fresh", results)
+    changed = Runner(
+        load_plan(_write_plan(tmp_path, TINY_PLAN.replace("episodes = 2", "episodes = 3"))),
+        tmp_path / "fresh",
+        results,
+    )
     assert {jid for jid, s in changed.states.items() if s.status == "queued"} == {
-        "collect/LiftBarrier-rf", "train/LiftBarrier-rf/dp", "train/LiftBarrier-rf/gaudp",
-        "eval/LiftBarrier-rf/dp", "eval/LiftBarrier-rf/gaudp"}
+        "collect/LiftBarrier-rf",
+        "train/LiftBarrier-rf/dp",
+        "train/LiftBarrier-rf/gaudp",
+        "eval/LiftBarrier-rf/dp",
+        "eval/LiftBarrier-rf/gaudp",
+    }
 
 
 @pytest.mark.slow
 def test_submitit_engine_runs_a_job_through_its_local_mode(tmp_path):
     plan = load_plan(_write_plan(tmp_path))
-    runner = Runner(plan, tmp_path / "w", tmp_path / "results", jobs=1, engine="submitit-local",
-                    only=lambda j: j.id == "collect/LiftBarrier-rf")
+    runner = Runner(
+        plan,
+        tmp_path / "w",
+        tmp_path / "results",
+        jobs=1,
+        engine="submitit-local",
+        only=lambda j: j.id == "collect/LiftBarrier-rf",
+    )
     assert list(runner.states) == ["collect/LiftBarrier-rf"]
     report = runner.run(poll_s=0.5)
     assert report.done == ["collect/LiftBarrier-rf"] and not report.failed
@@ -163,7 +191,10 @@ def test_submitit_engine_runs_a_job_through_its_local_mode(tmp_path):
     assert rec["engine"] == "submitit" and rec["wall_s"] > 0
     assert (tmp_path / "w" / "data" / "LiftBarrier-rf" / "store.json").exists()  # the real store was written
     # the same markers, whichever engine wrote them: the local engine now has nothing to do
-    assert Runner(plan, tmp_path / "w", tmp_path / "results", only=lambda j: j.stage == "collect").run().done == []
+    assert (
+        Runner(plan, tmp_path / "w", tmp_path / "results", only=lambda j: j.stage == "collect").run().done
+        == []
+    )
 
 
 def test_published_paths_inside_the_checkout_are_relative(tmp_path, monkeypatch):

@@ -29,8 +29,11 @@ def _app():
 
 
 def _tree(path: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()
-            and not p.name.endswith(".lock")}
+    return {
+        str(p.relative_to(path)): p.read_bytes()
+        for p in sorted(path.rglob("*"))
+        if p.is_file() and not p.name.endswith(".lock")
+    }
 
 
 def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
@@ -44,10 +47,38 @@ def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
     cases = [
         (["collect", "--task", "LiftBarrier-rf", "--episodes", "0", "--out", str(store_dir)], "--episodes"),
         (["collect", "--task", "TwoRobotsStackCube-rf", "--episodes", "2", "--out", str(store_dir)], "task"),
-        (["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--profile", "paper", "--out", str(store_dir)], "profile"),
-        (["collect", "--task", "NoSuchTask-rf", "--episodes", "2", "--out", str(tmp_path / "new")], "NoSuchTask-rf"),
-        (["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--profile", "ugly", "--out", str(tmp_path / "new")],
-         "ugly"),
+        (
+            [
+                "collect",
+                "--task",
+                "LiftBarrier-rf",
+                "--episodes",
+                "2",
+                "--profile",
+                "paper",
+                "--out",
+                str(store_dir),
+            ],
+            "profile",
+        ),
+        (
+            ["collect", "--task", "NoSuchTask-rf", "--episodes", "2", "--out", str(tmp_path / "new")],
+            "NoSuchTask-rf",
+        ),
+        (
+            [
+                "collect",
+                "--task",
+                "LiftBarrier-rf",
+                "--episodes",
+                "2",
+                "--profile",
+                "ugly",
+                "--out",
+                str(tmp_path / "new"),
+            ],
+            "ugly",
+        ),
     ]
     for args, needle in cases:
         res = runner.invoke(app, args)
@@ -60,10 +91,14 @@ def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
     # a corrupt (truncated) manifest: a one-line error from both commands, and the bytes stay as they were
     (store_dir / MANIFEST).write_bytes(before[MANIFEST][: len(before[MANIFEST]) // 2])
     damaged = _tree(store_dir)
-    for args in (["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--out", str(store_dir)],
-                 ["dataset", "info", str(store_dir)]):
+    for args in (
+        ["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--out", str(store_dir)],
+        ["dataset", "info", str(store_dir)],
+    ):
         res = runner.invoke(app, args)
-        assert res.exit_code == 2 and res.output.startswith("error:") and "store.json" in res.output, res.output
+        assert res.exit_code == 2 and res.output.startswith("error:") and "store.json" in res.output, (
+            res.output
+        )
         assert len(res.output.strip().splitlines()) == 1
     assert _tree(store_dir) == damaged
 
@@ -81,16 +116,33 @@ def test_dataset_info_prints_counts_and_cameras(tmp_path: Path) -> None:
 
 
 def _collect_cmd(out: Path, n: int) -> list[str]:
-    return [sys.executable, "-m", "workbench.cli", "collect", "--task", "LiftBarrier-rf", "--episodes", str(n), "--out",
-            str(out), "--quiet"]
+    return [
+        sys.executable,
+        "-m",
+        "workbench.cli",
+        "collect",
+        "--task",
+        "LiftBarrier-rf",
+        "--episodes",
+        str(n),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
 
 
 @pytest.mark.slow
 def test_sigkill_mid_episode_then_resume_gives_exactly_n(tmp_path: Path) -> None:
     out, n = tmp_path / "store", 3
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen(_collect_cmd(out, n), cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, start_new_session=True)
+    proc = subprocess.Popen(
+        _collect_cmd(out, n),
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+    )
     try:
         deadline = time.time() + 400
         while time.time() < deadline:
@@ -123,7 +175,10 @@ def test_sigkill_mid_episode_then_resume_gives_exactly_n(tmp_path: Path) -> None
     assert sorted(os.listdir(out / "episodes")) == sorted(e["name"] for e in store.episodes)
     assert not any((out / "tmp").iterdir())
     ep = store.read_episode(n - 1)
-    assert ep.rgb["head_camera_agent0"].shape == (ep.length, 96, 128, 3) and ep.rgb["head_camera_agent0"].std() > 5
+    assert (
+        ep.rgb["head_camera_agent0"].shape == (ep.length, 96, 128, 3)
+        and ep.rgb["head_camera_agent0"].std() > 5
+    )
     assert ep.state.shape == (ep.length, 16) and np.all(np.abs(ep.state[:, 7]) <= 1)
     # state's gripper is the command in effect before the action: action[t-1]'s gripper
     assert np.allclose(ep.state[1:, 7], ep.action[:-1, 7]) and ep.state[0, 7] == 1.0
@@ -151,8 +206,17 @@ def test_two_pass_rerender_matches_live_frames() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", ["LiftBarrier-rf", "PlaceFood-rf", "TwoRobotsStackCube-rf", "CameraAlignment-rf",
-                                  "ThreeRobotsStackCube-rf", "TakePhoto-rf"])
+@pytest.mark.parametrize(
+    "task",
+    [
+        "LiftBarrier-rf",
+        "PlaceFood-rf",
+        "TwoRobotsStackCube-rf",
+        "CameraAlignment-rf",
+        "ThreeRobotsStackCube-rf",
+        "TakePhoto-rf",
+    ],
+)
 def test_expert_episode_succeeds_by_task_predicate(task: str) -> None:
     from gaudp.experts.collect import run_expert
     from gaudp.sim import make_env

@@ -44,7 +44,9 @@ def test_screw_move_reaches_target_in_lockstep_and_idle_arm_holds(env) -> None:
     ex.hold(10)
     assert np.linalg.norm(ex.tcp(0).p - target.p) < 3e-3
     k1 = ex.uids[1]
-    assert all(np.array_equal(a[k1][:7], start1.astype(np.float32)) for a in actions)  # idle arm holds its command
+    assert all(
+        np.array_equal(a[k1][:7], start1.astype(np.float32)) for a in actions
+    )  # idle arm holds its command
     # consecutive joint targets respect the velocity limit (0.9 rad/s at dt 0.05 -> <= 0.045 rad per step + slack)
     q0 = np.stack([a[ex.uids[0]][:7] for a in actions[:n]])
     assert np.abs(np.diff(q0, axis=0)).max() < 0.05
@@ -63,7 +65,9 @@ def test_gripper_ramps_by_tenths_over_twenty_steps(env) -> None:
     env.reset(seed=0)
     u = env.unwrapped
     grips = []
-    ex = LockstepExecutor(env, MultiArmPlanner(u.agent.agents), on_step=lambda a: grips.append(a[ex.uids[0]][7]))
+    ex = LockstepExecutor(
+        env, MultiArmPlanner(u.agent.agents), on_step=lambda a: grips.append(a[ex.uids[0]][7])
+    )
     ex.gripper([0], close=True)
     assert len(grips) == 20
     assert np.allclose(grips, np.round(np.arange(0.9, -1.05, -0.1), 6), atol=1e-6)

@@ -62,7 +62,10 @@ class ConvReconstructor(nn.Module):
         means = torch.einsum("bvij,bvhwj->bvhwi", R, g.means) + t[:, :, None, None]
         qR = rotmat_to_quat(R)[:, :, None, None].expand_as(g.quats)
         return dataclasses.replace(
-            g, means=means, quats=quat_mul(qR, g.quats), meta={"cam0_from_cam": poses, "poses_estimated": True}
+            g,
+            means=means,
+            quats=quat_mul(qR, g.quats),
+            meta={"cam0_from_cam": poses, "poses_estimated": True},
         )
 
 
@@ -71,7 +74,12 @@ def relative_poses(v: int) -> torch.Tensor:
     out = torch.eye(4).repeat(v, 1, 1)
     for i in range(v):
         a = math.radians(15.0 * i)
-        out[i, 0, 0], out[i, 0, 2], out[i, 2, 0], out[i, 2, 2] = math.cos(a), math.sin(a), -math.sin(a), math.cos(a)
+        out[i, 0, 0], out[i, 0, 2], out[i, 2, 0], out[i, 2, 2] = (
+            math.cos(a),
+            math.sin(a),
+            -math.sin(a),
+            math.cos(a),
+        )
         out[i, 0, 3] = 0.2 * i
     return out
 

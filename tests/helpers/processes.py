@@ -33,8 +33,15 @@ def after(cond: Callable[[], bool], delay: float, arm: dict) -> Callable[[float]
     return when
 
 
-def kill_at_points(cmd: list[str], points: list[tuple[str, Callable[[float], bool]]], check: Callable[[], None],
-                   arm: dict, *, timeout: float, damage: str = "") -> tuple[int, int, list[str]]:
+def kill_at_points(
+    cmd: list[str],
+    points: list[tuple[str, Callable[[float], bool]]],
+    check: Callable[[], None],
+    arm: dict,
+    *,
+    timeout: float,
+    damage: str = "",
+) -> tuple[int, int, list[str]]:
     """Run `cmd` once per (name, trigger) point, SIGKILL it there, then run check() on what it left behind.
 
     Returns (tried, passed, notes); a run that finishes before its kill point ends the series.
@@ -56,16 +63,18 @@ def kill_at_points(cmd: list[str], points: list[tuple[str, Callable[[float], boo
     return tried, passed, notes
 
 
-def run_until_killed(cmd: list[str], when: Callable[[float], bool], *, timeout: float = 600,
-                     cwd: Path = ROOT) -> tuple[bool, str]:
+def run_until_killed(
+    cmd: list[str], when: Callable[[float], bool], *, timeout: float = 600, cwd: Path = ROOT
+) -> tuple[bool, str]:
     """Start `cmd` in its own process group; SIGKILL the group as soon as when(elapsed_s) is true.
 
     Returns (killed, output). killed is False when the command finished first (then it must have succeeded).
     """
     log = cwd / f".rel_{os.getpid()}_{time.monotonic_ns()}.log"
     with open(log, "wb") as fh:
-        proc = subprocess.Popen(cmd, cwd=cwd, env=child_env(), stdout=fh, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, cwd=cwd, env=child_env(), stdout=fh, stderr=subprocess.STDOUT, start_new_session=True
+        )
         t0 = time.monotonic()
         killed = False
         try:

@@ -7,8 +7,16 @@ from pathlib import Path
 import numpy as np
 
 
-def synthetic_store(path: Path, task: str = "LiftBarrier-rf", arms: int = 2, T: int = 12, h: int = 32,
-                    w: int = 40, episodes: int = 2, seed: int = 0):
+def synthetic_store(
+    path: Path,
+    task: str = "LiftBarrier-rf",
+    arms: int = 2,
+    T: int = 12,
+    h: int = 32,
+    w: int = 40,
+    episodes: int = 2,
+    seed: int = 0,
+):
     """A small real episode store (random pixels, real zarr layout) for training and CLI tests."""
     from gaudp.data import Episode, EpisodeStore, StoreSpec
 
@@ -18,16 +26,19 @@ def synthetic_store(path: Path, task: str = "LiftBarrier-rf", arms: int = 2, T: 
     rng = np.random.default_rng(seed)
     K = np.array([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], np.float32)
     for s in range(episodes):
-        store.write_episode(Episode(
-            seed=s, success=True,
-            rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
-            depth={c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
-            K={c: np.repeat(K[None], T, 0) for c in cams},
-            world_from_cam={c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
-            qpos=rng.normal(size=(T, arms, 9)).astype(np.float32),
-            state=rng.normal(size=(T, arms * 8)).astype(np.float32),
-            action=rng.normal(size=(T, arms * 8)).astype(np.float32),
-        ))
+        store.write_episode(
+            Episode(
+                seed=s,
+                success=True,
+                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
+                depth={c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
+                K={c: np.repeat(K[None], T, 0) for c in cams},
+                world_from_cam={c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
+                qpos=rng.normal(size=(T, arms, 9)).astype(np.float32),
+                state=rng.normal(size=(T, arms * 8)).astype(np.float32),
+                action=rng.normal(size=(T, arms * 8)).astype(np.float32),
+            )
+        )
     return store
 
 
@@ -37,17 +48,29 @@ def spec_episode(spec, seed: int, T: int = 4):
     from gaudp.data import Episode
 
     A, rng = spec.num_arms, np.random.default_rng(seed)
-    return Episode(seed=seed, success=True,
-                   rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c, (h, w) in spec.cameras.items()},
-                   depth={c: rng.uniform(0.5, 1, (T, h, w)).astype(np.float32) for c, (h, w) in spec.cameras.items()},
-                   K={c: np.tile(np.eye(3, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
-                   world_from_cam={c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
-                   qpos=np.zeros((T, A, 9), np.float32), state=np.zeros((T, A * 8), np.float32),
-                   action=rng.normal(size=(T, A * 8)).astype(np.float32))
+    return Episode(
+        seed=seed,
+        success=True,
+        rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c, (h, w) in spec.cameras.items()},
+        depth={c: rng.uniform(0.5, 1, (T, h, w)).astype(np.float32) for c, (h, w) in spec.cameras.items()},
+        K={c: np.tile(np.eye(3, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
+        world_from_cam={c: np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)) for c in spec.cameras},
+        qpos=np.zeros((T, A, 9), np.float32),
+        state=np.zeros((T, A * 8), np.float32),
+        action=rng.normal(size=(T, A * 8)).astype(np.float32),
+    )
 
 
-def smooth_store(path: Path, task: str = "LiftBarrier-rf", arms: int = 2, T: int = 16, h: int = 32, w: int = 40,
-                 episodes: int = 3, seed: int = 0):
+def smooth_store(
+    path: Path,
+    task: str = "LiftBarrier-rf",
+    arms: int = 2,
+    T: int = 16,
+    h: int = 32,
+    w: int = 40,
+    episodes: int = 3,
+    seed: int = 0,
+):
     """A small real store whose actions can be learned: each episode's state follows slow sinusoids and its
     action at t is the state at t + 1, so the action window is a function of the state history (what a
     policy trained on it can fit), while pixels, depths and poses are random as in `synthetic_store`."""
@@ -62,13 +85,17 @@ def smooth_store(path: Path, task: str = "LiftBarrier-rf", arms: int = 2, T: int
     for s in range(episodes):
         phase, freq = rng.uniform(0, 2 * np.pi, d), rng.uniform(0.1, 0.3, d)
         traj = np.sin(np.arange(T + 1)[:, None] * freq + phase).astype(np.float32)  # (T + 1, A*8)
-        store.write_episode(Episode(
-            seed=s, success=True,
-            rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
-            depth={c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
-            K={c: np.repeat(K[None], T, 0) for c in cams},
-            world_from_cam={c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
-            qpos=np.zeros((T, arms, 9), np.float32),
-            state=traj[:T].copy(), action=traj[1:].copy(),
-        ))
+        store.write_episode(
+            Episode(
+                seed=s,
+                success=True,
+                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
+                depth={c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
+                K={c: np.repeat(K[None], T, 0) for c in cams},
+                world_from_cam={c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
+                qpos=np.zeros((T, arms, 9), np.float32),
+                state=traj[:T].copy(),
+                action=traj[1:].copy(),
+            )
+        )
     return store

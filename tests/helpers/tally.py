@@ -28,8 +28,10 @@ def tally(section: str, job: str, tried: int, passed: int, cases: list[str] | No
         for sec, jobs in data.items():
             if sec.startswith("_") or not isinstance(jobs, dict):
                 continue
-            totals[sec] = {"tried": sum(j["tried"] for j in jobs.values()),
-                           "passed": sum(j["passed"] for j in jobs.values())}
+            totals[sec] = {
+                "tried": sum(j["tried"] for j in jobs.values()),
+                "passed": sum(j["passed"] for j in jobs.values()),
+            }
         data["_totals"] = totals
         data["_updated"] = time.strftime("%Y-%m-%dT%H:%M:%S")
         atomic_write_json(ARTIFACT, data)

@@ -11,8 +11,27 @@ from tests.helpers.store import synthetic_store
 
 def train(policy: str, data, out, *extra: str, steps: int = 3):
     """`gaudp-workbench train` at the tiny preset on LiftBarrier-rf, on the CPU, without progress bars."""
-    return invoke(["train", "--policy", policy, "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
-                   "--steps", str(steps), "--device", "cpu", "--out", str(out), "--no-progress", *extra])
+    return invoke(
+        [
+            "train",
+            "--policy",
+            policy,
+            "--task",
+            "LiftBarrier-rf",
+            "--data",
+            str(data),
+            "--preset",
+            "tiny",
+            "--steps",
+            str(steps),
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ]
+    )
 
 
 def test_cli_train_dp_tiny(tmp_path):
@@ -30,7 +49,9 @@ def test_cli_train_dp_tiny(tmp_path):
 
 def test_cli_train_errors(tmp_path):
     data = synthetic_store(tmp_path / "store").path
-    res = invoke(["train", "--policy", "dp", "--task", "StackCube-rf", "--data", str(data), "--preset", "tiny"])
+    res = invoke(
+        ["train", "--policy", "dp", "--task", "StackCube-rf", "--data", str(data), "--preset", "tiny"]
+    )
     assert "LiftBarrier-rf" in error_of(res)
     res = invoke(
         ["train", "--policy", "gaudp", "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny"]

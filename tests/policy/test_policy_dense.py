@@ -65,7 +65,9 @@ def test_upsampling_keeps_cell_centres_and_the_last_level_sits_on_the_steps():
     assert torch.allclose(upsample2x(x)[0, :, 0], torch.tensor([0.0, 0.25, 0.75, 1.0]))
     codes = time_codes(8, 8, 4)  # dims: sin(t), sin(t / 100), cos(t), cos(t / 100)
     assert torch.allclose(codes[:, 0], torch.sin(torch.arange(8.0)), atol=1e-6)
-    assert torch.allclose(time_codes(1, 8, 4)[0, 0], torch.tensor(math.sin(3.5)), atol=1e-6)  # the window's middle
+    assert torch.allclose(
+        time_codes(1, 8, 4)[0, 0], torch.tensor(math.sin(3.5)), atol=1e-6
+    )  # the window's middle
 
 
 def test_refinement_is_bidirectional():
@@ -107,13 +109,16 @@ def test_training_on_a_tiny_store_reduces_the_loss(tmp_path, kind):
 
     cfg = make_policy_config(kind, "tiny", 2)
     store = EpisodeStore.open(_store(tmp_path))
-    data = WindowDataset(store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size,
-                         extra_keys=cfg.variant.extra_keys)
-    tcfg = dataclasses.replace(preset(TrainConfig, "tiny"), batch_size=8, steps=120, lr=2e-3, warmup_steps=10,
-                               ckpt_every=120)
+    data = WindowDataset(
+        store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
+    )
+    tcfg = dataclasses.replace(
+        preset(TrainConfig, "tiny"), batch_size=8, steps=120, lr=2e-3, warmup_steps=10, ckpt_every=120
+    )
     torch.manual_seed(0)
-    res = train(build_policy(cfg), data, tcfg, tmp_path / "run", device="cpu", task="LiftBarrier-rf",
-                progress=False)
+    res = train(
+        build_policy(cfg), data, tcfg, tmp_path / "run", device="cpu", task="LiftBarrier-rf", progress=False
+    )
     losses = [m["loss"] for m in res.metrics]
     assert len(losses) == 120 and all(math.isfinite(x) for x in losses)
     first, last = sum(losses[:10]) / 10, sum(losses[-10:]) / 10
@@ -137,11 +142,13 @@ class _Windows(torch.utils.data.Dataset):
 def _obs(cfg, seed=0):
     g = torch.Generator().manual_seed(seed)
     to, v, (h, w) = cfg.n_obs_steps, cfg.num_arms, cfg.image_size
-    return {OBS_RGB: torch.rand(2, to, v, 3, h, w, generator=g),
-            OBS_STATE: torch.randn(2, to, cfg.action_dim, generator=g),
-            OBS_DEPTH: 0.6 + 0.4 * torch.rand(2, to, v, h, w, generator=g),
-            OBS_K: torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]).expand(2, to, v, 3, 3),
-            OBS_WORLD_FROM_CAM: torch.eye(4).expand(2, to, v, 4, 4)}
+    return {
+        OBS_RGB: torch.rand(2, to, v, 3, h, w, generator=g),
+        OBS_STATE: torch.randn(2, to, cfg.action_dim, generator=g),
+        OBS_DEPTH: 0.6 + 0.4 * torch.rand(2, to, v, h, w, generator=g),
+        OBS_K: torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]).expand(2, to, v, 3, 3),
+        OBS_WORLD_FROM_CAM: torch.eye(4).expand(2, to, v, 4, 4),
+    }
 
 
 @pytest.mark.parametrize("kind", DENSE)
@@ -150,7 +157,9 @@ def test_a_saved_dense_policy_reloads_to_identical_actions(tmp_path, kind):
     cfg = make_policy_config(kind, "tiny", 2)
     policy = build_policy(cfg)
     tcfg = dataclasses.replace(preset(TrainConfig, "tiny"), steps=4, ckpt_every=4)
-    res = train(policy, _Windows(cfg), tcfg, tmp_path / "run", device="cpu", task="LiftBarrier-rf", progress=False)
+    res = train(
+        policy, _Windows(cfg), tcfg, tmp_path / "run", device="cpu", task="LiftBarrier-rf", progress=False
+    )
     loaded, meta = load_policy(tmp_path / "run", use_ema=False, task="LiftBarrier-rf", kind=kind)
     assert type(loaded) is type(policy) and meta["step"] == 4
     policy.eval()
@@ -178,7 +187,10 @@ def test_dense_training_resumes_exactly(tmp_path):
     (b / "checkpoints" / "latest.json").write_text(json.dumps({"dir": "step_00000003", "step": 3}))
     torch.manual_seed(99)  # another init and global RNG state: everything must come from the checkpoint
     resumed = train(build_policy(cfg), _Windows(cfg), tcfg, b, seed=2, device="cpu", progress=False)
-    wa, wb = load_file(full.checkpoint / "model.safetensors"), load_file(resumed.checkpoint / "model.safetensors")
+    wa, wb = (
+        load_file(full.checkpoint / "model.safetensors"),
+        load_file(resumed.checkpoint / "model.safetensors"),
+    )
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
@@ -186,8 +198,26 @@ def test_dense_training_resumes_exactly(tmp_path):
 def test_float16_export_predicts_like_the_float32_weights(tmp_path, monkeypatch, kind):
     monkeypatch.chdir(tmp_path)
     run, out = tmp_path / "run", tmp_path / "shipped"
-    res = invoke(["train", "--policy", kind, "--task", "LiftBarrier-rf", "--data", str(_store(tmp_path)),
-                  "--preset", "tiny", "--steps", "3", "--device", "cpu", "--out", str(run), "--no-progress"])
+    res = invoke(
+        [
+            "train",
+            "--policy",
+            kind,
+            "--task",
+            "LiftBarrier-rf",
+            "--data",
+            str(_store(tmp_path)),
+            "--preset",
+            "tiny",
+            "--steps",
+            "3",
+            "--device",
+            "cpu",
+            "--out",
+            str(run),
+            "--no-progress",
+        ]
+    )
     assert res.exit_code == 0, res.output
     res = invoke(["export", str(run), "--out", str(out)])
     assert res.exit_code == 0, res.output
@@ -206,24 +236,32 @@ def test_float16_export_predicts_like_the_float32_weights(tmp_path, monkeypatch,
 # -- bad input --------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("bad,field", [
-    (dict(d_model=30, num_heads=4), "d_model"),
-    (dict(num_layers=0), "num_layers"),
-    (dict(ffn_dim=0), "ffn_dim"),
-    (dict(dropout=1.0), "dropout"),
-    (dict(state_mask_ratio=1.0), "state_mask_ratio"),
-])
+@pytest.mark.parametrize(
+    "bad,field",
+    [
+        (dict(d_model=30, num_heads=4), "d_model"),
+        (dict(num_layers=0), "num_layers"),
+        (dict(ffn_dim=0), "ffn_dim"),
+        (dict(dropout=1.0), "dropout"),
+        (dict(state_mask_ratio=1.0), "state_mask_ratio"),
+    ],
+)
 def test_bad_dense_configs_name_the_field(bad, field):
     with pytest.raises(BadInputError) as e:
-        make_policy_config("dense2d", "tiny", dense=DenseConfig(**{**dataclasses.asdict(DenseConfig()), **bad}))
+        make_policy_config(
+            "dense2d", "tiny", dense=DenseConfig(**{**dataclasses.asdict(DenseConfig()), **bad})
+        )
     assert e.value.field == field and "\n" not in str(e.value)
     assert error_line(e.value).startswith(f"--{field.replace('_', '-')}: DenseConfig")
 
 
 def test_denoising_options_are_refused_by_name():
     policy, cfg, batch = _fitted("dense2d")
-    for kwargs, field in ((dict(num_inference_steps=10), "inference_steps"), (dict(sampler="ddim"), "sampler"),
-                          (dict(noise=torch.zeros(3, 8, 16)), "noise")):
+    for kwargs, field in (
+        (dict(num_inference_steps=10), "inference_steps"),
+        (dict(sampler="ddim"), "sampler"),
+        (dict(noise=torch.zeros(3, 8, 16)), "noise"),
+    ):
         with pytest.raises(BadInputError) as e:
             policy.predict_window(batch, **kwargs)
         assert e.value.field == field
@@ -249,7 +287,10 @@ def test_a_run_saved_before_the_dense_config_existed_still_resumes(tmp_path):
     del saved["policy"]["dense"]
     path.write_text(json.dumps(saved))
     longer = dataclasses.replace(tcfg, steps=4)
-    assert train(build_policy(cfg), _Windows(cfg), longer, tmp_path / "run", device="cpu", progress=False).step == 4
+    assert (
+        train(build_policy(cfg), _Windows(cfg), longer, tmp_path / "run", device="cpu", progress=False).step
+        == 4
+    )
     saved["policy"]["resnet_width"] = 4
     path.write_text(json.dumps(saved))
     with pytest.raises(MismatchError, match="policy differs"):

@@ -14,10 +14,31 @@ from tests.helpers.store import synthetic_store
 
 
 def _train(tmp_path, kind: str, extra=()):
-    data = synthetic_store(tmp_path / "store").path if not (tmp_path / "store").exists() else tmp_path / "store"
+    data = (
+        synthetic_store(tmp_path / "store").path if not (tmp_path / "store").exists() else tmp_path / "store"
+    )
     out = tmp_path / f"run_{kind}"
-    res = invoke(["train", "--policy", kind, "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
-                  "--steps", "3", "--device", "cpu", "--out", str(out), "--no-progress", *extra])
+    res = invoke(
+        [
+            "train",
+            "--policy",
+            kind,
+            "--task",
+            "LiftBarrier-rf",
+            "--data",
+            str(data),
+            "--preset",
+            "tiny",
+            "--steps",
+            "3",
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ]
+    )
     assert res.exit_code == 0, res.output
     return out
 
@@ -26,13 +47,17 @@ def _predict(policy, seed=0):
     g = torch.Generator().manual_seed(seed)
     cfg = policy.cfg
     h, w = cfg.image_size
-    obs = {OBS_RGB: torch.rand(2, cfg.n_obs_steps, cfg.num_arms, 3, h, w, generator=g),
-           OBS_STATE: torch.randn(2, cfg.n_obs_steps, cfg.action_dim, generator=g),
-           OBS_K: torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]).expand(2, cfg.n_obs_steps,
-                                                                                  cfg.num_arms, 3, 3)}
+    obs = {
+        OBS_RGB: torch.rand(2, cfg.n_obs_steps, cfg.num_arms, 3, h, w, generator=g),
+        OBS_STATE: torch.randn(2, cfg.n_obs_steps, cfg.action_dim, generator=g),
+        OBS_K: torch.tensor([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]]).expand(
+            2, cfg.n_obs_steps, cfg.num_arms, 3, 3
+        ),
+    }
     noise = torch.randn(2, cfg.horizon, cfg.action_dim, generator=g)
-    return policy.predict_window(obs, generator=torch.Generator().manual_seed(1), noise=noise,
-                                 num_inference_steps=4, sampler="ddim")
+    return policy.predict_window(
+        obs, generator=torch.Generator().manual_seed(1), noise=noise, num_inference_steps=4, sampler="ddim"
+    )
 
 
 def test_export_dp_keeps_ema_predictions_and_drops_optimiser_state(tmp_path):

@@ -45,7 +45,10 @@ def test_unet_parameter_formula():
 
 @pytest.mark.parametrize(
     "kind,abl",
-    [pytest.param(k, a, marks=pytest.mark.slow) if (k, a) in SLOW_TO_OVERFIT else (k, a) for k, a in VARIANTS],
+    [
+        pytest.param(k, a, marks=pytest.mark.slow) if (k, a) in SLOW_TO_OVERFIT else (k, a)
+        for k, a in VARIANTS
+    ],
 )
 def test_every_variant_overfits_one_batch(kind, abl):
     torch.manual_seed(0)
@@ -164,7 +167,9 @@ def test_no_image_ignores_rgb_when_the_grids_are_fixed():
     grids = {**batch, GRIDS: gaudp.raw_grids(batch)}
     moved = {**grids, "rgb": other_rgb["rgb"]}
     g = torch.Generator
-    assert not torch.equal(gaudp.predict_chunk(grids, g().manual_seed(1)), gaudp.predict_chunk(moved, g().manual_seed(1)))
+    assert not torch.equal(
+        gaudp.predict_chunk(grids, g().manual_seed(1)), gaudp.predict_chunk(moved, g().manual_seed(1))
+    )
 
 
 def test_no_gaussian_never_calls_the_reconstructor():

@@ -33,13 +33,19 @@ def _store(path, seeds, task="ReconFixture", T=3, h=32, w=40):
             p = np.eye(4, dtype=np.float32)
             p[0, 3] = 0.2 * i
             poses[c] = np.repeat(p[None], T, 0)
-        store.write_episode(Episode(
-            seed=s, success=True,
-            rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in CAMS},
-            depth={c: np.ones((T, h, w), np.float32) for c in CAMS},
-            K={c: np.repeat(K[None], T, 0) for c in CAMS}, world_from_cam=poses,
-            qpos=np.zeros((T, 2, 9), np.float32), state=np.zeros((T, 16), np.float32),
-            action=np.zeros((T, 16), np.float32)))
+        store.write_episode(
+            Episode(
+                seed=s,
+                success=True,
+                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in CAMS},
+                depth={c: np.ones((T, h, w), np.float32) for c in CAMS},
+                K={c: np.repeat(K[None], T, 0) for c in CAMS},
+                world_from_cam=poses,
+                qpos=np.zeros((T, 2, 9), np.float32),
+                state=np.zeros((T, 16), np.float32),
+                action=np.zeros((T, 16), np.float32),
+            )
+        )
     return EpisodeStore.open(path)
 
 
@@ -60,7 +66,12 @@ def test_new_meta_seeds_pick_every_unseen_episode(tmp_path):
 
 def test_old_meta_indices_are_read_through_their_store(tmp_path):
     _store(tmp_path / "train", [10, 11, 12])
-    old = {"stage": "finetune", "data": str(tmp_path / "train"), "train_episodes": [0, 2], "heldout_episodes": [1]}
+    old = {
+        "stage": "finetune",
+        "data": str(tmp_path / "train"),
+        "train_episodes": [0, 2],
+        "heldout_episodes": [1],
+    }
     assert trained_seeds(old, "b", "ckpt") == {"ReconFixture": {10, 12}}
     other = _store(tmp_path / "other", [12, 11, 10, 13])  # same seeds in another order, plus a new one
     assert heldout_by_seed(other, [trained_seeds(old, "b", "ckpt")]) == [1, 3]
@@ -88,21 +99,29 @@ def test_pretrain_trained_on_nothing_and_a_recordless_finetune_is_refused():
 
 def test_lineage_adds_the_init_on_disk_and_new_runs_record_it(tmp_path):
     _store(tmp_path / "train", [20, 21, 22, 23])
-    parent = _ckpt(tmp_path / "parent.ckpt", stage="finetune", data=str(tmp_path / "train"), train_episodes=[0, 1])
-    child = {"stage": "finetune", "data": str(tmp_path / "train"), "train_episodes": [2],
-             "init": str(parent)}
+    parent = _ckpt(
+        tmp_path / "parent.ckpt", stage="finetune", data=str(tmp_path / "train"), train_episodes=[0, 1]
+    )
+    child = {"stage": "finetune", "data": str(tmp_path / "train"), "train_episodes": [2], "init": str(parent)}
     assert trained_seeds(child, "b", "c") == {"ReconFixture": {20, 21, 22}}
     # an ancestor no longer on disk adds nothing
-    assert trained_seeds({**child, "init": str(tmp_path / "missing.ckpt")}, "b", "c") == {"ReconFixture": {22}}
+    assert trained_seeds({**child, "init": str(tmp_path / "missing.ckpt")}, "b", "c") == {
+        "ReconFixture": {22}
+    }
     # a run from `parent` on another task records both, JSON-ready
     rec = json.loads(json.dumps(run_lineage(read_meta(parent), str(parent), "PlaceFood-rf", [3, 1])))
-    assert rec == {"trained_seeds": {"PlaceFood-rf": [1, 3], "ReconFixture": [20, 21]}, "trained_unresolved": []}
+    assert rec == {
+        "trained_seeds": {"PlaceFood-rf": [1, 3], "ReconFixture": [20, 21]},
+        "trained_unresolved": [],
+    }
     # an init whose store is gone is kept unresolved, and read later through a copy
     gone = {"stage": "finetune", "data": str(tmp_path / "gone"), "train_episodes": [0, 3]}
     rec = run_lineage(gone, "old.ckpt", "PlaceFood-rf", [7])
     assert rec["trained_unresolved"][0]["train_episodes"] == [0, 3]
-    assert lineage(rec, "new.ckpt", train_data=tmp_path / "train").seeds == {"PlaceFood-rf": {7},
-                                                                           "ReconFixture": {20, 23}}
+    assert lineage(rec, "new.ckpt", train_data=tmp_path / "train").seeds == {
+        "PlaceFood-rf": {7},
+        "ReconFixture": {20, 23},
+    }
 
 
 def test_shipped_metas_read():
@@ -122,10 +141,17 @@ def test_compare_scores_the_fresh_seed_store_and_refuses_a_fully_trained_one(tmp
 
     fresh = _store(tmp_path / "fresh", [5000, 5001], T=4)
     a = _ckpt(tmp_path / "a.ckpt", stage="pretrain")
-    b = _ckpt(tmp_path / "b.ckpt", stage="finetune", data=str(tmp_path / "elsewhere"), train_episodes=[0, 1],
-              trained_seeds={"ReconFixture": [0, 1]}, trained_unresolved=[])
-    res = compare(a, b, fresh.path, tmp_path / "cmp", frames_per_episode=2, device="cpu", images=1,
-                  novel_view=False)
+    b = _ckpt(
+        tmp_path / "b.ckpt",
+        stage="finetune",
+        data=str(tmp_path / "elsewhere"),
+        train_episodes=[0, 1],
+        trained_seeds={"ReconFixture": [0, 1]},
+        trained_unresolved=[],
+    )
+    res = compare(
+        a, b, fresh.path, tmp_path / "cmp", frames_per_episode=2, device="cpu", images=1, novel_view=False
+    )
     assert res["episodes"] == [0, 1] and res["episode_seeds"] == [5000, 5001] and res["frames"] == 4
     assert res["format"] == 2 and res["global_view"]["camera"] == "head_camera_global"
     assert res["novel_view"] == {"available": False, "reason": "skipped (novel_view off)"}

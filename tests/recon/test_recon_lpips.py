@@ -47,7 +47,11 @@ def test_hub_cache_is_found_without_a_flag(tmp_path, empty_hub):
     empty_hub.mkdir(parents=True)
     state = _alexnet_file(empty_hub / "alexnet-owt-7be5be79.pth", seed=1)
     status = lpips_status()
-    assert status.available and status.net == "alex" and status.backbone == str(empty_hub / "alexnet-owt-7be5be79.pth")
+    assert (
+        status.available
+        and status.net == "alex"
+        and status.backbone == str(empty_hub / "alexnet-owt-7be5be79.pth")
+    )
     lp = Lpips("cpu")  # the no-argument form other callers use
     assert torch.equal(lp.net.net.slice1[0].weight, state["features.0.weight"])
 
@@ -97,8 +101,17 @@ def test_compare_reports_lpips_when_given_weights(tmp_path, empty_hub):
     _alexnet_file(tmp_path / "alex.pth")
     store = _store(tmp_path / "s", [7000], T=2)
     a = _ckpt(tmp_path / "a.ckpt", stage="pretrain")
-    res = compare(a, a, store.path, tmp_path / "cmp", frames_per_episode=1, device="cpu", images=0,
-                  lpips_weights=tmp_path / "alex.pth", novel_view=False)
+    res = compare(
+        a,
+        a,
+        store.path,
+        tmp_path / "cmp",
+        frames_per_episode=1,
+        device="cpu",
+        images=0,
+        lpips_weights=tmp_path / "alex.pth",
+        novel_view=False,
+    )
     assert res["lpips"]["available"] and res["lpips"]["net"] == "alex"
     for v in ("ref", "global"):
         assert math.isfinite(res["table"]["a"][f"lpips_{v}"]) and res["table"]["a"][f"lpips_{v}"] >= 0

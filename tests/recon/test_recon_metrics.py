@@ -93,7 +93,10 @@ def test_curves_png_from_metrics(tmp_path):
 
     from gaudp.recon.curves import plot_curves, smooth
 
-    rows = [{"step": i + 1, "l_rgb": 0.1 / (i + 1), **({"psnr_heldout": 10 + i} if i % 2 else {})} for i in range(30)]
+    rows = [
+        {"step": i + 1, "l_rgb": 0.1 / (i + 1), **({"psnr_heldout": 10 + i} if i % 2 else {})}
+        for i in range(30)
+    ]
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     out = plot_curves(tmp_path, tmp_path / "c.png", keys=("l_rgb", "psnr_heldout", "l_depth"))
     assert Image.open(out).size == (3 * 360, 200)

@@ -61,7 +61,9 @@ def test_view0_gaussians_project_back_onto_their_pixel(tiny_model):
     depth = m[..., 2]
     assert depth.std() > 1e-3  # not a constant plane: the check below is not trivially true
     uv = (K[:, 0, None, None] @ (m / m[..., 2:]).unsqueeze(-1)).squeeze(-1)[..., :2]
-    v, u = torch.meshgrid(torch.arange(cfg.image_height) + 0.5, torch.arange(cfg.image_width) + 0.5, indexing="ij")
+    v, u = torch.meshgrid(
+        torch.arange(cfg.image_height) + 0.5, torch.arange(cfg.image_width) + 0.5, indexing="ij"
+    )
     assert torch.allclose(uv[..., 0], u.expand_as(uv[..., 0]), atol=1e-3)
     assert torch.allclose(uv[..., 1], v.expand_as(uv[..., 1]), atol=1e-3)
 

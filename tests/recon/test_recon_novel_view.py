@@ -63,10 +63,19 @@ def _record(path, seed: int, steps: int = 4, tamper: bool = False):
     cams = list(frames[0])
     stack = lambda key, dt: {c: np.stack([f[c][key] for f in frames]).astype(dt) for c in cams}  # noqa: E731
     store = EpisodeStore.create_or_open(path, store_spec("LiftBarrier-rf", "fast"))
-    store.write_episode(Episode(seed=seed, success=True, rgb=stack("rgb", np.uint8), depth=stack("depth", np.float32),
-                                K=stack("K", np.float32), world_from_cam=stack("world_from_cam", np.float32),
-                                qpos=np.stack(qpos), state=np.zeros((steps, 16), np.float32),
-                                action=np.stack(actions).astype(np.float32)))
+    store.write_episode(
+        Episode(
+            seed=seed,
+            success=True,
+            rgb=stack("rgb", np.uint8),
+            depth=stack("depth", np.float32),
+            K=stack("K", np.float32),
+            world_from_cam=stack("world_from_cam", np.float32),
+            qpos=np.stack(qpos),
+            state=np.zeros((steps, 16), np.float32),
+            action=np.stack(actions).astype(np.float32),
+        )
+    )
     return EpisodeStore.open(path)
 
 
@@ -103,12 +112,24 @@ def test_replayed_episode_renders_the_novel_camera_and_compare_reports_it(tmp_pa
 
     cfg = preset(ReconConfig, "tiny")
     save_checkpoint(tmp_path / "a.ckpt", ReconModel(cfg), {"stage": "pretrain"})
-    save_checkpoint(tmp_path / "b.ckpt", ReconModel(cfg), {"stage": "finetune",
-                                                          "trained_seeds": {"LiftBarrier-rf": list(range(50))}})
-    res = compare(tmp_path / "a.ckpt", tmp_path / "b.ckpt", store.path, tmp_path / "cmp", frames_per_episode=2,
-                  device="cpu", images=1)
+    save_checkpoint(
+        tmp_path / "b.ckpt",
+        ReconModel(cfg),
+        {"stage": "finetune", "trained_seeds": {"LiftBarrier-rf": list(range(50))}},
+    )
+    res = compare(
+        tmp_path / "a.ckpt",
+        tmp_path / "b.ckpt",
+        store.path,
+        tmp_path / "cmp",
+        frames_per_episode=2,
+        device="cpu",
+        images=1,
+    )
     assert res["novel_view"]["available"] and res["novel_view"]["yaw_deg"] == NOVEL_YAW_DEG
     assert res["episode_seeds"] == [5000]
     for name in ("a", "b"):
         assert all(np.isfinite(res["table"][name][f"psnr_{v}"]) for v in ("ref", "global", "novel"))
-    assert "Novel camera: head_camera_global orbited by 30 deg" in (tmp_path / "cmp" / "compare.md").read_text()
+    assert (
+        "Novel camera: head_camera_global orbited by 30 deg" in (tmp_path / "cmp" / "compare.md").read_text()
+    )

@@ -31,7 +31,8 @@ def _perturbed_targets(batch, depth: bool, pose: bool):
     return dataclasses.replace(
         batch,
         render_depth=batch.render_depth * 1.5 + 0.2 if depth else batch.render_depth,
-        context_cam0_from_cam=batch.context_cam0_from_cam + 0.3 if pose else batch.context_cam0_from_cam)
+        context_cam0_from_cam=batch.context_cam0_from_cam + 0.3 if pose else batch.context_cam0_from_cam,
+    )
 
 
 def _loss(model, batch, tcfg) -> float:
@@ -88,21 +89,51 @@ def test_old_metas_read_as_supervised_and_runs_resume_under_their_own_recipe(tmp
     tcfg = dataclasses.replace(_cfg("paper", "pretrain"), steps=1, ckpt_every=1, batch_size=1, render_views=0)
     train(tmp_path / "run", tcfg, RandomBatches(cfg), model_cfg=cfg, progress=False)
     meta = read_meta(tmp_path / "run" / "final.ckpt")
-    assert meta["recipe"] == "paper" and meta["train"]["recipe"] == "paper" and meta["train"]["alpha_depth"] == 0
+    assert (
+        meta["recipe"] == "paper" and meta["train"]["recipe"] == "paper" and meta["train"]["alpha_depth"] == 0
+    )
     assert run_recipe(tmp_path / "run") == "paper"
     assert run_recipe(tmp_path / "none") is None
     (tmp_path / "old").mkdir()
-    (tmp_path / "old" / "run.json").write_text(json.dumps({"train": {"stage": "pretrain", "alpha_depth": 0.5}}))
+    (tmp_path / "old" / "run.json").write_text(
+        json.dumps({"train": {"stage": "pretrain", "alpha_depth": 0.5}})
+    )
     assert run_recipe(tmp_path / "old") == "supervised"
 
 
 def test_cli_refuses_a_contradiction_before_rendering_any_scene(tmp_path):
-    r = invoke(["train-recon", "pretrain", "--scenes", str(tmp_path / "scenes"), "--preset", "tiny",
-                "--recipe", "paper", "--alpha-depth", "0.5", "--out", str(tmp_path / "pre")])
+    r = invoke(
+        [
+            "train-recon",
+            "pretrain",
+            "--scenes",
+            str(tmp_path / "scenes"),
+            "--preset",
+            "tiny",
+            "--recipe",
+            "paper",
+            "--alpha-depth",
+            "0.5",
+            "--out",
+            str(tmp_path / "pre"),
+        ]
+    )
     assert error_of(r).startswith("error: --alpha-depth: 0.5: the paper recipe has no depth loss at pretrain")
     assert not (tmp_path / "scenes").exists()
-    r = invoke(["train-recon", "pretrain", "--scenes", str(tmp_path / "scenes"), "--preset", "tiny",
-                "--recipe", "nerf", "--out", str(tmp_path / "pre")])
+    r = invoke(
+        [
+            "train-recon",
+            "pretrain",
+            "--scenes",
+            str(tmp_path / "scenes"),
+            "--preset",
+            "tiny",
+            "--recipe",
+            "nerf",
+            "--out",
+            str(tmp_path / "pre"),
+        ]
+    )
     assert error_of(r).startswith("error: --recipe: expected one of paper, supervised")
 
 
@@ -111,8 +142,10 @@ def test_plans_pass_the_recipe_to_the_finetune_job(tmp_path):
     from gaudp.experiments.plan import RECON_RECIPES, load_plan
 
     assert RECON_RECIPES == RECIPES
-    text = ('name = "p"\npreset = "tiny"\ntasks = ["LiftBarrier-rf"]\nmethods = ["gaudp"]\n'
-            '[recon]\ninit = "checkpoints/recon_slim_cpu"\nsteps = 10\n')
+    text = (
+        'name = "p"\npreset = "tiny"\ntasks = ["LiftBarrier-rf"]\nmethods = ["gaudp"]\n'
+        '[recon]\ninit = "checkpoints/recon_slim_cpu"\nsteps = 10\n'
+    )
     (tmp_path / "default.toml").write_text(text)
     (tmp_path / "paper.toml").write_text(text + 'recipe = "paper"\n')
     (tmp_path / "bad.toml").write_text(text + 'recipe = "nerf"\n')

@@ -34,10 +34,21 @@ def _reproject(s, a: int, b: int):
     pc = world @ cfw[:3, :3].T + cfw[:3, 3]
     z = np.where(pc[..., 2] > 1e-6, pc[..., 2], 1e-6)
     uv = (pc[..., :2] / z[..., None]) @ s["K"][b][:2, :2].T + s["K"][b][:2, 2]
-    inside = (d > 0) & (pc[..., 2] > 0) & (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+    inside = (
+        (d > 0)
+        & (pc[..., 2] > 0)
+        & (uv[..., 0] >= 0)
+        & (uv[..., 0] < W)
+        & (uv[..., 1] >= 0)
+        & (uv[..., 1] < H)
+    )
     ui, vi = uv[..., 0].astype(int).clip(0, W - 1), uv[..., 1].astype(int).clip(0, H - 1)
     seen = inside & (np.abs(s["depth"][b][vi, ui] - pc[..., 2]) < 0.02)
-    err = np.abs(s["rgb"][a][seen].astype(float) - s["rgb"][b][vi[seen], ui[seen]]).mean() if seen.any() else np.nan
+    err = (
+        np.abs(s["rgb"][a][seen].astype(float) - s["rgb"][b][vi[seen], ui[seen]]).mean()
+        if seen.any()
+        else np.nan
+    )
     return seen.mean(), err
 
 
@@ -102,19 +113,28 @@ def make_store(path, episodes: int = 3, steps: int = 3):
 
     cams = ["head_camera_agent0", "head_camera_agent1", "head_camera_global"]
     cfg = SceneConfig(height=64, width=80, context_views=2, target_views=1, num_scenes=1)
-    spec = StoreSpec(task="ReconFixture", profile="fast", num_arms=2, cameras={c: (64, 80) for c in cams},
-                     agent_cameras=cams[:2])
+    spec = StoreSpec(
+        task="ReconFixture",
+        profile="fast",
+        num_arms=2,
+        cameras={c: (64, 80) for c in cams},
+        agent_cameras=cams[:2],
+    )
     store = EpisodeStore.create_or_open(path, spec)
     for e in range(episodes):
         s = render_scene(cfg, seed=100 + e)
         rep = lambda a: np.repeat(a[None], steps, 0)  # noqa: E731 - static cameras, static scene
-        ep = Episode(seed=e, success=True,
-                     rgb={c: rep(s["rgb"][i]) for i, c in enumerate(cams)},
-                     depth={c: rep(s["depth"][i]) for i, c in enumerate(cams)},
-                     K={c: rep(s["K"][i]) for i, c in enumerate(cams)},
-                     world_from_cam={c: rep(s["world_from_cam"][i]) for i, c in enumerate(cams)},
-                     qpos=np.zeros((steps, 2, 9), np.float32), state=np.zeros((steps, 16), np.float32),
-                     action=np.zeros((steps, 16), np.float32))
+        ep = Episode(
+            seed=e,
+            success=True,
+            rgb={c: rep(s["rgb"][i]) for i, c in enumerate(cams)},
+            depth={c: rep(s["depth"][i]) for i, c in enumerate(cams)},
+            K={c: rep(s["K"][i]) for i, c in enumerate(cams)},
+            world_from_cam={c: rep(s["world_from_cam"][i]) for i, c in enumerate(cams)},
+            qpos=np.zeros((steps, 2, 9), np.float32),
+            state=np.zeros((steps, 16), np.float32),
+            action=np.zeros((steps, 16), np.float32),
+        )
         store.write_episode(ep)
     return EpisodeStore.open(path)
 
@@ -139,18 +159,62 @@ def test_cli_pretrain_finetune_compare(tmp_path):
     make_store(tmp_path / "store", episodes=3, steps=2)
     run = CliRunner()
     common = ["--preset", "tiny", "--steps", "2", "--no-progress", "--device", "cpu"]
-    r = run.invoke(app, ["train-recon", "pretrain", "--scenes", str(tmp_path / "scenes"), "--num-scenes", "4",
-                         "--out", str(tmp_path / "pre"), *common])
+    r = run.invoke(
+        app,
+        [
+            "train-recon",
+            "pretrain",
+            "--scenes",
+            str(tmp_path / "scenes"),
+            "--num-scenes",
+            "4",
+            "--out",
+            str(tmp_path / "pre"),
+            *common,
+        ],
+    )
     assert r.exit_code == 0, r.output
-    r = run.invoke(app, ["train-recon", "finetune", "--init", str(tmp_path / "pre" / "final.ckpt"),
-                         "--data", str(tmp_path / "store"), "--out", str(tmp_path / "ft"), "--alpha-depth", "0.5",
-                         "--val-ratio", "0.34", "--frame-stride", "1", *common])
+    r = run.invoke(
+        app,
+        [
+            "train-recon",
+            "finetune",
+            "--init",
+            str(tmp_path / "pre" / "final.ckpt"),
+            "--data",
+            str(tmp_path / "store"),
+            "--out",
+            str(tmp_path / "ft"),
+            "--alpha-depth",
+            "0.5",
+            "--val-ratio",
+            "0.34",
+            "--frame-stride",
+            "1",
+            *common,
+        ],
+    )
     assert r.exit_code == 0, r.output
     lines = (tmp_path / "ft" / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 2 and "l_depth" in json.loads(lines[0])
-    r = run.invoke(app, ["compare", "--a", str(tmp_path / "pre" / "final.ckpt"), "--b", str(tmp_path / "ft" / "final.ckpt"),
-                         "--data", str(tmp_path / "store"), "--out", str(tmp_path / "cmp"), "--frames", "2",
-                         "--device", "cpu"])
+    r = run.invoke(
+        app,
+        [
+            "compare",
+            "--a",
+            str(tmp_path / "pre" / "final.ckpt"),
+            "--b",
+            str(tmp_path / "ft" / "final.ckpt"),
+            "--data",
+            str(tmp_path / "store"),
+            "--out",
+            str(tmp_path / "cmp"),
+            "--frames",
+            "2",
+            "--device",
+            "cpu",
+        ],
+    )
     assert r.exit_code == 0, r.output
     res = json.loads((tmp_path / "cmp" / "compare.json").read_text())
     assert res["global_view"]["camera"] == "head_camera_global" and res["frames"] >= 1

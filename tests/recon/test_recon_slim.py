@@ -81,7 +81,9 @@ def test_distillation_resumes_exactly(tmp_path):
     wb = load_checkpoint(tmp_path / "b" / "final.ckpt").model.state_dict()
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     with pytest.raises(MismatchError, match="other settings"):
-        distill_heads(tmp_path / "b", path, FixedBatch(batch), dataclasses.replace(scfg, lr=1e-2), progress=False)
+        distill_heads(
+            tmp_path / "b", path, FixedBatch(batch), dataclasses.replace(scfg, lr=1e-2), progress=False
+        )
 
 
 def test_ssim_term_enters_the_loss():

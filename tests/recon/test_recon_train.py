@@ -23,10 +23,16 @@ from gaudp.types import Camera, Gaussians
 
 def _plane_scene(gen: torch.Generator, n: int = 48):
     """A textured plane of Gaussians (z = 0, world frame): the ground truth that the batch images show."""
-    ij = torch.stack(torch.meshgrid(torch.linspace(-0.6, 0.6, n), torch.linspace(-0.6, 0.6, n), indexing="ij"), -1)
+    ij = torch.stack(
+        torch.meshgrid(torch.linspace(-0.6, 0.6, n), torch.linspace(-0.6, 0.6, n), indexing="ij"), -1
+    )
     means = torch.cat([ij.reshape(-1, 2), torch.zeros(n * n, 1)], 1)
     coarse = torch.rand(1, 3, n // 6, n // 6, generator=gen)
-    colors = torch.nn.functional.interpolate(coarse, size=(n, n), mode="bilinear")[0].permute(1, 2, 0).reshape(-1, 3)
+    colors = (
+        torch.nn.functional.interpolate(coarse, size=(n, n), mode="bilinear")[0]
+        .permute(1, 2, 0)
+        .reshape(-1, 3)
+    )
     N = n * n
     quats = torch.tensor([1.0, 0, 0, 0]).expand(N, 4)
     scales = torch.tensor([0.015, 0.015, 0.002]).expand(N, 3)
@@ -40,8 +46,12 @@ def _batch(cfg: ReconConfig, gen: torch.Generator, B: int = 1, V: int = 2, R: in
     rgbs, depths, rels = [], [], []
     for _ in range(B):
         a0 = float(torch.rand(1, generator=gen)) * 6.28
-        poses = np.stack([look_at(np.array([np.cos(a), np.sin(a), 0.8]), np.zeros(3))
-                          for a in np.linspace(a0, a0 + 0.6, R)])
+        poses = np.stack(
+            [
+                look_at(np.array([np.cos(a), np.sin(a), 0.8]), np.zeros(3))
+                for a in np.linspace(a0, a0 + 0.6, R)
+            ]
+        )
         gt = rasterize(_plane_scene(gen), Camera(K[0], torch.from_numpy(poses).float(), W, H), W, H)
         rgbs.append(gt.rgb[0].permute(0, 3, 1, 2))
         depths.append(torch.where(gt.alpha[0] > 0.5, gt.depth[0], torch.zeros_like(gt.depth[0])))
@@ -87,7 +97,9 @@ def test_resume_is_exact(tmp_path):
     torch.manual_seed(0)
     train(tmp_path / "a", tcfg, RandomBatches(cfg), model_cfg=cfg, progress=False)
     torch.manual_seed(0)
-    train(tmp_path / "b", dataclasses.replace(tcfg, steps=2), RandomBatches(cfg), model_cfg=cfg, progress=False)
+    train(
+        tmp_path / "b", dataclasses.replace(tcfg, steps=2), RandomBatches(cfg), model_cfg=cfg, progress=False
+    )
     # a killed run may have logged past its last checkpoint: those lines must be dropped on resume
     with open(tmp_path / "b" / "metrics.jsonl", "a") as f:
         f.write(json.dumps({"step": 3, "loss": -1.0}) + "\n")
@@ -101,7 +113,13 @@ def test_resume_is_exact(tmp_path):
     state = load_checkpoint(tmp_path / "b", with_state=True).state
     assert state["step"] == 4 and "optimizer" in state
     with pytest.raises(MismatchError, match="other training settings"):
-        train(tmp_path / "b", dataclasses.replace(tcfg, lr=1e-3), RandomBatches(cfg), model_cfg=cfg, progress=False)
+        train(
+            tmp_path / "b",
+            dataclasses.replace(tcfg, lr=1e-3),
+            RandomBatches(cfg),
+            model_cfg=cfg,
+            progress=False,
+        )
 
 
 def test_select_render_keeps_a_heldout_view():

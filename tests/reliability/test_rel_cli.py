@@ -33,74 +33,171 @@ case("render-out-is-file", "render --task LiftBarrier-rf --out {garbage}", "garb
 # collect
 case("collect-negative-episodes", "collect --task LiftBarrier-rf --episodes -3 --out {tmp}/c", "--episodes")
 case("collect-episodes-not-int", "collect --task LiftBarrier-rf --episodes two --out {tmp}/c", "--episodes")
-case("collect-zero-workers", "collect --task LiftBarrier-rf --episodes 2 --workers 0 --out {tmp}/c", "--workers")
-case("collect-negative-seed", "collect --task LiftBarrier-rf --episodes 2 --seed-start -1 --out {tmp}/c", "--seed-start")
-case("collect-seed-too-large", "collect --task LiftBarrier-rf --episodes 2 --seed-start 4294967290 --out {tmp}/c",
-     "--seed-start")
+case(
+    "collect-zero-workers",
+    "collect --task LiftBarrier-rf --episodes 2 --workers 0 --out {tmp}/c",
+    "--workers",
+)
+case(
+    "collect-negative-seed",
+    "collect --task LiftBarrier-rf --episodes 2 --seed-start -1 --out {tmp}/c",
+    "--seed-start",
+)
+case(
+    "collect-seed-too-large",
+    "collect --task LiftBarrier-rf --episodes 2 --seed-start 4294967290 --out {tmp}/c",
+    "--seed-start",
+)
 case("collect-out-is-file", "collect --task LiftBarrier-rf --episodes 2 --out {garbage}", "--out")
 case("collect-store-other-task", "collect --task ThreeRobotsStackCube-rf --episodes 2 --out {store}", "task")
-case("collect-store-other-profile", "collect --task LiftBarrier-rf --episodes 2 --profile paper --out {store}", "profile")
+case(
+    "collect-store-other-profile",
+    "collect --task LiftBarrier-rf --episodes 2 --profile paper --out {store}",
+    "profile",
+)
 case("collect-missing-out", "collect --task LiftBarrier-rf --episodes 2", "--out")
 # dataset info
 case("dataset-info-missing", "dataset info {tmp}/nowhere", "nowhere")
 case("dataset-info-corrupt", "dataset info {corrupt_store}", "corrupt_store")
 case("dataset-info-no-arg", "dataset info", "PATH")
 # train
-case("train-unknown-policy", "train --policy xyz --task LiftBarrier-rf --data {store} --preset tiny --out {tmp}/t",
-     "xyz")
-case("train-store-other-task", "train --policy dp --task TwoRobotsStackCube-rf --data {store} --preset tiny "
-     "--out {tmp}/t", "TwoRobotsStackCube-rf")
-case("train-missing-store", "train --policy dp --task LiftBarrier-rf --data {tmp}/none --preset tiny --out {tmp}/t",
-     "none")
-case("train-bad-preset", "train --policy dp --task LiftBarrier-rf --data {store} --preset huge --out {tmp}/t", "huge")
-case("train-negative-steps", "train --policy dp --task LiftBarrier-rf --data {store} --preset tiny --steps -1 "
-     "--out {tmp}/t", "--steps")
-case("train-zero-batch", "train --policy dp --task LiftBarrier-rf --data {store} --preset tiny --batch-size 0 "
-     "--out {tmp}/t", "--batch-size")
-case("train-bad-device", "train --policy dp --task LiftBarrier-rf --data {store} --preset tiny --device tpu "
-     "--out {tmp}/t", "--device")
+case(
+    "train-unknown-policy",
+    "train --policy xyz --task LiftBarrier-rf --data {store} --preset tiny --out {tmp}/t",
+    "xyz",
+)
+case(
+    "train-store-other-task",
+    "train --policy dp --task TwoRobotsStackCube-rf --data {store} --preset tiny --out {tmp}/t",
+    "TwoRobotsStackCube-rf",
+)
+case(
+    "train-missing-store",
+    "train --policy dp --task LiftBarrier-rf --data {tmp}/none --preset tiny --out {tmp}/t",
+    "none",
+)
+case(
+    "train-bad-preset",
+    "train --policy dp --task LiftBarrier-rf --data {store} --preset huge --out {tmp}/t",
+    "huge",
+)
+case(
+    "train-negative-steps",
+    "train --policy dp --task LiftBarrier-rf --data {store} --preset tiny --steps -1 --out {tmp}/t",
+    "--steps",
+)
+case(
+    "train-zero-batch",
+    "train --policy dp --task LiftBarrier-rf --data {store} --preset tiny --batch-size 0 --out {tmp}/t",
+    "--batch-size",
+)
+case(
+    "train-bad-device",
+    "train --policy dp --task LiftBarrier-rf --data {store} --preset tiny --device tpu --out {tmp}/t",
+    "--device",
+)
 case("train-steps-not-int", "train --policy dp --task LiftBarrier-rf --data {store} --steps 1.5", "--steps")
-case("train-resume-other-kind", "train --policy dp3 --task LiftBarrier-rf --data {store} --preset tiny "
-     "--out {policy_run}", "policy")
-case("train-recon-is-policy-ckpt", "train --policy gaudp --task LiftBarrier-rf --data {store} --preset tiny "
-     "--recon {policy_ckpt} --out {tmp}/g", "reconstructor")
+case(
+    "train-resume-other-kind",
+    "train --policy dp3 --task LiftBarrier-rf --data {store} --preset tiny --out {policy_run}",
+    "policy",
+)
+case(
+    "train-recon-is-policy-ckpt",
+    "train --policy gaudp --task LiftBarrier-rf --data {store} --preset tiny "
+    "--recon {policy_ckpt} --out {tmp}/g",
+    "reconstructor",
+)
 # train-recon / compare
-case("recon-finetune-zero-steps", "train-recon finetune --init {recon} --data {store} --preset tiny --steps 0 "
-     "--out {tmp}/f", "--steps")
-case("recon-finetune-val-ratio", "train-recon finetune --init {recon} --data {store} --preset tiny --val-ratio 1.5 "
-     "--out {tmp}/f", "--val-ratio")
-case("recon-finetune-init-is-policy", "train-recon finetune --init {policy_ckpt} --data {store} --preset tiny "
-     "--out {tmp}/f", "reconstructor")
-case("recon-finetune-init-missing", "train-recon finetune --init {tmp}/no.ckpt --data {store} --preset tiny "
-     "--out {tmp}/f", "no.ckpt")
-case("recon-finetune-zero-threads", "train-recon finetune --init {recon} --data {store} --preset tiny --threads 0 "
-     "--out {tmp}/f", "--threads")
-case("recon-finetune-bad-preset", "train-recon finetune --init {recon} --data {store} --preset huge --out {tmp}/f",
-     "huge")
-case("recon-finetune-negative-ssim", "train-recon finetune --init {recon} --data {store} --preset tiny "
-     "--ssim-weight -1 --out {tmp}/f", "--ssim-weight")
-case("recon-finetune-aniso-ratio-below-one", "train-recon finetune --init {recon} --data {store} --preset tiny "
-     "--aniso-ratio 0.5 --out {tmp}/f", "--aniso-ratio")
-case("recon-slim-wider-heads", "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 64 "
-     "--out {tmp}/s", "--head-channels")
-case("recon-slim-zero-heads", "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 0 "
-     "--out {tmp}/s", "--head-channels")
-case("recon-slim-init-is-policy", "train-recon slim --init {policy_ckpt} --data {store} --preset tiny --out {tmp}/s",
-     "reconstructor")
+case(
+    "recon-finetune-zero-steps",
+    "train-recon finetune --init {recon} --data {store} --preset tiny --steps 0 --out {tmp}/f",
+    "--steps",
+)
+case(
+    "recon-finetune-val-ratio",
+    "train-recon finetune --init {recon} --data {store} --preset tiny --val-ratio 1.5 --out {tmp}/f",
+    "--val-ratio",
+)
+case(
+    "recon-finetune-init-is-policy",
+    "train-recon finetune --init {policy_ckpt} --data {store} --preset tiny --out {tmp}/f",
+    "reconstructor",
+)
+case(
+    "recon-finetune-init-missing",
+    "train-recon finetune --init {tmp}/no.ckpt --data {store} --preset tiny --out {tmp}/f",
+    "no.ckpt",
+)
+case(
+    "recon-finetune-zero-threads",
+    "train-recon finetune --init {recon} --data {store} --preset tiny --threads 0 --out {tmp}/f",
+    "--threads",
+)
+case(
+    "recon-finetune-bad-preset",
+    "train-recon finetune --init {recon} --data {store} --preset huge --out {tmp}/f",
+    "huge",
+)
+case(
+    "recon-finetune-negative-ssim",
+    "train-recon finetune --init {recon} --data {store} --preset tiny --ssim-weight -1 --out {tmp}/f",
+    "--ssim-weight",
+)
+case(
+    "recon-finetune-aniso-ratio-below-one",
+    "train-recon finetune --init {recon} --data {store} --preset tiny --aniso-ratio 0.5 --out {tmp}/f",
+    "--aniso-ratio",
+)
+case(
+    "recon-slim-wider-heads",
+    "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 64 --out {tmp}/s",
+    "--head-channels",
+)
+case(
+    "recon-slim-zero-heads",
+    "train-recon slim --init {recon} --data {store} --preset tiny --head-channels 0 --out {tmp}/s",
+    "--head-channels",
+)
+case(
+    "recon-slim-init-is-policy",
+    "train-recon slim --init {policy_ckpt} --data {store} --preset tiny --out {tmp}/s",
+    "reconstructor",
+)
 case("recon-curves-missing-run", "train-recon curves --run {tmp}/norun", "norun")
-case("compare-a-is-policy", "compare --a {policy_ckpt} --b {recon} --data {store} --out {tmp}/cmp", "reconstructor")
-case("compare-missing-store", "compare --a {recon} --b {recon} --data {tmp}/nostore --out {tmp}/cmp", "nostore")
+case(
+    "compare-a-is-policy",
+    "compare --a {policy_ckpt} --b {recon} --data {store} --out {tmp}/cmp",
+    "reconstructor",
+)
+case(
+    "compare-missing-store", "compare --a {recon} --b {recon} --data {tmp}/nostore --out {tmp}/cmp", "nostore"
+)
 # eval / results
-case("eval-zero-episodes", "eval --task LiftBarrier-rf --source hold --episodes 0 --out {tmp}/e", "--episodes")
+case(
+    "eval-zero-episodes", "eval --task LiftBarrier-rf --source hold --episodes 0 --out {tmp}/e", "--episodes"
+)
 case("eval-unknown-task", "eval --task NoSuchTask-rf --source hold --out {tmp}/e", "NoSuchTask-rf")
 case("eval-ckpt-other-task", "eval --task TwoRobotsStackCube-rf --ckpt {policy_run} --out {tmp}/e", "task")
-case("eval-ckpt-other-arm-count", "eval --task ThreeRobotsStackCube-rf --ckpt {policy_run} --out {tmp}/e", "task")
+case(
+    "eval-ckpt-other-arm-count",
+    "eval --task ThreeRobotsStackCube-rf --ckpt {policy_run} --out {tmp}/e",
+    "task",
+)
 case("eval-ckpt-is-recon", "eval --task LiftBarrier-rf --ckpt {recon} --out {tmp}/e", "--ckpt")
-case("eval-bad-record-mode", "eval --task LiftBarrier-rf --source hold --record some --out {tmp}/e", "--record")
+case(
+    "eval-bad-record-mode", "eval --task LiftBarrier-rf --source hold --record some --out {tmp}/e", "--record"
+)
 case("eval-bad-robustness", "eval --task LiftBarrier-rf --source hold --robustness fog --out {tmp}/e", "fog")
-case("eval-bad-device", "eval --task LiftBarrier-rf --ckpt {policy_run} --device tpu --out {tmp}/e", "--device")
+case(
+    "eval-bad-device", "eval --task LiftBarrier-rf --ckpt {policy_run} --device tpu --out {tmp}/e", "--device"
+)
 case("eval-bad-source", "eval --task LiftBarrier-rf --source magic --out {tmp}/e", "--source")
-case("eval-bad-recon-dtype", "eval --task LiftBarrier-rf --source hold --recon-dtype fp8 --out {tmp}/e", "--recon-dtype")
+case(
+    "eval-bad-recon-dtype",
+    "eval --task LiftBarrier-rf --source hold --recon-dtype fp8 --out {tmp}/e",
+    "--recon-dtype",
+)
 case("eval-policy-no-ckpt", "eval --task LiftBarrier-rf --out {tmp}/e", "--ckpt")
 case("results-missing-dir", "results {tmp}/noresults", "noresults")
 case("results-not-a-dir", "results {garbage}", "garbage")
@@ -135,8 +232,16 @@ def artefacts(tmp_path_factory) -> dict[str, str]:
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        res = train_from_store("dp", "LiftBarrier-rf", store, preset_name="tiny", device="cpu", out=root / "dp_run",
-                               steps=2, progress=False)
+        res = train_from_store(
+            "dp",
+            "LiftBarrier-rf",
+            store,
+            preset_name="tiny",
+            device="cpu",
+            out=root / "dp_run",
+            steps=2,
+            progress=False,
+        )
     finally:
         torch.set_num_threads(n)
     recon = save_checkpoint(root / "recon.ckpt", ReconModel(preset(ReconConfig, "tiny")))
@@ -145,10 +250,17 @@ def artefacts(tmp_path_factory) -> dict[str, str]:
     (corrupt / "store.json").write_text("{ not json")
     (root / "garbage").write_bytes(b"not a directory")
     (root / "garbage.npz").write_bytes(b"PK\x03\x04 truncated zip")
-    return {"tmp": str(root / "scratch"), "store": str(store), "policy_run": str(res.run_dir),
-            "policy_ckpt": str(res.checkpoint), "recon": str(recon), "corrupt_store": str(corrupt),
-            "garbage": str(root / "garbage"), "garbage_npz": str(root / "garbage.npz"),
-            "rec": str(save_record(tiny_record(), root / "rec.npz"))}
+    return {
+        "tmp": str(root / "scratch"),
+        "store": str(store),
+        "policy_run": str(res.run_dir),
+        "policy_ckpt": str(res.checkpoint),
+        "recon": str(recon),
+        "corrupt_store": str(corrupt),
+        "garbage": str(root / "garbage"),
+        "garbage_npz": str(root / "garbage.npz"),
+        "rec": str(save_record(tiny_record(), root / "rec.npz")),
+    }
 
 
 def _invoke(argv: list[str], capsys) -> tuple[int | None, str, BaseException | None]:

@@ -56,8 +56,11 @@ def _is_dir_fd(fd) -> bool:
 
 def _tree(path: Path) -> dict[str, bytes]:
     skip = (".lock", ".writer.lock")
-    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*"))
-            if p.is_file() and not p.name.endswith(skip) and "tmp" not in p.relative_to(path).parts}
+    return {
+        str(p.relative_to(path)): p.read_bytes()
+        for p in sorted(path.rglob("*"))
+        if p.is_file() and not p.name.endswith(skip) and "tmp" not in p.relative_to(path).parts
+    }
 
 
 def _half_zarr_put(path, value, exclusive=False):
@@ -76,8 +79,11 @@ def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeyp
     store = synthetic_store(tmp_path / "s", T=4, h=16, w=20, episodes=1)
     tried = passed = 0
     problems = []
-    targets = [("os.replace", os, "replace", None), ("os.fsync", os, "fsync", None),
-               ("zarr chunk write (half written)", zlocal, "_put", _half_zarr_put)]
+    targets = [
+        ("os.replace", os, "replace", None),
+        ("os.fsync", os, "fsync", None),
+        ("zarr chunk write (half written)", zlocal, "_put", _half_zarr_put),
+    ]
     for label, mod, name, partial in targets:
         for k in PROBES:
             before = _tree(store.path)
@@ -93,7 +99,9 @@ def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeyp
                 break
             tried += 1
             try:
-                assert err is not None and err.errno == errno.ENOSPC, f"{label} k={k}: failure not reported ({err})"
+                assert err is not None and err.errno == errno.ENOSPC, (
+                    f"{label} k={k}: failure not reported ({err})"
+                )
                 after = EpisodeStore.open(store.path)
                 after.verify()
                 assert len(after) == 1, f"{label} k={k}: {len(after)} episodes listed"
@@ -110,7 +118,9 @@ def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeyp
             m["episodes"] = m["episodes"][:1]
             (store.path / "store.json").write_text(json.dumps(m))
             EpisodeStore.open(store.path).clean()
-    assert EpisodeStore.open(store.path).write_episode(spec_episode(store.spec, 999))  # the disk "has space" again
+    assert EpisodeStore.open(store.path).write_episode(
+        spec_episode(store.spec, 999)
+    )  # the disk "has space" again
     tally("faults", "disk_full_store_write", tried, passed)
     assert tried >= 10 and passed == tried, problems
 
@@ -121,8 +131,17 @@ def _tiny_run(root: Path, steps: int):
     store = root / "store"
     if not store.exists():
         synthetic_store(store)
-    return train_from_store("dp", "LiftBarrier-rf", store, preset_name="tiny", device="cpu", out=root / "run",
-                            steps=steps, progress=False, seed=1)
+    return train_from_store(
+        "dp",
+        "LiftBarrier-rf",
+        store,
+        preset_name="tiny",
+        device="cpu",
+        out=root / "run",
+        steps=steps,
+        progress=False,
+        seed=1,
+    )
 
 
 def _half_save_file(tensors, filename, metadata=None):
@@ -145,10 +164,12 @@ def test_disk_full_mid_checkpoint_keeps_last_good(tmp_path: Path, monkeypatch) -
     ref = {k: v.clone() for k, v in load_policy(tmp_path / "run")[0].state_dict().items()}
     tried = passed = 0
     problems = []
-    targets = [("safetensors write (short)", pc, "save_file", _half_save_file, (1, 2)),
-               ("torch.save train state (short)", torch, "save", _half_torch_save, (1,)),
-               ("os.replace", os, "replace", None, (1, 2, 3, 4, 5, 6)),
-               ("os.fsync", os, "fsync", None, (1, 3, 5, 8))]
+    targets = [
+        ("safetensors write (short)", pc, "save_file", _half_save_file, (1, 2)),
+        ("torch.save train state (short)", torch, "save", _half_torch_save, (1,)),
+        ("os.replace", os, "replace", None, (1, 2, 3, 4, 5, 6)),
+        ("os.fsync", os, "fsync", None, (1, 3, 5, 8)),
+    ]
     for label, mod, name, partial, ks in targets:
         for k in ks:
             with monkeypatch.context() as m:
@@ -166,7 +187,9 @@ def test_disk_full_mid_checkpoint_keeps_last_good(tmp_path: Path, monkeypatch) -
                 ck = resolve_checkpoint(tmp_path / "run")
                 assert ck.name == "step_00000004", f"{label} k={k}: latest is now {ck.name}"
                 pol, _ = load_policy(tmp_path / "run")
-                assert all(torch.equal(ref[n], t) for n, t in pol.state_dict().items()), f"{label} k={k}: changed"
+                assert all(torch.equal(ref[n], t) for n, t in pol.state_dict().items()), (
+                    f"{label} k={k}: changed"
+                )
                 passed += 1
             except (AssertionError, GaudpError) as e:
                 problems.append(f"{label} k={k}: {e}")
@@ -192,8 +215,11 @@ def test_disk_full_mid_record_and_recon_checkpoint_keep_previous(tmp_path: Path,
     def half_savez(f, **arrays):
         f.write(b"PK\x03\x04 half an archive")
 
-    for label, mod, name, partial in (("np.savez (short)", np, "savez", half_savez), ("os.replace", os, "replace", None),
-                                      ("os.fsync", os, "fsync", None)):
+    for label, mod, name, partial in (
+        ("np.savez (short)", np, "savez", half_savez),
+        ("os.replace", os, "replace", None),
+        ("os.fsync", os, "fsync", None),
+    ):
         with monkeypatch.context() as m:
             DiskFull(m, mod, name, 1, partial)
             tried += 1
@@ -209,8 +235,10 @@ def test_disk_full_mid_record_and_recon_checkpoint_keep_previous(tmp_path: Path,
     model = ReconModel(preset(ReconConfig, "tiny"))
     ck = rc.save_checkpoint(tmp_path / "m.ckpt", model, state={"step": 1})
     w0 = (ck / "model.safetensors").read_bytes()
-    for label, mod, name, partial in (("safetensors write (short)", rc, "save_file", _half_save_file),
-                                      ("torch.save state (short)", torch, "save", _half_torch_save)):
+    for label, mod, name, partial in (
+        ("safetensors write (short)", rc, "save_file", _half_save_file),
+        ("torch.save state (short)", torch, "save", _half_torch_save),
+    ):
         with monkeypatch.context() as m:
             DiskFull(m, mod, name, 1, partial)
             tried += 1
@@ -272,36 +300,58 @@ def test_corrupt_and_truncated_artefacts_are_one_line_errors(tmp_path: Path) -> 
     policy_case("truncated ema.safetensors", lambda c, r: _truncate(c / "ema.safetensors", 0.3))
     policy_case("garbage meta.json", lambda c, r: (c / "meta.json").write_text("{ nope"))
     policy_case("latest.json garbage", lambda c, r: (r / "checkpoints" / "latest.json").write_text("[]"))
-    policy_case("latest.json names a missing dir",
-                lambda c, r: (r / "checkpoints" / "latest.json").write_text('{"dir": "step_00000099", "step": 99}'))
+    policy_case(
+        "latest.json names a missing dir",
+        lambda c, r: (r / "checkpoints" / "latest.json").write_text('{"dir": "step_00000099", "step": 99}'),
+    )
 
     def resume(r):
         from gaudp.policy.run import train_from_store
 
-        train_from_store("dp", "LiftBarrier-rf", tmp_path / "store", preset_name="tiny", device="cpu", out=r,
-                         steps=8, progress=False, seed=1)
+        train_from_store(
+            "dp",
+            "LiftBarrier-rf",
+            tmp_path / "store",
+            preset_name="tiny",
+            device="cpu",
+            out=r,
+            steps=8,
+            progress=False,
+            seed=1,
+        )
 
     policy_case("truncated train_state.pt on resume", lambda c, r: _truncate(c / "train_state.pt"), resume)
 
-    recon = save_checkpoint(tmp_path / "r.ckpt", __import__("gaudp.recon.model", fromlist=["ReconModel"]).ReconModel(
-        __import__("gaudp.config", fromlist=["preset"]).preset(
-            __import__("gaudp.recon.config", fromlist=["ReconConfig"]).ReconConfig, "tiny")))
-    for name, damage in (("truncated model.safetensors", lambda c: _truncate(c / "model.safetensors")),
-                         ("garbage config.json", lambda c: (c / "config.json").write_text("{")),
-                         ("missing weights", lambda c: (c / "model.safetensors").unlink())):
+    recon = save_checkpoint(
+        tmp_path / "r.ckpt",
+        __import__("gaudp.recon.model", fromlist=["ReconModel"]).ReconModel(
+            __import__("gaudp.config", fromlist=["preset"]).preset(
+                __import__("gaudp.recon.config", fromlist=["ReconConfig"]).ReconConfig, "tiny"
+            )
+        ),
+    )
+    for name, damage in (
+        ("truncated model.safetensors", lambda c: _truncate(c / "model.safetensors")),
+        ("garbage config.json", lambda c: (c / "config.json").write_text("{")),
+        ("missing weights", lambda c: (c / "model.safetensors").unlink()),
+    ):
         c = tmp_path / f"r_{name.replace(' ', '_')}.ckpt"
         shutil.copytree(recon, c)
         damage(c)
         cases[f"recon: {name}"] = _one_line(lambda c=c: load_checkpoint(c))
 
     synthetic_store(tmp_path / "store_ref", T=6, h=16, w=20, episodes=1)
-    chunks = sorted(p for p in (tmp_path / "store_ref" / "episodes").rglob("*") if p.is_file() and "c" in p.parts)
+    chunks = sorted(
+        p for p in (tmp_path / "store_ref" / "episodes").rglob("*") if p.is_file() and "c" in p.parts
+    )
     rgb_chunk = next(p for p in chunks if "rgb" in p.parts)
-    for name, damage in (("flipped byte in an rgb chunk", lambda s: _flip(s / rgb_chunk.relative_to(tmp_path / "store_ref"))),
-                         ("truncated rgb chunk", lambda s: _truncate(s / rgb_chunk.relative_to(tmp_path / "store_ref"))),
-                         ("deleted rgb chunk", lambda s: (s / rgb_chunk.relative_to(tmp_path / "store_ref")).unlink()),
-                         ("truncated manifest", lambda s: _truncate(s / "store.json")),
-                         ("episode dir missing", lambda s: shutil.rmtree(next((s / "episodes").iterdir())))):
+    for name, damage in (
+        ("flipped byte in an rgb chunk", lambda s: _flip(s / rgb_chunk.relative_to(tmp_path / "store_ref"))),
+        ("truncated rgb chunk", lambda s: _truncate(s / rgb_chunk.relative_to(tmp_path / "store_ref"))),
+        ("deleted rgb chunk", lambda s: (s / rgb_chunk.relative_to(tmp_path / "store_ref")).unlink()),
+        ("truncated manifest", lambda s: _truncate(s / "store.json")),
+        ("episode dir missing", lambda s: shutil.rmtree(next((s / "episodes").iterdir()))),
+    ):
         s = tmp_path / f"s_{name.replace(' ', '_')}"
         shutil.copytree(tmp_path / "store_ref", s)
         damage(s)
@@ -323,7 +373,9 @@ def test_corrupt_and_truncated_artefacts_are_one_line_errors(tmp_path: Path) -> 
     assert not bad, bad
 
 
-def test_nan_loss_stops_cli_training_naming_step_and_keeps_checkpoint(tmp_path: Path, capsys, monkeypatch) -> None:
+def test_nan_loss_stops_cli_training_naming_step_and_keeps_checkpoint(
+    tmp_path: Path, capsys, monkeypatch
+) -> None:
     from gaudp.data import EpisodeStore
     from gaudp.policy.checkpoint import load_policy, resolve_checkpoint
     from workbench.cli import main
@@ -337,15 +389,39 @@ def test_nan_loss_stops_cli_training_naming_step_and_keeps_checkpoint(tmp_path: 
         ep = src.read_episode(i)
         ep.action[2:] = np.nan
         dst.write_episode(ep)
-    argv = ["gaudp-workbench", "train", "--policy", "dp", "--task", "LiftBarrier-rf", "--data", str(poisoned),
-            "--preset", "tiny", "--steps", "8", "--seed", "1", "--device", "cpu", "--no-progress",
-            "--out", str(tmp_path / "run")]
+    argv = [
+        "gaudp-workbench",
+        "train",
+        "--policy",
+        "dp",
+        "--task",
+        "LiftBarrier-rf",
+        "--data",
+        str(poisoned),
+        "--preset",
+        "tiny",
+        "--steps",
+        "8",
+        "--seed",
+        "1",
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--out",
+        str(tmp_path / "run"),
+    ]
     monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit) as ex:
         main()
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
-    ok = (ex.value.code == 2 and err and err[-1].startswith("error:") and "step 5" in err[-1]
-          and "step_00000004" in err[-1] and resolve_checkpoint(tmp_path / "run").name == "step_00000004")
+    ok = (
+        ex.value.code == 2
+        and err
+        and err[-1].startswith("error:")
+        and "step 5" in err[-1]
+        and "step_00000004" in err[-1]
+        and resolve_checkpoint(tmp_path / "run").name == "step_00000004"
+    )
     load_policy(tmp_path / "run")
     tally("faults", "nan_loss_stops_training", 1, int(bool(ok)))
     assert ok, (ex.value.code, err[-3:])

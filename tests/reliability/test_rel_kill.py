@@ -22,8 +22,27 @@ from tests.helpers.tally import tally
 
 # ------------------------------------------------------------------------------------------ policy training
 def _train_cmd(data: Path, out: Path, steps: int) -> list[str]:
-    return [*CLI, "train", "--policy", "dp", "--task", "LiftBarrier-rf", "--data", str(data), "--preset", "tiny",
-            "--out", str(out), "--steps", str(steps), "--seed", "3", "--device", "cpu", "--no-progress"]
+    return [
+        *CLI,
+        "train",
+        "--policy",
+        "dp",
+        "--task",
+        "LiftBarrier-rf",
+        "--data",
+        str(data),
+        "--preset",
+        "tiny",
+        "--out",
+        str(out),
+        "--steps",
+        str(steps),
+        "--seed",
+        "3",
+        "--device",
+        "cpu",
+        "--no-progress",
+    ]
 
 
 def _latest_step(run: Path) -> int:
@@ -49,10 +68,19 @@ def _check_run_consistent(run: Path) -> None:
 def _final_state(run: Path, step: int) -> dict:
     ck = run / "checkpoints" / f"step_{step:08d}"
     st = torch.load(ck / "train_state.pt", weights_only=False)
-    losses = [(json.loads(x)["step"], json.loads(x)["loss"], json.loads(x)["lr"])
-              for x in (run / "metrics.jsonl").read_text().splitlines() if x.strip()]
-    return {"model": load_file(ck / "model.safetensors"), "ema": load_file(ck / "ema.safetensors"),
-            "optim": st["optimizer"], "sched": st["scheduler"], "ema_step": st["ema_step"], "metrics": losses}
+    losses = [
+        (json.loads(x)["step"], json.loads(x)["loss"], json.loads(x)["lr"])
+        for x in (run / "metrics.jsonl").read_text().splitlines()
+        if x.strip()
+    ]
+    return {
+        "model": load_file(ck / "model.safetensors"),
+        "ema": load_file(ck / "ema.safetensors"),
+        "optim": st["optimizer"],
+        "sched": st["scheduler"],
+        "ema_step": st["ema_step"],
+        "metrics": losses,
+    }
 
 
 def _same_tree(a, b) -> bool:
@@ -89,8 +117,14 @@ def test_policy_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
         (f"seeded random: {d1:.2f} s after step {r1}", after_lines(r1, d1)),
         (f"seeded random: {d2:.2f} s after step {r2}", after_lines(r2, d2)),
     ]
-    tried, passed, notes = kill_at_points(_train_cmd(data, run, steps), points, lambda: _check_run_consistent(run),
-                                          arm, timeout=300, damage="inconsistent after kill: ")
+    tried, passed, notes = kill_at_points(
+        _train_cmd(data, run, steps),
+        points,
+        lambda: _check_run_consistent(run),
+        arm,
+        timeout=300,
+        damage="inconsistent after kill: ",
+    )
     run_ok(_train_cmd(data, run, steps))
     got = _final_state(run, steps)
     same = {k: _same_tree(want[k], got[k]) for k in want}
@@ -155,20 +189,25 @@ def test_collection_survives_sigkill_same_episodes(tmp_path: Path) -> None:
         assert len(store) <= n
         store.verify()  # every listed episode decodes with good checksums
 
-    tried, passed, notes = kill_at_points(_collect_cmd(out, n), points, check, arm, timeout=400,
-                                          damage="store damaged after kill: ")
+    tried, passed, notes = kill_at_points(
+        _collect_cmd(out, n), points, check, arm, timeout=400, damage="store damaged after kill: "
+    )
     run_ok(_collect_cmd(out, n))
     got = _episodes(out)
     ok = got.keys() == want.keys() and all(
-        got[s]["length"] == want[s]["length"] and got[s]["success"] == want[s]["success"]
+        got[s]["length"] == want[s]["length"]
+        and got[s]["success"] == want[s]["success"]
         and got[s]["arrays"].keys() == want[s]["arrays"].keys()
         and all(np.array_equal(got[s]["arrays"][k], want[s]["arrays"][k]) for k in want[s]["arrays"])
-        for s in want)
+        for s in want
+    )
     leftovers = sorted(p.name for p in (out / "episodes").iterdir()) != sorted(f"ep_{s:07d}" for s in got)
     if not ok or leftovers:
         passed = 0
-        notes.append(f"episodes differ from the uninterrupted run (seeds {sorted(got)} vs {sorted(want)}) "
-                     f"or leftovers on disk ({leftovers})")
+        notes.append(
+            f"episodes differ from the uninterrupted run (seeds {sorted(got)} vs {sorted(want)}) "
+            f"or leftovers on disk ({leftovers})"
+        )
     tally("kill_points", "collection", tried, passed, [p[0] for p in points[:tried]])
     assert tried == len(points) and passed == tried, notes
 
@@ -178,8 +217,25 @@ _VOLATILE = {"timings", "wall_s", "policy_time_s", "records"}
 
 
 def _eval_cmd(ckpt: Path, out: Path, n: int) -> list[str]:
-    return [*CLI, "eval", "--task", "LiftBarrier-rf", "--ckpt", str(ckpt), "--episodes", str(n), "--max-steps", "10",
-            "--record", "all", "--out", str(out), "--device", "cpu", "--no-progress"]
+    return [
+        *CLI,
+        "eval",
+        "--task",
+        "LiftBarrier-rf",
+        "--ckpt",
+        str(ckpt),
+        "--episodes",
+        str(n),
+        "--max-steps",
+        "10",
+        "--record",
+        "all",
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--no-progress",
+    ]
 
 
 def _eval_rows(out: Path) -> dict[int, dict]:
@@ -209,8 +265,16 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
 
     data = synthetic_store(tmp_path / "store").path
     torch.set_num_threads(1)
-    ckpt = train_from_store("dp", "LiftBarrier-rf", data, preset_name="tiny", device="cpu", out=tmp_path / "policy",
-                            steps=2, progress=False).run_dir
+    ckpt = train_from_store(
+        "dp",
+        "LiftBarrier-rf",
+        data,
+        preset_name="tiny",
+        device="cpu",
+        out=tmp_path / "policy",
+        steps=2,
+        progress=False,
+    ).run_dir
     n = 3
     ref = tmp_path / "ref"
     run_ok(_eval_cmd(ckpt, ref, n))
@@ -224,8 +288,11 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
     after_first_row = after(lambda: count_lines(out / "episodes.jsonl") >= 1, delay, arm)
 
     def npz_count(el: float) -> bool:
-        return len(list((out / "records").glob("*.npz"))) > count_lines(out / "episodes.jsonl") if (
-            out / "records").is_dir() else False
+        return (
+            len(list((out / "records").glob("*.npz"))) > count_lines(out / "episodes.jsonl")
+            if (out / "records").is_dir()
+            else False
+        )
 
     points = [
         ("the instant a record file is written, before its episode row", npz_count),
@@ -243,13 +310,19 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
     got_rows, got_recs = _eval_rows(out), _record_arrays(out)
     same_rows = got_rows == want_rows
     same_recs = got_recs.keys() == want_recs.keys() and all(
-        got_recs[f].keys() == want_recs[f].keys() and all(np.array_equal(got_recs[f][k], want_recs[f][k])
-                                                           for k in want_recs[f]) for f in want_recs)
+        got_recs[f].keys() == want_recs[f].keys()
+        and all(np.array_equal(got_recs[f][k], want_recs[f][k]) for k in want_recs[f])
+        for f in want_recs
+    )
     results = json.loads((out / "results.json").read_text())
     if not (same_rows and same_recs and results["episodes"] == n):
         passed = 0
-        diff = [f for f in want_recs if f in got_recs and not all(
-            np.array_equal(got_recs[f][k], want_recs[f].get(k)) for k in got_recs[f])]
+        diff = [
+            f
+            for f in want_recs
+            if f in got_recs
+            and not all(np.array_equal(got_recs[f][k], want_recs[f].get(k)) for k in got_recs[f])
+        ]
         notes.append(f"differs from the uninterrupted run: rows {same_rows}, records {same_recs} {diff}")
     tally("kill_points", "evaluation", tried, passed, [p[0] for p in points[:tried]])
     assert tried == len(points) and passed == tried, notes
@@ -257,8 +330,26 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------------------------------ reconstructor training
 def _recon_cmd(scenes: Path, out: Path, steps: int) -> list[str]:
-    return [*CLI, "train-recon", "pretrain", "--scenes", str(scenes), "--preset", "tiny", "--steps", str(steps),
-            "--ckpt-every", "2", "--out", str(out), "--device", "cpu", "--no-progress", "--threads", "1"]
+    return [
+        *CLI,
+        "train-recon",
+        "pretrain",
+        "--scenes",
+        str(scenes),
+        "--preset",
+        "tiny",
+        "--steps",
+        str(steps),
+        "--ckpt-every",
+        "2",
+        "--out",
+        str(out),
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--threads",
+        "1",
+    ]
 
 
 def _recon_latest(run: Path) -> str:
@@ -270,10 +361,18 @@ def _recon_latest(run: Path) -> str:
 
 def _recon_final(run: Path, steps: int) -> dict:
     st = torch.load(run / f"step_{steps:07d}.ckpt" / "state.pt", weights_only=False)
-    metrics = [(json.loads(x)["step"], json.loads(x)["loss"]) for x in (run / "metrics.jsonl").read_text().splitlines()
-               if x.strip()]
-    return {"model": load_file(run / "final.ckpt" / "model.safetensors"), "optim": st["optimizer"],
-            "sched": st["scheduler"], "generator": st["generator"], "metrics": metrics}
+    metrics = [
+        (json.loads(x)["step"], json.loads(x)["loss"])
+        for x in (run / "metrics.jsonl").read_text().splitlines()
+        if x.strip()
+    ]
+    return {
+        "model": load_file(run / "final.ckpt" / "model.safetensors"),
+        "optim": st["optimizer"],
+        "sched": st["scheduler"],
+        "generator": st["generator"],
+        "metrics": metrics,
+    }
 
 
 @pytest.mark.slow
@@ -293,7 +392,10 @@ def test_recon_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
     after_step = after(lambda: count_lines(metrics) >= k, delay, arm)
     points = [
         ("first step logged, before any checkpoint", lambda el: count_lines(metrics) >= 1),
-        ("right after the step-2 checkpoint is published", lambda el: _recon_latest(run) >= "step_0000002.ckpt"),
+        (
+            "right after the step-2 checkpoint is published",
+            lambda el: _recon_latest(run) >= "step_0000002.ckpt",
+        ),
         (f"seeded random: {delay:.2f} s after step {k}", after_step),
     ]
 

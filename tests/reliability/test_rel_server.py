@@ -48,9 +48,15 @@ def test_serve_cli_binds_loopback_by_default(tmp_path: Path) -> None:
     from workbench.app.record_io import save_record
 
     rec = save_record(tiny_record(), tmp_path / "r.npz")
-    proc = subprocess.Popen([*CLI, "serve", "--record", str(rec), "--port", "0", "--max-seconds", "60"], cwd=ROOT,
-                            env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        [*CLI, "serve", "--record", str(rec), "--port", "0", "--max-seconds", "60"],
+        cwd=ROOT,
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
     try:
         port = None
         deadline = time.time() + 120
@@ -102,8 +108,19 @@ def test_record_picker_cannot_leave_its_folder(served) -> None:
     if any(p.resolve() == secret.resolve() for p in offered):
         bad.append("a symlink out of the folder is offered in the menu")
     cases += 1
-    names = ["../secret.npz", "..", str(secret), "/etc/passwd", "sub/../../secret.npz", "link_out.npz",
-             "%2e%2e/secret.npz", "..%2fsecret.npz", "./../secret.npz", "", "recordings/../../secret.npz"]
+    names = [
+        "../secret.npz",
+        "..",
+        str(secret),
+        "/etc/passwd",
+        "sub/../../secret.npz",
+        "link_out.npz",
+        "%2e%2e/secret.npz",
+        "..%2fsecret.npz",
+        "./../secret.npz",
+        "",
+        "recordings/../../secret.npz",
+    ]
     for name in names:
         cases += 1
         try:
@@ -159,8 +176,9 @@ def test_many_clients_dropping_leave_it_serving_and_bad_record_shows_error(serve
     before = app.record
     app.record_dropdown.value = next(k for k in app.records if k.endswith("bad.npz"))
     app._load_selected()
-    checks["bad record error shown in page"] = ("Could not load" in app.rollout_md.content
-                                                and "bad.npz" in app.rollout_md.content)
+    checks["bad record error shown in page"] = (
+        "Could not load" in app.rollout_md.content and "bad.npz" in app.rollout_md.content
+    )
     checks["previous record kept"] = app.record is before
     app.goto(1)
     app.wait_idle()
@@ -168,6 +186,8 @@ def test_many_clients_dropping_leave_it_serving_and_bad_record_shows_error(serve
     checks["http still answers after bad record"] = _get(port) == 200
     app.record_dropdown.value = next(k for k in app.records if k.endswith("good.npz"))
     app._load_selected()
-    checks["good record loads after the bad one"] = app.record is not before and "Loaded" in app.rollout_md.content
+    checks["good record loads after the bad one"] = (
+        app.record is not before and "Loaded" in app.rollout_md.content
+    )
     tally("server", "clients_drop_and_bad_record", dropped + len(checks), dropped + sum(checks.values()))
     assert all(checks.values()), checks

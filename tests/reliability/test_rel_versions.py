@@ -51,12 +51,27 @@ def test_artefacts_carry_versions_and_newer_formats_are_refused(tmp_path: Path) 
     from gaudp.policy.checkpoint import FORMAT_VERSION as POLICY_FORMAT
 
     store = synthetic_store(tmp_path / "store")
-    res = train_from_store("dp", "LiftBarrier-rf", store.path, preset_name="tiny", device="cpu",
-                           out=tmp_path / "run", steps=2, progress=False)
+    res = train_from_store(
+        "dp",
+        "LiftBarrier-rf",
+        store.path,
+        preset_name="tiny",
+        device="cpu",
+        out=tmp_path / "run",
+        steps=2,
+        progress=False,
+    )
     meta = json.loads((res.checkpoint / "meta.json").read_text())
-    results["policy: carries version, packages, config"] = None if (
-        meta.get("format_version") == POLICY_FORMAT and versions_ok(meta.get("package_versions"))
-        and meta.get("config") and meta.get("task") == "LiftBarrier-rf") else f"meta lacks fields: {sorted(meta)}"
+    results["policy: carries version, packages, config"] = (
+        None
+        if (
+            meta.get("format_version") == POLICY_FORMAT
+            and versions_ok(meta.get("package_versions"))
+            and meta.get("config")
+            and meta.get("task") == "LiftBarrier-rf"
+        )
+        else f"meta lacks fields: {sorted(meta)}"
+    )
     newer = tmp_path / "run_newer"
     shutil.copytree(tmp_path / "run", newer)
     _bump(newer / "checkpoints" / res.checkpoint.name / "meta.json", "format_version")
@@ -65,19 +80,33 @@ def test_artefacts_carry_versions_and_newer_formats_are_refused(tmp_path: Path) 
     # reconstructor checkpoint
     ck = save_checkpoint(tmp_path / "r.ckpt", ReconModel(preset(ReconConfig, "tiny")))
     cfg = json.loads((ck / "config.json").read_text())
-    results["recon: carries version, packages, config"] = None if (
-        cfg.get("format_version") == 1 and versions_ok(cfg.get("versions")) and cfg.get("model")
-        and cfg.get("kind")) else f"config.json lacks fields: {sorted(cfg)}"
+    results["recon: carries version, packages, config"] = (
+        None
+        if (
+            cfg.get("format_version") == 1
+            and versions_ok(cfg.get("versions"))
+            and cfg.get("model")
+            and cfg.get("kind")
+        )
+        else f"config.json lacks fields: {sorted(cfg)}"
+    )
     _bump(ck / "config.json", "format_version")
     results["recon: newer format refused"] = _refused_as_newer(lambda: load_checkpoint(ck))
 
     # episode store (manifest and per-episode attributes)
     man = json.loads((store.path / "store.json").read_text())
     attrs = EpisodeStore.open(store.path).episode_meta(0)
-    results["store: carries version, packages, spec"] = None if (
-        man.get("format_version") == 1 and versions_ok(man.get("package_versions")) and man.get("spec")
-        and attrs.get("format_version") == 1 and versions_ok(attrs.get("package_versions"))
-    ) else f"manifest/attrs lack fields: {sorted(man)} / {sorted(attrs)}"
+    results["store: carries version, packages, spec"] = (
+        None
+        if (
+            man.get("format_version") == 1
+            and versions_ok(man.get("package_versions"))
+            and man.get("spec")
+            and attrs.get("format_version") == 1
+            and versions_ok(attrs.get("package_versions"))
+        )
+        else f"manifest/attrs lack fields: {sorted(man)} / {sorted(attrs)}"
+    )
     _bump(store.path / "store.json", "format_version")
     results["store: newer format refused"] = _refused_as_newer(lambda: EpisodeStore.open(store.path))
 
@@ -86,11 +115,16 @@ def test_artefacts_carry_versions_and_newer_formats_are_refused(tmp_path: Path) 
     with np.load(rec) as z:
         arrays = {k: z[k] for k in z.files}
     header = json.loads(bytes(arrays["__header__"]).decode())
-    results["record: carries version, packages, task"] = None if (
-        header.get("version") == 1 and versions_ok(header.get("package_versions")) and header.get("task")
-    ) else f"header lacks fields: {sorted(header)}"
+    results["record: carries version, packages, task"] = (
+        None
+        if (header.get("version") == 1 and versions_ok(header.get("package_versions")) and header.get("task"))
+        else f"header lacks fields: {sorted(header)}"
+    )
     header["version"] = 99
-    np.savez(tmp_path / "newer.npz", **{**arrays, "__header__": np.frombuffer(json.dumps(header).encode(), np.uint8)})
+    np.savez(
+        tmp_path / "newer.npz",
+        **{**arrays, "__header__": np.frombuffer(json.dumps(header).encode(), np.uint8)},
+    )
     results["record: newer format refused"] = _refused_as_newer(lambda: load_record(tmp_path / "newer.npz"))
 
     bad = {k: v for k, v in results.items() if v is not None}

@@ -18,11 +18,23 @@ TASK = "TwoRobotsStackCube-rf"
 
 
 def test_tasks_table():
-    assert list(S.TASKS) == ["LiftBarrier-rf", "PlaceFood-rf", "TwoRobotsStackCube-rf", "CameraAlignment-rf",
-                             "ThreeRobotsStackCube-rf", "TakePhoto-rf"]
+    assert list(S.TASKS) == [
+        "LiftBarrier-rf",
+        "PlaceFood-rf",
+        "TwoRobotsStackCube-rf",
+        "CameraAlignment-rf",
+        "ThreeRobotsStackCube-rf",
+        "TakePhoto-rf",
+    ]
     arms = {k: v.num_arms for k, v in S.TASKS.items()}
-    assert arms == {"LiftBarrier-rf": 2, "PlaceFood-rf": 2, "TwoRobotsStackCube-rf": 2, "CameraAlignment-rf": 3,
-                    "ThreeRobotsStackCube-rf": 3, "TakePhoto-rf": 4}
+    assert arms == {
+        "LiftBarrier-rf": 2,
+        "PlaceFood-rf": 2,
+        "TwoRobotsStackCube-rf": 2,
+        "CameraAlignment-rf": 3,
+        "ThreeRobotsStackCube-rf": 3,
+        "TakePhoto-rf": 4,
+    }
     for spec in S.TASKS.values():
         assert len(spec.camera_names) == spec.num_arms + 1 and spec.camera_names[-1] == "head_camera_global"
         assert spec.control_freq == 20 and spec.sim_freq in (20, 100)
@@ -45,10 +57,16 @@ def _rollout(env, steps: int = 25):
     spec = S.TASKS[TASK]
     rng = np.random.default_rng(0)
     for _ in range(steps):
-        env.step({f"panda-{i}": np.r_[np.asarray(a.qpos[:7]) + rng.normal(0, 0.15, 7), rng.uniform(-1, 1)]
-                  for i, a in enumerate(spec.arms)})
+        env.step(
+            {
+                f"panda-{i}": np.r_[np.asarray(a.qpos[:7]) + rng.normal(0, 0.15, 7), rng.uniform(-1, 1)]
+                for i, a in enumerate(spec.arms)
+            }
+        )
     u = env.unwrapped
-    return S.get_qpos(env), np.concatenate([np.r_[u.object_pose(k).p, u.object_pose(k).q] for k in sorted(u.objects)])
+    return S.get_qpos(env), np.concatenate(
+        [np.r_[u.object_pose(k).p, u.object_pose(k).q] for k in sorted(u.objects)]
+    )
 
 
 @pytest.mark.slow
@@ -97,8 +115,22 @@ def test_cli_tasks_lists_all():
 
 def test_cli_render_writes_rgb_and_depth(tmp_path):
     out = tmp_path / "r"
-    res = runner.invoke(app, ["render", "--task", "LiftBarrier-rf", "--seed", "2", "--out", str(out), "--width", "64",
-                              "--height", "48"])
+    res = runner.invoke(
+        app,
+        [
+            "render",
+            "--task",
+            "LiftBarrier-rf",
+            "--seed",
+            "2",
+            "--out",
+            str(out),
+            "--width",
+            "64",
+            "--height",
+            "48",
+        ],
+    )
     assert res.exit_code == 0, res.output
     assert str(out) in res.output
     for cam in S.TASKS["LiftBarrier-rf"].camera_names:

@@ -90,7 +90,9 @@ def test_grasp_and_target_frames(envs, task_id):
         assert R[:, 2] @ np.array([0, 0, -1.0]) > 0.99, f"{name}: approach must point down"
         assert abs(R[2, 1]) < 1e-3, f"{name}: closing axis must be horizontal"
         arm = u.grasp_arm(name)
-        assert R[:, 1] @ u.tcp_pose(arm).to_transformation_matrix()[:3, 1] >= 0, "closing sign not aligned with arm"
+        assert R[:, 1] @ u.tcp_pose(arm).to_transformation_matrix()[:3, 1] >= 0, (
+            "closing sign not aligned with arm"
+        )
         assert np.linalg.norm(g.p - u.object_pose(u.grasp_object(name)).p) < 0.3
     for name in u.target_names():
         assert np.all(np.isfinite(u.target_pose(name).p))
@@ -107,7 +109,9 @@ def test_camera_intrinsics_match_fov(envs, task_id):
     for c in spec.cameras:
         cam = cams[c.uid]
         f = (cam.height / 2) / np.tan(c.fovy / 2)
-        np.testing.assert_allclose(cam.K, [[f, 0, cam.width / 2], [0, f, cam.height / 2], [0, 0, 1]], atol=1e-3)
+        np.testing.assert_allclose(
+            cam.K, [[f, 0, cam.width / 2], [0, f, cam.height / 2], [0, 0, 1]], atol=1e-3
+        )
         R = cam.world_from_cam[:3, :3]
         np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-5)
 

@@ -22,7 +22,9 @@ MEAN_TOL, MAX_TOL = 5e-3, 5e-2
 
 pytestmark = [
     pytest.mark.cuda,
-    pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU (torch.cuda.is_available() is False)"),
+    pytest.mark.skipif(
+        not torch.cuda.is_available(), reason="needs a CUDA GPU (torch.cuda.is_available() is False)"
+    ),
     pytest.mark.skipif(not gsplat_available(), reason="needs gsplat: pip install 'gaudp-workbench[cuda]'"),
 ]
 
@@ -34,12 +36,22 @@ def test_torch_backend_matches_gsplat_image_and_alpha():
     ours = rasterize(g, cams, W, H, background=bg, backend="torch")
     ref = rasterize(g, cams, W, H, background=bg, backend="gsplat")
     assert ours.info["backend"] == "torch" and ref.info["backend"] == "gsplat"
-    assert ours.rgb.shape == ref.rgb.shape == (2, 3, H, W, 3) and ours.alpha.shape == ref.alpha.shape == (2, 3, H, W)
-    assert float(ref.alpha.max()) > 0.5 and float((ref.alpha > 0.01).float().mean()) > 0.05  # a non-empty scene
+    assert ours.rgb.shape == ref.rgb.shape == (2, 3, H, W, 3) and ours.alpha.shape == ref.alpha.shape == (
+        2,
+        3,
+        H,
+        W,
+    )
+    assert (
+        float(ref.alpha.max()) > 0.5 and float((ref.alpha > 0.01).float().mean()) > 0.05
+    )  # a non-empty scene
     for name in ("rgb", "alpha"):
         d = (getattr(ours, name) - getattr(ref, name)).abs()
         assert float(d.mean()) <= MEAN_TOL and float(d.max()) <= MAX_TOL, (
-            name, float(d.mean()), float(d.max()))
+            name,
+            float(d.mean()),
+            float(d.max()),
+        )
 
 
 def test_auto_picks_gsplat_for_cuda_tensors():

@@ -27,7 +27,9 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def _tear_metrics(path: Path, keep_steps: int) -> None:
     """What a kill mid-append leaves: complete lines up to `keep_steps`, then half of the next one."""
     lines = path.read_text().splitlines()
-    path.write_text("".join(ln + "\n" for ln in lines[:keep_steps]) + lines[keep_steps][: len(lines[keep_steps]) // 2])
+    path.write_text(
+        "".join(ln + "\n" for ln in lines[:keep_steps]) + lines[keep_steps][: len(lines[keep_steps]) // 2]
+    )
 
 
 def _metrics(run: Path) -> list[dict]:
@@ -62,14 +64,20 @@ def test_policy_run_in_the_saved_layout_resumes_exactly(tmp_path):
     full = train(_policy(0), data, tcfg, tmp_path / "a", seed=3, device="cpu", progress=False)
     a = tmp_path / "a"
     # what this code writes is the layout runs in progress have
-    assert sorted(p.name for p in (a / "checkpoints").iterdir()) == ["latest.json", "step_00000004", "step_00000008"]
+    assert sorted(p.name for p in (a / "checkpoints").iterdir()) == [
+        "latest.json",
+        "step_00000004",
+        "step_00000008",
+    ]
     assert json.loads((a / "checkpoints" / "latest.json").read_text()) == {"dir": "step_00000008", "step": 8}
 
     # a run in progress: killed during step 7, its latest checkpoint step 4, spelled as saved runs are
     b = tmp_path / "b"
     shutil.copytree(a, b)
     shutil.rmtree(b / "checkpoints" / "step_00000008")
-    (b / "checkpoints" / "latest.json").write_text(json.dumps({"dir": "step_00000004", "step": 4}, indent=2) + "\n")
+    (b / "checkpoints" / "latest.json").write_text(
+        json.dumps({"dir": "step_00000004", "step": 4}, indent=2) + "\n"
+    )
     (b / "summary.json").unlink()
     config = json.loads((b / "config.json").read_text())
     t = config["train"]
@@ -82,12 +90,16 @@ def test_policy_run_in_the_saved_layout_resumes_exactly(tmp_path):
     torch.save(state, state_path)
     _tear_metrics(b / "metrics.jsonl", keep_steps=6)
 
-    resumed = train(_policy(99), data, tcfg, b, seed=3, device="cpu", progress=False)  # fresh weights: all from disk
+    resumed = train(
+        _policy(99), data, tcfg, b, seed=3, device="cpu", progress=False
+    )  # fresh weights: all from disk
     assert resumed.step == 8 and resumed.checkpoint == b / "checkpoints" / "step_00000008"
     for f in ("model.safetensors", "ema.safetensors"):
         wa, wb = load_file(full.checkpoint / f), load_file(resumed.checkpoint / f)
         assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa), f
-    assert [(r["step"], r["loss"], r["lr"]) for r in _metrics(a)] == [(r["step"], r["loss"], r["lr"]) for r in _metrics(b)]
+    assert [(r["step"], r["loss"], r["lr"]) for r in _metrics(a)] == [
+        (r["step"], r["loss"], r["lr"]) for r in _metrics(b)
+    ]
     assert json.loads((b / "config.json").read_text())["train"]["steps"] == 8  # rewritten in the one spelling
 
 
@@ -116,8 +128,9 @@ class _Views:
 def _recon_cfg():
     from gaudp.recon.train import TrainConfig
 
-    return preset(ReconConfig, "tiny"), dataclasses.replace(preset(TrainConfig, "tiny"), steps=4, ckpt_every=2,
-                                                            batch_size=1)
+    return preset(ReconConfig, "tiny"), dataclasses.replace(
+        preset(TrainConfig, "tiny"), steps=4, ckpt_every=2, batch_size=1
+    )
 
 
 def _recon_weights(path: Path) -> dict:
@@ -160,7 +173,9 @@ def test_recon_run_in_the_saved_layout_resumes_exactly(tmp_path):
     train(b, tcfg, _Views(cfg), model_cfg=cfg, device="cpu", progress=False)
     wa, wb = _recon_weights(a / "final.ckpt"), _recon_weights(b / "final.ckpt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    assert [(r["step"], r["loss"], r["lr"]) for r in _metrics(a)] == [(r["step"], r["loss"], r["lr"]) for r in _metrics(b)]
+    assert [(r["step"], r["loss"], r["lr"]) for r in _metrics(a)] == [
+        (r["step"], r["loss"], r["lr"]) for r in _metrics(b)
+    ]
 
 
 def test_slim_run_in_the_saved_layout_resumes_exactly(tmp_path):
@@ -171,7 +186,9 @@ def test_slim_run_in_the_saved_layout_resumes_exactly(tmp_path):
     cfg = preset(ReconConfig, "tiny")
     torch.manual_seed(0)
     teacher = save_checkpoint(tmp_path / "teacher.ckpt", ReconModel(cfg))
-    scfg = dataclasses.replace(preset(SlimConfig, "tiny"), head_channels=8, steps=4, ckpt_every=2, batch_size=1)
+    scfg = dataclasses.replace(
+        preset(SlimConfig, "tiny"), head_channels=8, steps=4, ckpt_every=2, batch_size=1
+    )
     a, b = tmp_path / "a", tmp_path / "b"
     torch.manual_seed(0)
     distill_heads(a, teacher, _Views(cfg), scfg, device="cpu", progress=False)

@@ -81,7 +81,10 @@ def test_policy_layout_is_checkpoints_step_dirs_and_a_json_marker(tmp_path):
     assert steps.latest() is None
     path = steps.save(4, _fake_checkpoint, keep=2)
     assert path == tmp_path / "checkpoints" / "step_00000004"
-    assert json.loads((tmp_path / "checkpoints" / "latest.json").read_text()) == {"dir": "step_00000004", "step": 4}
+    assert json.loads((tmp_path / "checkpoints" / "latest.json").read_text()) == {
+        "dir": "step_00000004",
+        "step": 4,
+    }
     assert steps.latest() == path
 
 
@@ -104,8 +107,15 @@ def test_markers_written_by_hand_in_either_format_are_found(tmp_path):
     assert StepCheckpoints(rec, RECON_STEPS).latest() == rec / "step_0000030.ckpt"
 
 
-@pytest.mark.parametrize("layout, text", [(POLICY_STEPS, "[]"), (POLICY_STEPS, '{"dir": "step_'),
-                                          (RECON_STEPS, ""), (RECON_STEPS, "../elsewhere\n")])
+@pytest.mark.parametrize(
+    "layout, text",
+    [
+        (POLICY_STEPS, "[]"),
+        (POLICY_STEPS, '{"dir": "step_'),
+        (RECON_STEPS, ""),
+        (RECON_STEPS, "../elsewhere\n"),
+    ],
+)
 def test_an_unreadable_marker_is_one_corrupt_artifact_line(tmp_path, layout, text):
     steps = StepCheckpoints(tmp_path, layout)
     steps.root.mkdir(parents=True, exist_ok=True)
@@ -129,7 +139,9 @@ def test_a_marker_swap_that_fails_leaves_the_previous_latest(tmp_path, monkeypat
         with pytest.raises(OSError):
             steps.save(4, _fake_checkpoint, keep=3)
     assert steps.marker.read_bytes() == before and steps.latest() == first
-    assert not [p.name for p in steps.root.iterdir() if p.name.startswith(f".{layout.marker}")]  # no temp left
+    assert not [
+        p.name for p in steps.root.iterdir() if p.name.startswith(f".{layout.marker}")
+    ]  # no temp left
 
 
 def test_a_checkpoint_write_that_fails_is_never_marked(tmp_path):
@@ -150,7 +162,11 @@ def test_prune_keeps_the_latest_and_the_newest_others(tmp_path):
         steps.save(s, _fake_checkpoint, keep=10)
     (tmp_path / "final.ckpt").mkdir()  # not a step checkpoint: never pruned
     steps.prune(2)
-    assert sorted(p.name for p in tmp_path.glob("*.ckpt")) == ["final.ckpt", "step_0000003.ckpt", "step_0000004.ckpt"]
+    assert sorted(p.name for p in tmp_path.glob("*.ckpt")) == [
+        "final.ckpt",
+        "step_0000003.ckpt",
+        "step_0000004.ckpt",
+    ]
     steps.prune(1)
     assert sorted(p.name for p in tmp_path.glob("*.ckpt")) == ["final.ckpt", "step_0000004.ckpt"]
 
@@ -209,10 +225,24 @@ def test_every_loop_resolves_devices_with_the_one_function():
 def test_policy_train_config_reads_its_saved_spelling():
     from gaudp.policy.trainer import TrainConfig, load_train_config
 
-    saved = {"batch_size": 32, "betas": [0.95, 0.999], "cache_derived_inputs": True, "checkpoint_every": 500,
-             "ema_max": 0.9999, "ema_power": 0.75, "epochs": 100, "eps": 1e-08, "grad_clip_norm": 0.0,
-             "keep_checkpoints": 2, "lr": 0.001, "max_steps": 8000, "normalizer_batches": 4, "num_workers": 0,
-             "warmup_steps": 300, "weight_decay": 1e-06}  # a cpu-preset run's config.json "train"
+    saved = {
+        "batch_size": 32,
+        "betas": [0.95, 0.999],
+        "cache_derived_inputs": True,
+        "checkpoint_every": 500,
+        "ema_max": 0.9999,
+        "ema_power": 0.75,
+        "epochs": 100,
+        "eps": 1e-08,
+        "grad_clip_norm": 0.0,
+        "keep_checkpoints": 2,
+        "lr": 0.001,
+        "max_steps": 8000,
+        "normalizer_batches": 4,
+        "num_workers": 0,
+        "warmup_steps": 300,
+        "weight_decay": 1e-06,
+    }  # a cpu-preset run's config.json "train"
     cfg = load_train_config(saved)
     assert cfg == TrainConfig(steps=8000, ckpt_every=500, lr=1e-3, warmup_steps=300)
     written = to_dict(cfg)
@@ -238,8 +268,12 @@ def test_recon_train_config_reads_the_shipped_checkpoints_spelling():
 def test_bad_values_name_their_field():
     from gaudp.policy.trainer import TrainConfig
 
-    for kw, field in (({"ckpt_every": 0}, "ckpt_every"), ({"batch_size": 0}, "batch_size"), ({"lr": 0.0}, "lr"),
-                      ({"steps": 0, "epochs": 0}, "steps")):
+    for kw, field in (
+        ({"ckpt_every": 0}, "ckpt_every"),
+        ({"batch_size": 0}, "batch_size"),
+        ({"lr": 0.0}, "lr"),
+        ({"steps": 0, "epochs": 0}, "steps"),
+    ):
         with pytest.raises(BadInputError) as e:
             TrainConfig(**kw)
         assert e.value.field == field and "\n" not in str(e.value)

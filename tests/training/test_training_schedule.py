@@ -16,7 +16,10 @@ def test_policy_schedule_ramps_to_full_lr_on_the_last_warmup_step_then_decays_to
     # warm-up 4, 12 steps: the ramp is (step + 1) / 4; the cosine runs over steps 4..12 (8 steps)
     f = warmup_cosine(4, 12)
     expected = {
-        0: 0.25, 1: 0.5, 2: 0.75, 3: 1.0,  # ramp
+        0: 0.25,
+        1: 0.5,
+        2: 0.75,
+        3: 1.0,  # ramp
         4: 1.0,  # cosine at progress 0
         6: 0.5 * (1 + R2),  # progress 2/8 = 1/4: (1 + cos(pi/4)) / 2
         8: 0.5,  # progress 1/2
@@ -32,7 +35,10 @@ def test_recon_schedule_ramps_over_one_more_step_and_decays_to_its_floor():
     # the reconstructor loops: ramp (step + 1) / (4 + 1), floor 0.1: 0.1 + 0.9 * (1 + cos(pi p)) / 2
     f = warmup_cosine(4, 12, floor=0.1, ramp_steps=5)
     expected = {
-        0: 0.2, 1: 0.4, 2: 0.6, 3: 0.8,  # one notch below full lr at the last warm-up step
+        0: 0.2,
+        1: 0.4,
+        2: 0.6,
+        3: 0.8,  # one notch below full lr at the last warm-up step
         4: 1.0,
         6: 0.1 + 0.9 * 0.5 * (1 + R2),
         8: 0.1 + 0.9 * 0.5,  # 0.55

@@ -18,8 +18,9 @@ def served():
     started = []
 
     def start(record, **kw):
-        server, app = start_server(record, port=0, config=kw.pop("config", AppConfig(image_width=64, crop_workspace=False)),
-                                   **kw)  # the analytic table plane runs past the workspace box
+        server, app = start_server(
+            record, port=0, config=kw.pop("config", AppConfig(image_width=64, crop_workspace=False)), **kw
+        )  # the analytic table plane runs past the workspace box
         started.append((server, app))
         app.wait_idle()
         return server, app
@@ -50,7 +51,9 @@ def test_timeline_moves_everything(served):
     buf0 = app.splats.buffer.copy()
     app.step_slider.value = 5
     app.wait_idle()
-    assert app.state.step == 5 and "| step | 5 / 8 |" in app.status_md.content and md0 != app.status_md.content
+    assert (
+        app.state.step == 5 and "| step | 5 / 8 |" in app.status_md.content and md0 != app.status_md.content
+    )
     assert not np.array_equal(img0, app.frustums["head_camera_agent0"].image)
     buf5 = app.splats.buffer.copy()
     assert not np.array_equal(buf0, buf5)  # step 5 shows the field reconstructed at step 4

@@ -25,8 +25,11 @@ def _coverage(rgba: np.ndarray) -> float:
 
 
 def _launch(p):
-    return p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                             args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
+    return p.chromium.launch(
+        executable_path=CHROMIUM,
+        headless=True,
+        args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
+    )
 
 
 def _until(cond, timeout: float, what: str) -> None:
@@ -46,8 +49,11 @@ def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
     try:
         app.wait_idle()
         with playwright.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, headless=True,
-                                        args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"])
+            browser = p.chromium.launch(
+                executable_path=CHROMIUM,
+                headless=True,
+                args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
+            )
             page = browser.new_page(viewport={"width": 1000, "height": 700})
             page.goto(f"http://127.0.0.1:{server.get_port()}")
             assert ready.wait(90), "the page never opened a websocket"
@@ -60,7 +66,9 @@ def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
             with_splats = client.get_render(240, 320, transport_format="png", timeout=90)
             page.screenshot(path=str(ARTIFACTS / "workbench_step0.png"))
             app.splats.visible = False
-            deadline = time.monotonic() + 30  # under full-suite load the hide can take longer to reach the page
+            deadline = (
+                time.monotonic() + 30
+            )  # under full-suite load the hide can take longer to reach the page
             while True:
                 time.sleep(1.5)
                 without = client.get_render(240, 320, transport_format="png", timeout=90)
@@ -71,7 +79,10 @@ def test_browser_shows_gaussians_and_follows_the_timeline(lift_barrier_record):
 
             Image.fromarray(with_splats).save(ARTIFACTS / "render_with_gaussians.png")
             Image.fromarray(without).save(ARTIFACTS / "render_without_gaussians.png")
-            assert _coverage(with_splats) > _coverage(without) + 0.05, (_coverage(with_splats), _coverage(without))
+            assert _coverage(with_splats) > _coverage(without) + 0.05, (
+                _coverage(with_splats),
+                _coverage(without),
+            )
             # where the Gaussians are, the render differs from the splat-free one
             diff = np.abs(with_splats[..., :3].astype(int) - without[..., :3].astype(int)).sum(-1) > 30
             assert diff.mean() > 0.05
@@ -136,13 +147,20 @@ def test_browser_opens_on_the_field_then_a_cell_and_its_failure_in_two_clicks(tm
             free = slice(0, int(480 * (1 - 380 / 1600)))  # left of the control panel
             changed = np.abs(with_splats[..., :3].astype(int) - without[..., :3].astype(int)).sum(-1) > 30
             assert changed[:, free].mean() > 0.1, changed[:, free].mean()
-            assert _coverage(with_splats) > _coverage(without) + 0.05, (_coverage(with_splats), _coverage(without))
+            assert _coverage(with_splats) > _coverage(without) + 0.05, (
+                _coverage(with_splats),
+                _coverage(without),
+            )
             # the results view is the first tab: a row, then a failure of that row
             page.get_by_text("DP · 84/100", exact=False).first.click()
             page.get_by_text("✗ seed 1069 · failure · 500 steps").first.click()
-            _until(lambda: app.record is not rec and app.record.seed == 1069, 900, "the failure was not replayed")
+            _until(
+                lambda: app.record is not rec and app.record.seed == 1069, 900, "the failure was not replayed"
+            )
             page.get_by_text("matches the log").first.wait_for(timeout=60_000)
-            page.get_by_text("seed 1069, policy:dp, 500 steps, failure", exact=False).first.wait_for(timeout=30_000)
+            page.get_by_text("seed 1069, policy:dp, 500 steps, failure", exact=False).first.wait_for(
+                timeout=30_000
+            )
             page.screenshot(path=str(ARTIFACTS / "results_failure_open.png"))
             # the timeline moves: play from the page, and the step box in the page follows
             box = next(b for b in page.locator("input:visible").all() if b.input_value() == "0")

@@ -17,7 +17,9 @@ runner = CliRunner()
 
 def _run(*args):
     r = runner.invoke(app, list(args))
-    return r.exit_code, r.output + (str(r.exception) if r.exception and not isinstance(r.exception, SystemExit) else "")
+    return r.exit_code, r.output + (
+        str(r.exception) if r.exception and not isinstance(r.exception, SystemExit) else ""
+    )
 
 
 def test_record_from_saved_record(tmp_path):
@@ -32,25 +34,46 @@ def test_record_from_episode_store(lift_barrier_record, tmp_path):
     cams = list(rec.cameras)
     T, A = rec.num_steps, len(rec.agent_names)
     ep = Episode(
-        seed=rec.seed, success=False,
+        seed=rec.seed,
+        success=False,
         rgb={c: np.stack([s.rgb[c] for s in rec.steps]) for c in cams},
         depth={c: np.stack([s.depth[c] for s in rec.steps]) for c in cams},
         K={c: np.tile(rec.cameras[c].K, (T, 1, 1)).astype(np.float32) for c in cams},
-        world_from_cam={c: np.tile(rec.cameras[c].world_from_cam, (T, 1, 1)).astype(np.float32) for c in cams},
+        world_from_cam={
+            c: np.tile(rec.cameras[c].world_from_cam, (T, 1, 1)).astype(np.float32) for c in cams
+        },
         qpos=np.stack([s.qpos for s in rec.steps]).astype(np.float32),
         state=np.stack([s.action.reshape(-1) for s in rec.steps]).astype(np.float32),
         action=np.stack([s.action.reshape(-1) for s in rec.steps]).astype(np.float32),
     )
-    spec = StoreSpec(rec.task, "fast", A, {c: (rec.cameras[c].height, rec.cameras[c].width) for c in cams},
-                     [f"head_camera_agent{i}" for i in range(A)])
+    spec = StoreSpec(
+        rec.task,
+        "fast",
+        A,
+        {c: (rec.cameras[c].height, rec.cameras[c].width) for c in cams},
+        [f"head_camera_agent{i}" for i in range(A)],
+    )
     store = EpisodeStore.create_or_open(tmp_path / "store", spec)
     store.write_episode(ep)
     out_rrd, out_npz = tmp_path / "x.rrd", tmp_path / "x.npz"
-    code, out = _run("record", "--store", str(tmp_path / "store"), "--episode", "0", "--out", str(out_rrd),
-                     "--npz", str(out_npz), "--gaussians-every", "3")
+    code, out = _run(
+        "record",
+        "--store",
+        str(tmp_path / "store"),
+        "--episode",
+        "0",
+        "--out",
+        str(out_rrd),
+        "--npz",
+        str(out_npz),
+        "--gaussians-every",
+        "3",
+    )
     assert code == 0, out
     back = load_record(out_npz)
-    assert back.source == "dataset" and back.num_steps == T and back.meta["agent_base_poses"].shape == (A, 4, 4)
+    assert (
+        back.source == "dataset" and back.num_steps == T and back.meta["agent_base_poses"].shape == (A, 4, 4)
+    )
     assert [s.gaussians is not None for s in back.steps] == [t % 3 == 0 for t in range(T)]
     np.testing.assert_array_equal(back.steps[2].rgb[cams[0]], rec.steps[2].rgb[cams[0]])
     ents = set(RrdReader(str(out_rrd)).store().schema().entity_paths())

@@ -49,7 +49,9 @@ class StubHost:
 def _frames(record, state: ViewState, config: AppConfig):
     """Every step, with finite executed and chunk paths (the record's own need kinematics to compute)."""
     T, A = record.num_steps, len(record.agent_names)
-    executed = np.stack([np.linspace([-0.3 + 0.2 * a, 0.0, 0.1], [0.1 * a, 0.2, 0.3], T) for a in range(A)], 1)
+    executed = np.stack(
+        [np.linspace([-0.3 + 0.2 * a, 0.0, 0.1], [0.1 * a, 0.2, 0.3], T) for a in range(A)], 1
+    )
     field = views.gaussian_steps(record)
     for t in range(T):
         chunk = executed[t][:, None] + np.linspace(0.0, 0.1, 4)[None, :, None] if t % 2 == 0 else None
@@ -58,8 +60,9 @@ def _frames(record, state: ViewState, config: AppConfig):
 
 def _own_names(panel: Panel) -> set[str]:
     """What app.<name> may resolve to this panel: its public attributes, less the hooks every panel has."""
-    return ({n for n in vars(panel) if not n.startswith("_")}
-            | {n for n in dir(type(panel)) if not n.startswith("_") and not hasattr(Panel, n)})
+    return {n for n in vars(panel) if not n.startswith("_")} | {
+        n for n in dir(type(panel)) if not n.startswith("_") and not hasattr(Panel, n)
+    }
 
 
 def protocol_problems(factories) -> list[str]:

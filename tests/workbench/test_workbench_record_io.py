@@ -10,14 +10,25 @@ from workbench.app.record_io import load_record, save_record
 
 
 def _assert_same(a, b):
-    assert (a.task, a.seed, a.success, a.source, a.agent_names) == (b.task, b.seed, b.success, b.source, b.agent_names)
+    assert (a.task, a.seed, a.success, a.source, a.agent_names) == (
+        b.task,
+        b.seed,
+        b.success,
+        b.source,
+        b.agent_names,
+    )
     assert list(a.cameras) == list(b.cameras)
     for n in a.cameras:
         np.testing.assert_array_equal(a.cameras[n].K, b.cameras[n].K)
         np.testing.assert_array_equal(a.cameras[n].world_from_cam, b.cameras[n].world_from_cam)
     assert a.num_steps == b.num_steps
     for s, t in zip(a.steps, b.steps, strict=True):
-        assert (s.step, s.success, s.policy_latency_s, s.info) == (t.step, t.success, t.policy_latency_s, t.info)
+        assert (s.step, s.success, s.policy_latency_s, s.info) == (
+            t.step,
+            t.success,
+            t.policy_latency_s,
+            t.info,
+        )
         for n in s.rgb:
             np.testing.assert_array_equal(s.rgb[n], t.rgb[n])
             np.testing.assert_array_equal(s.depth[n], t.depth[n])
@@ -43,7 +54,9 @@ def test_round_trip_is_exact(tmp_path):
     _assert_same(rec, back)
     assert back.meta["nested"]["list"] == [1, "two", 3.5]
     assert back.meta["nested"]["arr"].dtype == np.int16
-    np.testing.assert_array_equal(back.meta["recon"]["gt"]["head_camera_agent0"], rec.meta["recon"]["gt"]["head_camera_agent0"])
+    np.testing.assert_array_equal(
+        back.meta["recon"]["gt"]["head_camera_agent0"], rec.meta["recon"]["gt"]["head_camera_agent0"]
+    )
     assert [p.name for p in tmp_path.iterdir()] == ["ep.npz"]  # atomic: no temp file left behind
 
 
@@ -66,8 +79,10 @@ def test_bad_files_raise_corrupt_artifact(tmp_path):
     with np.load(good) as z:
         arrays = {k: z[k] for k in z.files}
     header = json.loads(bytes(arrays["__header__"]).decode())
-    for mutate, name in ((lambda h: h.update(version=99), "ver.npz"),
-                         (lambda h: h["steps"][0].update(qpos={"__array__": "nope"}), "missing.npz")):
+    for mutate, name in (
+        (lambda h: h.update(version=99), "ver.npz"),
+        (lambda h: h["steps"][0].update(qpos={"__array__": "nope"}), "missing.npz"),
+    ):
         h = json.loads(json.dumps(header))
         mutate(h)
         np.savez(tmp_path / name, **{**arrays, "__header__": np.frombuffer(json.dumps(h).encode(), np.uint8)})

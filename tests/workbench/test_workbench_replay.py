@@ -28,11 +28,14 @@ def cache(tmp_path_factory):
     return tmp_path_factory.mktemp("replays")
 
 
-@pytest.mark.parametrize(("cell", "seed", "success", "steps", "first"), [
-    ("LiftBarrier-rf/dp", 1012, True, 53, 52),  # the evaluated checkpoint itself (a float16 export)
-    ("LiftBarrier-rf/dp", 1069, False, 500, None),  # a failure: the whole step limit
-    ("LiftBarrier-rf/gaudp", 1058, True, 53, 52),  # the float16 export of the evaluated float32 run
-])
+@pytest.mark.parametrize(
+    ("cell", "seed", "success", "steps", "first"),
+    [
+        ("LiftBarrier-rf/dp", 1012, True, 53, 52),  # the evaluated checkpoint itself (a float16 export)
+        ("LiftBarrier-rf/dp", 1069, False, 500, None),  # a failure: the whole step limit
+        ("LiftBarrier-rf/gaudp", 1058, True, 53, 52),  # the float16 export of the evaluated float32 run
+    ],
+)
 def test_a_replay_reproduces_the_logged_outcome_and_step_count(cache, cell, seed, success, steps, first):
     source = ResultsSource(LB_FRAMES, cache)
     c = source.cell(cell)
@@ -46,14 +49,20 @@ def test_a_replay_reproduces_the_logged_outcome_and_step_count(cache, cell, seed
     assert rec.meta["replay"]["matches"] and rec.meta["replay"]["logged"]["steps"] == steps
     assert all(set(s.rgb) == set(rec.cameras) and len(rec.cameras) == 3 for s in rec.steps)  # every camera
     calls = [s for s in rec.steps if s.predicted_chunk is not None]
-    assert len(calls) == -(-steps // 6) and all(s.gaussians is not None for s in calls)  # a chunk every Ta = 6
+    assert len(calls) == -(-steps // 6) and all(
+        s.gaussians is not None for s in calls
+    )  # a chunk every Ta = 6
     if cell.endswith("gaudp"):
-        assert "float16 export of the evaluated run" in rec.meta["replay"]["checkpoint"] or \
-            rec.meta["replay"]["rule"] == "recorded"
+        assert (
+            "float16 export of the evaluated run" in rec.meta["replay"]["checkpoint"]
+            or rec.meta["replay"]["rule"] == "recorded"
+        )
         assert set(calls[0].dispatched) >= {"agent0/colour", "agent1/depth"}
         assert calls[0].info["gaussians_model"] == "finetuned"
     else:
-        assert calls[0].info["gaussians_model"] == "depth"  # the simulator's depth: DP has no field of its own
+        assert (
+            calls[0].info["gaussians_model"] == "depth"
+        )  # the simulator's depth: DP has no field of its own
 
     # opened again, by a new source on the same cache folder: read from disk, nothing simulated
     mtime = rep.path.stat().st_mtime_ns
@@ -65,22 +74,53 @@ def test_a_replay_reproduces_the_logged_outcome_and_step_count(cache, cell, seed
 
 def test_record_compare_writes_one_ab_recording(cache, tmp_path):
     out = tmp_path / "ab.rrd"
-    dp, gaudp = ROOT / "checkpoints" / "dp_LiftBarrier-rf_cpu", ROOT / "checkpoints" / "gaudp_LiftBarrier-rf_cpu"
-    res = invoke(["record", "--compare", str(dp), str(gaudp), "--task", "LiftBarrier-rf", "--seed", "1058",
-                  "--inference-steps", "10", "--device", "cpu", "--cache-dir", str(cache), "--out", str(out)])
+    dp, gaudp = (
+        ROOT / "checkpoints" / "dp_LiftBarrier-rf_cpu",
+        ROOT / "checkpoints" / "gaudp_LiftBarrier-rf_cpu",
+    )
+    res = invoke(
+        [
+            "record",
+            "--compare",
+            str(dp),
+            str(gaudp),
+            "--task",
+            "LiftBarrier-rf",
+            "--seed",
+            "1058",
+            "--inference-steps",
+            "10",
+            "--device",
+            "cpu",
+            "--cache-dir",
+            str(cache),
+            "--out",
+            str(out),
+        ]
+    )
     assert res.exit_code == 0, res.output
     assert "A: policy:dp, success in 57 steps" in res.output  # as the DP cell logged seed 1058
     assert "B: policy:gaudp, success in" in res.output
     reader = RrdReader(str(out))
     assert len(reader.blueprints()) == 1
     ents = set(reader.store().schema().entity_paths())
-    assert {"/world/A/pred", "/world/B/gaussians/finetuned", "/world/A/gaussians/depth",
-            "/cams/head_camera_global/A/pred_B", "/cams/head_camera_global/B/pred_A", "/legend"} <= ents
+    assert {
+        "/world/A/pred",
+        "/world/B/gaussians/finetuned",
+        "/world/A/gaussians/depth",
+        "/cams/head_camera_global/A/pred_B",
+        "/cams/head_camera_global/B/pred_A",
+        "/legend",
+    } <= ents
 
 
 def test_compare_tab_plays_two_policies_on_one_timeline(cache):
-    server, app = start_server(tiny_record(task="LiftBarrier-rf"), port=0, config=AppConfig(image_width=96),
-                               results=ResultsSource(LB_FRAMES, cache))
+    server, app = start_server(
+        tiny_record(task="LiftBarrier-rf"),
+        port=0,
+        config=AppConfig(image_width=96),
+        results=ResultsSource(LB_FRAMES, cache),
+    )
     try:
         app.wait_idle()
         deadline = time.monotonic() + 300
@@ -103,7 +143,9 @@ def test_compare_tab_plays_two_policies_on_one_timeline(cache):
             assert (np.abs(img.astype(int) - colour).sum(-1) < 40).sum() > 4
         app.swap()  # B on the page (its depth field in 3-D), A now the other, same step
         app.wait_idle()
-        assert app.record.source == "policy:dp" and app.other.source == "policy:gaudp" and app.state.step == 20
+        assert (
+            app.record.source == "policy:dp" and app.other.source == "policy:gaudp" and app.state.step == 20
+        )
     finally:
         app.close()
         server.stop()

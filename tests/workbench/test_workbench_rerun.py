@@ -39,8 +39,12 @@ def test_rrd_round_trip_entities_and_counts(tmp_path):
     store = reader.store()
     ents = set(store.schema().entity_paths())
     for cam in rec.cameras:
-        assert {f"/world/cams/{cam}", f"/world/cams/{cam}/rgb", f"/world/cams/{cam}/depth",
-                f"/world/cams/{cam}/pred"} <= ents
+        assert {
+            f"/world/cams/{cam}",
+            f"/world/cams/{cam}/rgb",
+            f"/world/cams/{cam}/depth",
+            f"/world/cams/{cam}/pred",
+        } <= ents
         assert _rows(store, f"/world/cams/{cam}/rgb")[0] == list(range(T))
         assert _rows(store, f"/world/cams/{cam}/pred")[0] == [0, 4, 8]
     for a in rec.agent_names:

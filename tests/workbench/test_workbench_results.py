@@ -57,9 +57,9 @@ def test_ab_image_draws_each_chunk_in_its_colour_on_both_pictures():
     for x0 in (0, half):  # both pictures
         centre = img[H, x0 + half // 2]
         np.testing.assert_allclose(centre, cv.COMPARE_COLORS[0], atol=40)
-        right = img[: 2 * H, x0 + half // 2 + 4: x0 + half]
+        right = img[: 2 * H, x0 + half // 2 + 4 : x0 + half]
         assert (np.abs(right.astype(int) - cv.COMPARE_COLORS[1]).sum(-1) < 60).any()
-    assert img[2 * H:].max() > 200  # the legend strip has text
+    assert img[2 * H :].max() > 200  # the legend strip has text
 
 
 @pytest.fixture
@@ -67,8 +67,12 @@ def results_app(tmp_path):
     started = []
 
     def start(record):
-        server, app = start_server(record, port=0, config=AppConfig(image_width=64),
-                                   results=ResultsSource(LB_FRAMES, tmp_path / "cache"))
+        server, app = start_server(
+            record,
+            port=0,
+            config=AppConfig(image_width=64),
+            results=ResultsSource(LB_FRAMES, tmp_path / "cache"),
+        )
         started.append((server, app))
         app.wait_idle()
         return app
@@ -83,8 +87,13 @@ def test_results_tab_lists_every_cell_and_a_cell_its_episodes_failures_first(res
     app = results_app(tiny_record(task="LiftBarrier-rf"))
     app.loader.join(240)
     names = list(app.row_buttons)
-    assert names == ["LiftBarrier-rf/dp", "LiftBarrier-rf/dp@ddpm100", "LiftBarrier-rf/gaudp",
-                     "LiftBarrier-rf/gaudp@ddpm100", "LiftBarrier-rf/gaudp-unify_coords"]
+    assert names == [
+        "LiftBarrier-rf/dp",
+        "LiftBarrier-rf/dp@ddpm100",
+        "LiftBarrier-rf/gaudp",
+        "LiftBarrier-rf/gaudp@ddpm100",
+        "LiftBarrier-rf/gaudp-unify_coords",
+    ]
     assert app.row_buttons["LiftBarrier-rf/gaudp"].label == "GauDP · 94/100 [88–97%] · paper 72%"
     assert "5 evaluations" in app.results_md.content
     app.select(app.results.cell("LiftBarrier-rf/gaudp"))
@@ -111,7 +120,10 @@ def test_compare_tab_offers_every_policy_of_the_task(results_app):
     assert not app.compare_button.disabled and app.swap_button.disabled  # nothing to swap before a comparison
     assert app.start("no such policy", b.label, 1012) is None and "Pick A and B" in app.legend_md.content
     shown = tiny_record(task="LiftBarrier-rf")  # a replay of the GauDP cell on show: A follows it
-    shown.meta["replay"] = {"cell": "LiftBarrier-rf/gaudp", "ckpt": str(ROOT / "checkpoints" / "gaudp_LiftBarrier-rf_cpu")}
+    shown.meta["replay"] = {
+        "cell": "LiftBarrier-rf/gaudp",
+        "ckpt": str(ROOT / "checkpoints" / "gaudp_LiftBarrier-rf_cpu"),
+    }
     app.set_record(shown)
     assert app.a_dropdown.value == "GauDP (cpu-lb-frames) · checkpoints/gaudp_LiftBarrier-rf_cpu"
     assert app.choice(app.b_dropdown.value).ckpt != app.choice(app.a_dropdown.value).ckpt
@@ -158,15 +170,30 @@ def test_compare_rrd_holds_both_policies_on_one_timeline(tmp_path):
     store = reader.store()
     ents = set(store.schema().entity_paths())
     cam = "head_camera_agent0"
-    assert {"/world/A/gaussians/finetuned", "/world/B/gaussians/finetuned", "/world/A/pred", "/world/B/pred",
-            f"/cams/{cam}/A/rgb", f"/cams/{cam}/B/rgb", f"/cams/{cam}/A/pred_B", f"/cams/{cam}/B/pred_A",
-            "/legend", "/metrics/A/success"} <= ents
-    assert _rows(store, f"/cams/{cam}/A/rgb") == list(range(6)) and _rows(store, f"/cams/{cam}/B/rgb") == list(range(9))
+    assert {
+        "/world/A/gaussians/finetuned",
+        "/world/B/gaussians/finetuned",
+        "/world/A/pred",
+        "/world/B/pred",
+        f"/cams/{cam}/A/rgb",
+        f"/cams/{cam}/B/rgb",
+        f"/cams/{cam}/A/pred_B",
+        f"/cams/{cam}/B/pred_A",
+        "/legend",
+        "/metrics/A/success",
+    } <= ents
+    assert _rows(store, f"/cams/{cam}/A/rgb") == list(range(6)) and _rows(
+        store, f"/cams/{cam}/B/rgb"
+    ) == list(range(9))
     assert _rows(store, "/world/B/pred") == [0, 4, 8]
     assert _rows(store, f"/cams/{cam}/A/pred_B") == [0, 4]  # B's chunks drawn into A's picture while A lasts
     assert _rows(store, f"/cams/{cam}/B/pred_A") == [0, 4]
-    legend = " ".join(str(t) for c in store.stream().collect().stream() if c.entity_path == "/legend"
-                      for t in c.to_record_batch().column("TextDocument:text").to_pylist())
+    legend = " ".join(
+        str(t)
+        for c in store.stream().collect().stream()
+        if c.entity_path == "/legend"
+        for t in c.to_record_batch().column("TextDocument:text").to_pylist()
+    )
     assert "dp · run-a" in legend and "gaudp · run-b" in legend
     with pytest.raises(BadInputError, match="need the same"):
         write_compare_rrd(a, analytic_record(T=3, seed=1), tmp_path / "x.rrd")

@@ -73,7 +73,9 @@ def test_fields_grids_and_panel(annotated, two_models):
             cam = rec.cameras[f"head_camera_agent{a}"]
             assert _pixel_error(grids[a]["position"], cam, h, w).max() < 0.05
             if a == 0:
-                np.testing.assert_allclose(grids[a]["position"], ft["means"][a], atol=2e-3)  # float16 at <= 4 m
+                np.testing.assert_allclose(
+                    grids[a]["position"], ft["means"][a], atol=2e-3
+                )  # float16 at <= 4 m
             else:
                 assert _pixel_error(ft["means"][a], cam, h, w).mean() > 1.0  # view 0's frame is not agent a's
     assert views.models_at(rec.steps[1]) == {} and rec.steps[1].dispatched is None
@@ -104,7 +106,8 @@ def test_record_round_trip_app_toggle_and_rrd(annotated, tmp_path):
     path = save_record(annotated, tmp_path / "sample.npz", compress=True)
     back = load_record(path)
     assert back.meta["recon"]["metrics"]["finetuned"]["psnr"] == pytest.approx(
-        annotated.meta["recon"]["metrics"]["finetuned"]["psnr"])
+        annotated.meta["recon"]["metrics"]["finetuned"]["psnr"]
+    )
     server, app = start_server(back, port=0, config=AppConfig(image_width=64))
     try:
         app.wait_idle()
@@ -125,8 +128,11 @@ def test_record_round_trip_app_toggle_and_rrd(annotated, tmp_path):
     from rerun.chunk import RrdReader
 
     ents = set(RrdReader(rrd).store().schema().entity_paths())
-    assert {"/world/gaussians/pretrained", "/world/gaussians/finetuned",
-            "/recon/renders/finetuned/head_camera_global"} <= ents
+    assert {
+        "/world/gaussians/pretrained",
+        "/world/gaussians/finetuned",
+        "/recon/renders/finetuned/head_camera_global",
+    } <= ents
 
 
 def test_bad_inputs(lift_barrier_record, two_models):
@@ -152,15 +158,35 @@ def test_record_cli_adds_reconstructions(lift_barrier_record, two_models, tmp_pa
     pre = save_checkpoint(tmp_path / "pre.ckpt", two_models["pretrained"])
     ft = save_checkpoint(tmp_path / "ft.ckpt", two_models["finetuned"])
     out_npz, out_rrd = tmp_path / "out.npz", tmp_path / "out.rrd"
-    r = CliRunner().invoke(app, ["record", "--record", str(npz), "--recon-a", str(pre), "--recon-b", str(ft),
-                                 "--every", "3", "--npz", str(out_npz), "--out", str(out_rrd), "--device", "cpu"])
+    r = CliRunner().invoke(
+        app,
+        [
+            "record",
+            "--record",
+            str(npz),
+            "--recon-a",
+            str(pre),
+            "--recon-b",
+            str(ft),
+            "--every",
+            "3",
+            "--npz",
+            str(out_npz),
+            "--out",
+            str(out_rrd),
+            "--device",
+            "cpu",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "pretrained PSNR" in r.output and "finetuned PSNR" in r.output
     back = load_record(out_npz)
     assert [i for i, s in enumerate(back.steps) if views.models_at(s)] == [0, 3]
     assert back.meta["recon"]["checkpoints"] == {"pretrained": str(pre), "finetuned": str(ft)}
-    r = CliRunner().invoke(app, ["record", "--record", str(npz), "--recon-b", str(tmp_path / "missing.ckpt"),
-                                 "--out", str(out_rrd)])
+    r = CliRunner().invoke(
+        app,
+        ["record", "--record", str(npz), "--recon-b", str(tmp_path / "missing.ckpt"), "--out", str(out_rrd)],
+    )
     assert r.exit_code == 2 and "--recon-b" in r.output
     r = CliRunner().invoke(app, ["record", "--rollout", "--out", str(out_rrd)])
     assert r.exit_code == 2 and "--task" in r.output

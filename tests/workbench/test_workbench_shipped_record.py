@@ -29,4 +29,6 @@ def test_dispatched_positions_reproject_onto_their_own_pixels(path):
             uv = uv[..., :2] / uv[..., 2:]
             ys, xs = np.mgrid[0:h, 0:w]
             err = np.linalg.norm(uv - np.stack([xs + 0.5, ys + 0.5], -1), axis=-1)[opaque]
-            assert np.median(err) <= 1.0, f"{path.name} agent {a}: median {np.median(err):.1f} px off its own pixels"
+            assert np.median(err) <= 1.0, (
+                f"{path.name} agent {a}: median {np.median(err):.1f} px off its own pixels"
+            )

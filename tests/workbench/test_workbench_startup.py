@@ -15,8 +15,14 @@ from tests.helpers.paths import ROOT
 
 
 def _run(code: str) -> str:
-    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, capture_output=True, text=True,
-                         timeout=240, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin"})
+    out = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin"},
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     return out.stdout
 

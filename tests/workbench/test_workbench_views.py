@@ -12,7 +12,9 @@ def test_covariances_match_the_library_type():
     rng = np.random.default_rng(0)
     q = rng.normal(size=(50, 4)).astype(np.float32)
     s = rng.uniform(0.001, 0.05, (50, 3)).astype(np.float32)
-    g = Gaussians(torch.zeros(50, 3), torch.from_numpy(q), torch.from_numpy(s), torch.ones(50), torch.ones(50, 3))
+    g = Gaussians(
+        torch.zeros(50, 3), torch.from_numpy(q), torch.from_numpy(s), torch.ones(50), torch.ones(50, 3)
+    )
     np.testing.assert_allclose(views.covariances_np(q, s), g.covariances().numpy(), atol=1e-7)
 
 
@@ -47,8 +49,9 @@ def test_splat_arrays_frame_threshold_colouring_and_cap():
     c2, cov2, _, _ = views.splat_arrays(g, T, 0.0)
     np.testing.assert_allclose(c2, c @ T[:3, :3].T + T[:3, 3], atol=1e-5)
     assert cov.dtype == np.float16  # what viser sends
-    np.testing.assert_allclose(cov2.astype(np.float32), T[:3, :3] @ cov.astype(np.float32) @ T[:3, :3].T,
-                               atol=1e-7, rtol=2e-3)
+    np.testing.assert_allclose(
+        cov2.astype(np.float32), T[:3, :3] @ cov.astype(np.float32) @ T[:3, :3].T, atol=1e-7, rtol=2e-3
+    )
     g2 = {k: v.copy() for k, v in g.items()}
     g2["opacities"][0] = 0.01
     assert len(views.splat_arrays(g2, None, 0.05)[0]) == n // 2

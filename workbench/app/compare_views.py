@@ -26,10 +26,19 @@ def pad_record(record: EpisodeRecord, num_steps: int) -> EpisodeRecord:
         return record
     last = record.steps[-1]
     info = {k: v for k, v in last.info.items() if k != "failure"}
-    held = [dataclasses.replace(last, step=last.step + 1 + i, predicted_chunk=None, gaussians=None,
-                                gaussians_frame_world_from=None, dispatched=None, policy_latency_s=None,
-                                info={**info, "held_from": last.step})
-            for i in range(num_steps - record.num_steps)]
+    held = [
+        dataclasses.replace(
+            last,
+            step=last.step + 1 + i,
+            predicted_chunk=None,
+            gaussians=None,
+            gaussians_frame_world_from=None,
+            dispatched=None,
+            policy_latency_s=None,
+            info={**info, "held_from": last.step},
+        )
+        for i in range(num_steps - record.num_steps)
+    ]
     return dataclasses.replace(record, steps=[*record.steps, *held], meta=dict(record.meta))
 
 
@@ -44,17 +53,27 @@ def _draw_label(img: np.ndarray, text: str, color: np.ndarray, origin: tuple[int
     (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
     x, y = origin
     cv2.rectangle(img, (x - 2, y - h - 3), (x + w + 2, y + base), (20, 20, 20), -1)
-    cv2.putText(img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, tuple(int(c) for c in color), 1, cv2.LINE_AA)
+    cv2.putText(
+        img, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, scale, tuple(int(c) for c in color), 1, cv2.LINE_AA
+    )
 
 
-def ab_image(camera: Camera, images: tuple[np.ndarray, np.ndarray], chunks: tuple[np.ndarray | None, np.ndarray | None],
-             width: int, labels: tuple[str, str] = NAMES) -> np.ndarray:
+def ab_image(
+    camera: Camera,
+    images: tuple[np.ndarray, np.ndarray],
+    chunks: tuple[np.ndarray | None, np.ndarray | None],
+    width: int,
+    labels: tuple[str, str] = NAMES,
+) -> np.ndarray:
     """One camera, both policies side by side (A left, B right), each picture with both predicted chunks
     ((A, Ta, 3) world paths or None) in the policies' colours, and a legend strip underneath."""
     half = max(16, width // 2)
     scale = half / camera.width
     thick = max(1, half // 128)
-    paths = [[views.project_path(camera, p) * scale for p in chunk] if chunk is not None else [] for chunk in chunks]
+    paths = [
+        [views.project_path(camera, p) * scale for p in chunk] if chunk is not None else []
+        for chunk in chunks
+    ]
     cols = [[COMPARE_COLORS[i]] * len(p) for i, p in enumerate(paths)]
     halves = []
     for i, img in enumerate(images):
@@ -85,7 +104,11 @@ def outcome(record: EpisodeRecord) -> str:
     """'success at step 52' or 'failure after 500 steps' (of the record before any holding)."""
     real = [s for s in record.steps if "held_from" not in s.info]
     first = next((s.step for s in real if s.success), None)
-    return f"success at step {first}" if record.success and first is not None else f"failure after {len(real)} steps"
+    return (
+        f"success at step {first}"
+        if record.success and first is not None
+        else f"failure after {len(real)} steps"
+    )
 
 
 def legend_markdown(labels: tuple[str, str], records: tuple[EpisodeRecord, EpisodeRecord]) -> str:

@@ -21,8 +21,13 @@ def _rotmat_to_wxyz(R: np.ndarray) -> np.ndarray:
 
 
 def gaussians_from_depth(
-    rgb: np.ndarray, depth: np.ndarray, camera: Camera, stride: int = 1, frame: str = "world",
-    world_from_frame: np.ndarray | None = None, opacity: float = 0.9,
+    rgb: np.ndarray,
+    depth: np.ndarray,
+    camera: Camera,
+    stride: int = 1,
+    frame: str = "world",
+    world_from_frame: np.ndarray | None = None,
+    opacity: float = 0.9,
 ) -> dict[str, np.ndarray]:
     """Back-project every `stride`-th pixel. rgb (H, W, 3) uint8, depth (H, W) metres (0 = no hit).
 
@@ -32,8 +37,10 @@ def gaussians_from_depth(
     depth, times stride) so the splats tile the surface without holes.
     """
     if rgb.ndim != 3 or rgb.shape[2] != 3 or depth.shape != rgb.shape[:2]:
-        raise BadInputError(f"gaussians_from_depth: rgb (H, W, 3) and depth (H, W) expected, got "
-                            f"{rgb.shape} and {depth.shape}")
+        raise BadInputError(
+            f"gaussians_from_depth: rgb (H, W, 3) and depth (H, W) expected, got "
+            f"{rgb.shape} and {depth.shape}"
+        )
     if stride < 1:
         raise BadInputError(f"gaussians_from_depth stride: expected >= 1, got {stride}")
     K = np.asarray(camera.K, dtype=np.float64)

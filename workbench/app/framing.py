@@ -29,7 +29,9 @@ def field_box(record: EpisodeRecord, opacity_min: float = 0.05) -> tuple[np.ndar
         if not models:
             continue
         g = models.get(views.DEFAULT_MODEL) or next(iter(models.values()))
-        centres = views.splat_arrays(g, s.gaussians_frame_world_from, opacity_min, crop=views.WORKSPACE_BOUNDS)[0]
+        centres = views.splat_arrays(
+            g, s.gaussians_frame_world_from, opacity_min, crop=views.WORKSPACE_BOUNDS
+        )[0]
         if len(centres) >= 20:
             lo, hi = np.percentile(centres, 5, axis=0), np.percentile(centres, 95, axis=0)
         break
@@ -49,8 +51,9 @@ def _ndc(points: np.ndarray, eye: np.ndarray, target: np.ndarray, aspect: float)
     return np.stack([(v @ r) / (z * ty * aspect), (v @ u) / (z * ty)], -1)
 
 
-def opening_view(record: EpisodeRecord, look_at=None, page: tuple[int, int] = PAGE,
-                 panel_px: int = PANEL_PX) -> tuple[np.ndarray, np.ndarray] | None:
+def opening_view(
+    record: EpisodeRecord, look_at=None, page: tuple[int, int] = PAGE, panel_px: int = PANEL_PX
+) -> tuple[np.ndarray, np.ndarray] | None:
     """(eye, target) of the opening view, or None for a record without cameras."""
     cams = record.cameras
     name = next((n for n in cams if "global" in n), next(iter(cams), None))
@@ -77,6 +80,10 @@ def opening_view(record: EpisodeRecord, look_at=None, page: tuple[int, int] = PA
             target = target + r * ((ndc[:, 0].min() + ndc[:, 0].max()) / 2 - want[0]) * dist * half_width
         eye = target + dist * d
         ndc = _ndc(corners, eye, target, aspect)
-        if ndc[:, 0].min() >= -0.97 and ndc[:, 0].max() <= right_edge - 0.03 and np.abs(ndc[:, 1]).max() <= 0.9:
+        if (
+            ndc[:, 0].min() >= -0.97
+            and ndc[:, 0].max() <= right_edge - 0.03
+            and np.abs(ndc[:, 1]).max() <= 0.9
+        ):
             return eye, target
     return centre + 8.0 * d, centre

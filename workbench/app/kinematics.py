@@ -102,7 +102,9 @@ def _to_world(points_base: np.ndarray, poses: np.ndarray) -> np.ndarray:
 
 def needs_fk(record: EpisodeRecord) -> bool:
     """Whether some step has joint values but no stored TCP position (store replays)."""
-    return any(s.qpos is not None and not (s.info and s.info.get("tcp_pos") is not None) for s in record.steps)
+    return any(
+        s.qpos is not None and not (s.info and s.info.get("tcp_pos") is not None) for s in record.steps
+    )
 
 
 def executed_ee_path(record: EpisodeRecord, use_fk: bool = True) -> np.ndarray:

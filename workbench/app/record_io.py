@@ -25,8 +25,15 @@ VERSION = 1
 _HEADER = "__header__"
 _ARRAY = "__array__"
 _STEP_FIELDS = (
-    "rgb", "depth", "qpos", "action", "predicted_chunk", "gaussians", "gaussians_frame_world_from",
-    "dispatched", "info",
+    "rgb",
+    "depth",
+    "qpos",
+    "action",
+    "predicted_chunk",
+    "gaussians",
+    "gaussians_frame_world_from",
+    "dispatched",
+    "info",
 )
 
 
@@ -77,22 +84,35 @@ def record_to_tree(record: EpisodeRecord) -> tuple[dict, dict[str, np.ndarray]]:
     for name, cam in record.cameras.items():
         cams[name] = {
             "K": _pack(np.asarray(cam.K, dtype=np.float64), f"cameras/{name}/K", arrays),
-            "world_from_cam": _pack(np.asarray(cam.world_from_cam, dtype=np.float64),
-                                    f"cameras/{name}/world_from_cam", arrays),
-            "width": int(cam.width), "height": int(cam.height), "name": cam.name,
+            "world_from_cam": _pack(
+                np.asarray(cam.world_from_cam, dtype=np.float64), f"cameras/{name}/world_from_cam", arrays
+            ),
+            "width": int(cam.width),
+            "height": int(cam.height),
+            "name": cam.name,
         }
     steps = []
     for i, s in enumerate(record.steps):
-        entry: dict[str, Any] = {"step": int(s.step), "success": bool(s.success),
-                                 "policy_latency_s": None if s.policy_latency_s is None else float(s.policy_latency_s)}
+        entry: dict[str, Any] = {
+            "step": int(s.step),
+            "success": bool(s.success),
+            "policy_latency_s": None if s.policy_latency_s is None else float(s.policy_latency_s),
+        }
         for f in _STEP_FIELDS:
             entry[f] = _pack(getattr(s, f), f"steps/{i}/{f}", arrays)
         steps.append(entry)
     header = {
-        "format": FORMAT, "version": VERSION, "package_versions": package_versions(), "task": record.task,
+        "format": FORMAT,
+        "version": VERSION,
+        "package_versions": package_versions(),
+        "task": record.task,
         "seed": int(record.seed),
-        "agent_names": list(record.agent_names), "success": bool(record.success), "source": record.source,
-        "cameras": cams, "meta": _pack(record.meta, "meta", arrays), "steps": steps,
+        "agent_names": list(record.agent_names),
+        "success": bool(record.success),
+        "source": record.source,
+        "cameras": cams,
+        "meta": _pack(record.meta, "meta", arrays),
+        "steps": steps,
     }
     return header, arrays
 
@@ -133,8 +153,9 @@ def tree_to_record(header: dict, arrays: dict[str, np.ndarray], where: str = "re
         raise CorruptArtifactError(f"{where}: header format is not {FORMAT!r}")
     v = header.get("version")
     if isinstance(v, int) and v > VERSION:
-        raise CorruptArtifactError(f"{where}: record format version {v} is newer than this code reads ({VERSION}); "
-                                   "upgrade gaudp")
+        raise CorruptArtifactError(
+            f"{where}: record format version {v} is newer than this code reads ({VERSION}); upgrade gaudp"
+        )
     if v != VERSION:
         raise CorruptArtifactError(f"{where}: record version {v!r}, this code reads {VERSION}")
     try:
@@ -144,21 +165,28 @@ def tree_to_record(header: dict, arrays: dict[str, np.ndarray], where: str = "re
             T = np.asarray(_unpack(c["world_from_cam"], arrays, where), dtype=np.float64)
             if K.shape != (3, 3) or T.shape != (4, 4):
                 raise CorruptArtifactError(f"{where}: camera {name!r} has K {K.shape} / pose {T.shape}")
-            cameras[name] = Camera(K=K, world_from_cam=T, width=int(c["width"]), height=int(c["height"]),
-                                   name=c.get("name", ""))
+            cameras[name] = Camera(
+                K=K, world_from_cam=T, width=int(c["width"]), height=int(c["height"]), name=c.get("name", "")
+            )
         steps = []
         for i, e in enumerate(header["steps"]):
             kw = {f: _unpack(e[f], arrays, where) for f in _STEP_FIELDS}
             for f in ("rgb", "depth", "info"):
                 kw[f] = kw[f] if kw[f] is not None else {}
-            s = StepRecord(step=int(e["step"]), success=bool(e["success"]),
-                           policy_latency_s=e["policy_latency_s"], **kw)
+            s = StepRecord(
+                step=int(e["step"]), success=bool(e["success"]), policy_latency_s=e["policy_latency_s"], **kw
+            )
             _check_step(s, cameras, len(header["agent_names"]), f"{where}: step {i}")
             steps.append(s)
         return EpisodeRecord(
-            task=str(header["task"]), seed=int(header["seed"]), cameras=cameras,
-            agent_names=list(header["agent_names"]), steps=steps, success=bool(header["success"]),
-            source=str(header["source"]), meta=_unpack(header["meta"], arrays, where),
+            task=str(header["task"]),
+            seed=int(header["seed"]),
+            cameras=cameras,
+            agent_names=list(header["agent_names"]),
+            steps=steps,
+            success=bool(header["success"]),
+            source=str(header["source"]),
+            meta=_unpack(header["meta"], arrays, where),
         )
     except (KeyError, TypeError, AttributeError) as e:
         raise CorruptArtifactError(f"{where}: malformed record header ({type(e).__name__}: {e})") from e
@@ -177,8 +205,12 @@ def _check_step(s: StepRecord, cameras: dict[str, Camera], num_agents: int, wher
         a = getattr(s, f)
         if a is not None and (a.ndim != 2 or a.shape[0] != num_agents):
             raise CorruptArtifactError(f"{where}: {f} shape {a.shape}, expected ({num_agents}, D)")
-    if s.predicted_chunk is not None and (s.predicted_chunk.ndim != 3 or s.predicted_chunk.shape[0] != num_agents):
-        raise CorruptArtifactError(f"{where}: predicted_chunk shape {s.predicted_chunk.shape}, expected (A, Ta, 8)")
+    if s.predicted_chunk is not None and (
+        s.predicted_chunk.ndim != 3 or s.predicted_chunk.shape[0] != num_agents
+    ):
+        raise CorruptArtifactError(
+            f"{where}: predicted_chunk shape {s.predicted_chunk.shape}, expected (A, Ta, 8)"
+        )
     if s.gaussians is not None:
         need = {"means": 3, "quats": 4, "scales": 3, "colors": 3}
         g = s.gaussians

@@ -17,8 +17,14 @@ from workbench.app.depth_gaussians import gaussians_from_depth, stack_views
 
 
 def episode_to_record(
-    episode: Any, *, task: str, agent_cameras: list[str], base_poses: np.ndarray | None = None,
-    gaussians_every: int = 0, gaussian_stride: int = 2, control_dt: float = 0.05,
+    episode: Any,
+    *,
+    task: str,
+    agent_cameras: list[str],
+    base_poses: np.ndarray | None = None,
+    gaussians_every: int = 0,
+    gaussian_stride: int = 2,
+    control_dt: float = 0.05,
 ) -> EpisodeRecord:
     """`episode` is a gaudp.data.Episode (rgb/depth/K/world_from_cam per camera, qpos (T, A, 9), action (T, A*8)).
 
@@ -32,9 +38,13 @@ def episode_to_record(
         raise BadInputError(f"gaussians_every: expected >= 0, got {gaussians_every}")
     cams = {}
     for name, rgb in episode.rgb.items():
-        cams[name] = Camera(K=np.asarray(episode.K[name][0], np.float64),
-                            world_from_cam=np.asarray(episode.world_from_cam[name][0], np.float64),
-                            width=int(rgb.shape[2]), height=int(rgb.shape[1]), name=name)
+        cams[name] = Camera(
+            K=np.asarray(episode.K[name][0], np.float64),
+            world_from_cam=np.asarray(episode.world_from_cam[name][0], np.float64),
+            width=int(rgb.shape[2]),
+            height=int(rgb.shape[1]),
+            name=name,
+        )
     actions = np.asarray(episode.action).reshape(T, A, -1)
     success_steps = episode.meta.get("success_steps") if episode.meta else None
     first_success = int(episode.meta.get("first_success_step", T - 1)) if episode.meta else T - 1
@@ -43,21 +53,47 @@ def episode_to_record(
     for t in range(T):
         g = None
         if gaussians_every and t % gaussians_every == 0:
-            g = stack_views([
-                gaussians_from_depth(episode.rgb[c][t], episode.depth[c][t], cams[c], stride=gaussian_stride,
-                                     frame="cam0", world_from_frame=cam0.world_from_cam)
-                for c in agent_cameras
-            ])
-        ok = bool(success_steps[t]) if success_steps is not None else bool(episode.success and t >= first_success)
-        steps.append(StepRecord(
-            step=t, rgb={c: episode.rgb[c][t] for c in cams}, depth={c: episode.depth[c][t] for c in cams},
-            qpos=np.asarray(episode.qpos[t]), action=actions[t], gaussians=g,
-            gaussians_frame_world_from=np.asarray(cam0.world_from_cam) if g is not None else None,
-            success=ok, info={"gaussians_model": "depth"} if g is not None else {},
-        ))
+            g = stack_views(
+                [
+                    gaussians_from_depth(
+                        episode.rgb[c][t],
+                        episode.depth[c][t],
+                        cams[c],
+                        stride=gaussian_stride,
+                        frame="cam0",
+                        world_from_frame=cam0.world_from_cam,
+                    )
+                    for c in agent_cameras
+                ]
+            )
+        ok = (
+            bool(success_steps[t])
+            if success_steps is not None
+            else bool(episode.success and t >= first_success)
+        )
+        steps.append(
+            StepRecord(
+                step=t,
+                rgb={c: episode.rgb[c][t] for c in cams},
+                depth={c: episode.depth[c][t] for c in cams},
+                qpos=np.asarray(episode.qpos[t]),
+                action=actions[t],
+                gaussians=g,
+                gaussians_frame_world_from=np.asarray(cam0.world_from_cam) if g is not None else None,
+                success=ok,
+                info={"gaussians_model": "depth"} if g is not None else {},
+            )
+        )
     meta: dict[str, Any] = {"control_dt": control_dt, "agent_cameras": list(agent_cameras)}
     if base_poses is not None:
         meta["agent_base_poses"] = np.asarray(base_poses, np.float64)
-    return EpisodeRecord(task=task, seed=int(episode.seed), cameras=cams,
-                         agent_names=[f"panda-{i}" for i in range(A)], steps=steps,
-                         success=bool(episode.success), source="dataset", meta=meta)
+    return EpisodeRecord(
+        task=task,
+        seed=int(episode.seed),
+        cameras=cams,
+        agent_names=[f"panda-{i}" for i in range(A)],
+        steps=steps,
+        success=bool(episode.success),
+        source="dataset",
+        meta=meta,
+    )

@@ -52,9 +52,19 @@ def add_depth_field(record: EpisodeRecord, stride: int = DEPTH_STRIDE) -> None:
         if s.predicted_chunk is None or s.gaussians is not None or any(c not in s.depth for c in names):
             s.depth = {}
             continue
-        s.gaussians = stack_views([gaussians_from_depth(s.rgb[c], s.depth[c], record.cameras[c], stride=stride,
-                                                        frame="cam0", world_from_frame=cam0.world_from_cam)
-                                   for c in names])
+        s.gaussians = stack_views(
+            [
+                gaussians_from_depth(
+                    s.rgb[c],
+                    s.depth[c],
+                    record.cameras[c],
+                    stride=stride,
+                    frame="cam0",
+                    world_from_frame=cam0.world_from_cam,
+                )
+                for c in names
+            ]
+        )
         s.gaussians_frame_world_from = np.asarray(cam0.world_from_cam)
         s.info["gaussians_model"] = "depth"
 
@@ -62,8 +72,12 @@ def add_depth_field(record: EpisodeRecord, stride: int = DEPTH_STRIDE) -> None:
 class ResultsSource:
     """Cells under `results_dir`, their checkpoints (gaudp.evaluate.resolve) and cached replays."""
 
-    def __init__(self, results_dir: str | os.PathLike | None, cache_dir: str | os.PathLike | None = None,
-                 root: str | os.PathLike | None = None) -> None:
+    def __init__(
+        self,
+        results_dir: str | os.PathLike | None,
+        cache_dir: str | os.PathLike | None = None,
+        root: str | os.PathLike | None = None,
+    ) -> None:
         self.results_dir = Path(results_dir).resolve() if results_dir is not None else None
         self._cache_dir = Path(cache_dir) if cache_dir is not None else None
         self._root = Path(root).resolve() if root is not None else None
@@ -132,8 +146,9 @@ class ResultsSource:
             from gaudp.evaluate.replay import ReplayCache
             from workbench.app.record_io import load_record, save_record
 
-            self._cache = ReplayCache(self.cache_dir, lambda rec, path: save_record(rec, path, compress=True),
-                                      load_record)
+            self._cache = ReplayCache(
+                self.cache_dir, lambda rec, path: save_record(rec, path, compress=True), load_record
+            )
         return self._cache
 
     def replay(self, ckpt: Path, seed: int, protocol):
@@ -142,7 +157,9 @@ class ResultsSource:
         from gaudp.policy.checkpoint import read_meta
 
         depth = not uses_reconstructor(read_meta(Path(ckpt)))
-        return self._replays().get(ckpt, seed, protocol, depth=depth, finish=add_depth_field if depth else None)
+        return self._replays().get(
+            ckpt, seed, protocol, depth=depth, finish=add_depth_field if depth else None
+        )
 
     def open(self, cell, seed: int):
         """Replay episode `seed` of `cell` with the cell's checkpoint under the cell's protocol; the record's
@@ -155,14 +172,25 @@ class ResultsSource:
         ck = self.checkpoint(cell)
         rep = self.replay(ck.path, seed, Protocol.of_result(cell.result))
         info = rep.record.meta.setdefault("replay", {})
-        info.update({
-            "cell": cell.name, "label": f"{cell.method}{'@' + cell.protocol if cell.protocol else ''} ({cell.plan})",
-            "checkpoint": ck.describe(self.root), "rule": ck.rule,
-            "logged": {"success": logged.success, "steps": logged.steps,
-                       "first_success_step": logged.first_success_step},
-            "matches": bool(rep.record.success == logged.success and rep.record.meta.get("steps") == logged.steps),
-            "cache": str(rep.path), "cached": rep.cached, "seconds": rep.seconds,
-        })
+        info.update(
+            {
+                "cell": cell.name,
+                "label": f"{cell.method}{'@' + cell.protocol if cell.protocol else ''} ({cell.plan})",
+                "checkpoint": ck.describe(self.root),
+                "rule": ck.rule,
+                "logged": {
+                    "success": logged.success,
+                    "steps": logged.steps,
+                    "first_success_step": logged.first_success_step,
+                },
+                "matches": bool(
+                    rep.record.success == logged.success and rep.record.meta.get("steps") == logged.steps
+                ),
+                "cache": str(rep.path),
+                "cached": rep.cached,
+                "seconds": rep.seconds,
+            }
+        )
         return rep
 
     # ---------------------------------------------------------------------------------------- compare
@@ -180,14 +208,29 @@ class ResultsSource:
             except BadInputError:  # a cell with no checkpoint here cannot be replayed: not offered
                 continue
             proto = f"@{cell.protocol}" if cell.protocol else ""
-            out.append(PolicyChoice(f"{cell.method}{proto} ({cell.plan}) · {self.shown(ck.path)}", task, ck.path,
-                                    Protocol.of_result(cell.result), ck.describe(self.root), cell))
+            out.append(
+                PolicyChoice(
+                    f"{cell.method}{proto} ({cell.plan}) · {self.shown(ck.path)}",
+                    task,
+                    ck.path,
+                    Protocol.of_result(cell.result),
+                    ck.describe(self.root),
+                    cell,
+                )
+            )
         used = {c.ckpt for c in out}
         for d in sorted((self.root / "checkpoints").glob(f"*_{task}_*")):
             if d.resolve() in used or not (d / "meta.json").is_file():
                 continue
-            out.append(PolicyChoice(f"{d.name} · the other policy's protocol", task, d.resolve(), None,
-                                    f"`{self.shown(d)}` (a shipped checkpoint; no evaluation of it here)"))
+            out.append(
+                PolicyChoice(
+                    f"{d.name} · the other policy's protocol",
+                    task,
+                    d.resolve(),
+                    None,
+                    f"`{self.shown(d)}` (a shipped checkpoint; no evaluation of it here)",
+                )
+            )
         return out
 
     def compare(self, a: PolicyChoice, b: PolicyChoice, seed: int):
@@ -196,10 +239,14 @@ class ResultsSource:
         from gaudp.evaluate.replay import Protocol
 
         if a.task != b.task:
-            raise BadInputError(f"compare: A is a {a.task} policy and B a {b.task} one; pick two of the same task")
+            raise BadInputError(
+                f"compare: A is a {a.task} policy and B a {b.task} one; pick two of the same task"
+            )
         fallback = a.protocol or b.protocol or Protocol(a.task)
         ra = self.replay(a.ckpt, seed, a.protocol or fallback)
         rb = self.replay(b.ckpt, seed, b.protocol or fallback)
         for rep, choice in ((ra, a), (rb, b)):
-            rep.record.meta.setdefault("replay", {}).update({"label": choice.label, "checkpoint": choice.note})
+            rep.record.meta.setdefault("replay", {}).update(
+                {"label": choice.label, "checkpoint": choice.note}
+            )
         return ra, rb

@@ -54,11 +54,14 @@ class AppConfig:
             raise BadInputError(f"AppConfig.cache_fields: expected >= 0, got {self.cache_fields}")
 
 
-register_presets(AppConfig, {
-    "tiny": AppConfig(image_width=128, max_gaussians=20_000),
-    "cpu": AppConfig(),
-    "paper": AppConfig(image_width=320, max_gaussians=1_000_000),
-})
+register_presets(
+    AppConfig,
+    {
+        "tiny": AppConfig(image_width=128, max_gaussians=20_000),
+        "cpu": AppConfig(),
+        "paper": AppConfig(image_width=320, max_gaussians=1_000_000),
+    },
+)
 
 
 def _holds(panel: Panel, name: str) -> bool:
@@ -75,9 +78,16 @@ class Workbench:
     state, the timeline and playback, the render thread and record loading.
     """
 
-    def __init__(self, server, record: EpisodeRecord | None = None, *, rollout_fn: RolloutFn | None = None,
-                 config: AppConfig | None = None, records: dict[str, Path] | None = None,
-                 results: ResultsSource | None = None) -> None:
+    def __init__(
+        self,
+        server,
+        record: EpisodeRecord | None = None,
+        *,
+        rollout_fn: RolloutFn | None = None,
+        config: AppConfig | None = None,
+        records: dict[str, Path] | None = None,
+        results: ResultsSource | None = None,
+    ) -> None:
         self.server = server
         self.config = config or AppConfig()
         self.rollout_fn = rollout_fn
@@ -145,7 +155,9 @@ class Workbench:
             def _(_e) -> None:
                 self._playing.set() if self.play_checkbox.value else self._playing.clear()
 
-            self.fps_slider = gui.add_slider("fps", min=1, max=30, step=1, initial_value=int(self.config.play_fps))
+            self.fps_slider = gui.add_slider(
+                "fps", min=1, max=30, step=1, initial_value=int(self.config.play_fps)
+            )
             self.fail_button = gui.add_button("jump to failure", color="red")
 
             @self.fail_button.on_click
@@ -230,8 +242,10 @@ class Workbench:
             self.step_slider.max = max(1, record.num_steps - 1)
             self.fail_button.disabled = views.failure_step(record) is None
             self.success_button.disabled = record.first_success_step() is None
-            self.title.content = (f"**GauDP workbench**: {record.task}, seed {record.seed}, {record.source}, "
-                                  f"{record.num_steps} steps, {'success' if record.success else 'failure'}")
+            self.title.content = (
+                f"**GauDP workbench**: {record.task}, seed {record.seed}, {record.source}, "
+                f"{record.num_steps} steps, {'success' if record.success else 'failure'}"
+            )
             self.state = self.state.with_changes(step=0)
             self._requested += 1
             self._cv.notify_all()
@@ -257,8 +271,10 @@ class Workbench:
             try:
                 record = self.rollout_fn(seed)
                 self.set_record(record)
-                news = (f"Rollout seed {seed}: {'success' if record.success else 'failure'}, "
-                        f"{record.num_steps} steps, {time.perf_counter() - t0:.1f} s")
+                news = (
+                    f"Rollout seed {seed}: {'success' if record.success else 'failure'}, "
+                    f"{record.num_steps} steps, {time.perf_counter() - t0:.1f} s"
+                )
             except Exception as e:  # shown in the page; the server keeps running
                 news = f"Rollout seed {seed} failed: `{type(e).__name__}: {e}`"
             self._announce(news)
@@ -309,8 +325,15 @@ class Workbench:
         ci = views.latest_chunk_index(record, t)
         if ci >= 0 and not kinematics.PandaFK.ready():
             self._warm_fk()  # predicted chunks need kinematics: load it after this frame is out, then redraw
-        frame = Frame(record, t, state, self.config, int(self._field_index[t]), self._paths.executed,
-                      self._paths.chunk(ci))
+        frame = Frame(
+            record,
+            t,
+            state,
+            self.config,
+            int(self._field_index[t]),
+            self._paths.executed,
+            self._paths.chunk(ci),
+        )
         with self.server.atomic():
             for panel in self.panels:
                 panel.draw(frame)
@@ -336,19 +359,40 @@ class Workbench:
         self._fk_thread.start()
 
 
-def start_server(record: EpisodeRecord | None = None, *, host: str = "127.0.0.1", port: int = 8080,
-                 rollout_fn: RolloutFn | None = None, config: AppConfig | None = None,
-                 records: dict[str, Path] | None = None, look_at: tuple[float, float, float] | None = None,
-                 results: ResultsSource | None = None):
+def start_server(
+    record: EpisodeRecord | None = None,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    rollout_fn: RolloutFn | None = None,
+    config: AppConfig | None = None,
+    records: dict[str, Path] | None = None,
+    look_at: tuple[float, float, float] | None = None,
+    results: ResultsSource | None = None,
+):
     """Start viser on host:port (viser moves to the next free port if busy: read server.get_port())."""
     server = make_server(host, port)
-    return server, attach(server, record, rollout_fn=rollout_fn, config=config, records=records, look_at=look_at,
-                          results=results)
+    return server, attach(
+        server,
+        record,
+        rollout_fn=rollout_fn,
+        config=config,
+        records=records,
+        look_at=look_at,
+        results=results,
+    )
 
 
-def attach(server, record: EpisodeRecord | None = None, *, rollout_fn: RolloutFn | None = None,
-           config: AppConfig | None = None, records: dict[str, Path] | None = None,
-           look_at: tuple[float, float, float] | None = None, results: ResultsSource | None = None) -> Workbench:
+def attach(
+    server,
+    record: EpisodeRecord | None = None,
+    *,
+    rollout_fn: RolloutFn | None = None,
+    config: AppConfig | None = None,
+    records: dict[str, Path] | None = None,
+    look_at: tuple[float, float, float] | None = None,
+    results: ResultsSource | None = None,
+) -> Workbench:
     """Build the workbench on a running server (see make_server). `results`: the evaluations the Results and
     Compare tabs browse and replay (None: those tabs say how to get some)."""
     if record is not None:

@@ -30,7 +30,9 @@ class ViewState:
         step = int(changes.pop("step", self.step))
         unknown = sorted(set(changes) - set(self.settings))
         if unknown:
-            raise KeyError(f"ViewState: no setting {', '.join(unknown)}; a panel declares the settings it owns")
+            raise KeyError(
+                f"ViewState: no setting {', '.join(unknown)}; a panel declares the settings it owns"
+            )
         return ViewState(step, MappingProxyType({**self.settings, **changes}))
 
     @classmethod

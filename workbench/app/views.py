@@ -11,7 +11,8 @@ from gaudp.types import Camera, EpisodeRecord, StepRecord
 
 # One colour per agent (dispatch colouring, chunk overlays), RGB uint8.
 AGENT_COLORS = np.array(
-    [[230, 60, 50], [40, 120, 230], [60, 180, 75], [240, 170, 30], [150, 80, 200], [70, 200, 200]], dtype=np.uint8
+    [[230, 60, 50], [40, 120, 230], [60, 180, 75], [240, 170, 30], [150, 80, 200], [70, 200, 200]],
+    dtype=np.uint8,
 )
 DEFAULT_MODEL = "finetuned"
 
@@ -77,11 +78,20 @@ def rotmats_np(quats: np.ndarray) -> np.ndarray:
     """wxyz (N, 4) -> rotation matrices (N, 3, 3), normalising first."""
     q = quats / np.clip(np.linalg.norm(quats, axis=-1, keepdims=True), 1e-12, None)
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], -1).reshape(-1, 3, 3)
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - w * z),
+            2 * (x * z + w * y),
+            2 * (x * y + w * z),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - w * x),
+            2 * (x * z - w * y),
+            2 * (y * z + w * x),
+            1 - 2 * (x * x + y * y),
+        ],
+        -1,
+    ).reshape(-1, 3, 3)
 
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -121,8 +131,12 @@ WORKSPACE_BOUNDS = ((-0.8, -1.0, -0.05), (0.8, 1.0, 0.8))
 
 
 def splat_arrays(
-    g: dict[str, np.ndarray], world_from_frame: np.ndarray | None = None, opacity_min: float = 0.0,
-    color_by: str = "rgb", views: np.ndarray | None = None, max_gaussians: int | None = None,
+    g: dict[str, np.ndarray],
+    world_from_frame: np.ndarray | None = None,
+    opacity_min: float = 0.0,
+    color_by: str = "rgb",
+    views: np.ndarray | None = None,
+    max_gaussians: int | None = None,
     crop: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One step's field -> viser's (centers (N,3), covariances (N,3,3) float16, rgbs (N,3), opacities (N,1)), world.
@@ -210,7 +224,9 @@ def grid_channel_image(grid: np.ndarray, channel: str) -> np.ndarray:
     return colormap(a, *_RANGES.get(channel, (float(np.nanmin(a)), float(np.nanmax(a)))))
 
 
-def dispatched_grids(step: StepRecord, num_agents: int, model: str | None = None) -> dict[int, dict[str, np.ndarray]]:
+def dispatched_grids(
+    step: StepRecord, num_agents: int, model: str | None = None
+) -> dict[int, dict[str, np.ndarray]]:
     """Per agent, the grid channels at this step: {agent: {channel: (H, W[, C])}}.
 
     Uses `step.dispatched` ("agent{i}/<channel>"), which a GauDP rollout and add_reconstructions store in
@@ -238,8 +254,11 @@ def dispatched_grids(step: StepRecord, num_agents: int, model: str | None = None
     for a in range(min(num_agents, lead[0])):
         means = g["means"][a]
         out[a] = {
-            "colour": g["colors"][a], "depth": means[..., 2], "opacity": g["opacities"][a],
-            "scale": g["scales"][a], "position": means,
+            "colour": g["colors"][a],
+            "depth": means[..., 2],
+            "opacity": g["opacities"][a],
+            "scale": g["scales"][a],
+            "position": means,
         }
     return out
 
@@ -255,8 +274,9 @@ def project_path(camera: Camera, points: np.ndarray) -> np.ndarray:
     return uv
 
 
-def draw_paths(img: np.ndarray, paths: list[np.ndarray], colors: list[np.ndarray], thickness: int = 1,
-               dots: bool = True) -> np.ndarray:
+def draw_paths(
+    img: np.ndarray, paths: list[np.ndarray], colors: list[np.ndarray], thickness: int = 1, dots: bool = True
+) -> np.ndarray:
     """Polylines (M, 2) in pixel coords drawn on a copy of img (H, W, 3) uint8; NaN points break a line."""
     import cv2
 
@@ -311,11 +331,14 @@ def status_markdown(record: EpisodeRecord, t: int) -> str:
     lats = [x.policy_latency_s for x in record.steps if x.policy_latency_s is not None]
     mean_lat = f"{np.mean(lats) * 1000:.1f} ms" if lats else "n/a"
     rows = [
-        ("task", record.task), ("seed", str(record.seed)), ("source", record.source),
+        ("task", record.task),
+        ("seed", str(record.seed)),
+        ("source", record.source),
         ("outcome", outcome + (f" at step {first}" if first is not None else "")),
         ("step", f"{s.step} / {record.steps[-1].step}"),
         ("success now", "yes" if s.success else "no"),
-        ("policy latency", lat), ("mean latency", mean_lat),
+        ("policy latency", lat),
+        ("mean latency", mean_lat),
     ]
     if s.info and s.info.get("failure"):
         rows.append(("failure", str(s.info["failure"])))
@@ -331,5 +354,7 @@ def recon_markdown(record: EpisodeRecord) -> str:
     lines = ["| model | PSNR | SSIM | LPIPS |", "|---|---|---|---|"]
     for model, m in metrics.items():
         vals = [m.get(n) for n in names]
-        lines.append(f"| {model} | " + " | ".join("n/a" if v is None else f"{float(v):.3f}" for v in vals) + " |")
+        lines.append(
+            f"| {model} | " + " | ".join("n/a" if v is None else f"{float(v):.3f}" for v in vals) + " |"
+        )
     return "\n".join(lines)

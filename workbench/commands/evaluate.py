@@ -27,43 +27,81 @@ def write_episode_files(record, stem: Path) -> list[str]:
 
 def eval_cmd(
     task: Task,
-    ckpt: Path = typer.Option(None, "--ckpt", help="policy checkpoint dir or run dir (gaudp-workbench train)"),
+    ckpt: Path = typer.Option(
+        None, "--ckpt", help="policy checkpoint dir or run dir (gaudp-workbench train)"
+    ),
     episodes: int = typer.Option(100, "--episodes", help="number of episodes (RoboFactory: 100)"),
     seed_start: int = typer.Option(1000, "--seed-start", help="first seed (RoboFactory: 1000)"),
     out: Path = typer.Option(..., "--out", help="eval output directory (resumed if it exists)"),
     workers: int = typer.Option(1, "--workers", help="separate processes over disjoint seeds"),
-    record: str = typer.Option("failures", "--record", help="failures | all | none: which episodes get .npz + .rrd"),
-    robustness: list[str] = typer.Option(None, "--robustness", help="lighting | distractors | camera-jitter (repeat)"),
+    record: str = typer.Option(
+        "failures", "--record", help="failures | all | none: which episodes get .npz + .rrd"
+    ),
+    robustness: list[str] = typer.Option(
+        None, "--robustness", help="lighting | distractors | camera-jitter (repeat)"
+    ),
     device: Device = "auto",
-    source: str = typer.Option("policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"),
-    recon: Path = typer.Option(None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"),
+    source: str = typer.Option(
+        "policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"
+    ),
+    recon: Path = typer.Option(
+        None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"
+    ),
     max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
-    profile: str = typer.Option(None, "--profile", help="render profile (default: the checkpoint's, else fast)"),
-    success_check: str = typer.Option("step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"),
+    profile: str = typer.Option(
+        None, "--profile", help="render profile (default: the checkpoint's, else fast)"
+    ),
+    success_check: str = typer.Option(
+        "step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"
+    ),
     inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
     train_data: Path = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
     threads: Threads = 1,
-    recon_dtype: str = typer.Option("auto", "--recon-dtype",
-                                    help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16"),
+    recon_dtype: str = typer.Option(
+        "auto",
+        "--recon-dtype",
+        help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16",
+    ),
     progress: Progress = True,
 ) -> None:
     """Evaluate a policy (or the expert / do-nothing baselines) in closed loop; writes results.json and .md."""
     from gaudp.evaluate.eval import EvalConfig, evaluate
 
-    cfg = EvalConfig(task=task, episodes=episodes, seed_start=seed_start, workers=workers, record=record,
-                     robustness=tuple(robustness or ()), device=device, max_steps=max_steps, profile=profile,
-                     success_check=success_check, inference_steps=inference_steps, threads=threads,
-                     recon_dtype=recon_dtype)
+    cfg = EvalConfig(
+        task=task,
+        episodes=episodes,
+        seed_start=seed_start,
+        workers=workers,
+        record=record,
+        robustness=tuple(robustness or ()),
+        device=device,
+        max_steps=max_steps,
+        profile=profile,
+        success_check=success_check,
+        inference_steps=inference_steps,
+        threads=threads,
+        recon_dtype=recon_dtype,
+    )
     with warnings.catch_warnings():  # the same notes come back in rep.warnings, printed once below
         warnings.simplefilter("ignore", UserWarning)
-        rep = evaluate(cfg, out, source=source, ckpt=ckpt, recon=recon, record_writer=write_episode_files,
-                       train_data=train_data, progress=progress)
+        rep = evaluate(
+            cfg,
+            out,
+            source=source,
+            ckpt=ckpt,
+            recon=recon,
+            record_writer=write_episode_files,
+            train_data=train_data,
+            progress=progress,
+        )
     for note in rep.warnings:
         typer.echo(note, err=True)
     s = rep.summary
     lo, hi = s["wilson95"]
-    typer.echo(f"{task}: {s['successes']}/{s['episodes']} = {100 * s['success_rate']:.1f}% "
-               f"(95% Wilson [{100 * lo:.1f}, {100 * hi:.1f}]); {rep.new_episodes} new episodes; {out / 'results.md'}")
+    typer.echo(
+        f"{task}: {s['successes']}/{s['episodes']} = {100 * s['success_rate']:.1f}% "
+        f"(95% Wilson [{100 * lo:.1f}, {100 * hi:.1f}]); {rep.new_episodes} new episodes; {out / 'results.md'}"
+    )
 
 
 def results_cmd(

@@ -22,9 +22,11 @@ def _table(runner):
     counts = {k: 0 for k in ("done", "running", "queued", "failed", "blocked")}
     for s in runner.states.values():
         counts[s.status] = counts.get(s.status, 0) + 1
-    title = (f"{runner.plan.name}: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
-             + (f", {counts['failed']} failed, {counts['blocked']} blocked" if counts["failed"] else "")
-             + f"  ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s)")
+    title = (
+        f"{runner.plan.name}: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
+        + (f", {counts['failed']} failed, {counts['blocked']} blocked" if counts["failed"] else "")
+        + f"  ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s)"
+    )
     t = Table(title=title, expand=False)
     for col in ("job", "status", "wall", "note"):
         t.add_column(col)
@@ -33,7 +35,9 @@ def _table(runner):
         wall = time.time() - s.started if s.status == "running" else s.wall_s
         note = ""
         if s.status == "done" and s.job.stage == "eval":
-            res = (runner.results / s.job.task / Path(s.job.out).name if s.published else Path(s.job.out)) / "results.json"
+            res = (
+                runner.results / s.job.task / Path(s.job.out).name if s.published else Path(s.job.out)
+            ) / "results.json"
             if res.exists():
                 import json
 
@@ -49,13 +53,21 @@ def _table(runner):
 
 def reproduce_cmd(
     plan: Path = typer.Argument(..., help="plan file, e.g. plans/cpu-main.toml"),
-    workdir: Path = typer.Option(None, "--workdir", help="stores, runs and evals (default runs/experiments/<plan>)"),
+    workdir: Path = typer.Option(
+        None, "--workdir", help="stores, runs and evals (default runs/experiments/<plan>)"
+    ),
     results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
     jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
     engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
-    commit: bool = typer.Option(False, "--commit/--no-commit", help="git-commit each cell's results as it ends"),
-    only: list[str] = typer.Option([], "--only", help="run only these job ids or globs (repeat), e.g. 'eval/*/gaudp*'; "
-                                   "the jobs they wait for come along"),
+    commit: bool = typer.Option(
+        False, "--commit/--no-commit", help="git-commit each cell's results as it ends"
+    ),
+    only: list[str] = typer.Option(
+        [],
+        "--only",
+        help="run only these job ids or globs (repeat), e.g. 'eval/*/gaudp*'; "
+        "the jobs they wait for come along",
+    ),
     dry_run: bool = typer.Option(False, "--dry-run", help="print the jobs and their commands, run nothing"),
     live: bool = typer.Option(True, "--live/--no-live", help="a live table (else one line per change)"),
 ) -> None:
@@ -80,14 +92,21 @@ def reproduce_cmd(
             report = runner.run(on_change=lambda r: view.update(_table(r)))
             view.update(_table(runner))
     else:
+
         def line(r):
-            c = {k: sum(s.status == k for s in r.states.values()) for k in ("done", "running", "queued", "failed")}
-            typer.echo(f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed; "
-                       f"ETA {_fmt_s(r.eta_s())}")
+            c = {
+                k: sum(s.status == k for s in r.states.values())
+                for k in ("done", "running", "queued", "failed")
+            }
+            typer.echo(
+                f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed; "
+                f"ETA {_fmt_s(r.eta_s())}"
+            )
 
         report = runner.run(on_change=line)
-    typer.echo(f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, "
-               f"{len(report.failed)} failed")
+    typer.echo(
+        f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, {len(report.failed)} failed"
+    )
     if report.failed:
         typer.echo(f"error: failed: {', '.join(report.failed)}; logs in {wd / 'logs'}", err=True)
         raise typer.Exit(1)

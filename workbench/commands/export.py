@@ -8,7 +8,9 @@ import typer
 
 
 def export_cmd(
-    src: Path = typer.Argument(..., help="policy run / checkpoint dir, or reconstructor run / checkpoint dir"),
+    src: Path = typer.Argument(
+        ..., help="policy run / checkpoint dir, or reconstructor run / checkpoint dir"
+    ),
     out: Path = typer.Option(..., "--out", help="where the compact checkpoint directory goes"),
     dtype: str = typer.Option("float16", "--dtype", help="float16 | float32 for the large weight tensors"),
     recon: Path = typer.Option(

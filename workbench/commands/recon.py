@@ -32,14 +32,18 @@ def _train_cfg(preset_name: str, stage: str, recipe: str | None, out: Path, **ov
     return dataclasses.replace(cfg, stage=stage, recipe=recipe, **kw)
 
 
-RECIPE_HELP = ("paper: RGB losses only at pretrain, L_rgb + alpha * L_depth at finetune (GauDP eq. 4) | "
-               "supervised: adds depth at pretrain and a pose loss at both (the shipped models'); "
-               "default: a resumed run's own, else paper")
+RECIPE_HELP = (
+    "paper: RGB losses only at pretrain, L_rgb + alpha * L_depth at finetune (GauDP eq. 4) | "
+    "supervised: adds depth at pretrain and a pose loss at both (the shipped models'); "
+    "default: a resumed run's own, else paper"
+)
 LPIPS_HELP = "LPIPS backbone weights for the lpips term (default: torch hub's cache, else the term is off)"
 
 
-app = typer.Typer(help="Train the pose-free reconstructor: procedural scenes, pretraining, finetuning.",
-                  no_args_is_help=True)
+app = typer.Typer(
+    help="Train the pose-free reconstructor: procedural scenes, pretraining, finetuning.",
+    no_args_is_help=True,
+)
 
 
 @app.command("scenes")
@@ -60,7 +64,9 @@ def scenes(
 
 @app.command("pretrain")
 def pretrain(
-    scenes: Path = typer.Option(..., "--scenes", help="scene dataset dir; rendered first if missing/incomplete"),
+    scenes: Path = typer.Option(
+        ..., "--scenes", help="scene dataset dir; rendered first if missing/incomplete"
+    ),
     out: Path = typer.Option(Path("runs/recon/pretrain"), "--out", help="run directory (resumes if present)"),
     preset: Preset = "cpu",
     num_scenes: int = typer.Option(None, "--num-scenes"),
@@ -75,8 +81,11 @@ def pretrain(
     ckpt_every: int = typer.Option(None, "--ckpt-every"),
     recipe: str = typer.Option(None, "--recipe", help=RECIPE_HELP),
     other_views: str = typer.Option(
-        None, "--other-views", help="pose_depth (default: depth + a predicted pose per view) | xyz (NoPoSplat's "
-        "point map in view 0's frame; GauDP's per-agent frames need the pose, so xyz serves unify_coords only)"),
+        None,
+        "--other-views",
+        help="pose_depth (default: depth + a predicted pose per view) | xyz (NoPoSplat's "
+        "point map in view 0's frame; GauDP's per-agent frames need the pose, so xyz serves unify_coords only)",
+    ),
     lpips_weights: Path = typer.Option(None, "--lpips-weights", help=LPIPS_HELP),
     device: Device = "auto",
     seed: Seed = 0,
@@ -91,24 +100,46 @@ def pretrain(
     from gaudp.recon.train import train
 
     if other_views is not None and other_views not in OTHER_VIEW_MODES:
-        raise BadInputError(f"expected one of {', '.join(OTHER_VIEW_MODES)}, got {other_views!r}", field="other_views")
+        raise BadInputError(
+            f"expected one of {', '.join(OTHER_VIEW_MODES)}, got {other_views!r}", field="other_views"
+        )
     _threads(threads)
-    tcfg = _train_cfg(preset, "pretrain", recipe, out, steps=steps, batch_size=batch_size, lr=lr,
-                      alpha_depth=alpha_depth, pose_weight=pose_weight, ssim_weight=ssim_weight,
-                      ckpt_every=ckpt_every, seed=seed)
+    tcfg = _train_cfg(
+        preset,
+        "pretrain",
+        recipe,
+        out,
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        alpha_depth=alpha_depth,
+        pose_weight=pose_weight,
+        ssim_weight=ssim_weight,
+        ckpt_every=ckpt_every,
+        seed=seed,
+    )
     generate_scenes(scenes, _scene_cfg(preset, num_scenes), seed=seed, progress=progress)
     mcfg = get_preset(ReconConfig, preset)
     if other_views is not None:
         mcfg = dataclasses.replace(mcfg, other_views=other_views)
-    summary = train(out, tcfg, SceneBatches(SceneDataset(scenes), mcfg), model_cfg=mcfg, device=device,
-                    progress=progress, extra_meta={"scenes": str(scenes), "trained_seeds": {}, "trained_unresolved": []},
-                    lpips_weights=lpips_weights)
+    summary = train(
+        out,
+        tcfg,
+        SceneBatches(SceneDataset(scenes), mcfg),
+        model_cfg=mcfg,
+        device=device,
+        progress=progress,
+        extra_meta={"scenes": str(scenes), "trained_seeds": {}, "trained_unresolved": []},
+        lpips_weights=lpips_weights,
+    )
     typer.echo(json.dumps(summary, indent=2))
 
 
 @app.command("finetune")
 def finetune(
-    init: Path = typer.Option(..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"),
+    init: Path = typer.Option(
+        ..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"
+    ),
     data: Path = typer.Option(..., "--data", help="episode store (gaudp-workbench collect)"),
     out: Path = typer.Option(Path("runs/recon/finetune"), "--out", help="run directory (resumes if present)"),
     preset: Preset = "cpu",
@@ -121,9 +152,13 @@ def finetune(
         None, "--ssim-weight", help="weight of (1 - SSIM) on rendered views; stands in for LPIPS when absent"
     ),
     aniso_weight: float = typer.Option(
-        None, "--aniso-weight", help="weight of the penalty on Gaussians longer than --aniso-ratio x their width"
+        None,
+        "--aniso-weight",
+        help="weight of the penalty on Gaussians longer than --aniso-ratio x their width",
     ),
-    aniso_ratio: float = typer.Option(None, "--aniso-ratio", help="longest / shortest scale allowed unpenalised"),
+    aniso_ratio: float = typer.Option(
+        None, "--aniso-ratio", help="longest / shortest scale allowed unpenalised"
+    ),
     val_ratio: float = typer.Option(None, "--val-ratio", help="share of episodes held out for compare"),
     frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
     ckpt_every: int = typer.Option(None, "--ckpt-every"),
@@ -149,26 +184,52 @@ def finetune(
     if scale_cap is not None and scale_cap not in SCALE_CAPS:  # before episodes are loaded, not after
         raise BadInputError(f"--scale-cap: expected one of {', '.join(SCALE_CAPS)}, got {scale_cap!r}")
     _threads(threads)
-    tcfg = _train_cfg(preset, "finetune", recipe, out, steps=steps, batch_size=batch_size, lr=lr,
-                      alpha_depth=alpha_depth, pose_weight=pose_weight, ssim_weight=ssim_weight,
-                      aniso_weight=aniso_weight, aniso_ratio=aniso_ratio, val_ratio=val_ratio,
-                      frame_stride=frame_stride, ckpt_every=ckpt_every, seed=seed)
+    tcfg = _train_cfg(
+        preset,
+        "finetune",
+        recipe,
+        out,
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        alpha_depth=alpha_depth,
+        pose_weight=pose_weight,
+        ssim_weight=ssim_weight,
+        aniso_weight=aniso_weight,
+        aniso_ratio=aniso_ratio,
+        val_ratio=val_ratio,
+        frame_stride=frame_stride,
+        ckpt_every=ckpt_every,
+        seed=seed,
+    )
     store = EpisodeStore.open(data)
     train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
     loaded = load_checkpoint(init)
     mcfg = loaded.model.cfg
     batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
-    seeds = run_lineage(loaded.meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps])
-    summary = train(out, tcfg, batches, init=init, device=device, progress=progress,
-                    extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps, **seeds},
-                    init_overrides={"scale_cap": scale_cap} if scale_cap else None, lpips_weights=lpips_weights)
+    seeds = run_lineage(
+        loaded.meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps]
+    )
+    summary = train(
+        out,
+        tcfg,
+        batches,
+        init=init,
+        device=device,
+        progress=progress,
+        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps, **seeds},
+        init_overrides={"scale_cap": scale_cap} if scale_cap else None,
+        lpips_weights=lpips_weights,
+    )
     typer.echo(json.dumps(summary, indent=2))
 
 
 @app.command("slim")
 def slim(
     init: Path = typer.Option(..., "--init", help="trained reconstructor checkpoint (the teacher)"),
-    data: Path = typer.Option(..., "--data", help="episode store whose training episodes drive the distillation"),
+    data: Path = typer.Option(
+        ..., "--data", help="episode store whose training episodes drive the distillation"
+    ),
     out: Path = typer.Option(Path("runs/recon/slim"), "--out", help="run directory (resumes if present)"),
     preset: Preset = "cpu",
     head_channels: int = typer.Option(None, "--head-channels", help="the slim heads' width (teacher's: 32)"),
@@ -193,23 +254,39 @@ def slim(
     from gaudp.recon.slim import SlimConfig, distill_heads
 
     _threads(threads)
-    kw = {"head_channels": head_channels, "steps": steps, "batch_size": batch_size, "lr": lr,
-          "ckpt_every": ckpt_every, "seed": seed}
-    scfg = dataclasses.replace(get_preset(SlimConfig, preset), **{k: v for k, v in kw.items() if v is not None})
+    kw = {
+        "head_channels": head_channels,
+        "steps": steps,
+        "batch_size": batch_size,
+        "lr": lr,
+        "ckpt_every": ckpt_every,
+        "seed": seed,
+    }
+    scfg = dataclasses.replace(
+        get_preset(SlimConfig, preset), **{k: v for k, v in kw.items() if v is not None}
+    )
     meta = read_meta(init)
     teacher_cfg = from_dict(ReconConfig, meta["model"])
     teacher_channels = teacher_cfg.head_channels
     if scfg.head_channels >= teacher_channels:  # before episodes are loaded, not after
-        raise BadInputError(f"--head-channels {scfg.head_channels}: must be below the teacher's {teacher_channels}")
+        raise BadInputError(
+            f"--head-channels {scfg.head_channels}: must be below the teacher's {teacher_channels}"
+        )
     store = EpisodeStore.open(data)
     # the teacher's own training episodes when it records them, so its held-out split stays unseen
     train_eps = meta.get("train_episodes") or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
     heldout = [e for e in range(len(store)) if e not in set(train_eps)]
     batches = EpisodeBatches(store, train_eps, teacher_cfg, progress=progress)
     seeds = run_lineage(meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps])
-    summary = distill_heads(out, init, batches, scfg, device=device, progress=progress,
-                            extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": heldout,
-                                        **seeds})
+    summary = distill_heads(
+        out,
+        init,
+        batches,
+        scfg,
+        device=device,
+        progress=progress,
+        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": heldout, **seeds},
+    )
     typer.echo(json.dumps(summary, indent=2))
 
 
@@ -232,8 +309,12 @@ def _scene_cfg(preset_name: str, num_scenes: int | None):
 
     cfg = preset(SceneConfig, preset_name)
     m = preset(ReconConfig, preset_name)
-    cfg = dataclasses.replace(cfg, height=m.image_height, width=m.image_width,
-                              context_views=min(max(cfg.context_views, m.min_views), m.max_views))
+    cfg = dataclasses.replace(
+        cfg,
+        height=m.image_height,
+        width=m.image_width,
+        context_views=min(max(cfg.context_views, m.min_views), m.max_views),
+    )
     if num_scenes is not None:
         cfg = dataclasses.replace(cfg, num_scenes=num_scenes)
     return cfg

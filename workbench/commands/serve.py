@@ -26,7 +26,9 @@ def user_file(path: Path, flag: str, suffixes: tuple[str, ...]) -> Path:
     """A file the user named on the command line: must exist and have one of the suffixes."""
     p = Path(os.path.expanduser(str(path)))
     if p.suffix not in suffixes:
-        raise BadInputError(f"{flag}: expected a {'/'.join(s or 'directory' for s in suffixes)} path, got {str(path)!r}")
+        raise BadInputError(
+            f"{flag}: expected a {'/'.join(s or 'directory' for s in suffixes)} path, got {str(path)!r}"
+        )
     if not p.exists():
         raise BadInputError(f"{flag}: no such file {str(path)!r}")
     return p.resolve()
@@ -73,7 +75,9 @@ def _base_poses(task: str) -> np.ndarray | None:
 
 
 def _agent_cameras(cams, num_arms: int) -> list[str]:
-    return [f"head_camera_agent{i}" for i in range(num_arms) if f"head_camera_agent{i}" in cams] or list(cams)[:num_arms]
+    return [f"head_camera_agent{i}" for i in range(num_arms) if f"head_camera_agent{i}" in cams] or list(
+        cams
+    )[:num_arms]
 
 
 def expert_rollout_fn(task: str, profile: str = "fast", gaussians_every: int = 4):
@@ -93,8 +97,9 @@ def expert_rollout_fn(task: str, profile: str = "fast", gaussians_every: int = 4
 
         ep = to_episode(run, run.frames, {"reason": run.reason})
         names = _agent_cameras(ep.rgb, ep.qpos.shape[1])
-        rec = episode_to_record(ep, task=task, agent_cameras=names, base_poses=_base_poses(task),
-                                gaussians_every=gaussians_every)
+        rec = episode_to_record(
+            ep, task=task, agent_cameras=names, base_poses=_base_poses(task), gaussians_every=gaussians_every
+        )
         rec.source = "expert"
         if not run.success and run.reason:
             rec.steps[-1].info["failure"] = run.reason
@@ -108,7 +113,9 @@ def policy_rollout_fn(ckpt: Path, task: str, device: str):
     try:
         from gaudp import evaluate
     except ImportError as e:
-        raise BadInputError(f"--ckpt: policy rollouts need gaudp.evaluate, which this install lacks ({e})") from e
+        raise BadInputError(
+            f"--ckpt: policy rollouts need gaudp.evaluate, which this install lacks ({e})"
+        ) from e
     fn = getattr(evaluate, "rollout_record", None) or getattr(evaluate, "rollout", None)
     if fn is None:
         raise BadInputError("--ckpt: gaudp.evaluate has no rollout function (rollout_record / rollout)")
@@ -147,7 +154,9 @@ def results_source(results: Path | None, cache_dir: Path | None):
     from workbench.app.replays import ResultsSource
 
     if results is not None and not Path(os.path.expanduser(str(results))).is_dir():
-        raise BadInputError(f"expected a folder of evaluations (results/<plan>), got {str(results)!r}", field="results")
+        raise BadInputError(
+            f"expected a folder of evaluations (results/<plan>), got {str(results)!r}", field="results"
+        )
     if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
         raise BadInputError(f"expected a folder, got the file {str(cache_dir)!r}", field="cache_dir")
     folder = Path(os.path.expanduser(str(results))) if results is not None else default_results()
@@ -158,18 +167,31 @@ def serve_cmd(
     record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) to show."),
     ckpt: Path = typer.Option(None, "--ckpt", help="Policy checkpoint: the page's button runs its rollouts."),
     task: Task = None,
-    host: str = typer.Option("127.0.0.1", "--host", help="Interface to bind; loopback unless you say otherwise."),
+    host: str = typer.Option(
+        "127.0.0.1", "--host", help="Interface to bind; loopback unless you say otherwise."
+    ),
     port: int = typer.Option(8080, "--port", help="Port (viser moves to the next free one if busy)."),
-    records_dir: list[Path] = typer.Option(None, "--records-dir", help="Folders whose records the page may offer."),
+    records_dir: list[Path] = typer.Option(
+        None, "--records-dir", help="Folders whose records the page may offer."
+    ),
     seed: Seed = 1000,
     preset: Preset = "cpu",
     profile: str = typer.Option("fast", "--profile", help="Render profile for expert rollouts."),
     device: Device = "auto",
-    max_seconds: float = typer.Option(0.0, "--max-seconds", help="Stop after this long (0 = run until Ctrl-C)."),
-    results: Path = typer.Option(None, "--results", help="Evaluations the Results tab lists and replays "
-                                 "(e.g. results/cpu-main; default: the repository's results/, every plan)."),
-    cache_dir: Path = typer.Option(None, "--cache-dir", help="Where replays are cached "
-                                   "(default: $GAUDP_CACHE/replays, i.e. ~/.cache/gaudp/replays)."),
+    max_seconds: float = typer.Option(
+        0.0, "--max-seconds", help="Stop after this long (0 = run until Ctrl-C)."
+    ),
+    results: Path = typer.Option(
+        None,
+        "--results",
+        help="Evaluations the Results tab lists and replays "
+        "(e.g. results/cpu-main; default: the repository's results/, every plan).",
+    ),
+    cache_dir: Path = typer.Option(
+        None,
+        "--cache-dir",
+        help="Where replays are cached (default: $GAUDP_CACHE/replays, i.e. ~/.cache/gaudp/replays).",
+    ),
 ) -> None:
     """Serve the workbench: Gaussians, cameras, dispatched grids, action chunks and recon metrics on one timeline."""
     t_start = time.monotonic()
@@ -177,9 +199,16 @@ def serve_cmd(
     if record is None and task is None and ckpt is None:  # a bare `serve` opens what `make demo` opens
         record, ckpt, task = bundled_default()
         if record is None and task is None:
-            raise BadInputError("serve: nothing bundled to show; pass --record PATH, or --task TASK (with --ckpt CKPT)")
-        typer.echo(f"workbench: the bundled default: --record {record}" + (f" --ckpt {ckpt} --task {task}" if ckpt else ""))
-    elif task is not None and ckpt is None and record is None and (shipped := shipped_policy(task)) is not None:
+            raise BadInputError(
+                "serve: nothing bundled to show; pass --record PATH, or --task TASK (with --ckpt CKPT)"
+            )
+        typer.echo(
+            f"workbench: the bundled default: --record {record}"
+            + (f" --ckpt {ckpt} --task {task}" if ckpt else "")
+        )
+    elif (
+        task is not None and ckpt is None and record is None and (shipped := shipped_policy(task)) is not None
+    ):
         ckpt = shipped
         typer.echo(f"workbench: rollouts of the shipped policy {shipped}")
     if ckpt is not None and task is None:
@@ -236,29 +265,47 @@ def serve_cmd(
 
 
 def record_cmd(
-    out: Path = typer.Option(None, "--out", help="Where the .rrd goes (default recordings/<task>_seed<S>_<src>.rrd)."),
+    out: Path = typer.Option(
+        None, "--out", help="Where the .rrd goes (default recordings/<task>_seed<S>_<src>.rrd)."
+    ),
     store: Path = typer.Option(None, "--store", help="An episode store (zarr) to replay from."),
     episode: int = typer.Option(0, "--episode", help="Episode index in the store."),
     record: Path = typer.Option(None, "--record", help="A saved episode record (.npz) instead of a store."),
-    rollout: bool = typer.Option(False, "--rollout", help="Run a new episode (--task, --seed; --ckpt or the expert)."),
+    rollout: bool = typer.Option(
+        False, "--rollout", help="Run a new episode (--task, --seed; --ckpt or the expert)."
+    ),
     task: Task = None,
     seed: Seed = 1000,
-    ckpt: Path = typer.Option(None, "--ckpt", help="--rollout: policy run or checkpoint dir (default: the expert)."),
+    ckpt: Path = typer.Option(
+        None, "--ckpt", help="--rollout: policy run or checkpoint dir (default: the expert)."
+    ),
     max_steps: int = typer.Option(None, "--max-steps", help="--rollout: step limit (default: the task's)."),
     recon_a: Path = typer.Option(None, "--recon-a", help="Reconstructor checkpoint shown as `pretrained`."),
-    recon_b: Path = typer.Option(None, "--recon-b", help="Reconstructor checkpoint shown as `finetuned` (grids)."),
+    recon_b: Path = typer.Option(
+        None, "--recon-b", help="Reconstructor checkpoint shown as `finetuned` (grids)."
+    ),
     every: int = typer.Option(4, "--every", help="With --recon-a/-b: reconstruct every k-th step."),
-    reference_step: int = typer.Option(None, "--reference-step", help="Recon panel step (default: the middle)."),
+    reference_step: int = typer.Option(
+        None, "--reference-step", help="Recon panel step (default: the middle)."
+    ),
     device: Device = "auto",
     npz: Path = typer.Option(None, "--npz", help="Also save the episode as a record (.npz) for `serve`."),
-    gaussians_every: int = typer.Option(4, "--gaussians-every", help="Store replay: depth Gaussians every k steps (0 = none)."),
-    rrd_gaussians_every: int = typer.Option(1, "--rrd-gaussians-every", help="Log every k-th Gaussian field in the .rrd."),
+    gaussians_every: int = typer.Option(
+        4, "--gaussians-every", help="Store replay: depth Gaussians every k steps (0 = none)."
+    ),
+    rrd_gaussians_every: int = typer.Option(
+        1, "--rrd-gaussians-every", help="Log every k-th Gaussian field in the .rrd."
+    ),
     max_gaussians: int = typer.Option(200_000, "--max-gaussians", help="Cap per logged Gaussian field."),
-    compare: tuple[Path, Path] | None = typer.Option(None, "--compare", metavar="A B",
-                                              help="Two policy checkpoint dirs of --task, replayed on --seed "
-                                                   "and written as one A/B .rrd."),
-    inference_steps: int = typer.Option(None, "--inference-steps", min=1,
-                                        help="--compare: denoising steps (default: each policy's own)."),
+    compare: tuple[Path, Path] | None = typer.Option(
+        None,
+        "--compare",
+        metavar="A B",
+        help="Two policy checkpoint dirs of --task, replayed on --seed and written as one A/B .rrd.",
+    ),
+    inference_steps: int = typer.Option(
+        None, "--inference-steps", min=1, help="--compare: denoising steps (default: each policy's own)."
+    ),
     cache_dir: Path = typer.Option(None, "--cache-dir", help="--compare: replay cache (default: serve's)."),
 ) -> None:
     """Write an .rrd (rerun) of an expert episode from a store, a saved record, or a new rollout.
@@ -273,13 +320,25 @@ def record_cmd(
     pair = [p for p in (compare or ()) if p is not None]
     if pair:
         if sum([store is not None, record is not None, rollout]) or len(pair) != 2:
-            raise BadInputError("record: --compare A B takes two checkpoint dirs, without --store, --record or "
-                                "--rollout")
-        return compare_rrd(pair, task, seed, out, inference_steps=inference_steps, max_steps=max_steps,
-                           device=device, cache_dir=cache_dir, max_gaussians=max_gaussians)
+            raise BadInputError(
+                "record: --compare A B takes two checkpoint dirs, without --store, --record or --rollout"
+            )
+        return compare_rrd(
+            pair,
+            task,
+            seed,
+            out,
+            inference_steps=inference_steps,
+            max_steps=max_steps,
+            device=device,
+            cache_dir=cache_dir,
+            max_gaussians=max_gaussians,
+        )
     if sum([store is not None, record is not None, rollout]) != 1:
-        raise BadInputError("record: pass exactly one of --store STORE (with --episode I), --record PATH, --rollout "
-                            "or --compare A B")
+        raise BadInputError(
+            "record: pass exactly one of --store STORE (with --episode I), --record PATH, --rollout "
+            "or --compare A B"
+        )
     if rollout and task is None:
         raise BadInputError("--rollout: also pass --task TASK")
     if not rollout and ckpt is not None:
@@ -290,8 +349,11 @@ def record_cmd(
         raise BadInputError(f"--npz: expected a .npz file name, got {str(npz)!r}")
     if device not in ("auto", "cpu", "cuda"):
         raise BadInputError(f"--device: expected auto, cpu or cuda, got {device!r}")
-    recon_paths = {name: user_file(p, flag, (".ckpt", "")) for name, p, flag in
-                   (("pretrained", recon_a, "--recon-a"), ("finetuned", recon_b, "--recon-b")) if p is not None}
+    recon_paths = {
+        name: user_file(p, flag, (".ckpt", ""))
+        for name, p, flag in (("pretrained", recon_a, "--recon-a"), ("finetuned", recon_b, "--recon-b"))
+        if p is not None
+    }
     models = None
     if recon_paths:  # load before a long rollout so a bad path fails at once
         from gaudp.evaluate.recon_fields import load_models
@@ -300,8 +362,13 @@ def record_cmd(
     if rollout:
         from gaudp.evaluate.episode import record_episode
 
-        rec = record_episode(task, seed, ckpt=user_file(ckpt, "--ckpt", ("",)) if ckpt is not None else None,
-                             device=device, max_steps=max_steps)
+        rec = record_episode(
+            task,
+            seed,
+            ckpt=user_file(ckpt, "--ckpt", ("",)) if ckpt is not None else None,
+            device=device,
+            max_steps=max_steps,
+        )
     elif record is not None:
         rec = load_record(user_file(record, "--record", (".npz",)))
     else:
@@ -315,20 +382,29 @@ def record_cmd(
             raise BadInputError(f"--episode: expected 0..{len(st) - 1}, got {episode}")
         ep = st.read_episode(episode)
         task = st.spec.task
-        rec = episode_to_record(ep, task=task, agent_cameras=list(st.spec.agent_cameras),
-                                base_poses=_base_poses(task), gaussians_every=0 if models else gaussians_every)
+        rec = episode_to_record(
+            ep,
+            task=task,
+            agent_cameras=list(st.spec.agent_cameras),
+            base_poses=_base_poses(task),
+            gaussians_every=0 if models else gaussians_every,
+        )
     if models:
         from gaudp.evaluate.recon_fields import add_reconstructions
 
         add_reconstructions(rec, models, every=every, reference_step=reference_step)
         rec.meta["recon"]["checkpoints"] = {k: str(v) for k, v in recon_paths.items()}
         m = rec.meta["recon"]["metrics"]
-        typer.echo("recon: " + ", ".join(f"{k} PSNR {v['psnr']:.2f} SSIM {v['ssim']:.3f}" for k, v in m.items()))
+        typer.echo(
+            "recon: " + ", ".join(f"{k} PSNR {v['psnr']:.2f} SSIM {v['ssim']:.3f}" for k, v in m.items())
+        )
     if npz is not None:
         typer.echo(f"record: {save_record(rec, npz, compress=True)}")
     path = write_rrd(rec, out, gaussians_every=rrd_gaussians_every, max_gaussians=max_gaussians)
-    typer.echo(f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB, {rec.num_steps} steps, "
-               f"{'success' if rec.success else 'failure'})")
+    typer.echo(
+        f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB, {rec.num_steps} steps, "
+        f"{'success' if rec.success else 'failure'})"
+    )
 
 
 def _compare_choice(path: Path, who: str, task: str, protocol):
@@ -341,18 +417,30 @@ def _compare_choice(path: Path, who: str, task: str, protocol):
     try:
         meta = json.loads((p / "meta.json").read_text())
     except (OSError, ValueError):
-        raise BadInputError(f"{who} {str(path)!r} is not a policy checkpoint dir (no readable meta.json)",
-                            field="compare") from None
+        raise BadInputError(
+            f"{who} {str(path)!r} is not a policy checkpoint dir (no readable meta.json)", field="compare"
+        ) from None
     if meta.get("task") != task:
-        raise BadInputError(f"{who} {str(path)!r} is a policy of {meta.get('task')}, not of --task {task}",
-                            field="compare")
+        raise BadInputError(
+            f"{who} {str(path)!r} is a policy of {meta.get('task')}, not of --task {task}", field="compare"
+        )
     ablation = meta.get("ablation", "none")
     kind = f"{meta.get('policy_kind')}" + ("" if ablation == "none" else f"/{ablation}")
     return PolicyChoice(f"{kind} · {p.name}", task, p.resolve(), protocol, f"`{p}`")
 
 
-def compare_rrd(pair: list[Path], task: str | None, seed: int, out: Path | None, *, inference_steps: int | None,
-                max_steps: int | None, device: str, cache_dir: Path | None, max_gaussians: int) -> None:
+def compare_rrd(
+    pair: list[Path],
+    task: str | None,
+    seed: int,
+    out: Path | None,
+    *,
+    inference_steps: int | None,
+    max_steps: int | None,
+    device: str,
+    cache_dir: Path | None,
+    max_gaussians: int,
+) -> None:
     """`record --compare A B`: both policies replayed on `seed` (through the replay cache), one A/B .rrd."""
     from gaudp.evaluate.replay import Protocol
     from gaudp.sim import check_task
@@ -373,7 +461,11 @@ def compare_rrd(pair: list[Path], task: str | None, seed: int, out: Path | None,
     ra, rb = ResultsSource(None, cache_dir).compare(a, b, seed)
     for who, rep in (("A", ra), ("B", rb)):
         rec = rep.record
-        typer.echo(f"{who}: {rec.source}, {'success' if rec.success else 'failure'} in {rec.meta.get('steps')} steps "
-                   f"({'from the cache' if rep.cached else f'replayed in {rep.seconds:.0f} s'}: {rep.path})")
-    path = write_compare_rrd(ra.record, rb.record, out, labels=(a.label, b.label), max_gaussians=max_gaussians)
+        typer.echo(
+            f"{who}: {rec.source}, {'success' if rec.success else 'failure'} in {rec.meta.get('steps')} steps "
+            f"({'from the cache' if rep.cached else f'replayed in {rep.seconds:.0f} s'}: {rep.path})"
+        )
+    path = write_compare_rrd(
+        ra.record, rb.record, out, labels=(a.label, b.label), max_gaussians=max_gaussians
+    )
     typer.echo(f"rrd: {path} ({path.stat().st_size / 1e6:.1f} MB)")

@@ -17,8 +17,10 @@ def tasks() -> None:
     typer.echo(header)
     typer.echo("-" * len(header))
     for spec in TASKS.values():
-        typer.echo(f"{spec.id:<25} {spec.num_arms:>4} {spec.max_episode_steps:>9} {spec.sim_freq:>6} "
-                   f"{spec.control_freq:>7}  {len(spec.camera_names)}: {', '.join(spec.camera_names)}")
+        typer.echo(
+            f"{spec.id:<25} {spec.num_arms:>4} {spec.max_episode_steps:>9} {spec.sim_freq:>6} "
+            f"{spec.control_freq:>7}  {len(spec.camera_names)}: {', '.join(spec.camera_names)}"
+        )
 
 
 def render(

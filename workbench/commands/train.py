@@ -30,9 +30,7 @@ def train_cmd(
     batch_size: int = typer.Option(None, "--batch-size", help="per-process batch size override"),
     lr: float = typer.Option(None, "--lr", help="override the preset's peak learning rate"),
     warmup_steps: int = typer.Option(None, "--warmup-steps", help="override the preset's warm-up steps"),
-    resume: bool = typer.Option(
-        True, "--resume/--no-resume", help="continue from the run dir's checkpoint"
-    ),
+    resume: bool = typer.Option(True, "--resume/--no-resume", help="continue from the run dir's checkpoint"),
     progress: Progress = True,
 ) -> None:
     """Train a policy (diffusion or dense); multi-GPU: `torchrun --nproc-per-node N -m workbench.cli train ...`."""
@@ -58,7 +56,10 @@ def train_cmd(
     if not res.metrics:  # nothing ran: the run had reached its last step
         typer.echo(f"{policy} is already trained to step {res.step}; checkpoint {res.checkpoint}")
     else:
-        typer.echo(f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}")
+        typer.echo(
+            f"trained {policy} to step {res.step}, loss {res.last_loss:.4f}; checkpoint {res.checkpoint}"
+        )
+
 
 def variants_cmd() -> None:
     """Every policy variant: the inputs it reads, the frame of its Gaussians, how it fuses them."""

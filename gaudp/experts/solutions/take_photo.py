@@ -21,8 +21,13 @@ def solve(env, ex) -> None:
     ex.move({0: g0, 1: g1, 2: gm})
     ex.gripper([0, 1, 2], close=True, goal=FIRM)
     dy = -float(env.object_pose("camera").p[1])
-    ex.move({0: shifted(g0, dy=dy, dz=0.15), 1: shifted(g1, dy=dy, dz=0.15),
-             2: carry_tcp(env, 2, "meat", env.target_pose("meat"))})
+    ex.move(
+        {
+            0: shifted(g0, dy=dy, dz=0.15),
+            1: shifted(g1, dy=dy, dz=0.15),
+            2: carry_tcp(env, 2, "meat", env.target_pose("meat")),
+        }
+    )
     ex.gripper([3], close=True)
     ex.move({3: env.grasp_pose("button")})
     ex.move({3: env.target_pose("press")})

@@ -11,4 +11,11 @@ from gaudp.sim.tasks import (
     two_robots_stack_cube,
 )
 
-TASK_MODULES = (lift_barrier, place_food, two_robots_stack_cube, camera_alignment, three_robots_stack_cube, take_photo)
+TASK_MODULES = (
+    lift_barrier,
+    place_food,
+    two_robots_stack_cube,
+    camera_alignment,
+    three_robots_stack_cube,
+    take_photo,
+)

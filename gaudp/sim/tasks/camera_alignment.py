@@ -41,27 +41,50 @@ PEDESTAL_TOP = PEDESTAL_Z + PEDESTAL_HALF
 LIFT_HEIGHT = 0.20
 
 SPEC = make_spec(
-    "CameraAlignment-rf", max_episode_steps=1500, sim_freq=100,
-    arms=[ArmSpec((0.0, -0.85, 0.0), 90.0), ArmSpec((0.0, 0.85, 0.0), -90.0), ArmSpec((1.0, 0.0, 0.0), 180.0)],
+    "CameraAlignment-rf",
+    max_episode_steps=1500,
+    sim_freq=100,
+    arms=[
+        ArmSpec((0.0, -0.85, 0.0), 90.0),
+        ArmSpec((0.0, 0.85, 0.0), -90.0),
+        ArmSpec((1.0, 0.0, 0.0), 180.0),
+    ],
     cameras=agent_cams(
-        ((-0.5, 0.0, 0.4), (0.0, 0.0, 0.1)), ((-0.5, 0.0, 0.4), (0.0, 0.0, 0.1)),
+        ((-0.5, 0.0, 0.4), (0.0, 0.0, 0.1)),
+        ((-0.5, 0.0, 0.4), (0.0, 0.0, 0.1)),
         ((0.165, -0.5, 0.4), (0.485, 0.0, 0.1)),
-        global_pose=((0.4184, 0.4652, 0.4927), (0.43566, 0.24982, 0.12724, -0.85534)), near=0.1,
+        global_pose=((0.4184, 0.4652, 0.4927), (0.43566, 0.24982, 0.12724, -0.85534)),
+        near=0.1,
     ),
     description="Two arms lift a camera by its ends while a third lifts the subject in front of it.",
     label="Align Camera (3)",
     robofactory_length="~85-110 (est.)",
     # success rates (%) the paper reports for this task, by table row
-    paper_success={"DP3(XYZ)": 3, "DP3(XYZ+RGB)": 18, "3D Dense Policy": 0, "DP": 3, "2D Dense Policy": 0, "GauDP": 26,
-                   "w/ unify coor.": 26, "w/o prefuse": 1, "w/o Image": 28, "w/o Gaussian": 3, "Local GauDP": 15},
+    paper_success={
+        "DP3(XYZ)": 3,
+        "DP3(XYZ+RGB)": 18,
+        "3D Dense Policy": 0,
+        "DP": 3,
+        "2D Dense Policy": 0,
+        "GauDP": 26,
+        "w/ unify coor.": 26,
+        "w/o prefuse": 1,
+        "w/o Image": 28,
+        "w/o Gaussian": 3,
+        "Local GauDP": 15,
+    },
 )
 
 
 def camera_grasps() -> dict[str, GraspFrame]:
     """The two end grasps on the photo camera (shared with TakePhoto)."""
     return {
-        "camera_left": GraspFrame("camera", 0, topdown_grasp((-CAMERA_TAB_X, CAMERA_TAB_Y, CAMERA_TAB_Z), (0, 1, 0))),
-        "camera_right": GraspFrame("camera", 1, topdown_grasp((CAMERA_TAB_X, CAMERA_TAB_Y, CAMERA_TAB_Z), (0, 1, 0))),
+        "camera_left": GraspFrame(
+            "camera", 0, topdown_grasp((-CAMERA_TAB_X, CAMERA_TAB_Y, CAMERA_TAB_Z), (0, 1, 0))
+        ),
+        "camera_right": GraspFrame(
+            "camera", 1, topdown_grasp((CAMERA_TAB_X, CAMERA_TAB_Y, CAMERA_TAB_Z), (0, 1, 0))
+        ),
     }
 
 
@@ -87,8 +110,11 @@ class CameraAlignmentEnv(RoboFactoryEnv):
 
     def _init_objects(self, env_idx: torch.Tensor, b: int) -> None:
         place_camera_on_pedestal(self, env_idx, self.pedestal, self.camera)
-        self._place(self.meat, self._uniform(env_idx, (0.3, -0.05, MEAT_HALF[2] + 0.001), (0.1, 0.1, 0.0)),
-                    yaw_quat(MEAT_YAW))
+        self._place(
+            self.meat,
+            self._uniform(env_idx, (0.3, -0.05, MEAT_HALF[2] + 0.001), (0.1, 0.1, 0.0)),
+            yaw_quat(MEAT_YAW),
+        )
 
     def evaluate(self):
         base_z = self.agent.agents[0].robot.pose.p[:, 2]
@@ -104,5 +130,3 @@ class CameraAlignmentEnv(RoboFactoryEnv):
 
     def _solved_layout(self) -> None:
         self._raise_objects({"camera": LIFT_HEIGHT + 0.05, "meat": LIFT_HEIGHT + 0.10})
-
-

@@ -25,18 +25,33 @@ BARRIER_YAW = quat_yaw((0.732, 0.007, -0.009, 0.681))  # ~86 deg; RoboFactory's 
 LIFT_HEIGHT = 0.15
 
 SPEC = make_spec(
-    "LiftBarrier-rf", max_episode_steps=500, sim_freq=20,
+    "LiftBarrier-rf",
+    max_episode_steps=500,
+    sim_freq=20,
     arms=[ArmSpec((0.0, -0.75, 0.0), 90.0), ArmSpec((0.0, 0.75, 0.0), -90.0)],
     cameras=agent_cams(
-        ((-0.5, 0.115, 0.4), (0.0, -0.235, 0.1)), ((0.5, -0.115, 0.4), (0.0, 0.235, 0.1)),
-        global_pose=((0.5389, 0.0328, 0.7419), (0.00133, -0.27876, 0.00043, 0.96036)), near=0.01,
+        ((-0.5, 0.115, 0.4), (0.0, -0.235, 0.1)),
+        ((0.5, -0.115, 0.4), (0.0, 0.235, 0.1)),
+        global_pose=((0.5389, 0.0328, 0.7419), (0.00133, -0.27876, 0.00043, 0.96036)),
+        near=0.01,
     ),
     description="Two arms grasp the two ends of a long barrier and lift it together above 0.15 m.",
     label="Lift Barrier (2)",
     robofactory_length="~100 (est.)",
     # success rates (%) the paper reports for this task, by table row
-    paper_success={"DP3(XYZ)": 30, "DP3(XYZ+RGB)": 31, "3D Dense Policy": 28, "DP": 9, "2D Dense Policy": 3, "GauDP": 72,
-                   "w/ unify coor.": 30, "w/o prefuse": 2, "w/o Image": 32, "w/o Gaussian": 9, "Local GauDP": 3},
+    paper_success={
+        "DP3(XYZ)": 30,
+        "DP3(XYZ+RGB)": 31,
+        "3D Dense Policy": 28,
+        "DP": 9,
+        "2D Dense Policy": 3,
+        "GauDP": 72,
+        "w/ unify coor.": 30,
+        "w/o prefuse": 2,
+        "w/o Image": 32,
+        "w/o Gaussian": 9,
+        "Local GauDP": 3,
+    },
 )
 
 
@@ -59,8 +74,12 @@ class LiftBarrierEnv(RoboFactoryEnv):
 
     def _grasp_frames(self):
         return {
-            "barrier_left": GraspFrame("barrier", 0, topdown_grasp((-BARRIER_GRASP_X, 0, BARRIER_RAIL_Z), (0, 1, 0))),
-            "barrier_right": GraspFrame("barrier", 1, topdown_grasp((BARRIER_GRASP_X, 0, BARRIER_RAIL_Z), (0, 1, 0))),
+            "barrier_left": GraspFrame(
+                "barrier", 0, topdown_grasp((-BARRIER_GRASP_X, 0, BARRIER_RAIL_Z), (0, 1, 0))
+            ),
+            "barrier_right": GraspFrame(
+                "barrier", 1, topdown_grasp((BARRIER_GRASP_X, 0, BARRIER_RAIL_Z), (0, 1, 0))
+            ),
         }
 
     def _target_poses(self, env_idx: int) -> dict[str, sapien.Pose]:

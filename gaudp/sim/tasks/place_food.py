@@ -39,18 +39,33 @@ MEAT_YAW = quat_yaw((0.733, 0.082, -0.011, 0.675))  # ~85 deg; RoboFactory's 6-7
 _Q = home_with(j4=-3 * np.pi / 4)
 
 SPEC = make_spec(
-    "PlaceFood-rf", max_episode_steps=500, sim_freq=20,
+    "PlaceFood-rf",
+    max_episode_steps=500,
+    sim_freq=20,
     arms=[ArmSpec((0.0, -0.75, 0.0), 90.0, _Q), ArmSpec((0.0, 0.75, 0.0), -90.0, _Q)],
     cameras=agent_cams(
-        ((-0.5, 0.115, 0.4), (0.0, -0.235, 0.1)), ((0.5, -0.115, 0.4), (0.0, 0.235, 0.1)),
-        global_pose=((0.5389, 0.0328, 0.7419), (0.00133, -0.27876, 0.00043, 0.96036)), near=0.1,
+        ((-0.5, 0.115, 0.4), (0.0, -0.235, 0.1)),
+        ((0.5, -0.115, 0.4), (0.0, 0.235, 0.1)),
+        global_pose=((0.5389, 0.0328, 0.7419), (0.00133, -0.27876, 0.00043, 0.96036)),
+        near=0.1,
     ),
     description="One arm lifts the pot lid by its handle while the other puts the meat into the pot.",
     label="Place Food (2)",
     robofactory_length="~200-230 (est.)",
     # success rates (%) the paper reports for this task, by table row
-    paper_success={"DP3(XYZ)": 21, "DP3(XYZ+RGB)": 25, "3D Dense Policy": 18, "DP": 12, "2D Dense Policy": 2, "GauDP": 15,
-                   "w/ unify coor.": 1, "w/o prefuse": 4, "w/o Image": 7, "w/o Gaussian": 12, "Local GauDP": 12},
+    paper_success={
+        "DP3(XYZ)": 21,
+        "DP3(XYZ+RGB)": 25,
+        "3D Dense Policy": 18,
+        "DP": 12,
+        "2D Dense Policy": 2,
+        "GauDP": 15,
+        "w/ unify coor.": 1,
+        "w/o prefuse": 4,
+        "w/o Image": 7,
+        "w/o Gaussian": 12,
+        "Local GauDP": 12,
+    },
 )
 
 

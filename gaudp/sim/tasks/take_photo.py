@@ -38,24 +38,49 @@ LIFT_HEIGHT = 0.2
 _C = dict(near=0.1, far=100.0)
 
 SPEC = make_spec(
-    "TakePhoto-rf", max_episode_steps=1500, sim_freq=100,
+    "TakePhoto-rf",
+    max_episode_steps=1500,
+    sim_freq=100,
     arms=[
-        ArmSpec((0.0, -0.85, 0.0), 90.0), ArmSpec((0.0, 0.85, 0.0), -90.0), ArmSpec((1.0, 0.0, 0.0), 180.0),
+        ArmSpec((0.0, -0.85, 0.0), 90.0),
+        ArmSpec((0.0, 0.85, 0.0), -90.0),
+        ArmSpec((1.0, 0.0, 0.0), 180.0),
         ArmSpec((-0.6, 0.0, 0.0), 0.0, home_with(j4=-3 * np.pi / 8)),
     ],
     cameras=[
-        CamSpec("head_camera_agent0", p=(-0.5174, -0.8255, 0.5447), q=(0.97337, -0.02635, 0.14877, 0.17239), **_C),
-        CamSpec("head_camera_agent1", p=(0.5623, 0.7857, 0.5553), q=(0.16139, 0.13198, 0.02178, -0.97778), **_C),
-        CamSpec("head_camera_agent2", p=(0.8276, -0.7571, 0.5208), q=(0.69272, -0.07461, 0.07242, 0.71367), **_C),
-        CamSpec("head_camera_agent3", p=(-0.7042, 0.4585, 0.6063), q=(0.87106, 0.05364, 0.09767, -0.47837), **_C),
-        CamSpec("head_camera_global", p=(0.6725, -0.7944, 0.6948), q=(0.42276, -0.25870, 0.12735, 0.85915), **_C),
+        CamSpec(
+            "head_camera_agent0", p=(-0.5174, -0.8255, 0.5447), q=(0.97337, -0.02635, 0.14877, 0.17239), **_C
+        ),
+        CamSpec(
+            "head_camera_agent1", p=(0.5623, 0.7857, 0.5553), q=(0.16139, 0.13198, 0.02178, -0.97778), **_C
+        ),
+        CamSpec(
+            "head_camera_agent2", p=(0.8276, -0.7571, 0.5208), q=(0.69272, -0.07461, 0.07242, 0.71367), **_C
+        ),
+        CamSpec(
+            "head_camera_agent3", p=(-0.7042, 0.4585, 0.6063), q=(0.87106, 0.05364, 0.09767, -0.47837), **_C
+        ),
+        CamSpec(
+            "head_camera_global", p=(0.6725, -0.7944, 0.6948), q=(0.42276, -0.25870, 0.12735, 0.85915), **_C
+        ),
     ],
     description="Two arms hold a camera up, a third presents the subject, a fourth presses the shutter.",
     label="Take Photo (4)",
     robofactory_length="~170-210 (est.)",
     # success rates (%) the paper reports for this task, by table row
-    paper_success={"DP3(XYZ)": 9, "DP3(XYZ+RGB)": 11, "3D Dense Policy": 7, "DP": 0, "2D Dense Policy": 9, "GauDP": 3,
-                   "w/ unify coor.": 0, "w/o prefuse": 0, "w/o Image": 0, "w/o Gaussian": 0, "Local GauDP": 2},
+    paper_success={
+        "DP3(XYZ)": 9,
+        "DP3(XYZ+RGB)": 11,
+        "3D Dense Policy": 7,
+        "DP": 0,
+        "2D Dense Policy": 9,
+        "GauDP": 3,
+        "w/ unify coor.": 0,
+        "w/o prefuse": 0,
+        "w/o Image": 0,
+        "w/o Gaussian": 0,
+        "Local GauDP": 2,
+    },
 )
 
 
@@ -71,21 +96,29 @@ class TakePhotoEnv(RoboFactoryEnv):
 
     def _init_objects(self, env_idx: torch.Tensor, b: int) -> None:
         place_camera_on_pedestal(self, env_idx, self.pedestal, self.camera)
-        self._place(self.meat, self._uniform(env_idx, (0.45, -0.4, MEAT_HALF[2] + 0.001), (0.15, 0.2, 0.0)),
-                    yaw_quat(MEAT_YAW))
+        self._place(
+            self.meat,
+            self._uniform(env_idx, (0.45, -0.4, MEAT_HALF[2] + 0.001), (0.15, 0.2, 0.0)),
+            yaw_quat(MEAT_YAW),
+        )
 
     def evaluate(self):
         ag = self.agent.agents
         cam, meat = self.camera.pose.p, self.meat.pose.p
         tcp2, tcp3 = ag[2].tcp.pose.p, ag[3].tcp.pose.p
         button = cam[:, :2] + torch.tensor(BUTTON_OFFSET, device=cam.device, dtype=cam.dtype)
-        pressed = (torch.abs(tcp3[:, 0] - button[:, 0]) < 0.035) & (torch.abs(tcp3[:, 1] - button[:, 1]) < 0.035)
+        pressed = (torch.abs(tcp3[:, 0] - button[:, 0]) < 0.035) & (
+            torch.abs(tcp3[:, 1] - button[:, 1]) < 0.035
+        )
         base_z = ag[0].robot.pose.p[:, 2]
         cam_up = cam[:, 2] > base_z + LIFT_HEIGHT
         meat_up = meat[:, 2] > base_z + LIFT_HEIGHT
         presented = (tcp2[:, 1] - meat[:, 1]) < 0.08
         return {
-            "button_pressed": pressed, "camera_lifted": cam_up, "meat_lifted": meat_up, "meat_presented": presented,
+            "button_pressed": pressed,
+            "camera_lifted": cam_up,
+            "meat_lifted": meat_up,
+            "meat_presented": presented,
             "success": pressed & cam_up & meat_up & presented,
         }
 

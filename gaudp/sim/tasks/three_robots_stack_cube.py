@@ -25,15 +25,29 @@ GOAL_Q = (0.0, 0.7071068, 0.0, 0.7071068)
 _LOOK = dict(eye=(-0.5, 0.0, 0.4), target=(0.0, 0.0, 0.1), near=0.01, far=10.0)
 
 SPEC = make_spec(
-    "ThreeRobotsStackCube-rf", max_episode_steps=800, sim_freq=100,
+    "ThreeRobotsStackCube-rf",
+    max_episode_steps=800,
+    sim_freq=100,
     arms=[ArmSpec((0.0, -0.8, 0.0), 90.0), ArmSpec((0.0, 0.8, 0.0), -90.0), ArmSpec((0.8, 0.0, 0.0), 180.0)],
-    cameras=[CamSpec(f"head_camera_agent{i}", **_LOOK) for i in range(3)] + [CamSpec("head_camera_global", **_LOOK)],
+    cameras=[CamSpec(f"head_camera_agent{i}", **_LOOK) for i in range(3)]
+    + [CamSpec("head_camera_global", **_LOOK)],
     description="Three arms build a tower on the goal: blue at the bottom, green in the middle, red on top.",
     label="Stack Cube (3)",
     robofactory_length="450 (445-456, measured)",
     # success rates (%) the paper reports for this task, by table row
-    paper_success={"DP3(XYZ)": 0, "DP3(XYZ+RGB)": 0, "3D Dense Policy": 0, "DP": 0, "2D Dense Policy": 0, "GauDP": 0,
-                   "w/ unify coor.": 0, "w/o prefuse": 0, "w/o Image": 0, "w/o Gaussian": 0, "Local GauDP": 0},
+    paper_success={
+        "DP3(XYZ)": 0,
+        "DP3(XYZ+RGB)": 0,
+        "3D Dense Policy": 0,
+        "DP": 0,
+        "2D Dense Policy": 0,
+        "GauDP": 0,
+        "w/ unify coor.": 0,
+        "w/o prefuse": 0,
+        "w/o Image": 0,
+        "w/o Gaussian": 0,
+        "Local GauDP": 0,
+    },
 )
 
 
@@ -46,13 +60,25 @@ class ThreeRobotsStackCubeEnv(RoboFactoryEnv):
         self.cubeB = build_cube(self.scene, "cubeB", GREEN, (-1.0, 0.0, 0.02))
         self.cubeC = build_cube(self.scene, "cubeC", RED, (0.0, 1.0, 0.02))
         self.goal_region = build_goal(self.scene, "goal_region", GOAL_RADIUS)
-        self.objects = {"cubeA": self.cubeA, "cubeB": self.cubeB, "cubeC": self.cubeC, "goal_region": self.goal_region}
+        self.objects = {
+            "cubeA": self.cubeA,
+            "cubeB": self.cubeB,
+            "cubeC": self.cubeC,
+            "goal_region": self.goal_region,
+        }
 
     def _init_objects(self, env_idx: torch.Tensor, b: int) -> None:
         self._place(self.goal_region, torch.tensor([GOAL_P] * b), GOAL_Q)
-        for cube, low in ((self.cubeA, (-0.025, -0.165)), (self.cubeB, (-0.025, 0.115)), (self.cubeC, (0.185, -0.05))):
-            self._place(cube, self._uniform(env_idx, (*low, CUBE_HALF), (0.05, 0.05, 0.0)),
-                        self._random_yaw_quats(env_idx))
+        for cube, low in (
+            (self.cubeA, (-0.025, -0.165)),
+            (self.cubeB, (-0.025, 0.115)),
+            (self.cubeC, (0.185, -0.05)),
+        ):
+            self._place(
+                cube,
+                self._uniform(env_idx, (*low, CUBE_HALF), (0.05, 0.05, 0.0)),
+                self._random_yaw_quats(env_idx),
+            )
 
     def evaluate(self):
         a, bb, c = self.cubeA.pose.p, self.cubeB.pose.p, self.cubeC.pose.p
@@ -65,8 +91,13 @@ class ThreeRobotsStackCubeEnv(RoboFactoryEnv):
         c_gr = ag[0].is_grasping(self.cubeC) | ag[2].is_grasping(self.cubeC)
         ok = b_on_a & c_on_b & b_goal & c_goal & ~a_gr & ~b_gr & ~c_gr
         return {
-            "is_cubeB_on_cubeA": b_on_a, "is_cubeC_on_cubeB": c_on_b, "cubeB_on_goal": b_goal,
-            "cubeC_on_goal": c_goal, "is_cubeA_grasped": a_gr, "is_cubeB_grasped": b_gr, "is_cubeC_grasped": c_gr,
+            "is_cubeB_on_cubeA": b_on_a,
+            "is_cubeC_on_cubeB": c_on_b,
+            "cubeB_on_goal": b_goal,
+            "cubeC_on_goal": c_goal,
+            "is_cubeA_grasped": a_gr,
+            "is_cubeB_grasped": b_gr,
+            "is_cubeC_grasped": c_gr,
             "success": ok,
         }
 

@@ -25,18 +25,33 @@ GOAL_RADIUS = 0.11
 GOAL_Q = (0.0, 0.7071068, 0.0, 0.7071068)  # turns the target disk's normal (local x) to world z
 
 SPEC = make_spec(
-    "TwoRobotsStackCube-rf", max_episode_steps=500, sim_freq=100,
+    "TwoRobotsStackCube-rf",
+    max_episode_steps=500,
+    sim_freq=100,
     arms=[ArmSpec((0.0, -0.75, 0.0), 90.0), ArmSpec((0.0, 0.75, 0.0), -90.0)],
     cameras=agent_cams(
-        ((-0.5, 0.115, 0.4), (0.0, -0.235, 0.1)), ((0.5, -0.115, 0.4), (0.0, 0.235, 0.1)),
-        global_pose=((0.5539, 0.0885, 0.4771), (0.01904, 0.18391, 0.00351, -0.98275)), near=0.01,
+        ((-0.5, 0.115, 0.4), (0.0, -0.235, 0.1)),
+        ((0.5, -0.115, 0.4), (0.0, 0.235, 0.1)),
+        global_pose=((0.5539, 0.0885, 0.4771), (0.01904, 0.18391, 0.00351, -0.98275)),
+        near=0.01,
     ),
     description="Arm 0 places the blue cube on the goal; arm 1 stacks the green cube on top of it.",
     label="Stack Cube (2)",
     robofactory_length="257 (237-272, measured)",
     # success rates (%) the paper reports for this task, by table row
-    paper_success={"DP3(XYZ)": 1, "DP3(XYZ+RGB)": 1, "3D Dense Policy": 0, "DP": 6, "2D Dense Policy": 0, "GauDP": 2,
-                   "w/ unify coor.": 8, "w/o prefuse": 0, "w/o Image": 0, "w/o Gaussian": 6, "Local GauDP": 0},
+    paper_success={
+        "DP3(XYZ)": 1,
+        "DP3(XYZ+RGB)": 1,
+        "3D Dense Policy": 0,
+        "DP": 6,
+        "2D Dense Policy": 0,
+        "GauDP": 2,
+        "w/ unify coor.": 8,
+        "w/o prefuse": 0,
+        "w/o Image": 0,
+        "w/o Gaussian": 6,
+        "Local GauDP": 0,
+    },
 )
 
 
@@ -52,10 +67,16 @@ class TwoRobotsStackCubeEnv(RoboFactoryEnv):
 
     def _init_objects(self, env_idx: torch.Tensor, b: int) -> None:
         self._place(self.goal_region, self._uniform(env_idx, (0.05, 0.0, 0.001), (0.1, 0.0, 0.0)), GOAL_Q)
-        self._place(self.cubeA, self._uniform(env_idx, (-0.05, -0.2, CUBE_HALF), (0.1, 0.1, 0.0)),
-                    self._random_yaw_quats(env_idx))
-        self._place(self.cubeB, self._uniform(env_idx, (-0.05, 0.1, CUBE_HALF), (0.1, 0.1, 0.0)),
-                    self._random_yaw_quats(env_idx))
+        self._place(
+            self.cubeA,
+            self._uniform(env_idx, (-0.05, -0.2, CUBE_HALF), (0.1, 0.1, 0.0)),
+            self._random_yaw_quats(env_idx),
+        )
+        self._place(
+            self.cubeB,
+            self._uniform(env_idx, (-0.05, 0.1, CUBE_HALF), (0.1, 0.1, 0.0)),
+            self._random_yaw_quats(env_idx),
+        )
 
     def evaluate(self):
         a, bb = self.cubeA.pose.p, self.cubeB.pose.p
@@ -64,8 +85,11 @@ class TwoRobotsStackCubeEnv(RoboFactoryEnv):
         a_grasped = self.agent.agents[0].is_grasping(self.cubeA)
         b_grasped = self.agent.agents[1].is_grasping(self.cubeB)
         return {
-            "is_cubeB_on_cubeA": b_on_a, "cubeA_on_goal": a_on_goal, "is_cubeA_grasped": a_grasped,
-            "is_cubeB_grasped": b_grasped, "success": b_on_a & a_on_goal & ~a_grasped & ~b_grasped,
+            "is_cubeB_on_cubeA": b_on_a,
+            "cubeA_on_goal": a_on_goal,
+            "is_cubeA_grasped": a_grasped,
+            "is_cubeB_grasped": b_grasped,
+            "success": b_on_a & a_on_goal & ~a_grasped & ~b_grasped,
         }
 
     def _grasp_frames(self):

@@ -33,8 +33,10 @@ class CamerasPanel(Panel):
         self.camera_images: dict[str, Any] = {}
         with tab:
             self.frustum_image_checkbox = app.server.gui.add_checkbox(
-                "pictures on frustums", initial_value=app.state.frustum_images,
-                hint="each camera's picture on its frustum in the 3-D view (off: outlines only)")
+                "pictures on frustums",
+                initial_value=app.state.frustum_images,
+                hint="each camera's picture on its frustum in the 3-D view (off: outlines only)",
+            )
 
             @self.frustum_image_checkbox.on_update
             def _(_e) -> None:
@@ -48,9 +50,18 @@ class CamerasPanel(Panel):
         for name, cam in record.cameras.items():
             K, T = np.asarray(cam.K), np.asarray(cam.world_from_cam)
             self.frustums[name] = self._server.scene.add_camera_frustum(
-                f"/cams/{name}", fov=float(2 * np.arctan(cam.height / (2 * K[1, 1]))), aspect=cam.width / cam.height,
-                scale=self._config.frustum_scale, wxyz=_wxyz(T[:3, :3]), position=T[:3, 3], image=blank,
-                format="jpeg", color=(90, 90, 90), thickness=2.0, thickness_units="screen")
+                f"/cams/{name}",
+                fov=float(2 * np.arctan(cam.height / (2 * K[1, 1]))),
+                aspect=cam.width / cam.height,
+                scale=self._config.frustum_scale,
+                wxyz=_wxyz(T[:3, :3]),
+                position=T[:3, 3],
+                image=blank,
+                format="jpeg",
+                color=(90, 90, 90),
+                thickness=2.0,
+                thickness_units="screen",
+            )
         with self._tab:
             for name in record.cameras:
                 self.camera_images[name] = self._server.gui.add_image(blank, label=name, format="jpeg")

@@ -19,8 +19,10 @@ from workbench.app import compare_views as cv
 from workbench.app import kinematics, views
 from workbench.app.panels.base import Frame, Host, Panel
 
-INTRO = ("Pick two policies of this task and a seed: both episodes replay (or load from the cache) and play on "
-         "one timeline, A's predicted chunks in cyan and B's in magenta, in the 3-D view and in every camera.")
+INTRO = (
+    "Pick two policies of this task and a seed: both episodes replay (or load from the cache) and play on "
+    "one timeline, A's predicted chunks in cyan and B's in magenta, in the 3-D view and in every camera."
+)
 NO_RESULTS = "_Start `serve` with `--results DIR` to compare policies._"
 
 
@@ -40,22 +42,32 @@ class ComparePanel(Panel):
             self.compare_md = self._gui.add_markdown(INTRO if app.results is not None else NO_RESULTS)
             self.a_dropdown = self._gui.add_dropdown("A", ("-",), disabled=True)
             self.b_dropdown = self._gui.add_dropdown("B", ("-",), disabled=True)
-            self.compare_seed = self._gui.add_number("seed ", initial_value=1000, min=0, max=2**31 - 1, step=1)
+            self.compare_seed = self._gui.add_number(
+                "seed ", initial_value=1000, min=0, max=2**31 - 1, step=1
+            )
             self.compare_button = self._gui.add_button("compare A / B on this seed", disabled=True)
-            self.compare_button.on_click(lambda _e: self.start(self.a_dropdown.value, self.b_dropdown.value,
-                                                               int(self.compare_seed.value)))
-            self.swap_button = self._gui.add_button("3-D view: show the other policy's Gaussians", disabled=True)
+            self.compare_button.on_click(
+                lambda _e: self.start(
+                    self.a_dropdown.value, self.b_dropdown.value, int(self.compare_seed.value)
+                )
+            )
+            self.swap_button = self._gui.add_button(
+                "3-D view: show the other policy's Gaussians", disabled=True
+            )
             self.swap_button.on_click(lambda _e: self.swap())
             self.legend_md = self._gui.add_markdown("")
         empty = (np.zeros((1, 2, 3), np.float32), np.zeros((1, 2, 3), np.uint8))
-        self.compare_chunks = self._scene.add_line_segments("/compare/chunks", *empty, thickness=5.0,
-                                                            thickness_units="screen", visible=False)
-        self.compare_executed = self._scene.add_line_segments("/compare/executed", *empty, thickness=2.0,
-                                                              thickness_units="screen", visible=False)
+        self.compare_chunks = self._scene.add_line_segments(
+            "/compare/chunks", *empty, thickness=5.0, thickness_units="screen", visible=False
+        )
+        self.compare_executed = self._scene.add_line_segments(
+            "/compare/executed", *empty, thickness=2.0, thickness_units="screen", visible=False
+        )
 
     # ------------------------------------------------------------------------------------ choices
     def _offer(self, task: str) -> None:
         """Fill A and B with the task's policies (in the background: resolving checkpoints reads files)."""
+
         def load() -> None:
             try:
                 choices = self._app.results.policies(task)
@@ -71,7 +83,9 @@ class ComparePanel(Panel):
                 dropdown.disabled = not self._choices
             self._default_pair(self._app.record)
             self.compare_button.disabled = len(self._choices) < 2
-            self.compare_md.content = INTRO if len(self._choices) >= 2 else f"_Fewer than two policies of {task} here._"
+            self.compare_md.content = (
+                INTRO if len(self._choices) >= 2 else f"_Fewer than two policies of {task} here._"
+            )
 
         threading.Thread(target=load, name="workbench-compare-choices", daemon=True).start()
 
@@ -82,7 +96,9 @@ class ComparePanel(Panel):
             return
         names = list(self._choices)
         replay = (record.meta.get("replay") or {}) if record is not None else {}
-        shown = [n for n in names if (c := self._choices[n]).cell is not None and c.cell.name == replay.get("cell")]
+        shown = [
+            n for n in names if (c := self._choices[n]).cell is not None and c.cell.name == replay.get("cell")
+        ]
         shown += [n for n in names if str(self._choices[n].ckpt) == replay.get("ckpt")]
         a = (shown or names)[0]
         b = self.b_dropdown.value
@@ -101,8 +117,10 @@ class ComparePanel(Panel):
             return None
 
         def work() -> None:
-            self.legend_md.content = (f"_Replaying seed {seed}: A then B (a cached episode loads in seconds, a new "
-                                      "500-step one takes one to three minutes on this CPU) ..._")
+            self.legend_md.content = (
+                f"_Replaying seed {seed}: A then B (a cached episode loads in seconds, a new "
+                "500-step one takes one to three minutes on this CPU) ..._"
+            )
             try:
                 ra, rb = self._app.results.compare(self._choices[a], self._choices[b], seed)
             except Exception as e:  # noqa: BLE001 - shown in the page
@@ -138,8 +156,9 @@ class ComparePanel(Panel):
             self._paths = {i: kinematics.RecordPaths(r) for i, r in enumerate(self._pair)}
             blank = np.zeros((8, 16, 3), np.uint8)
             with self._tab:
-                self.compare_images = {name: self._gui.add_image(blank, label=name, format="jpeg")
-                                       for name in record.cameras}
+                self.compare_images = {
+                    name: self._gui.add_image(blank, label=name, format="jpeg") for name in record.cameras
+                }
         else:
             self._pair, self.other, self._paths = None, None, {}
             self.legend_md.content = ""
@@ -178,8 +197,9 @@ class ComparePanel(Panel):
         for name, cam in frame.record.cameras.items():
             imgs = tuple(r.steps[cv.step_at(r, t)].rgb.get(name) for r in self._pair)
             if name in self.compare_images and all(img is not None for img in imgs):
-                self.compare_images[name].image = cv.ab_image(cam, imgs, chunks, frame.config.image_width * 2,
-                                                              self._labels)
+                self.compare_images[name].image = cv.ab_image(
+                    cam, imgs, chunks, frame.config.image_width * 2, self._labels
+                )
 
     @staticmethod
     def _set(handle, segs: list[np.ndarray], cols: list[np.ndarray]) -> None:

@@ -21,8 +21,9 @@ class DispatchPanel(Panel):
         self._gui, self._tab = app.server.gui, tab
         self.grid_images: dict[int, Any] = {}
         with tab:
-            self.channel_dropdown = self._gui.add_dropdown("channel", views.GRID_CHANNELS,
-                                                           initial_value=app.state.channel)
+            self.channel_dropdown = self._gui.add_dropdown(
+                "channel", views.GRID_CHANNELS, initial_value=app.state.channel
+            )
 
             @self.channel_dropdown.on_update
             def _(_e) -> None:
@@ -35,14 +36,17 @@ class DispatchPanel(Panel):
             h.remove()
         blank = np.zeros((8, 8, 3), np.uint8)
         with self._tab:
-            self.grid_images = {a: self._gui.add_image(blank, label=f"{agent} (agent {a})", format="png")
-                                for a, agent in enumerate(record.agent_names)}
+            self.grid_images = {
+                a: self._gui.add_image(blank, label=f"{agent} (agent {a})", format="png")
+                for a, agent in enumerate(record.agent_names)
+            }
 
     def draw(self, frame: Frame) -> None:
         state = frame.state
         grids = views.dispatched_grids(frame.field_step, len(frame.record.agent_names), state.model)
         for a, h in self.grid_images.items():
             if a in grids and state.channel in grids[a]:
-                h.image = views.upscale(views.grid_channel_image(grids[a][state.channel], state.channel),
-                                        frame.config.image_width)
+                h.image = views.upscale(
+                    views.grid_channel_image(grids[a][state.channel], state.channel), frame.config.image_width
+                )
         self.dispatch_md.content = "" if grids else "_No dispatched grids at this step._"

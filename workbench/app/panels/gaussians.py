@@ -22,8 +22,14 @@ class GaussiansPanel(Panel):
     label = "Gaussians"
 
     def settings(self, config) -> dict[str, object]:
-        return {"model": views.DEFAULT_MODEL, "opacity_min": 0.05, "color_by": "rgb",
-                "crop_workspace": config.crop_workspace, "show_frustums": True, "show_chunks": True}
+        return {
+            "model": views.DEFAULT_MODEL,
+            "opacity_min": 0.05,
+            "color_by": "rgb",
+            "crop_workspace": config.crop_workspace,
+            "show_frustums": True,
+            "show_chunks": True,
+        }
 
     def build(self, app: Host, tab: Any) -> None:
         self._app = app
@@ -38,8 +44,9 @@ class GaussiansPanel(Panel):
             def _(_e) -> None:
                 app.request(model=str(self.model_dropdown.value))
 
-            self.opacity_slider = gui.add_slider("opacity ≥", min=0.0, max=1.0, step=0.01,
-                                                 initial_value=state.opacity_min)
+            self.opacity_slider = gui.add_slider(
+                "opacity ≥", min=0.0, max=1.0, step=0.01, initial_value=state.opacity_min
+            )
 
             @self.opacity_slider.on_update
             def _(_e) -> None:
@@ -51,8 +58,9 @@ class GaussiansPanel(Panel):
             def _(_e) -> None:
                 app.request(color_by=str(self.color_dropdown.value))
 
-            self.crop_checkbox = gui.add_checkbox("crop to workspace", initial_value=state.crop_workspace,
-                                                  hint=CROP_HINT)
+            self.crop_checkbox = gui.add_checkbox(
+                "crop to workspace", initial_value=state.crop_workspace, hint=CROP_HINT
+            )
 
             @self.crop_checkbox.on_update
             def _(_e) -> None:
@@ -98,8 +106,10 @@ class GaussiansPanel(Panel):
                     self.splats.visible = True
                 self._splat_key = key
             crop = ", cropped to the workspace" if state.crop_workspace else ""
-            self.gaussian_md.content = (f"{len(c):,} Gaussians shown (field from step {record.steps[gi].step}, "
-                                        f"model `{state.model}`{crop})")
+            self.gaussian_md.content = (
+                f"{len(c):,} Gaussians shown (field from step {record.steps[gi].step}, "
+                f"model `{state.model}`{crop})"
+            )
         elif self.splats is not None:
             self.splats.visible = False
             self._splat_key = None
@@ -114,9 +124,15 @@ class GaussiansPanel(Panel):
         s = frame.record.steps[gi]
         models = views.models_at(s)
         g = models.get(state.model) or next(iter(models.values()))
-        arrays = views.splat_arrays(g, s.gaussians_frame_world_from, state.opacity_min, state.color_by,
-                                    views.view_ids(g, s.info), config.max_gaussians,
-                                    views.WORKSPACE_BOUNDS if state.crop_workspace else None)
+        arrays = views.splat_arrays(
+            g,
+            s.gaussians_frame_world_from,
+            state.opacity_min,
+            state.color_by,
+            views.view_ids(g, s.info),
+            config.max_gaussians,
+            views.WORKSPACE_BOUNDS if state.crop_workspace else None,
+        )
         if config.cache_fields:
             self._splat_cache[key] = arrays
             while len(self._splat_cache) > config.cache_fields:

@@ -33,6 +33,9 @@ class ReconPanel(Panel):
         with self._tab:
             for label, imgs in groups:
                 for cam, img in imgs.items():
-                    self.recon_images.append(self._gui.add_image(
-                        views.upscale(np.asarray(img), self._config.image_width), label=f"{label}: {cam}"))
+                    self.recon_images.append(
+                        self._gui.add_image(
+                            views.upscale(np.asarray(img), self._config.image_width), label=f"{label}: {cam}"
+                        )
+                    )
         self.recon_md.content = views.recon_markdown(record)

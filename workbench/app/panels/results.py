@@ -17,8 +17,10 @@ from gaudp.types import EpisodeRecord
 from workbench.app.panels.base import Frame, Host, Panel
 
 NO_RESULTS = "_No results folder: start `serve --results DIR` (e.g. results/cpu-main) to browse evaluations._"
-HOW = ("Each row: method · successes/episodes [95 % Wilson interval] · the paper's success rate. "
-       "Click a row for its episodes (failures first), then an episode to replay it onto the timeline.")
+HOW = (
+    "Each row: method · successes/episodes [95 % Wilson interval] · the paper's success rate. "
+    "Click a row for its episodes (failures first), then an episode to replay it onto the timeline."
+)
 FIRST_FRAME_WAIT_S = 5.0  # read the cells after the first frame, or after this long without a record
 
 
@@ -26,22 +28,31 @@ def replay_markdown(record: EpisodeRecord) -> str:
     """What the page shows about a replayed episode: outcome against the log, checkpoint, protocol, cache."""
     r = record.meta.get("replay") or {}
     logged = r.get("logged") or {}
-    got = (f"success at step {record.first_success_step()}" if record.success
-           else f"failure, {record.meta.get('steps', record.num_steps)} steps")
-    was = (f"success at step {logged.get('first_success_step')}" if logged.get("success")
-           else f"failure, {logged.get('steps')} steps")
+    got = (
+        f"success at step {record.first_success_step()}"
+        if record.success
+        else f"failure, {record.meta.get('steps', record.num_steps)} steps"
+    )
+    was = (
+        f"success at step {logged.get('first_success_step')}"
+        if logged.get("success")
+        else f"failure, {logged.get('steps')} steps"
+    )
     verdict = "**matches the log**" if r.get("matches") else "**differs from the log**"
     proto = r.get("protocol") or {}
     from gaudp.evaluate.replay import Protocol
 
     how = "loaded from the cache" if r.get("cached") else "replayed"
-    return "\n\n".join([
-        f"**Seed {record.seed} · {r.get('label', record.source)}**: {got}; logged {was}: {verdict}.",
-        f"Checkpoint: {r.get('checkpoint', r.get('ckpt'))}.",
-        f"Protocol: {Protocol(**{**proto, 'robustness': tuple(proto.get('robustness') or ())}).describe()}." if proto
-        else "",
-        f"_{how} in {float(r.get('seconds', 0.0)):.1f} s; cached as `{r.get('cache')}`._",
-    ])
+    return "\n\n".join(
+        [
+            f"**Seed {record.seed} · {r.get('label', record.source)}**: {got}; logged {was}: {verdict}.",
+            f"Checkpoint: {r.get('checkpoint', r.get('ckpt'))}.",
+            f"Protocol: {Protocol(**{**proto, 'robustness': tuple(proto.get('robustness') or ())}).describe()}."
+            if proto
+            else "",
+            f"_{how} in {float(r.get('seconds', 0.0)):.1f} s; cached as `{r.get('cache')}`._",
+        ]
+    )
 
 
 class ResultsPanel(Panel):
@@ -56,8 +67,11 @@ class ResultsPanel(Panel):
         self.row_buttons: dict[str, Any] = {}  # cell name -> its row's button
         self.episode_buttons: dict[int, Any] = {}  # seed -> its button, for the selected cell
         with tab:
-            self.results_md = self._gui.add_markdown(NO_RESULTS if app.results is None else
-                                                     f"_Reading the evaluations in `{app.results.results_dir}` ..._")
+            self.results_md = self._gui.add_markdown(
+                NO_RESULTS
+                if app.results is None
+                else f"_Reading the evaluations in `{app.results.results_dir}` ..._"
+            )
             self._rows_box = self._gui.add_folder("evaluations", visible=False)
             self.cell_md = self._gui.add_markdown("")
             self._failures = self._gui.add_folder("failures", visible=False)
@@ -70,11 +84,15 @@ class ResultsPanel(Panel):
     # ------------------------------------------------------------------------------------------ rows
     def _load_rows(self) -> None:
         if self._drawn.wait(FIRST_FRAME_WAIT_S):
-            time.sleep(self._app.config.fk_delay_s)  # this panel draws first: let the rest of the frame go out
+            time.sleep(
+                self._app.config.fk_delay_s
+            )  # this panel draws first: let the rest of the frame go out
         try:
             cells = self._app.results.cells()
         except Exception as e:  # noqa: BLE001 - shown in the page; the app keeps serving
-            self.results_md.content = f"Could not read `{self._app.results.results_dir}`: `{type(e).__name__}: {e}`"
+            self.results_md.content = (
+                f"Could not read `{self._app.results.results_dir}`: `{type(e).__name__}: {e}`"
+            )
             return
         self.show_rows(cells)
 
@@ -94,7 +112,9 @@ class ResultsPanel(Panel):
                 self._rows.append(folder)
                 with folder:
                     for cell in group:
-                        button = self._gui.add_button(cell.row_label, hint=f"{cell.summary()} · {cell.sampler}")
+                        button = self._gui.add_button(
+                            cell.row_label, hint=f"{cell.summary()} · {cell.sampler}"
+                        )
                         button.on_click(lambda _e, c=cell: self.select(c))
                         self.row_buttons[cell.name] = button
         self._rows_box.visible = True
@@ -111,10 +131,15 @@ class ResultsPanel(Panel):
         except Exception as e:  # noqa: BLE001 - the episodes are still worth listing
             ckpt = f"none found ({e})"
         fails = [e for e in cell.logged if not e.success]
-        self.cell_md.content = (f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
-                                f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n"
-                                f"{len(fails)} failures, {len(cell.logged) - len(fails)} successes: click one to replay it.")
-        for folder, episodes in ((self._failures, fails), (self._successes, [e for e in cell.logged if e.success])):
+        self.cell_md.content = (
+            f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
+            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n"
+            f"{len(fails)} failures, {len(cell.logged) - len(fails)} successes: click one to replay it."
+        )
+        for folder, episodes in (
+            (self._failures, fails),
+            (self._successes, [e for e in cell.logged if e.success]),
+        ):
             folder.visible = bool(episodes)
             with folder:
                 for ep in episodes:
@@ -125,10 +150,13 @@ class ResultsPanel(Panel):
 
     def open(self, cell, seed: int) -> threading.Thread | None:
         """Replay episode `seed` of `cell` in the background worker and show it on the timeline."""
+
         def work() -> None:
-            self.replay_md.content = (f"_Replaying seed {seed} of {cell.method} ({cell.plan}) ... a replay runs the "
-                                      "episode again (one to three minutes for a 500-step failure on this CPU); "
-                                      "a cached one loads in seconds._")
+            self.replay_md.content = (
+                f"_Replaying seed {seed} of {cell.method} ({cell.plan}) ... a replay runs the "
+                "episode again (one to three minutes for a 500-step failure on this CPU); "
+                "a cached one loads in seconds._"
+            )
             try:
                 rep = self._app.results.open(cell, seed)
                 self._app.set_record(rep.record)

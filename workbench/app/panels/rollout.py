@@ -29,8 +29,9 @@ class RolloutPanel(Panel):
 
             self.rollout_md = gui.add_markdown("" if app.rollout_fn else NO_ROLLOUTS)
             if app.records:
-                self.record_dropdown = gui.add_dropdown("record", tuple(app.records),
-                                                        initial_value=next(iter(app.records)))
+                self.record_dropdown = gui.add_dropdown(
+                    "record", tuple(app.records), initial_value=next(iter(app.records))
+                )
                 self.load_button = gui.add_button("load record")
 
                 @self.load_button.on_click

@@ -32,15 +32,22 @@ class TrajectoriesPanel(Panel):
         for h in self._nodes:
             h.remove()
         empty = (np.zeros((1, 2, 3), np.float32), np.zeros((1, 2, 3), np.uint8))
-        self.chunk_lines = self._scene.add_line_segments("/chunks", *empty, thickness=4.0,
-                                                         thickness_units="screen", visible=False)
-        self.exec_lines = self._scene.add_line_segments("/executed", *empty, thickness=2.0,
-                                                        thickness_units="screen", visible=False)
+        self.chunk_lines = self._scene.add_line_segments(
+            "/chunks", *empty, thickness=4.0, thickness_units="screen", visible=False
+        )
+        self.exec_lines = self._scene.add_line_segments(
+            "/executed", *empty, thickness=2.0, thickness_units="screen", visible=False
+        )
         A = len(record.agent_names)
-        self.ee_points = self._scene.add_point_cloud("/ee", np.zeros((A, 3), np.float32),
-                                                     np.stack([views.agent_color(a) for a in range(A)]),
-                                                     point_size=0.02, point_shape="circle", precision="float32",
-                                                     visible=False)
+        self.ee_points = self._scene.add_point_cloud(
+            "/ee",
+            np.zeros((A, 3), np.float32),
+            np.stack([views.agent_color(a) for a in range(A)]),
+            point_size=0.02,
+            point_shape="circle",
+            precision="float32",
+            visible=False,
+        )
         self._nodes = [self.chunk_lines, self.exec_lines, self.ee_points]
 
     def draw(self, frame: Frame) -> None:
@@ -49,7 +56,15 @@ class TrajectoriesPanel(Panel):
         if np.isfinite(ee).all():
             self.ee_points.points = ee.astype(np.float32)
             self.ee_points.visible = True
-        _set_lines(self.exec_lines, [views.segments(executed[: t + 1, a]) for a in range(executed.shape[1])],
-                   frame.executed_colors, True)
-        _set_lines(self.chunk_lines, [views.segments(p) for p in chunk] if chunk is not None else [],
-                   frame.agent_colors, frame.state.show_chunks)
+        _set_lines(
+            self.exec_lines,
+            [views.segments(executed[: t + 1, a]) for a in range(executed.shape[1])],
+            frame.executed_colors,
+            True,
+        )
+        _set_lines(
+            self.chunk_lines,
+            [views.segments(p) for p in chunk] if chunk is not None else [],
+            frame.agent_colors,
+            frame.state.show_chunks,
+        )
