@@ -21,7 +21,7 @@ bench: setup
 	@for b in benchmarks/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
 
 lint: setup
-	@$(PY) -m ruff check gaudp workbench tests benchmarks
+	@$(PY) -m ruff check gaudp workbench tests benchmarks scripts && $(PY) -m ruff format --check gaudp workbench tests benchmarks scripts
 
 format: setup
-	@$(PY) -m ruff format gaudp workbench tests benchmarks
+	@$(PY) -m ruff format gaudp workbench tests benchmarks scripts
