@@ -20,7 +20,7 @@ from gaudp.io import atomic_path
 from gaudp.types import EpisodeRecord
 from workbench.app import compare_views as cv
 from workbench.app import kinematics, views
-from workbench.rerun_log import APP_ID, _wxyz_to_xyzw
+from workbench.rerun_log import APP_ID, _wxyz_to_xyzw, log_camera
 
 DEFAULT_DIR = Path("recordings")
 
@@ -117,19 +117,8 @@ def _log_static(rec, pair: tuple[EpisodeRecord, EpisodeRecord], labels: tuple[st
 
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for name, cam in pair[0].cameras.items():
-        T = np.asarray(cam.world_from_cam, dtype=np.float64)
         for who in cv.NAMES:
-            ent = f"/cams/{name}/{who}"
-            rec.log(ent, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
-            rec.log(
-                ent,
-                rr.Pinhole(
-                    image_from_camera=np.asarray(cam.K, dtype=np.float64),
-                    resolution=[cam.width, cam.height],
-                    camera_xyz=rr.ViewCoordinates.RDF,
-                ),
-                static=True,
-            )
+            log_camera(rec, f"/cams/{name}/{who}", cam)
     rec.log(
         "/legend", rr.TextDocument(legend_text(labels, pair), media_type=rr.MediaType.MARKDOWN), static=True
     )

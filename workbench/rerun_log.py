@@ -114,22 +114,29 @@ def write_rrd(
     return path
 
 
+def log_camera(rec, entity: str, cam) -> None:
+    """A camera's pose and pinhole (OpenCV RDF axes) at `entity`, once for the whole recording."""
+    import rerun as rr
+
+    T = np.asarray(cam.world_from_cam, dtype=np.float64)
+    rec.log(entity, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
+    rec.log(
+        entity,
+        rr.Pinhole(
+            image_from_camera=np.asarray(cam.K, dtype=np.float64),
+            resolution=[cam.width, cam.height],
+            camera_xyz=rr.ViewCoordinates.RDF,
+        ),
+        static=True,
+    )
+
+
 def _log_static(rec, record: EpisodeRecord) -> None:
     import rerun as rr
 
     rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for name, cam in record.cameras.items():
-        T = np.asarray(cam.world_from_cam, dtype=np.float64)
-        rec.log(f"/world/cams/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]), static=True)
-        rec.log(
-            f"/world/cams/{name}",
-            rr.Pinhole(
-                image_from_camera=np.asarray(cam.K, dtype=np.float64),
-                resolution=[cam.width, cam.height],
-                camera_xyz=rr.ViewCoordinates.RDF,
-            ),
-            static=True,
-        )
+        log_camera(rec, f"/world/cams/{name}", cam)
     rec.log(
         "/recon", rr.TextDocument(views.recon_markdown(record), media_type=rr.MediaType.MARKDOWN), static=True
     )
