@@ -6,14 +6,7 @@ from gaudp.variants import VARIANTS
 
 
 def test_paper_rows_read_from_the_specs_in_task_order():
-    assert TASK_ORDER == (
-        "LiftBarrier-rf",
-        "PlaceFood-rf",
-        "TwoRobotsStackCube-rf",
-        "CameraAlignment-rf",
-        "ThreeRobotsStackCube-rf",
-        "TakePhoto-rf",
-    )
+    assert TASK_ORDER == tuple(TASKS)  # the task list's own order (pinned to the paper's in tests/sim)
     # the paper's main table and ablation table, as printed
     assert PAPER_MAIN["GauDP"] == (72, 15, 2, 26, 0, 3)
     assert PAPER_MAIN["DP3(XYZ+RGB)"] == (31, 25, 1, 18, 0, 11)

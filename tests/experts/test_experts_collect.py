@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from gaudp.data.store import MANIFEST, EpisodeStore
 from gaudp.experts.collect import store_spec
+from gaudp.sim import TASKS
 from gaudp.sim.observe import DEPTH_QUANTUM_M
 from tests.helpers.paths import ROOT
 from tests.helpers.store import spec_episode
@@ -208,14 +209,7 @@ def test_two_pass_rerender_matches_live_frames() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "task",
-    [
-        "LiftBarrier-rf",
-        "PlaceFood-rf",
-        "TwoRobotsStackCube-rf",
-        "CameraAlignment-rf",
-        "ThreeRobotsStackCube-rf",
-        "TakePhoto-rf",
-    ],
+    list(TASKS),
 )
 def test_expert_episode_succeeds_by_task_predicate(task: str) -> None:
     from gaudp.experts.collect import run_expert
