@@ -4,7 +4,9 @@ results.json records the evaluated checkpoint as the eval saw it: an absolute pa
 it, or one relative to the repository. The rule, first hit wins, each candidate a policy checkpoint of the
 cell's task, kind and ablation:
 
-1. the recorded path, as it is (relative paths from the repository root);
+1. the recorded path, as it is (relative paths from the repository root); when it lies in another git
+   checkout that still exists (a second clone or worktree on this machine), this repository's own copy of
+   it (rule 2) is tried first, so each checkout replays its own files;
 2. the recorded path's tail under this repository (a clone in another folder: `/old/clone/checkpoints/x`
    is `checkpoints/x` here);
 3. the plan's `[checkpoints]` entry for the cell (`plans/<plan>.toml`);
@@ -24,6 +26,7 @@ from pathlib import Path
 import tomllib
 
 from gaudp.errors import BadInputError
+from gaudp.io import checkout_relative
 
 RULES = ("recorded", "recorded, under this repository", "plan", "shipped")
 
@@ -142,6 +145,11 @@ def candidates(result: dict, root: Path) -> list[tuple[str, Path]]:
     recorded = result.get("ckpt")
     if recorded:
         rec = Path(recorded)
+        in_checkout = checkout_relative(rec) if rec.is_absolute() else None
+        if in_checkout and not Path(in_checkout).is_absolute() and not rec.resolve().is_relative_to(root):
+            out.append(
+                (RULES[1], root / in_checkout)
+            )  # another checkout of this repository: use our own copy
         out.append((RULES[0], rec if rec.is_absolute() else root / rec))
         parts = rec.parts[1:] if rec.is_absolute() else ()
         out += [(RULES[1], root.joinpath(*parts[i:])) for i in range(len(parts) - 1)]
