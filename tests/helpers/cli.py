@@ -19,3 +19,28 @@ def error_of(result) -> str:
     lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
     assert result.exit_code == 2 and len(lines) == 1, (result.exit_code, result.output, result.exception)
     return lines[0]
+
+
+def train(policy: str, data, out, *extra: str, steps: int = 3):
+    """`gaudp-workbench train` at the tiny preset on LiftBarrier-rf, on the CPU, without progress bars."""
+    return invoke(
+        [
+            "train",
+            "--policy",
+            policy,
+            "--task",
+            "LiftBarrier-rf",
+            "--data",
+            str(data),
+            "--preset",
+            "tiny",
+            "--steps",
+            str(steps),
+            "--device",
+            "cpu",
+            "--out",
+            str(out),
+            "--no-progress",
+            *extra,
+        ]
+    )

@@ -5,33 +5,8 @@ from __future__ import annotations
 import pytest
 
 from gaudp.policy.checkpoint import load_policy
-from tests.helpers.cli import error_of, invoke
+from tests.helpers.cli import error_of, invoke, train
 from tests.helpers.store import synthetic_store
-
-
-def train(policy: str, data, out, *extra: str, steps: int = 3):
-    """`gaudp-workbench train` at the tiny preset on LiftBarrier-rf, on the CPU, without progress bars."""
-    return invoke(
-        [
-            "train",
-            "--policy",
-            policy,
-            "--task",
-            "LiftBarrier-rf",
-            "--data",
-            str(data),
-            "--preset",
-            "tiny",
-            "--steps",
-            str(steps),
-            "--device",
-            "cpu",
-            "--out",
-            str(out),
-            "--no-progress",
-            *extra,
-        ]
-    )
 
 
 def test_cli_train_dp_tiny(tmp_path):

@@ -9,7 +9,7 @@ import torch
 
 from gaudp.policy.checkpoint import load_policy
 from gaudp.types import OBS_K, OBS_RGB, OBS_STATE
-from tests.helpers.cli import error_of, invoke
+from tests.helpers.cli import error_of, invoke, train
 from tests.helpers.store import synthetic_store
 
 
@@ -18,27 +18,7 @@ def _train(tmp_path, kind: str, extra=()):
         synthetic_store(tmp_path / "store").path if not (tmp_path / "store").exists() else tmp_path / "store"
     )
     out = tmp_path / f"run_{kind}"
-    res = invoke(
-        [
-            "train",
-            "--policy",
-            kind,
-            "--task",
-            "LiftBarrier-rf",
-            "--data",
-            str(data),
-            "--preset",
-            "tiny",
-            "--steps",
-            "3",
-            "--device",
-            "cpu",
-            "--out",
-            str(out),
-            "--no-progress",
-            *extra,
-        ]
-    )
+    res = train(kind, data, out, *extra)
     assert res.exit_code == 0, res.output
     return out
 
