@@ -181,6 +181,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 steps = e.inference_steps.get(v.kind)
                 argv += ["--inference-steps", str(steps)] if steps else []
                 argv += ["--max-steps", str(e.max_steps)] if e.max_steps else []
+                argv += [a for p in e.robustness for a in ("--robustness", p)]
                 jid = f"eval/{task}/{method}" + (f"@{e.name}" if e.name else "")
                 protocol = {
                     "episodes": e.episodes,
@@ -188,6 +189,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     "max_steps": e.max_steps or None,
                 }
                 protocol |= {"inference_steps": steps} if steps else {}
+                protocol |= {"robustness": list(e.robustness)} if e.robustness else {}
                 add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(x.out) / f"recon_{task}_{plan.preset}"

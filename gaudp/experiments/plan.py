@@ -82,6 +82,7 @@ class EvalStage:
     max_steps: int = 0
     workers: int = 1
     methods: list[str] = field(default_factory=list)
+    robustness: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -146,6 +147,7 @@ def method_variant(method: str):
 
 def load_plan(path: str | os.PathLike) -> Plan:
     """Read and validate a plan file; every problem is one line naming the file and the field."""
+    from gaudp.evaluate.robustness import check_perturbations
     from gaudp.sim import check_task
 
     path = Path(path)
@@ -183,6 +185,13 @@ def load_plan(path: str | os.PathLike) -> Plan:
             raise BadInputError(
                 f"{path} [eval {e.name or 'main'}]: methods {stray} are not in the plan's methods"
             )
+    for e in plan.eval:
+        try:
+            e.robustness = list(check_perturbations(e.robustness))
+        except BadInputError as err:
+            raise BadInputError(f"{path} [eval {e.name or 'main'}]: {err}") from None
+        if e.robustness and not e.name:
+            raise BadInputError(f"{path} [eval]: a perturbed protocol (robustness) needs a name")
     names = [e.name for e in plan.eval]
     if len(set(names)) != len(names):
         raise BadInputError(f"{path} [[eval]]: protocols need distinct names, got {names}")

@@ -76,11 +76,29 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ('tasks = ["LiftBarrier-rf"]', 'tasks = ["NoSuchTask-rf"]', "NoSuchTask-rf"),
         ('preset = "tiny"', 'preset = "huge"', "huge"),
         ("max_steps = 12", 'max_steps = 12\nmethods = ["dp3"]', "dp3"),
+        ("max_steps = 12", 'max_steps = 12\nname = "p"\nrobustness = ["fog"]', "fog"),
+        ("max_steps = 12", 'max_steps = 12\nrobustness = ["lighting"]', "needs a name"),
     ],
 )
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
     with pytest.raises(BadInputError, match=names):
         load_plan(_write_plan(tmp_path, TINY_PLAN.replace(old, new)))
+
+
+def test_robustness_plan_perturbs_its_own_cells():
+    """The shipped robustness plan evaluates shipped checkpoints under lighting + distractors, in cells of
+    their own (method@perturbed), and records the perturbations in the protocol a result must match."""
+    plan = load_plan(ROOT / "plans" / "cpu-robustness.toml")
+    jobs = build_jobs(plan, "/w")
+    evals = {jid for jid, j in jobs.items() if j.stage == "eval"}
+    assert evals == {f"eval/LiftBarrier-rf/{m}@perturbed" for m in ("gaudp", "dp", "dp3")}
+    j = jobs["eval/LiftBarrier-rf/dp3@perturbed"]
+    i = j.argv.index("--robustness")
+    assert j.argv[i : i + 4] == ["--robustness", "lighting", "--robustness", "distractors"]
+    assert j.protocol["robustness"] == ["lighting", "distractors"]
+    assert Path(j.out).name == "dp3@perturbed"
+    for m in plan.methods:
+        assert (ROOT / plan.checkpoints[f"LiftBarrier-rf/{m}"] / "meta.json").exists()
 
 
 def test_bad_stage_field_and_overlapping_seeds(tmp_path):
