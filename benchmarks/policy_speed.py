@@ -1,11 +1,15 @@
 """Policy speed at a preset: training step time and inference latency (DDPM-100, DDPM-10, DDIM-10) for DP,
-GauDP (its frozen reconstructor included: gaudp.recon's model at the same preset, or a trained one with
---recon) and DP3, and the 2-D / 3-D Dense Policies (one coarse-to-fine expansion per call), on random data.
+LargeDP (DP widened to GauDP-full's parameter count), GauDP (its frozen reconstructor included: gaudp.recon's
+model at the same preset, or a trained one with --recon) and DP3, and the 2-D / 3-D Dense Policies (one
+coarse-to-fine expansion per call), on random data.
 
 Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
 so that load on a shared machine hits them alike) and GauDP/DP and Dense/DP ratios measured in this same run.
 Goal: GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
-Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT] [--recon-dtype auto]
+With --out FILE the run is also written as JSON; `gaudp-workbench results DIR` renders every
+policy_speed*.json under DIR as the efficiency table (results/efficiency/ holds the committed one).
+Usage: .venv/bin/python benchmarks/policy_speed.py [--preset cpu] [--threads 1] [--batch-size 32] [--recon CKPT]
+       [--recon-dtype auto] [--methods dp,dp/large,gaudp] [--out results/efficiency/policy_speed_cpu.json]
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gaudp.config import preset  # noqa: E402
+from gaudp.experiments.plan import method_variant  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
 from gaudp.policy.cache import needs_cache  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
@@ -31,7 +36,7 @@ from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name  # noqa: E40
 from gaudp.training import resolve_device  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
 
-KINDS = ("dp", "gaudp", "dp3", "dense2d", "dense3d")
+METHODS = ("dp", "dp/large", "gaudp", "dp3", "dense2d", "dense3d")  # variant names (gaudp.variants)
 # per action head: the timed calls, each (sampler, denoising steps), or None for the head's own single pass
 CALLS = {
     "diffusion": {"encode": None, "ddpm100": ("ddpm", 100), "ddpm10": ("ddpm", 10), "ddim10": ("ddim", 10)},
@@ -88,7 +93,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="cpu")
     ap.add_argument(
-        "--kinds", default=",".join(KINDS), help="comma-separated policy kinds (dp is always timed)"
+        "--methods",
+        default=",".join(METHODS),
+        help="comma-separated variant names, e.g. dp,dp/large,gaudp (dp is always timed)",
     )
     ap.add_argument("--arms", type=int, default=2)
     ap.add_argument("--batch-size", type=int, default=32)
@@ -96,6 +103,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--inference-repeats", type=int, default=7, help="median over this many calls per kind")
     ap.add_argument("--device", default="auto")
+    ap.add_argument("--out", default=None, help="also write the run as JSON to this file")
     ap.add_argument(
         "--keep-denormals",
         action="store_true",
@@ -117,10 +125,11 @@ def main() -> None:
     dev = resolve_device(args.device)
     trunk_dtype = resolve_trunk_dtype(args.recon_dtype, dev)
     results, loaded = {}, {}
-    kinds = ["dp", *(k for k in dict.fromkeys(args.kinds.split(",")) if k and k != "dp")]
-    for kind in kinds:
+    methods = ["dp", *(m for m in dict.fromkeys(args.methods.split(",")) if m and m != "dp")]
+    variants = {m: method_variant(m) for m in methods}  # a bad name fails here, before any timing
+    for kind, v in variants.items():  # keyed by variant name (dp/large); v.kind is the policy kind
         torch.manual_seed(0)
-        cfg = make_policy_config(kind, args.preset, args.arms)
+        cfg = make_policy_config(v.kind, args.preset, args.arms, v.ablation)
         policy = build_policy(cfg, make_recon(args.preset, dev, args.recon) if kind == "gaudp" else None).to(
             dev
         )
@@ -137,6 +146,8 @@ def main() -> None:
 
         policy.train()
         r = {"params": count_parameters(policy)}
+        if v.uses_gaussians:  # GauDP-full: the policy and the reconstructor it calls
+            r["params_full"] = sum(p.numel() for p in policy.parameters())
         if needs_cache(policy):
             # what the trainer does: grids / clouds cached once per frame (gaudp.policy.cache)
             r["train_step_uncached_s"] = best_of(step, 1)
@@ -198,6 +209,11 @@ def main() -> None:
         ratios[f"{kind}_over_dp_train_step_time"] = d["train_step_s"] / dp["train_step_s"]
         for c in ("ddpm100", "ddpm10", "ddim10"):
             ratios[f"{kind}_over_dp_calls_per_s_vs_dp_{c}"] = dp[f"chunk_{c}_s"] / d["chunk_dense_s"]
+    if "dp/large" in results:
+        big = results["dp/large"]
+        ratios["large_over_dp_train_step_time"] = big["train_step_s"] / dp["train_step_s"]
+        for c in ("ddpm100", "ddpm10"):
+            ratios[f"large_over_dp_calls_per_s_{c}"] = dp[f"chunk_{c}_s"] / big[f"chunk_{c}_s"]
     if "gaudp_fp32" in results:
         ratios["gaudp_fp32_over_dp_calls_per_s_ddpm100"] = (
             dp["chunk_ddpm100_s"] / results["gaudp_fp32"]["chunk_ddpm100_s"]
@@ -210,21 +226,25 @@ def main() -> None:
             f"goal GauDP call rate >= 0.9x DP's (DDPM-100, reconstructor blocks in {trunk_dtype_name(trunk_dtype)}): "
             f"{'met' if r >= 0.9 else 'NOT met'} ({r:.3f}x)"
         )
-    print(
-        json.dumps(
-            {
-                "device": str(dev),
-                "threads": args.threads,
-                "preset": args.preset,
-                "batch_size": args.batch_size,
-                "recon": args.recon or f"{args.preset} preset",
-                "flush_denormals": flushed,
-                "recon_dtype": trunk_dtype_name(trunk_dtype),
-                "results": results,
-                "ratios": ratios,
-            }
-        )
-    )
+    run = {
+        "benchmark": "policy_speed",
+        "device": str(dev),
+        "threads": args.threads,
+        "preset": args.preset,
+        "batch_size": args.batch_size,
+        "recon": args.recon or f"{args.preset} preset",
+        "flush_denormals": flushed,
+        "recon_dtype": trunk_dtype_name(trunk_dtype),
+        "results": results,
+        "ratios": ratios,
+    }
+    print(json.dumps(run))
+    if args.out:
+        from gaudp.io import atomic_write_text
+
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(args.out, json.dumps(run, indent=1) + "\n")
+        print(f"wrote {args.out}")
 
 
 if __name__ == "__main__":

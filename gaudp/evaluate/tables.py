@@ -138,9 +138,9 @@ def _describe(results: list[dict]) -> str:
     return f"denoising steps {', '.join(steps)}; {', '.join(map(str, eps))} episodes per cell"
 
 
-def build_tables(results: list[dict]) -> str:
-    """Markdown: main comparison and ablations per eval protocol, efficiency, robustness; paper columns beside
-    ours."""
+def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
+    """Markdown: main comparison and ablations per eval protocol, efficiency (from the evals, and from each
+    policy_speed run), robustness; paper columns beside ours."""
     parts = [
         "# Results: paper vs this reproduction",
         "",
@@ -178,6 +178,8 @@ def build_tables(results: list[dict]) -> str:
             f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {_fmt_params(p['params_2arm'])} | "
             f"{_fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |"
         )
+    for run in speed_runs:
+        parts += ["", "### Efficiency, measured in one run", "", *efficiency_table_markdown(run)]
     parts += [
         "",
         "### Robustness (random lighting, distractors, camera jitter)",
@@ -278,6 +280,62 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
     return path
 
 
+def find_speed_runs(root: str | os.PathLike) -> list[dict]:
+    """Every policy_speed*.json under `root` (benchmarks/policy_speed.py --out), each with its path added."""
+    root, runs = Path(root), []
+    for p in sorted(root.rglob("policy_speed*.json")) if root.is_dir() else []:
+        try:
+            run = json.loads(p.read_text())
+        except (OSError, ValueError) as e:
+            raise BadInputError(f"{p}: not a readable policy_speed run ({e})") from None
+        if run.get("benchmark") == "policy_speed":
+            runs.append({**run, "path": p.relative_to(root).as_posix()})
+    return runs
+
+
+# the efficiency table's rows: (variant name in a policy_speed run, paper row); the paper's ratio column is
+# against its DP row
+_SPEED_ROWS = (("dp", "DP"), ("dp/large", "LargeDP"), ("gaudp", "GauDP"), ("dp3", "DP3(XYZ)"))
+
+
+def efficiency_table_markdown(run: dict) -> list[str]:
+    """One policy_speed run as the paper's efficiency table: train step time and policy calls/s per method,
+    each as a ratio to DP measured in the same run, beside the paper's hours and FPS and their ratio to DP."""
+    res, dp = run["results"], run["results"]["dp"]
+    paper_dp = PAPER_EFFICIENCY["DP"]
+    lines = [
+        f"Measured in one run ({run.get('preset')} preset, device {run.get('device')}, "
+        f"{run.get('threads')} thread(s), batch {run.get('batch_size')}, reconstructor {run.get('recon')}, "
+        f"random inputs; `{run['path']}`). Ratios are to DP in the same run.",
+        "",
+        "| Method | params (ours) | train step s (x DP) | calls/s DDPM-100 (x DP) | calls/s DDPM-10 (x DP) | "
+        "paper train GPU h (x DP) | paper FPS (x DP) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for key, label in _SPEED_ROWS:
+        r = res.get(key)
+        if r is None:
+            continue
+        p = PAPER_EFFICIENCY.get(label)
+        params = _fmt_params(r["params"]) + (
+            f" ({_fmt_params(r['params_full'])} full)" if "params_full" in r else ""
+        )
+
+        def calls(c: str, r=r) -> str:
+            s = r.get(f"chunk_{c}_s")
+            return "-" if s is None else f"{1 / s:.2f} ({dp[f'chunk_{c}_s'] / s:.2f}x)"
+
+        paper_h = (
+            "-" if p is None else f"{p['train_gpu_h']} ({p['train_gpu_h'] / paper_dp['train_gpu_h']:.2f}x)"
+        )
+        paper_fps = "-" if p is None else f"{p['fps']} ({p['fps'] / paper_dp['fps']:.2f}x)"
+        lines.append(
+            f"| {label} | {params} | {r['train_step_s']:.3f} ({r['train_step_s'] / dp['train_step_s']:.2f}x) | "
+            f"{calls('ddpm100')} | {calls('ddpm10')} | {paper_h} | {paper_fps} |"
+        )
+    return lines
+
+
 def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
     """Find results under `root`, write RESULTS.md and results.png (into `out`, default `root`)."""
     from gaudp.io import atomic_write_text
@@ -285,7 +343,7 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     results = find_results(root)
     out = Path(out) if out is not None else Path(root)
     out.mkdir(parents=True, exist_ok=True)
-    md = build_tables(results)
+    md = build_tables(results, find_speed_runs(root))
     atomic_write_text(out / "RESULTS.md", md)
     png = bar_plot([r for r in results if protocol_of(r) == ""] or results, out / "results.png")
     return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}

@@ -86,8 +86,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 out=str(store),
             )
         )
-        recon_ckpt, recon_deps = r.init, []
-        if needs_recon and r.steps > 0:
+        recon_ckpt, recon_deps = r.checkpoints.get(task, r.init), []
+        if needs_recon and r.steps > 0 and task not in r.checkpoints:
             rdir = w / "recon" / task
             add(
                 Job(
@@ -192,8 +192,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 protocol |= {"robustness": list(e.robustness)} if e.robustness else {}
                 add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
-        recon_export = Path(x.out) / f"recon_{task}_{plan.preset}"
-        if any(method_variant(m).uses_gaussians for m in exported):
+        recon_export = Path(r.checkpoints.get(task) or Path(x.out) / f"recon_{task}_{plan.preset}")
+        if task not in r.checkpoints and any(method_variant(m).uses_gaussians for m in exported):
             add(
                 Job(
                     f"export-recon/{task}",
@@ -212,6 +212,6 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             deps = [f"train/{task}/{method}"]
             if v.uses_gaussians:
                 argv += ["--recon", str(recon_export)]
-                deps.append(f"export-recon/{task}")
+                deps += [] if task in r.checkpoints else [f"export-recon/{task}"]
             add(Job(f"export/{task}/{method}", "export", task, method, argv, deps, out=str(out)))
     return jobs

@@ -40,7 +40,8 @@ class ReconStage:
     """The frozen reconstructor GauDP variants use, finetuned per task from `init` on that task's demos
     (finetune steps = `steps`; 0 reuses `init` unchanged). The loss weights are train-recon finetune's.
     recipe: train-recon's --recipe, "supervised" (adds a pose loss; what `init`'s own stages used) or
-    "paper" (GauDP eq. 4, L_rgb + alpha * L_depth)."""
+    "paper" (GauDP eq. 4, L_rgb + alpha * L_depth). checkpoints: task -> a reconstructor used as it is for
+    that task (no finetune job), e.g. the shipped one that was itself finetuned on the task's demos."""
 
     init: str = "checkpoints/recon_slim_cpu"
     steps: int = 1000
@@ -49,6 +50,7 @@ class ReconStage:
     aniso_weight: float = 0.1
     preset: str = ""  # empty: the plan's preset
     recipe: str = "supervised"
+    checkpoints: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.recipe not in RECON_RECIPES:
@@ -98,7 +100,9 @@ class Plan:
     """name: the results folder (results/<name>/<task>/<method>/); preset: tiny | cpu | paper; tasks and
     methods (variant names such as dp, dp3/xyzrgb, gaudp/unify_coords) span the cells. eval: one protocol
     ([eval]) or several ([[eval]], each named). checkpoints: "task/method" -> an existing policy checkpoint
-    the cell evaluates instead of training one."""
+    the cell evaluates instead of training one. shares: another plan's name whose work directory this one
+    uses (runs/experiments/<shares> by default), so its expert stores and reconstructors are reused and
+    every method of both plans trains on the same demos."""
 
     name: str
     preset: str
@@ -110,7 +114,13 @@ class Plan:
     eval: list[EvalStage] = field(default_factory=lambda: [EvalStage()])
     export: ExportStage = field(default_factory=ExportStage)
     checkpoints: dict[str, str] = field(default_factory=dict)
+    shares: str = ""
     path: str = ""
+
+    @property
+    def workdir_name(self) -> str:
+        """The folder under runs/experiments/ this plan works in by default."""
+        return self.shares or self.name
 
     @property
     def cells(self) -> list[tuple[str, str]]:
@@ -195,6 +205,9 @@ def load_plan(path: str | os.PathLike) -> Plan:
     names = [e.name for e in plan.eval]
     if len(set(names)) != len(names):
         raise BadInputError(f"{path} [[eval]]: protocols need distinct names, got {names}")
+    stray = sorted(set(plan.recon.checkpoints) - set(plan.tasks))
+    if stray:
+        raise BadInputError(f"{path} [recon] checkpoints: {stray} are not tasks of this plan")
     bad = sorted(set(plan.checkpoints) - {f"{t}/{m}" for t, m in plan.cells})
     if bad:
         raise BadInputError(f"{path} [checkpoints]: {bad} are not cells (task/method) of this plan")

@@ -56,3 +56,37 @@ def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
     a = bar_plot(ours, tmp_path / "a.png").read_bytes()
     b = bar_plot([], tmp_path / "b.png").read_bytes()
     assert a[:8] == b[:8] == b"\x89PNG\r\n\x1a\n" and a != b
+
+
+def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
+    """benchmarks/policy_speed.py --out writes a run; `results` finds it under DIR and prints each method's
+    step time and call rate as ratios to DP of the same run, beside the paper's ratios."""
+    import json
+
+    from gaudp.evaluate.tables import write_tables
+
+    def timed(params, step, ddpm100, ddpm10):
+        return {"params": params, "train_step_s": step, "chunk_ddpm100_s": ddpm100, "chunk_ddpm10_s": ddpm10}
+
+    run = {
+        "benchmark": "policy_speed",
+        "preset": "cpu",
+        "device": "cpu",
+        "threads": 1,
+        "batch_size": 32,
+        "recon": "checkpoints/recon_slim_cpu",
+        "results": {
+            "dp": timed(8_000_000, 0.5, 2.0, 0.25),
+            "dp/large": timed(17_000_000, 1.0, 4.0, 0.5),
+            "gaudp": {**timed(8_010_000, 0.6, 2.5, 0.4), "params_full": 17_000_000},
+        },
+    }
+    (tmp_path / "efficiency").mkdir()
+    (tmp_path / "efficiency" / "policy_speed_cpu.json").write_text(json.dumps(run))
+    md = write_tables(tmp_path)["text"].split("### Efficiency, measured in one run")[1]
+    rows = {line.split(" | ")[0].strip("| "): line for line in md.splitlines() if line.startswith("| ")}
+    assert "0.500 (1.00x) | 0.50 (1.00x) | 4.00 (1.00x) | 4.8 (1.00x) | 1.49 (1.00x)" in rows["DP"]
+    assert "1.000 (2.00x) | 0.25 (0.50x) | 2.00 (0.50x) | - | -" in rows["LargeDP"]
+    assert "8.010M (17.000M full) | 0.600 (1.20x) | 0.40 (0.80x) | 2.50 (0.62x)" in rows["GauDP"]
+    assert "6.5 (1.35x) | 1.28 (0.86x)" in rows["GauDP"]
+    assert "efficiency/policy_speed_cpu.json" in md and "DP3" not in rows

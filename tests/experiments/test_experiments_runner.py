@@ -78,6 +78,7 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ("max_steps = 12", 'max_steps = 12\nmethods = ["dp3"]', "dp3"),
         ("max_steps = 12", 'max_steps = 12\nname = "p"\nrobustness = ["fog"]', "fog"),
         ("max_steps = 12", 'max_steps = 12\nrobustness = ["lighting"]', "needs a name"),
+        ("steps = 0", 'steps = 0\ncheckpoints = { "PlaceFood-rf" = "x" }', "PlaceFood-rf"),
     ],
 )
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
@@ -99,6 +100,24 @@ def test_robustness_plan_perturbs_its_own_cells():
     assert Path(j.out).name == "dp3@perturbed"
     for m in plan.methods:
         assert (ROOT / plan.checkpoints[f"LiftBarrier-rf/{m}"] / "meta.json").exists()
+
+
+def test_ablation_plan_reuses_cpu_mains_stores_and_reconstructors():
+    """cpu-ablations works in cpu-main's work directory, with word-for-word the same collect and recon jobs,
+    so its ablations train on the demos and reconstructors cpu-main's GauDP trained on."""
+    main, abl = load_plan(ROOT / "plans" / "cpu-main.toml"), load_plan(ROOT / "plans" / "cpu-ablations.toml")
+    assert abl.workdir_name == main.workdir_name == "cpu-main" and len(abl.cells) == 30
+    mj, aj = build_jobs(main, "/w"), build_jobs(abl, "/w")
+    shared = [jid for jid in aj if jid.startswith(("collect/", "recon/"))]
+    assert len(shared) == 11  # six stores; five finetunes (LiftBarrier-rf's reconstructor is shipped)
+    assert all(aj[j].argv == mj[j].argv for j in shared)
+    lb = aj["train/LiftBarrier-rf/gaudp/no_prefuse"]
+    assert lb.argv[lb.argv.index("--recon") + 1] == "checkpoints/recon_slim_cpu"
+    assert (
+        "recon/LiftBarrier-rf" not in aj and "recon/PlaceFood-rf" in aj["train/PlaceFood-rf/gaudp/local"].deps
+    )
+    assert "train/LiftBarrier-rf/gaudp/unify_coords" not in aj  # shipped
+    assert {aj[j].protocol["episodes"] for j in aj if j.startswith("eval/")} == {50}
 
 
 def test_bad_stage_field_and_overlapping_seeds(tmp_path):

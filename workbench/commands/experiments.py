@@ -54,7 +54,9 @@ def _table(runner):
 def reproduce_cmd(
     plan: Path = typer.Argument(..., help="plan file, e.g. plans/cpu-main.toml"),
     workdir: Path = typer.Option(
-        None, "--workdir", help="stores, runs and evals (default runs/experiments/<plan>)"
+        None,
+        "--workdir",
+        help="stores, runs and evals (default runs/experiments/<plan>, or the plan's `shares`)",
     ),
     results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
     jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
@@ -76,7 +78,7 @@ def reproduce_cmd(
     from gaudp.experiments.runner import Runner
 
     p = load_plan(plan)
-    wd = workdir or Path("runs") / "experiments" / p.name
+    wd = workdir or Path("runs") / "experiments" / p.workdir_name
     keep = (lambda j: any(fnmatch.fnmatchcase(j.id, o) for o in only)) if only else None
     runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
     if dry_run:
