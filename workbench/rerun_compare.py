@@ -20,7 +20,7 @@ from gaudp.io import atomic_path
 from gaudp.types import EpisodeRecord
 from workbench.app import compare_views as cv
 from workbench.app import kinematics, views
-from workbench.rerun_log import APP_ID, _wxyz_to_xyzw, log_camera
+from workbench.rerun_log import APP_ID, log_camera, log_splats
 
 DEFAULT_DIR = Path("recordings")
 
@@ -180,25 +180,4 @@ def _log_step(
         rec.log(
             "/log", rr.TextLog(f"{who}: ended without success at step {s.step}", level=rr.TextLogLevel.WARN)
         )
-    models = views.models_at(s)
-    T = (
-        np.eye(4)
-        if s.gaussians_frame_world_from is None
-        else np.asarray(s.gaussians_frame_world_from, np.float64)
-    )
-    for model, g in models.items():
-        idx = np.flatnonzero(g["opacities"].reshape(-1) > 1.0 / 255)
-        if max_gaussians is not None and len(idx) > max_gaussians:
-            idx = idx[np.linspace(0, len(idx) - 1, max_gaussians).astype(np.int64)]
-        rgba = np.concatenate([g["colors"].reshape(-1, 3)[idx], g["opacities"].reshape(-1, 1)[idx]], -1)
-        ent = f"/world/{who}/gaussians/{model}"
-        rec.log(ent, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
-        rec.log(
-            ent,
-            rr.GaussianSplats3D(
-                centers=g["means"].reshape(-1, 3)[idx],
-                scales=g["scales"].reshape(-1, 3)[idx],
-                quaternions=_wxyz_to_xyzw(g["quats"].reshape(-1, 4)[idx]),
-                colors=(np.clip(rgba, 0, 1) * 255).astype(np.uint8),
-            ),
-        )
+    log_splats(rec, f"/world/{who}/gaussians", s, views.models_at(s), max_gaussians)

@@ -217,30 +217,36 @@ def _log_robot(rec, record: EpisodeRecord, i: int, exec_path: np.ndarray) -> Non
     rec.log("/metrics/success", rr.Scalars(float(s.success)))
 
 
-def _log_gaussians(rec, record: EpisodeRecord, i: int, models: dict, max_gaussians: int | None) -> None:
+def log_splats(rec, root: str, step, models: dict, max_gaussians: int | None) -> None:
+    """One step's Gaussians, one entity per model under `root` (e.g. /world/gaussians), posed by the frame
+    they are expressed in; near-transparent ones dropped, the rest thinned evenly to max_gaussians."""
     import rerun as rr
 
-    s = record.steps[i]
-    T = s.gaussians_frame_world_from
+    T = step.gaussians_frame_world_from
     T = np.eye(4) if T is None else np.asarray(T, dtype=np.float64)
     for model, g in models.items():
-        means = g["means"].reshape(-1, 3)
-        keep = g["opacities"].reshape(-1) > 1.0 / 255
-        idx = np.flatnonzero(keep)
+        idx = np.flatnonzero(g["opacities"].reshape(-1) > 1.0 / 255)
         if max_gaussians is not None and len(idx) > max_gaussians:
             idx = idx[np.linspace(0, len(idx) - 1, max_gaussians).astype(np.int64)]
         rgba = np.concatenate([g["colors"].reshape(-1, 3)[idx], g["opacities"].reshape(-1, 1)[idx]], -1)
-        ent = f"/world/gaussians/{model}"
+        ent = f"{root}/{model}"
         rec.log(ent, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         rec.log(
             ent,
             rr.GaussianSplats3D(
-                centers=means[idx],
+                centers=g["means"].reshape(-1, 3)[idx],
                 scales=g["scales"].reshape(-1, 3)[idx],
                 quaternions=_wxyz_to_xyzw(g["quats"].reshape(-1, 4)[idx]),
                 colors=(np.clip(rgba, 0, 1) * 255).astype(np.uint8),
             ),
         )
+
+
+def _log_gaussians(rec, record: EpisodeRecord, i: int, models: dict, max_gaussians: int | None) -> None:
+    import rerun as rr
+
+    s = record.steps[i]
+    log_splats(rec, "/world/gaussians", s, models, max_gaussians)
     for a, grids in views.dispatched_grids(s, len(record.agent_names)).items():
         name = record.agent_names[a] if a < len(record.agent_names) else f"agent{a}"
         for chan, grid in grids.items():

@@ -152,6 +152,24 @@ def resolve_device(device: str):
     return _rd(device)
 
 
+def checked_checkpoint(ckpt: str | os.PathLike, task: str) -> tuple[Path, dict]:
+    """(checkpoint dir, meta) of a policy checkpoint for `task`; no checkpoint there, or one of another task
+    or arm count, is a one-line error naming the flag."""
+    from gaudp.policy.checkpoint import check_meta, read_meta, resolve_checkpoint
+    from gaudp.sim import check_task
+
+    spec = check_task(task)
+    ckpt_dir = resolve_checkpoint(ckpt)
+    if ckpt_dir is None:
+        raise BadInputError(
+            f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)",
+            field="ckpt",
+        )
+    meta = read_meta(ckpt_dir)
+    check_meta(meta, ckpt_dir, task=task, num_arms=spec.num_arms)
+    return ckpt_dir, meta
+
+
 def load_eval_policy(
     ckpt: str | os.PathLike,
     task: str,
@@ -164,24 +182,11 @@ def load_eval_policy(
     GauDP's frozen reconstructor comes from `recon`, else from the path recorded in the checkpoint meta; its
     transformer blocks run in `recon_dtype` (gaudp.recon.model.resolve_trunk_dtype).
     """
-    from gaudp.policy.checkpoint import (
-        check_meta,
-        load_policy,
-        read_meta,
-        recorded_recon_path,
-        resolve_checkpoint,
-    )
+    from gaudp.policy.checkpoint import load_policy, recorded_recon_path
     from gaudp.sim import check_task
 
+    ckpt_dir, meta = checked_checkpoint(ckpt, task)
     spec = check_task(task)
-    ckpt_dir = resolve_checkpoint(ckpt)
-    if ckpt_dir is None:
-        raise BadInputError(
-            f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)",
-            field="ckpt",
-        )
-    meta = read_meta(ckpt_dir)
-    check_meta(meta, ckpt_dir, task=task, num_arms=spec.num_arms)
     reconstructor = None
     if uses_reconstructor(meta):
         path = recon or recorded_recon_path(meta, ckpt_dir)
@@ -450,17 +455,9 @@ def evaluate(
             raise BadInputError(
                 "a policy evaluation needs a policy checkpoint (or use --source expert|hold)", field="ckpt"
             )
-        from gaudp.policy.checkpoint import check_meta, read_meta, recorded_recon_path, resolve_checkpoint
-        from gaudp.sim import TASKS
+        from gaudp.policy.checkpoint import recorded_recon_path
 
-        ckpt_dir = resolve_checkpoint(ckpt)
-        if ckpt_dir is None:
-            raise BadInputError(
-                f"{ckpt}: no policy checkpoint there (expected meta.json or checkpoints/latest.json)",
-                field="ckpt",
-            )
-        meta = read_meta(ckpt_dir)
-        check_meta(meta, ckpt_dir, task=cfg.task, num_arms=TASKS[cfg.task].num_arms)
+        ckpt_dir, meta = checked_checkpoint(ckpt, cfg.task)
         train, where = training_seeds(meta, ckpt_dir, train_data)
         if train is None:
             notes.append(

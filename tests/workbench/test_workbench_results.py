@@ -111,8 +111,10 @@ def test_results_tab_lists_every_cell_and_a_cell_its_episodes_failures_first(res
 
 def test_compare_tab_offers_every_policy_of_the_task(results_app):
     app = results_app(tiny_record(task="LiftBarrier-rf"))
-    _wait(lambda: len(app.a_dropdown.options) == 5, timeout=240)
+    # cpu-lb-frames' five cells (three DDPM-10, two DDPM-100) and the shipped DP3, which is in none of them
+    _wait(lambda: len(app.a_dropdown.options) == 6, timeout=240)
     options = app.a_dropdown.options
+    assert sum(o.startswith("dp3_LiftBarrier-rf_cpu · ") for o in options) == 1
     assert "GauDP (cpu-lb-frames) · checkpoints/gaudp_LiftBarrier-rf_cpu" in options
     assert "w/ unify coor. (cpu-lb-frames) · checkpoints/gaudp-unify_coords_LiftBarrier-rf_cpu" in options
     a, b = (app.choice(v) for v in (app.a_dropdown.value, app.b_dropdown.value))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gaudp.types import Camera, EpisodeRecord, StepRecord
+from gaudp.types import Camera, EpisodeRecord, StepRecord, quat_to_rotmat
 
 # One colour per agent (dispatch colouring, chunk overlays), RGB uint8.
 AGENT_COLORS = np.array(
@@ -75,23 +75,10 @@ def view_ids(g: dict[str, np.ndarray], info: dict | None = None) -> np.ndarray |
 
 
 def rotmats_np(quats: np.ndarray) -> np.ndarray:
-    """wxyz (N, 4) -> rotation matrices (N, 3, 3), normalising first."""
-    q = quats / np.clip(np.linalg.norm(quats, axis=-1, keepdims=True), 1e-12, None)
-    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ],
-        -1,
-    ).reshape(-1, 3, 3)
+    """wxyz (N, 4) -> rotation matrices (N, 3, 3), normalising first (gaudp.types.quat_to_rotmat on numpy)."""
+    import torch
+
+    return quat_to_rotmat(torch.from_numpy(np.ascontiguousarray(quats))).numpy().reshape(-1, 3, 3)
 
 
 _TRIU = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
