@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from gaudp.errors import BadInputError
+from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
 from gaudp.variants import VARIANTS
 
@@ -344,6 +345,9 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out = Path(out) if out is not None else Path(root)
     out.mkdir(parents=True, exist_ok=True)
     md = build_tables(results, find_speed_runs(root))
+    ledgers = read_ledgers(root)
+    if ledgers:
+        md += "\n### Compute ledger\n\n" + ledger_markdown(ledgers)
     atomic_write_text(out / "RESULTS.md", md)
     png = bar_plot([r for r in results if protocol_of(r) == ""] or results, out / "results.png")
     return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}

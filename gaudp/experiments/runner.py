@@ -9,7 +9,8 @@ Idempotent and resumable by construction:
 
 When an eval finishes, its small result files (results.json, episodes.jsonl) are copied to
 results/<plan>/<task>/<method>/ with the cell's compute (wall and CPU seconds of every job the cell
-needed), and a line per finished job goes to results/<plan>/ledger.jsonl. With commit=True those files are
+needed, and its work over every attempt: gaudp.experiments.ledger), and a line per finished job goes to
+results/<plan>/ledger.jsonl. With commit=True those files are
 committed at once, so no finished cell is ever lost to a lost machine.
 """
 
@@ -27,6 +28,7 @@ from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
 from gaudp.experiments.jobs import Job, build_jobs
+from gaudp.experiments.ledger import backfill_ledger, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
 
@@ -287,6 +289,10 @@ class Runner:
     # -- running ----------------------------------------------------------------------------------
     def run(self, on_change: Callable[[Runner], None] | None = None, poll_s: float = 1.0) -> RunReport:
         report = RunReport(skipped=[jid for jid, s in self.states.items() if s.status == "done"])
+        ledger = self.results / "ledger.jsonl"
+        outs = {jid: j.out for jid, j in self.all_jobs.items() if j.out}
+        if ledger.exists() and backfill_ledger(ledger, outs) and self.commit:
+            commit_results([ledger], f"results {self.plan.name}: ledger work over every attempt")
         running: list[JobState] = []
         try:
             while True:
@@ -333,16 +339,12 @@ class Runner:
             "cpu_s": round(st.cpu_s, 1),
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "engine": self.engine.name,
+            **work_of(job.stage, job.out),  # compute over every attempt, from the job's own records
         }
         self.results.mkdir(parents=True, exist_ok=True)
         ledger = self.results / "ledger.jsonl"
         with open(ledger, "a") as fh:
-            fh.write(
-                json.dumps(
-                    {k: rec[k] for k in ("id", "stage", "task", "method", "wall_s", "cpu_s", "finished")}
-                )
-                + "\n"
-            )
+            fh.write(json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine")}) + "\n")
         changed = [ledger]
         if job.stage == "eval":
             changed += self._publish_cell(job)
@@ -363,7 +365,13 @@ class Runner:
         for jid in sorted(need):
             st = self.states.get(jid)
             if st is not None and st.status == "done":
-                out[self.all_jobs[jid].stage] = {"wall_s": round(st.wall_s, 1), "cpu_s": round(st.cpu_s, 1)}
+                m = marker_path(self.workdir, jid)
+                work = _read_json(m).get("work_s") if m.exists() else None
+                out[self.all_jobs[jid].stage] = {
+                    "wall_s": round(st.wall_s, 1),
+                    "cpu_s": round(st.cpu_s, 1),
+                    **({"work_s": work} if work is not None else {}),
+                }
         return out
 
     def _publish_cell(self, job: Job) -> list[Path]:

@@ -1,0 +1,171 @@
+"""The compute ledger: what each finished job cost, and the tables a reader wants from it.
+
+A job's wall and CPU seconds count only its last attempt: a training killed at a machine's end and resumed
+on the next one restarts those clocks. Its own records do not: a training's metrics.jsonl holds one line
+per optimisation step with that step's time (cut back to the checkpoint on resume, so a redone step counts
+once), an evaluation's episodes.jsonl one line per episode with its wall time. `work_of` sums those, so
+the ledger's `work_s` is the job's compute over every attempt. Every job runs on one core with one torch
+thread, so work seconds are core-seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+from gaudp.errors import BadInputError
+
+
+def _jsonl(path: Path) -> list[dict]:
+    """The complete lines of a JSONL file (a torn last line, from a kill mid-write, is skipped)."""
+    if not path.exists():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            continue
+    return out
+
+
+def work_of(stage: str, out: str | os.PathLike) -> dict:
+    """A finished job's work over all its attempts, read from its own records in `out`: train and recon
+    (steps, work_s = summed step times), eval (episodes, work_s, and the seconds spent in successful and in
+    failed episodes). {} where the stage keeps no per-step records (collect, export)."""
+    out = Path(out)
+    if stage in ("train", "recon"):
+        rows = [r for r in _jsonl(out / "metrics.jsonl") if "step_time_s" in r]
+        if rows:
+            return {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
+    if stage == "eval":
+        eps = _jsonl(out / "episodes.jsonl")
+        if eps:
+            ok = [e["wall_s"] for e in eps if e.get("success")]
+            bad = [e["wall_s"] for e in eps if not e.get("success")]
+            return {
+                "episodes": len(eps),
+                "work_s": round(sum(ok) + sum(bad), 1),
+                "success_s": round(sum(ok), 1),
+                "failure_s": round(sum(bad), 1),
+            }
+    return {}
+
+
+def backfill_ledger(ledger: str | os.PathLike, outs: dict[str, str]) -> int:
+    """Add the work fields to ledger lines that lack them (lines written before the job's records were
+    summed), from the job outputs still on disk (`outs`: job id -> its output folder). Rewrites the file
+    atomically only when a line changed; returns how many did."""
+    from gaudp.io import atomic_write_text
+
+    path = Path(ledger)
+    lines, changed = _jsonl(path), 0
+    for r in lines:
+        if "work_s" in r or r.get("id") not in outs:
+            continue
+        work = work_of(r["stage"], outs[r["id"]])
+        if work:
+            r.update(work)
+            changed += 1
+    if changed:
+        atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in lines))
+    return changed
+
+
+def read_ledgers(root: str | os.PathLike) -> list[dict]:
+    """Every ledger.jsonl line under `root`, each with its plan (the ledger's folder name) added."""
+    root = Path(root)
+    if not root.is_dir():
+        raise BadInputError(f"DIR: {root} is not a directory of results")
+    lines = []
+    for p in sorted(root.rglob("ledger.jsonl")):
+        lines += [{**r, "plan": p.parent.name} for r in _jsonl(p)]
+    return lines
+
+
+def core_seconds(line: dict) -> float:
+    """A ledger line's compute: its work over every attempt where the job records one, else the CPU time of
+    its last attempt (collect, export), never less than that CPU time."""
+    return max(float(line.get("work_s") or 0.0), float(line.get("cpu_s") or 0.0))
+
+
+def _h(seconds: float) -> str:
+    return f"{seconds / 3600:.2f}"
+
+
+def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
+    """Core-hours per stage and per cell, and the plan's wall time on `cores` cores, as markdown."""
+    if not lines:
+        return "No ledger lines yet.\n"
+    by_stage: dict[str, list[float]] = defaultdict(list)
+    for r in lines:
+        by_stage[r["stage"]].append(core_seconds(r))
+    total = sum(map(sum, by_stage.values()))
+    out = [
+        "| stage | jobs | core-hours |",
+        "|---|---|---|",
+        *(f"| {s} | {len(v)} | {_h(sum(v))} |" for s, v in sorted(by_stage.items())),
+        f"| all | {len(lines)} | {_h(total)} |",
+        "",
+        f"On {cores} cores, one job per core, that is at least {_h(total / cores)} h of wall time "
+        "(the jobs wait for each other, so the real span is longer).",
+        "",
+        "| plan | task | method | train core-h | train steps | eval core-h | episodes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    cells: dict[tuple, dict] = defaultdict(dict)
+    for r in lines:
+        if r.get("method") and r["stage"] in ("train", "eval"):
+            cells[(r["plan"], r["task"], r["method"])].setdefault(r["stage"], []).append(r)
+    for (plan, task, method), st in sorted(cells.items()):
+        tr, ev = st.get("train", []), st.get("eval", [])
+        steps = sum(int(r.get("steps") or 0) for r in tr)
+        eps = sum(int(r.get("episodes") or 0) for r in ev)
+        out.append(
+            f"| {plan} | {task} | {method} | {_h(sum(map(core_seconds, tr))) if tr else '-'} | "
+            f"{steps or '-'} | {_h(sum(map(core_seconds, ev))) if ev else '-'} | {eps or '-'} |"
+        )
+    shared = [r for r in lines if not r.get("method")]
+    if shared:
+        out += [
+            "",
+            "Shared per task (collect, reconstructor finetune): "
+            + ", ".join(
+                f"{t} {_h(sum(core_seconds(r) for r in shared if r['task'] == t))}"
+                for t in dict.fromkeys(r["task"] for r in shared)
+            )
+            + " core-hours.",
+        ]
+    return "\n".join(out) + "\n"
+
+
+def episode_throughput(results_root: str | os.PathLike) -> list[dict]:
+    """Per committed eval cell: episodes per hour of one core, overall and for successes and failures apart
+    (a failure runs to the task's step limit), with the median episode seconds, from its episodes.jsonl."""
+    rows = []
+    for ep in sorted(Path(results_root).rglob("episodes.jsonl")):
+        eps = _jsonl(ep)
+        if not eps:
+            continue
+        res = (
+            json.loads((ep.parent / "results.json").read_text())
+            if (ep.parent / "results.json").exists()
+            else {}
+        )
+        row = {"cell": ep.parent.relative_to(results_root).as_posix(), "task": res.get("task"), "n": len(eps)}
+        for name, sel in (
+            ("all", eps),
+            ("success", [e for e in eps if e.get("success")]),
+            ("failure", [e for e in eps if not e.get("success")]),
+        ):
+            secs = [float(e["wall_s"]) for e in sel]
+            row[name] = {
+                "episodes": len(secs),
+                "per_hour": round(3600 * len(secs) / sum(secs), 1) if secs else None,
+                "median_s": round(statistics.median(secs), 2) if secs else None,
+            }
+        rows.append(row)
+    return rows

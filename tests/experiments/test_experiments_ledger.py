@@ -1,0 +1,82 @@
+"""The compute ledger: work over every attempt from a job's own records, backfilled into old lines, tabled."""
+
+import json
+
+from gaudp.experiments.ledger import backfill_ledger, episode_throughput, ledger_markdown, work_of
+
+
+def _write_jsonl(path, rows, torn: str = ""):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows) + torn)
+
+
+def test_work_sums_a_jobs_own_records_and_skips_a_torn_line(tmp_path):
+    _write_jsonl(
+        tmp_path / "t" / "metrics.jsonl", [{"step": i, "step_time_s": 1.5} for i in range(4)], '{"st'
+    )
+    assert work_of("train", tmp_path / "t") == {"steps": 4, "work_s": 6.0}
+    eps = [{"seed": 1, "success": True, "wall_s": 5.0}, {"seed": 2, "success": False, "wall_s": 40.0}]
+    _write_jsonl(tmp_path / "e" / "episodes.jsonl", eps)
+    assert work_of("eval", tmp_path / "e") == {
+        "episodes": 2,
+        "work_s": 45.0,
+        "success_s": 5.0,
+        "failure_s": 40.0,
+    }
+    assert work_of("collect", tmp_path / "e") == {} and work_of("train", tmp_path / "missing") == {}
+
+
+def test_backfill_fills_only_lines_without_work(tmp_path):
+    _write_jsonl(tmp_path / "t" / "metrics.jsonl", [{"step": i, "step_time_s": 2.0} for i in range(3)])
+    ledger = tmp_path / "ledger.jsonl"
+    old = {"id": "train/A/dp", "stage": "train", "task": "A", "method": "dp", "wall_s": 1.0, "cpu_s": 1.0}
+    done = {**old, "id": "train/B/dp", "work_s": 99.0}
+    _write_jsonl(ledger, [old, done])
+    outs = {"train/A/dp": str(tmp_path / "t"), "train/B/dp": str(tmp_path / "t")}
+    assert backfill_ledger(ledger, outs) == 1
+    a, b = (json.loads(x) for x in ledger.read_text().splitlines())
+    assert a["work_s"] == 6.0 and a["steps"] == 3 and b["work_s"] == 99.0
+    before = ledger.stat().st_mtime_ns
+    assert backfill_ledger(ledger, outs) == 0 and ledger.stat().st_mtime_ns == before
+
+
+def test_ledger_table_counts_core_hours_per_stage_and_cell():
+    line = dict(plan="p", task="A", wall_s=0.0)
+    lines = [
+        {**line, "id": "collect/A", "stage": "collect", "method": None, "cpu_s": 1800.0},
+        {
+            **line,
+            "id": "train/A/dp",
+            "stage": "train",
+            "method": "dp",
+            "cpu_s": 600.0,
+            "work_s": 7200.0,
+            "steps": 8000,
+        },
+        {
+            **line,
+            "id": "eval/A/dp",
+            "stage": "eval",
+            "method": "dp",
+            "cpu_s": 3600.0,
+            "work_s": 1800.0,
+            "episodes": 100,
+        },
+    ]
+    md = ledger_markdown(lines)
+    assert "| collect | 1 | 0.50 |" in md and "| train | 1 | 2.00 |" in md
+    assert "| eval | 1 | 1.00 |" in md  # never less than the last attempt's CPU time
+    assert "| all | 3 | 3.50 |" in md and "at least 1.75 h of wall time" in md
+    assert "| p | A | dp | 2.00 | 8000 | 1.00 | 100 |" in md and "A 0.50 core-hours" in md
+
+
+def test_episode_throughput_separates_successes_and_failures(tmp_path):
+    cell = tmp_path / "A" / "dp"
+    eps = [{"success": True, "wall_s": 10.0}] * 3 + [{"success": False, "wall_s": 90.0}]
+    _write_jsonl(cell / "episodes.jsonl", eps)
+    (cell / "results.json").write_text(json.dumps({"task": "A"}))
+    (row,) = episode_throughput(tmp_path)
+    assert row["cell"] == "A/dp" and row["task"] == "A" and row["n"] == 4
+    assert row["success"] == {"episodes": 3, "per_hour": 360.0, "median_s": 10.0}
+    assert row["failure"] == {"episodes": 1, "per_hour": 40.0, "median_s": 90.0}
+    assert row["all"]["per_hour"] == 120.0
