@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gaudp.types import Camera, EpisodeRecord, StepRecord, intrinsics_from_fov  # noqa: E402
+from scripts.headless_chromium import launch  # noqa: E402
 from tests.helpers.records import look_at, plane_depth  # noqa: E402
 from workbench.app import views  # noqa: E402
 from workbench.app.depth_gaussians import gaussians_from_depth, stack_views  # noqa: E402
@@ -152,11 +153,7 @@ def first_frame(path: Path, timeout: float = 60.0) -> dict:
         port = s.getsockname()[1]
     exe = ROOT / ".venv" / "bin" / "gaudp-workbench"
     with sync_playwright() as p:
-        browser = p.chromium.launch(
-            executable_path=chromium,
-            headless=True,
-            args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
-        )
+        browser = launch(p, chromium)
         page = browser.new_page(viewport={"width": 800, "height": 600})
         cdp = page.context.new_cdp_session(page)  # raw CDP captures: ~2x cheaper than page.screenshot here
         marks: dict[str, float] = {}

@@ -12,9 +12,7 @@ takes seconds.
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -34,21 +32,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--cache-dir", type=Path, default=None)
     args = p.parse_args(argv)
 
-    from playwright.sync_api import sync_playwright
-
+    from scripts.headless_chromium import require_chromium, served_page
     from workbench.app.record_io import load_record
     from workbench.app.replays import ResultsSource
-    from workbench.app.server import AppConfig, start_server
+    from workbench.app.server import AppConfig
 
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        sys.exit("error: needs Debian's chromium (apt-get install -y chromium)")
+    chromium = require_chromium()
     rec = load_record(args.record)
-    server, app = start_server(
-        rec, port=0, config=AppConfig(), results=ResultsSource(args.results, args.cache_dir)
-    )
-    ready = threading.Event()
-    server.on_client_connect(lambda _c: ready.set())
+    results = ResultsSource(args.results, args.cache_dir)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     out = {
         name: args.out_dir / f"readme_{name}.jpg" for name in ("opening", "results_tab", "failure", "compare")
@@ -68,46 +59,31 @@ def main(argv: list[str] | None = None) -> None:
                 sys.exit("error: the app did not get there in time")
             time.sleep(0.5)
 
-    try:
+    viewport = {"width": 1600, "height": 1000}
+    with served_page(rec, chromium, viewport, config=AppConfig(), results=results) as (app, page):
+        page.get_by_text(args.cell, exact=False).first.wait_for(timeout=300_000)
+        time.sleep(6.0)  # splat fade-in, sort and software WebGL
+        shot(page, "opening")
+        page.get_by_text(args.cell, exact=False).first.click()
+        failure = page.get_by_text(f"✗ seed {args.seed} ·", exact=False).first
+        failure.scroll_into_view_if_needed()
+        shot(page, "results_tab")
+        failure.click()
+        wait(lambda: app.record is not rec and app.record.seed == args.seed, 1800)
+        app.goto(args.step)
         app.wait_idle()
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(
-                executable_path=chromium,
-                headless=True,
-                args=["--no-sandbox", "--enable-unsafe-swiftshader", "--use-angle=swiftshader"],
-            )
-            page = browser.new_page(viewport={"width": 1600, "height": 1000})
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            if not ready.wait(90):
-                sys.exit("error: the page never opened a websocket")
-            page.get_by_text(rec.task, exact=False).first.wait_for(timeout=60_000)
-            page.get_by_text(args.cell, exact=False).first.wait_for(timeout=300_000)
-            time.sleep(6.0)  # splat fade-in, sort and software WebGL
-            shot(page, "opening")
-            page.get_by_text(args.cell, exact=False).first.click()
-            failure = page.get_by_text(f"✗ seed {args.seed} ·", exact=False).first
-            failure.scroll_into_view_if_needed()
-            shot(page, "results_tab")
-            failure.click()
-            wait(lambda: app.record is not rec and app.record.seed == args.seed, 1800)
-            app.goto(args.step)
-            app.wait_idle()
-            page.get_by_text("matches the log", exact=False).first.scroll_into_view_if_needed()
-            time.sleep(6.0)
-            shot(page, "failure")
-            page.get_by_text("Compare", exact=True).click()
-            wait(lambda: len(app.b_dropdown.options) > 1, 300)
-            app.b_dropdown.value = next(o for o in app.b_dropdown.options if o.startswith(args.against))
-            app.start(app.a_dropdown.value, app.b_dropdown.value, args.seed).join(1800)
-            app.goto(args.step)
-            app.wait_idle()
-            page.get_by_text("head_camera_global", exact=True).last.scroll_into_view_if_needed()
-            time.sleep(6.0)
-            shot(page, "compare")
-            browser.close()
-    finally:
-        app.close()
-        server.stop()
+        page.get_by_text("matches the log", exact=False).first.scroll_into_view_if_needed()
+        time.sleep(6.0)
+        shot(page, "failure")
+        page.get_by_text("Compare", exact=True).click()
+        wait(lambda: len(app.b_dropdown.options) > 1, 300)
+        app.b_dropdown.value = next(o for o in app.b_dropdown.options if o.startswith(args.against))
+        app.start(app.a_dropdown.value, app.b_dropdown.value, args.seed).join(1800)
+        app.goto(args.step)
+        app.wait_idle()
+        page.get_by_text("head_camera_global", exact=True).last.scroll_into_view_if_needed()
+        time.sleep(6.0)
+        shot(page, "compare")
     for path in out.values():
         print(f"wrote {path} ({path.stat().st_size / 1e3:.0f} KB)")
 

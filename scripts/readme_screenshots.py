@@ -9,9 +9,7 @@ step with the Dispatch tab open: each agent's grid in its own camera frame).
 from __future__ import annotations
 
 import argparse
-import shutil
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -27,55 +25,28 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--size", default="1600x1000", help="browser viewport WxH")
     args = p.parse_args(argv)
 
-    from playwright.sync_api import sync_playwright
-
+    from scripts.headless_chromium import require_chromium, served_page
     from workbench.app.record_io import load_record
-    from workbench.app.server import AppConfig, start_server
+    from workbench.app.server import AppConfig
 
-    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
-    if chromium is None:
-        sys.exit("error: needs Debian's chromium (apt-get install -y chromium)")
+    chromium = require_chromium()
     w, h = (int(v) for v in args.size.split("x"))
     rec = load_record(args.record)
-    server, app = start_server(rec, port=0, config=AppConfig())
-    ready = threading.Event()
-    server.on_client_connect(lambda _c: ready.set())
     args.out_dir.mkdir(parents=True, exist_ok=True)
-    try:
+    flags = ("--disable-background-networking", "--disable-component-update")
+    with served_page(rec, chromium, {"width": w, "height": h}, flags, config=AppConfig()) as (app, page):
+        step = rec.num_steps // 2 if args.step is None else args.step
+        app.goto(step)
         app.wait_idle()
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(
-                executable_path=chromium,
-                headless=True,
-                args=[
-                    "--no-sandbox",
-                    "--enable-unsafe-swiftshader",
-                    "--use-angle=swiftshader",
-                    "--disable-background-networking",
-                    "--disable-component-update",
-                ],
-            )
-            page = browser.new_page(viewport={"width": w, "height": h})
-            page.goto(f"http://127.0.0.1:{server.get_port()}")
-            if not ready.wait(90):
-                sys.exit("error: the page never opened a websocket")
-            page.get_by_text(rec.task, exact=False).first.wait_for(timeout=60_000)
-            step = rec.num_steps // 2 if args.step is None else args.step
-            app.goto(step)
-            app.wait_idle()
-            time.sleep(8.0)  # splat fade-in, sort and software WebGL
-            for close in page.locator("button[aria-label='Close']").all():  # the software-WebGL notice
-                if close.is_visible():
-                    close.click()
-            time.sleep(1.0)
-            page.screenshot(path=str(args.out_dir / "readme_rollout.png"))
-            page.get_by_text("Dispatch", exact=True).click()
-            time.sleep(3.0)
-            page.screenshot(path=str(args.out_dir / "readme_dispatch.png"))
-            browser.close()
-    finally:
-        app.close()
-        server.stop()
+        time.sleep(8.0)  # splat fade-in, sort and software WebGL
+        for close in page.locator("button[aria-label='Close']").all():  # the software-WebGL notice
+            if close.is_visible():
+                close.click()
+        time.sleep(1.0)
+        page.screenshot(path=str(args.out_dir / "readme_rollout.png"))
+        page.get_by_text("Dispatch", exact=True).click()
+        time.sleep(3.0)
+        page.screenshot(path=str(args.out_dir / "readme_dispatch.png"))
     print(f"wrote {args.out_dir / 'readme_rollout.png'} and {args.out_dir / 'readme_dispatch.png'}")
 
 

@@ -23,6 +23,11 @@ from tests.helpers.paths import ROOT
 TASK = "LiftBarrier-rf"
 
 
+def _eval_args(source: str, out: Path, *extra: str) -> list[str]:
+    """`eval` of `source` on TASK into `out` without progress bars, then each test's own options."""
+    return ["eval", "--task", TASK, "--source", source, "--out", str(out), "--no-progress", *extra]
+
+
 @pytest.fixture(scope="module")
 def plan_env():
     from gaudp.sim import make_env
@@ -84,44 +89,12 @@ def test_cli_eval_expert_and_hold(tmp_path: Path) -> None:
     from workbench.cli import app
 
     runner = CliRunner()
-    res = runner.invoke(
-        app,
-        [
-            "eval",
-            "--task",
-            TASK,
-            "--source",
-            "expert",
-            "--episodes",
-            "2",
-            "--out",
-            str(tmp_path / "expert"),
-            "--record",
-            "none",
-            "--no-progress",
-        ],
-    )
+    res = runner.invoke(app, _eval_args("expert", tmp_path / "expert", "--episodes", "2", "--record", "none"))
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "expert" / "results.json").read_text())
     assert s["successes"] == 2 and s["mean_steps_to_success"] > 10
     res = runner.invoke(
-        app,
-        [
-            "eval",
-            "--task",
-            TASK,
-            "--source",
-            "hold",
-            "--episodes",
-            "2",
-            "--max-steps",
-            "60",
-            "--out",
-            str(tmp_path / "hold"),
-            "--record",
-            "none",
-            "--no-progress",
-        ],
+        app, _eval_args("hold", tmp_path / "hold", "--episodes", "2", "--max-steps", "60", "--record", "none")
     )
     assert res.exit_code == 0, res.output
     s = json.loads((tmp_path / "hold" / "results.json").read_text())
@@ -153,22 +126,9 @@ def test_killed_eval_resumes_to_exactly_n(tmp_path: Path) -> None:
         sys.executable,
         "-m",
         "workbench.cli",
-        "eval",
-        "--task",
-        TASK,
-        "--source",
-        "hold",
-        "--episodes",
-        str(n),
-        "--max-steps",
-        "200",
-        "--out",
-        str(out),
-        "--record",
-        "none",
-        "--no-progress",
-        "--workers",
-        "2",
+        *_eval_args(
+            "hold", out, "--episodes", str(n), "--max-steps", "200", "--record", "none", "--workers", "2"
+        ),
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(
@@ -207,9 +167,7 @@ def test_bad_input_one_line(tmp_path: Path) -> None:
         (["--task", "NoSuchTask-rf"], "NoSuchTask-rf"),
     ]
     for extra, needle in cases:
-        args = ["eval", "--task", TASK, "--source", "hold", "--out", str(tmp_path / "x"), "--no-progress"]
-        args = args + extra
-        res = runner.invoke(app, args)
+        res = runner.invoke(app, _eval_args("hold", tmp_path / "x", *extra))
         out = res.output
         assert res.exit_code == 2, (extra, out)
         lines = [ln for ln in out.strip().splitlines() if ln.strip()]
@@ -223,30 +181,9 @@ def test_expert_under_every_perturbation_two_workers(tmp_path: Path) -> None:
     from workbench.cli import app
 
     out = tmp_path / "rob"
+    robustness = ["--robustness", "lighting", "--robustness", "distractors", "--robustness", "camera-jitter"]
     res = CliRunner().invoke(
-        app,
-        [
-            "eval",
-            "--task",
-            TASK,
-            "--source",
-            "expert",
-            "--episodes",
-            "4",
-            "--out",
-            str(out),
-            "--workers",
-            "2",
-            "--robustness",
-            "lighting",
-            "--robustness",
-            "distractors",
-            "--robustness",
-            "camera-jitter",
-            "--record",
-            "all",
-            "--no-progress",
-        ],
+        app, _eval_args("expert", out, "--episodes", "4", "--workers", "2", *robustness, "--record", "all")
     )
     assert res.exit_code == 0, res.output
     s = json.loads((out / "results.json").read_text())

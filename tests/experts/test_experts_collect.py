@@ -7,7 +7,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -19,7 +18,9 @@ from gaudp.data.store import MANIFEST, EpisodeStore
 from gaudp.experts.collect import store_spec
 from gaudp.sim import TASKS
 from gaudp.sim.observe import DEPTH_QUANTUM_M
+from tests.helpers.cli import collect_args
 from tests.helpers.paths import ROOT
+from tests.helpers.processes import CLI
 from tests.helpers.store import spec_episode
 
 
@@ -46,40 +47,11 @@ def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
     before = _tree(store_dir)
 
     cases = [
-        (["collect", "--task", "LiftBarrier-rf", "--episodes", "0", "--out", str(store_dir)], "--episodes"),
-        (["collect", "--task", "TwoRobotsStackCube-rf", "--episodes", "2", "--out", str(store_dir)], "task"),
-        (
-            [
-                "collect",
-                "--task",
-                "LiftBarrier-rf",
-                "--episodes",
-                "2",
-                "--profile",
-                "paper",
-                "--out",
-                str(store_dir),
-            ],
-            "profile",
-        ),
-        (
-            ["collect", "--task", "NoSuchTask-rf", "--episodes", "2", "--out", str(tmp_path / "new")],
-            "NoSuchTask-rf",
-        ),
-        (
-            [
-                "collect",
-                "--task",
-                "LiftBarrier-rf",
-                "--episodes",
-                "2",
-                "--profile",
-                "ugly",
-                "--out",
-                str(tmp_path / "new"),
-            ],
-            "ugly",
-        ),
+        (collect_args("LiftBarrier-rf", store_dir, episodes=0), "--episodes"),
+        (collect_args("TwoRobotsStackCube-rf", store_dir), "task"),
+        (collect_args("LiftBarrier-rf", store_dir, "--profile", "paper"), "profile"),
+        (collect_args("NoSuchTask-rf", tmp_path / "new"), "NoSuchTask-rf"),
+        (collect_args("LiftBarrier-rf", tmp_path / "new", "--profile", "ugly"), "ugly"),
     ]
     for args, needle in cases:
         res = runner.invoke(app, args)
@@ -93,7 +65,7 @@ def test_bad_input_one_line_errors_and_store_unchanged(tmp_path: Path) -> None:
     (store_dir / MANIFEST).write_bytes(before[MANIFEST][: len(before[MANIFEST]) // 2])
     damaged = _tree(store_dir)
     for args in (
-        ["collect", "--task", "LiftBarrier-rf", "--episodes", "2", "--out", str(store_dir)],
+        collect_args("LiftBarrier-rf", store_dir),
         ["dataset", "info", str(store_dir)],
     ):
         res = runner.invoke(app, args)
@@ -117,19 +89,7 @@ def test_dataset_info_prints_counts_and_cameras(tmp_path: Path) -> None:
 
 
 def _collect_cmd(out: Path, n: int) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "workbench.cli",
-        "collect",
-        "--task",
-        "LiftBarrier-rf",
-        "--episodes",
-        str(n),
-        "--out",
-        str(out),
-        "--quiet",
-    ]
+    return [*CLI, *collect_args("LiftBarrier-rf", out, "--quiet", episodes=n)]
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""The `gaudp-workbench` command line invoked in-process."""
+"""The `gaudp-workbench` command line: argument lists for its commands, invoked in-process or as a subprocess."""
 
 from __future__ import annotations
 
@@ -21,26 +21,35 @@ def error_of(result) -> str:
     return lines[0]
 
 
+def train_args(policy: str, data, out, *extra: str, steps: int = 3) -> list[str]:
+    """The `train` arguments at the tiny preset on LiftBarrier-rf, on the CPU, without progress bars: one
+    spelling for the in-process calls and the subprocess runs."""
+    return [
+        "train",
+        "--policy",
+        policy,
+        "--task",
+        "LiftBarrier-rf",
+        "--data",
+        str(data),
+        "--preset",
+        "tiny",
+        "--steps",
+        str(steps),
+        "--device",
+        "cpu",
+        "--out",
+        str(out),
+        "--no-progress",
+        *extra,
+    ]
+
+
 def train(policy: str, data, out, *extra: str, steps: int = 3):
     """`gaudp-workbench train` at the tiny preset on LiftBarrier-rf, on the CPU, without progress bars."""
-    return invoke(
-        [
-            "train",
-            "--policy",
-            policy,
-            "--task",
-            "LiftBarrier-rf",
-            "--data",
-            str(data),
-            "--preset",
-            "tiny",
-            "--steps",
-            str(steps),
-            "--device",
-            "cpu",
-            "--out",
-            str(out),
-            "--no-progress",
-            *extra,
-        ]
-    )
+    return invoke(train_args(policy, data, out, *extra, steps=steps))
+
+
+def collect_args(task: str, out, *extra: str, episodes: int = 2) -> list[str]:
+    """The `collect` arguments for `episodes` episodes of `task` into `out`, then `extra`."""
+    return ["collect", "--task", task, "--episodes", str(episodes), "--out", str(out), *extra]

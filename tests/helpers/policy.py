@@ -1,4 +1,4 @@
-"""Policy test helpers: batches of the right shapes and a tiny real reconstructor."""
+"""Policy test helpers: batches of the right shapes, a tiny real reconstructor and a tiny real DP run."""
 
 from __future__ import annotations
 
@@ -107,3 +107,21 @@ def make_batch(
     if depth:
         batch[OBS_DEPTH] = 0.7 + 0.3 * torch.rand(b, to, v, H, W, generator=g)
     return batch
+
+
+def tiny_dp(store, out, steps: int = 2, **kw):
+    """A real DP run at the tiny preset on LiftBarrier-rf, on the CPU, in-process: the run the reliability tests
+    damage, resume and reload; `kw` goes to train_from_store (e.g. seed)."""
+    from gaudp.policy.run import train_from_store
+
+    return train_from_store(
+        "dp",
+        "LiftBarrier-rf",
+        store,
+        preset_name="tiny",
+        device="cpu",
+        out=out,
+        steps=steps,
+        progress=False,
+        **kw,
+    )

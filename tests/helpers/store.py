@@ -7,6 +7,26 @@ from pathlib import Path
 import numpy as np
 
 
+def _head_camera_store(path: Path, task: str, arms: int, h: int, w: int):
+    """The store both synthetic builders write into: one h x w head camera per arm; returns (store, cams, K)."""
+    from gaudp.data import EpisodeStore, StoreSpec
+
+    cams = [f"head_camera_agent{i}" for i in range(arms)]
+    spec = StoreSpec(task, "fast", arms, {c: (h, w) for c in cams}, cams)
+    K = np.array([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], np.float32)
+    return EpisodeStore.create_or_open(path, spec), cams, K
+
+
+def _random_views(rng, cams, K, T: int, h: int, w: int) -> dict:
+    """Random pixels and depths (drawn from `rng` in that order), fixed intrinsics and identity poses."""
+    return {
+        "rgb": {c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
+        "depth": {c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
+        "K": {c: np.repeat(K[None], T, 0) for c in cams},
+        "world_from_cam": {c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
+    }
+
+
 def synthetic_store(
     path: Path,
     task: str = "LiftBarrier-rf",
@@ -18,22 +38,16 @@ def synthetic_store(
     seed: int = 0,
 ):
     """A small real episode store (random pixels, real zarr layout) for training and CLI tests."""
-    from gaudp.data import Episode, EpisodeStore, StoreSpec
+    from gaudp.data import Episode
 
-    cams = [f"head_camera_agent{i}" for i in range(arms)]
-    spec = StoreSpec(task, "fast", arms, {c: (h, w) for c in cams}, cams)
-    store = EpisodeStore.create_or_open(path, spec)
+    store, cams, K = _head_camera_store(path, task, arms, h, w)
     rng = np.random.default_rng(seed)
-    K = np.array([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], np.float32)
     for s in range(episodes):
         store.write_episode(
             Episode(
                 seed=s,
                 success=True,
-                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
-                depth={c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
-                K={c: np.repeat(K[None], T, 0) for c in cams},
-                world_from_cam={c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
+                **_random_views(rng, cams, K, T, h, w),
                 qpos=rng.normal(size=(T, arms, 9)).astype(np.float32),
                 state=rng.normal(size=(T, arms * 8)).astype(np.float32),
                 action=rng.normal(size=(T, arms * 8)).astype(np.float32),
@@ -74,13 +88,10 @@ def smooth_store(
     """A small real store whose actions can be learned: each episode's state follows slow sinusoids and its
     action at t is the state at t + 1, so the action window is a function of the state history (what a
     policy trained on it can fit), while pixels, depths and poses are random as in `synthetic_store`."""
-    from gaudp.data import Episode, EpisodeStore, StoreSpec
+    from gaudp.data import Episode
 
-    cams = [f"head_camera_agent{i}" for i in range(arms)]
-    spec = StoreSpec(task, "fast", arms, {c: (h, w) for c in cams}, cams)
-    store = EpisodeStore.create_or_open(path, spec)
+    store, cams, K = _head_camera_store(path, task, arms, h, w)
     rng = np.random.default_rng(seed)
-    K = np.array([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], np.float32)
     d = arms * 8
     for s in range(episodes):
         phase, freq = rng.uniform(0, 2 * np.pi, d), rng.uniform(0.1, 0.3, d)
@@ -89,10 +100,7 @@ def smooth_store(
             Episode(
                 seed=s,
                 success=True,
-                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
-                depth={c: rng.uniform(0.5, 1.5, (T, h, w)).astype(np.float32) for c in cams},
-                K={c: np.repeat(K[None], T, 0) for c in cams},
-                world_from_cam={c: np.repeat(np.eye(4, dtype=np.float32)[None], T, 0) for c in cams},
+                **_random_views(rng, cams, K, T, h, w),
                 qpos=np.zeros((T, arms, 9), np.float32),
                 state=traj[:T].copy(),
                 action=traj[1:].copy(),

@@ -43,6 +43,21 @@ def _setup(kind="dp", seed=0):
     return cfg, policy, tcfg
 
 
+def _train_four_steps(out):
+    """A fresh tiny DP trained 4 steps into `out` (one checkpoint, step 4): where the NaN and DDP tests start."""
+    cfg, policy, tcfg = _setup("dp")
+    train(
+        policy,
+        ListDataset(cfg),
+        dataclasses.replace(tcfg, max_steps=4),
+        out,
+        seed=0,
+        device="cpu",
+        progress=False,
+    )
+    return cfg, tcfg
+
+
 def test_train_writes_run_dir_and_loads_back(tmp_path):
     cfg, policy, tcfg = _setup("gaudp")
     res = train(
@@ -116,17 +131,8 @@ def test_exact_resume(tmp_path):
 
 
 def test_nan_loss_stops_and_keeps_last_good(tmp_path):
-    cfg, policy, tcfg = _setup("dp")
     run = tmp_path / "run"
-    train(
-        policy,
-        ListDataset(cfg),
-        dataclasses.replace(tcfg, max_steps=4),
-        run,
-        seed=0,
-        device="cpu",
-        progress=False,
-    )
+    cfg, tcfg = _train_four_steps(run)
     bad = ListDataset(cfg)
     for item in bad.items:
         item[OBS_STATE] = torch.full_like(item[OBS_STATE], float("nan"))
@@ -149,16 +155,7 @@ def _ddp_worker(rank: int, world: int, port: int, out: str) -> None:
     torch.set_num_threads(1)
     dist.init_process_group("gloo", rank=rank, world_size=world)
     try:
-        cfg, policy, tcfg = _setup("dp")
-        train(
-            policy,
-            ListDataset(cfg),
-            dataclasses.replace(tcfg, max_steps=4),
-            out,
-            seed=0,
-            device="cpu",
-            progress=False,
-        )
+        _train_four_steps(out)
     finally:
         dist.destroy_process_group()
 

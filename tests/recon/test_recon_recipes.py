@@ -14,11 +14,10 @@ from gaudp.config import from_dict, preset
 from gaudp.errors import BadInputError
 from gaudp.recon.checkpoint import read_meta
 from gaudp.recon.config import ReconConfig
-from gaudp.recon.model import ReconModel
 from gaudp.recon.train import RECIPES, TrainConfig, compute_loss, recipe_overrides, run_recipe, train
 from tests.helpers.cli import error_of, invoke
 from tests.helpers.paths import ROOT
-from tests.recon.test_recon_train import RandomBatches, _batch
+from tests.helpers.recon import RandomBatches, tiny_model_and_batch
 
 
 def _cfg(recipe: str, stage: str) -> TrainConfig:
@@ -42,9 +41,8 @@ def _loss(model, batch, tcfg) -> float:
 
 @pytest.fixture(scope="module")
 def model_and_batch():
-    torch.manual_seed(0)
-    cfg = preset(ReconConfig, "tiny")
-    return ReconModel(cfg), _batch(cfg, torch.Generator().manual_seed(3), B=2)
+    _, model, batch = tiny_model_and_batch(seed=3, B=2)
+    return model, batch
 
 
 def test_paper_pretraining_sees_neither_depth_nor_pose_targets(model_and_batch):
@@ -101,40 +99,22 @@ def test_old_metas_read_as_supervised_and_runs_resume_under_their_own_recipe(tmp
     assert run_recipe(tmp_path / "old") == "supervised"
 
 
-def test_cli_refuses_a_contradiction_before_rendering_any_scene(tmp_path):
-    r = invoke(
-        [
-            "train-recon",
-            "pretrain",
-            "--scenes",
-            str(tmp_path / "scenes"),
-            "--preset",
-            "tiny",
-            "--recipe",
-            "paper",
-            "--alpha-depth",
-            "0.5",
-            "--out",
-            str(tmp_path / "pre"),
-        ]
-    )
-    assert error_of(r).startswith("error: --alpha-depth: 0.5: the paper recipe has no depth loss at pretrain")
+@pytest.mark.parametrize(
+    "extra, error",
+    [
+        (
+            ["--recipe", "paper", "--alpha-depth", "0.5"],
+            "error: --alpha-depth: 0.5: the paper recipe has no depth loss at pretrain",
+        ),
+        (["--recipe", "nerf"], "error: --recipe: expected one of paper, supervised"),
+    ],
+    ids=["contradiction", "unknown-recipe"],
+)
+def test_cli_refuses_a_bad_recipe_before_rendering_any_scene(tmp_path, extra, error):
+    pretrain = ["train-recon", "pretrain", "--scenes", str(tmp_path / "scenes"), "--preset", "tiny"]
+    r = invoke([*pretrain, *extra, "--out", str(tmp_path / "pre")])
+    assert error_of(r).startswith(error)
     assert not (tmp_path / "scenes").exists()
-    r = invoke(
-        [
-            "train-recon",
-            "pretrain",
-            "--scenes",
-            str(tmp_path / "scenes"),
-            "--preset",
-            "tiny",
-            "--recipe",
-            "nerf",
-            "--out",
-            str(tmp_path / "pre"),
-        ]
-    )
-    assert error_of(r).startswith("error: --recipe: expected one of paper, supervised")
 
 
 def test_plans_pass_the_recipe_to_the_finetune_job(tmp_path):

@@ -15,7 +15,7 @@ from gaudp.recon.config import ReconConfig
 from gaudp.recon.model import ReconModel
 from gaudp.recon.slim import SlimConfig, distill_heads, head_loss, slim_student
 from gaudp.recon.train import TrainConfig, compute_loss
-from tests.recon.test_recon_train import _batch
+from tests.helpers.recon import plane_batch, tiny_model_and_batch
 
 
 class FixedBatch:
@@ -47,7 +47,7 @@ def test_student_keeps_the_trunk_and_narrows_the_heads(tmp_path):
     trunk = [k for k in ts if not k.startswith(("head0.", "head1."))]
     assert trunk and all(torch.equal(ts[k], ss[k]) for k in trunk)
     assert ss["head0.skip.weight"].shape[0] == 8 and ts["head0.skip.weight"].shape[0] == 16
-    b = _batch(cfg, torch.Generator().manual_seed(1))
+    b = plane_batch(cfg, torch.Generator().manual_seed(1))
     with torch.no_grad():
         ft, lt = teacher.features(b.context_rgb, b.context_K)
         fs, ls = student.features(b.context_rgb, b.context_K)
@@ -58,7 +58,7 @@ def test_student_keeps_the_trunk_and_narrows_the_heads(tmp_path):
 
 def test_distillation_closes_the_gap(tmp_path):
     path, teacher, cfg = _teacher(tmp_path)
-    batch = _batch(cfg, torch.Generator().manual_seed(1), B=2)
+    batch = plane_batch(cfg, torch.Generator().manual_seed(1), B=2)
     scfg = dataclasses.replace(preset(SlimConfig, "tiny"), head_channels=8, steps=40, ckpt_every=40, lr=3e-3)
     summary = distill_heads(tmp_path / "run", path, FixedBatch(batch), scfg, progress=False)
     losses = [json.loads(x)["loss"] for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
@@ -72,7 +72,7 @@ def test_distillation_closes_the_gap(tmp_path):
 
 def test_distillation_resumes_exactly(tmp_path):
     path, _, cfg = _teacher(tmp_path)
-    batch = _batch(cfg, torch.Generator().manual_seed(1))
+    batch = plane_batch(cfg, torch.Generator().manual_seed(1))
     scfg = dataclasses.replace(preset(SlimConfig, "tiny"), head_channels=8, steps=4, ckpt_every=2)
     distill_heads(tmp_path / "a", path, FixedBatch(batch), scfg, progress=False)
     distill_heads(tmp_path / "b", path, FixedBatch(batch), dataclasses.replace(scfg, steps=2), progress=False)
@@ -87,10 +87,7 @@ def test_distillation_resumes_exactly(tmp_path):
 
 
 def test_ssim_term_enters_the_loss():
-    torch.manual_seed(0)
-    cfg = preset(ReconConfig, "tiny")
-    model = ReconModel(cfg)
-    batch = _batch(cfg, torch.Generator().manual_seed(1))
+    _, model, batch = tiny_model_and_batch()
     base = dataclasses.replace(preset(TrainConfig, "tiny"), lpips_weight=0.0)
     torch.manual_seed(0)
     l0, logs0 = compute_loss(model, batch, base)
@@ -107,10 +104,7 @@ def test_anisotropy_term_enters_the_loss_and_rounds_needles():
     """The penalty counts only aspect ratios above aniso_ratio, and its gradient shrinks the long axis."""
     import math
 
-    torch.manual_seed(0)
-    cfg = preset(ReconConfig, "tiny")
-    model = ReconModel(cfg)
-    batch = _batch(cfg, torch.Generator().manual_seed(1))
+    _, model, batch = tiny_model_and_batch()
     with torch.no_grad():  # make needles: one scale channel of each head far above the others
         for head in (model.head0, model.head1):
             o = head.out.bias.shape[0] - 10  # opacity, 3 scales, 4 rotation, 3 colour

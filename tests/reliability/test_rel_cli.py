@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.policy import tiny_dp
 from tests.helpers.records import tiny_record
 from tests.helpers.store import synthetic_store
 from tests.helpers.tally import tally
@@ -221,7 +222,6 @@ def artefacts(tmp_path_factory) -> dict[str, str]:
     import torch
 
     from gaudp.config import preset
-    from gaudp.policy.run import train_from_store
     from gaudp.recon.checkpoint import save_checkpoint
     from gaudp.recon.config import ReconConfig
     from gaudp.recon.model import ReconModel
@@ -232,16 +232,7 @@ def artefacts(tmp_path_factory) -> dict[str, str]:
     n = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        res = train_from_store(
-            "dp",
-            "LiftBarrier-rf",
-            store,
-            preset_name="tiny",
-            device="cpu",
-            out=root / "dp_run",
-            steps=2,
-            progress=False,
-        )
+        res = tiny_dp(store, root / "dp_run")
     finally:
         torch.set_num_threads(n)
     recon = save_checkpoint(root / "recon.ckpt", ReconModel(preset(ReconConfig, "tiny")))

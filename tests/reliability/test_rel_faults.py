@@ -17,6 +17,8 @@ import pytest
 import torch
 
 from gaudp.errors import GaudpError
+from tests.helpers.cli import train_args
+from tests.helpers.policy import tiny_dp
 from tests.helpers.records import tiny_record
 from tests.helpers.store import spec_episode, synthetic_store
 from tests.helpers.tally import tally
@@ -126,22 +128,10 @@ def test_disk_full_mid_store_write_leaves_previous_store(tmp_path: Path, monkeyp
 
 
 def _tiny_run(root: Path, steps: int):
-    from gaudp.policy.run import train_from_store
-
     store = root / "store"
     if not store.exists():
         synthetic_store(store)
-    return train_from_store(
-        "dp",
-        "LiftBarrier-rf",
-        store,
-        preset_name="tiny",
-        device="cpu",
-        out=root / "run",
-        steps=steps,
-        progress=False,
-        seed=1,
-    )
+    return tiny_dp(store, root / "run", steps, seed=1)
 
 
 def _half_save_file(tensors, filename, metadata=None):
@@ -198,6 +188,24 @@ def test_disk_full_mid_checkpoint_keeps_last_good(tmp_path: Path, monkeypatch) -
     assert _tiny_run(tmp_path, 8).step == 8  # and the run still finishes afterwards
 
 
+def _fail_first_call(monkeypatch, targets, write, check, what: str, problems: list[str]) -> tuple[int, int]:
+    """For each (label, module, name, partial) target, fail its first call during write() (which must raise
+    OSError), then check() that the previous artefact survived; returns (tried, passed), problems collected."""
+    tried = passed = 0
+    for label, mod, name, partial in targets:
+        with monkeypatch.context() as m:
+            DiskFull(m, mod, name, 1, partial)
+            tried += 1
+            try:
+                with pytest.raises(OSError):
+                    write()
+                check()
+                passed += 1
+            except AssertionError as e:
+                problems.append(f"{what} {label}: {e}")
+    return tried, passed
+
+
 def test_disk_full_mid_record_and_recon_checkpoint_keep_previous(tmp_path: Path, monkeypatch) -> None:
     import gaudp.recon.checkpoint as rc
     from gaudp.config import preset
@@ -205,7 +213,6 @@ def test_disk_full_mid_record_and_recon_checkpoint_keep_previous(tmp_path: Path,
     from gaudp.recon.model import ReconModel
     from workbench.app.record_io import load_record, save_record
 
-    tried = passed = 0
     problems = []
     # records: np.savez writes into the temp file, then the rename; fail at both
     path = save_record(tiny_record(), tmp_path / "r.npz")
@@ -215,41 +222,43 @@ def test_disk_full_mid_record_and_recon_checkpoint_keep_previous(tmp_path: Path,
     def half_savez(f, **arrays):
         f.write(b"PK\x03\x04 half an archive")
 
-    for label, mod, name, partial in (
-        ("np.savez (short)", np, "savez", half_savez),
-        ("os.replace", os, "replace", None),
-        ("os.fsync", os, "fsync", None),
-    ):
-        with monkeypatch.context() as m:
-            DiskFull(m, mod, name, 1, partial)
-            tried += 1
-            try:
-                with pytest.raises(OSError):
-                    save_record(newer, path)
-                assert path.read_bytes() == before and load_record(path).num_steps == 3
-                assert [p.name for p in tmp_path.iterdir()] == ["r.npz"], "temp file left behind"
-                passed += 1
-            except AssertionError as e:
-                problems.append(f"record {label}: {e}")
+    def record_kept() -> None:
+        assert path.read_bytes() == before and load_record(path).num_steps == 3
+        assert [p.name for p in tmp_path.iterdir()] == ["r.npz"], "temp file left behind"
+
+    rec_tried, rec_passed = _fail_first_call(
+        monkeypatch,
+        (
+            ("np.savez (short)", np, "savez", half_savez),
+            ("os.replace", os, "replace", None),
+            ("os.fsync", os, "fsync", None),
+        ),
+        lambda: save_record(newer, path),
+        record_kept,
+        "record",
+        problems,
+    )
     # reconstructor checkpoint written over an existing one: fail while writing the weights / train state
     model = ReconModel(preset(ReconConfig, "tiny"))
     ck = rc.save_checkpoint(tmp_path / "m.ckpt", model, state={"step": 1})
     w0 = (ck / "model.safetensors").read_bytes()
-    for label, mod, name, partial in (
-        ("safetensors write (short)", rc, "save_file", _half_save_file),
-        ("torch.save state (short)", torch, "save", _half_torch_save),
-    ):
-        with monkeypatch.context() as m:
-            DiskFull(m, mod, name, 1, partial)
-            tried += 1
-            try:
-                with pytest.raises(OSError):
-                    rc.save_checkpoint(tmp_path / "m.ckpt", model, state={"step": 2})
-                assert (ck / "model.safetensors").read_bytes() == w0
-                assert rc.load_checkpoint(ck, with_state=True).state["step"] == 1
-                passed += 1
-            except AssertionError as e:
-                problems.append(f"recon {label}: {e}")
+
+    def checkpoint_kept() -> None:
+        assert (ck / "model.safetensors").read_bytes() == w0
+        assert rc.load_checkpoint(ck, with_state=True).state["step"] == 1
+
+    ck_tried, ck_passed = _fail_first_call(
+        monkeypatch,
+        (
+            ("safetensors write (short)", rc, "save_file", _half_save_file),
+            ("torch.save state (short)", torch, "save", _half_torch_save),
+        ),
+        lambda: rc.save_checkpoint(tmp_path / "m.ckpt", model, state={"step": 2}),
+        checkpoint_kept,
+        "recon",
+        problems,
+    )
+    tried, passed = rec_tried + ck_tried, rec_passed + ck_passed
     tally("faults", "disk_full_record_and_recon_checkpoint", tried, passed)
     assert passed == tried, problems
 
@@ -306,19 +315,7 @@ def test_corrupt_and_truncated_artefacts_are_one_line_errors(tmp_path: Path) -> 
     )
 
     def resume(r):
-        from gaudp.policy.run import train_from_store
-
-        train_from_store(
-            "dp",
-            "LiftBarrier-rf",
-            tmp_path / "store",
-            preset_name="tiny",
-            device="cpu",
-            out=r,
-            steps=8,
-            progress=False,
-            seed=1,
-        )
+        tiny_dp(tmp_path / "store", r, 8, seed=1)
 
     policy_case("truncated train_state.pt on resume", lambda c, r: _truncate(c / "train_state.pt"), resume)
 
@@ -389,27 +386,7 @@ def test_nan_loss_stops_cli_training_naming_step_and_keeps_checkpoint(
         ep = src.read_episode(i)
         ep.action[2:] = np.nan
         dst.write_episode(ep)
-    argv = [
-        "gaudp-workbench",
-        "train",
-        "--policy",
-        "dp",
-        "--task",
-        "LiftBarrier-rf",
-        "--data",
-        str(poisoned),
-        "--preset",
-        "tiny",
-        "--steps",
-        "8",
-        "--seed",
-        "1",
-        "--device",
-        "cpu",
-        "--no-progress",
-        "--out",
-        str(tmp_path / "run"),
-    ]
+    argv = ["gaudp-workbench", *train_args("dp", poisoned, tmp_path / "run", "--seed", "1", steps=8)]
     monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit) as ex:
         main()

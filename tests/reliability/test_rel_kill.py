@@ -15,6 +15,8 @@ import torch
 from safetensors.torch import load_file
 
 from gaudp.data.store import MANIFEST, EpisodeStore
+from tests.helpers.cli import collect_args, train_args
+from tests.helpers.policy import tiny_dp
 from tests.helpers.processes import CLI, after, count_lines, kill_at_points, run_ok
 from tests.helpers.store import synthetic_store
 from tests.helpers.tally import tally
@@ -22,27 +24,7 @@ from tests.helpers.tally import tally
 
 # ------------------------------------------------------------------------------------------ policy training
 def _train_cmd(data: Path, out: Path, steps: int) -> list[str]:
-    return [
-        *CLI,
-        "train",
-        "--policy",
-        "dp",
-        "--task",
-        "LiftBarrier-rf",
-        "--data",
-        str(data),
-        "--preset",
-        "tiny",
-        "--out",
-        str(out),
-        "--steps",
-        str(steps),
-        "--seed",
-        "3",
-        "--device",
-        "cpu",
-        "--no-progress",
-    ]
+    return [*CLI, *train_args("dp", data, out, "--seed", "3", steps=steps)]
 
 
 def _latest_step(run: Path) -> int:
@@ -81,6 +63,15 @@ def _final_state(run: Path, step: int) -> dict:
         "ema_step": st["ema_step"],
         "metrics": losses,
     }
+
+
+def _report(job: str, points, tried: int, passed: int, notes: list[str], same: bool, differs: str) -> None:
+    """How every kill series ends: a rerun that differs from the uninterrupted one fails them all; tally, assert."""
+    if not same:
+        passed = 0
+        notes.append(differs)
+    tally("kill_points", job, tried, passed, [p[0] for p in points[:tried]])
+    assert tried == len(points) and passed == tried, notes
 
 
 def _same_tree(a, b) -> bool:
@@ -128,16 +119,13 @@ def test_policy_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
     run_ok(_train_cmd(data, run, steps))
     got = _final_state(run, steps)
     same = {k: _same_tree(want[k], got[k]) for k in want}
-    if not all(same.values()):
-        passed = 0
-        notes.append(f"final state differs from the uninterrupted run: {same}")
-    tally("kill_points", "policy_training", tried, passed, [p[0] for p in points[:tried]])
-    assert tried == len(points) and passed == tried, notes
+    differs = f"final state differs from the uninterrupted run: {same}"
+    _report("policy_training", points, tried, passed, notes, all(same.values()), differs)
 
 
 # --------------------------------------------------------------------------------------------- collection
 def _collect_cmd(out: Path, n: int) -> list[str]:
-    return [*CLI, "collect", "--task", "LiftBarrier-rf", "--episodes", str(n), "--out", str(out), "--quiet"]
+    return [*CLI, *collect_args("LiftBarrier-rf", out, "--quiet", episodes=n)]
 
 
 def _committed(out: Path) -> int:
@@ -202,14 +190,11 @@ def test_collection_survives_sigkill_same_episodes(tmp_path: Path) -> None:
         for s in want
     )
     leftovers = sorted(p.name for p in (out / "episodes").iterdir()) != sorted(f"ep_{s:07d}" for s in got)
-    if not ok or leftovers:
-        passed = 0
-        notes.append(
-            f"episodes differ from the uninterrupted run (seeds {sorted(got)} vs {sorted(want)}) "
-            f"or leftovers on disk ({leftovers})"
-        )
-    tally("kill_points", "collection", tried, passed, [p[0] for p in points[:tried]])
-    assert tried == len(points) and passed == tried, notes
+    differs = (
+        f"episodes differ from the uninterrupted run (seeds {sorted(got)} vs {sorted(want)}) "
+        f"or leftovers on disk ({leftovers})"
+    )
+    _report("collection", points, tried, passed, notes, ok and not leftovers, differs)
 
 
 # --------------------------------------------------------------------------------------------- evaluation
@@ -261,20 +246,9 @@ def _record_arrays(out: Path) -> dict[str, dict]:
 def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
     import numpy as np
 
-    from gaudp.policy.run import train_from_store
-
     data = synthetic_store(tmp_path / "store").path
     torch.set_num_threads(1)
-    ckpt = train_from_store(
-        "dp",
-        "LiftBarrier-rf",
-        data,
-        preset_name="tiny",
-        device="cpu",
-        out=tmp_path / "policy",
-        steps=2,
-        progress=False,
-    ).run_dir
+    ckpt = tiny_dp(data, tmp_path / "policy").run_dir
     n = 3
     ref = tmp_path / "ref"
     run_ok(_eval_cmd(ckpt, ref, n))
@@ -315,17 +289,21 @@ def test_evaluation_survives_sigkill_same_episodes(tmp_path: Path) -> None:
         for f in want_recs
     )
     results = json.loads((out / "results.json").read_text())
-    if not (same_rows and same_recs and results["episodes"] == n):
-        passed = 0
-        diff = [
-            f
-            for f in want_recs
-            if f in got_recs
-            and not all(np.array_equal(got_recs[f][k], want_recs[f].get(k)) for k in got_recs[f])
-        ]
-        notes.append(f"differs from the uninterrupted run: rows {same_rows}, records {same_recs} {diff}")
-    tally("kill_points", "evaluation", tried, passed, [p[0] for p in points[:tried]])
-    assert tried == len(points) and passed == tried, notes
+    diff = [
+        f
+        for f in want_recs
+        if f in got_recs and not all(np.array_equal(got_recs[f][k], want_recs[f].get(k)) for k in got_recs[f])
+    ]
+    differs = f"differs from the uninterrupted run: rows {same_rows}, records {same_recs} {diff}"
+    _report(
+        "evaluation",
+        points,
+        tried,
+        passed,
+        notes,
+        same_rows and same_recs and results["episodes"] == n,
+        differs,
+    )
 
 
 # ------------------------------------------------------------------------------------ reconstructor training
@@ -407,8 +385,5 @@ def test_recon_training_survives_sigkill_bit_for_bit(tmp_path: Path) -> None:
     run_ok(_recon_cmd(scenes, run, steps))
     got = _recon_final(run, steps)
     same = {key: _same_tree(want[key], got[key]) for key in want}
-    if not all(same.values()):
-        passed = 0
-        notes.append(f"final state differs from the uninterrupted run: {same}")
-    tally("kill_points", "recon_training", tried, passed, [p[0] for p in points[:tried]])
-    assert tried == len(points) and passed == tried, notes
+    differs = f"final state differs from the uninterrupted run: {same}"
+    _report("recon_training", points, tried, passed, notes, all(same.values()), differs)

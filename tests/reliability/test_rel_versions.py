@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from gaudp.errors import GaudpError
+from tests.helpers.policy import tiny_dp
 from tests.helpers.records import tiny_record
 from tests.helpers.store import synthetic_store
 from tests.helpers.tally import tally
@@ -37,7 +38,6 @@ def test_artefacts_carry_versions_and_newer_formats_are_refused(tmp_path: Path) 
     from gaudp.config import preset
     from gaudp.data import EpisodeStore
     from gaudp.policy.checkpoint import load_policy
-    from gaudp.policy.run import train_from_store
     from gaudp.recon.checkpoint import load_checkpoint, save_checkpoint
     from gaudp.recon.config import ReconConfig
     from gaudp.recon.model import ReconModel
@@ -51,16 +51,7 @@ def test_artefacts_carry_versions_and_newer_formats_are_refused(tmp_path: Path) 
     from gaudp.policy.checkpoint import FORMAT_VERSION as POLICY_FORMAT
 
     store = synthetic_store(tmp_path / "store")
-    res = train_from_store(
-        "dp",
-        "LiftBarrier-rf",
-        store.path,
-        preset_name="tiny",
-        device="cpu",
-        out=tmp_path / "run",
-        steps=2,
-        progress=False,
-    )
+    res = tiny_dp(store.path, tmp_path / "run")
     meta = json.loads((res.checkpoint / "meta.json").read_text())
     results["policy: carries version, packages, config"] = (
         None
