@@ -337,6 +337,51 @@ def efficiency_table_markdown(run: dict) -> list[str]:
     return lines
 
 
+def find_recon_compares(root: str | os.PathLike) -> list[dict]:
+    """Every reconstructor comparison the runner published under `root` (<plan>/<task>/recon/compare.json)."""
+    root, out = Path(root), []
+    for p in sorted(root.rglob("recon/compare.json")) if root.is_dir() else []:
+        try:
+            out.append(json.loads(p.read_text()))
+        except (OSError, ValueError) as e:
+            raise BadInputError(f"{p}: not a readable compare.json ({e})") from None
+    return out
+
+
+# the paper's reconstruction table (pretrained NoPoSplat vs finetuned on the tasks): PSNR, SSIM, LPIPS
+PAPER_RECON = {"pretrained": (17.918, 0.580, 0.492), "finetuned": (23.424, 0.779, 0.148)}
+
+
+def recon_table_markdown(compares: list[dict]) -> list[str]:
+    """Per task, the pretrained model (a) and the task's reconstructor (b) at the reference views, the global
+    camera and the novel camera, beside the paper's pretrained -> finetuned numbers."""
+
+    def pair(row: dict, view: str) -> str:
+        p, s_ = row.get(f"psnr_{view}"), row.get(f"ssim_{view}")
+        return "-" if p is None or s_ is None else f"{p:.2f} / {s_:.3f}"
+
+    pre, fin = PAPER_RECON["pretrained"], PAPER_RECON["finetuned"]
+    lines = [
+        f"Paper (pretrained NoPoSplat -> finetuned, its tasks): PSNR {pre[0]} -> {fin[0]}, SSIM {pre[1]} -> "
+        f"{fin[1]}, LPIPS {pre[2]} -> {fin[2]}. Ours: PSNR / SSIM on fresh-seed episodes no model trained on; the "
+        "global camera is a render target at finetuning, the novel camera is one no training episode rendered.",
+        "",
+        "| task | model | episodes (frames) | reference views | global camera | novel camera | depth err ref / novel (m) | LPIPS novel |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in sorted(compares, key=lambda c: TASK_ORDER.index(c["task"]) if c["task"] in TASK_ORDER else 99):
+        for name in ("a", "b"):
+            row = c["table"][name]
+            d_ref, d_nov, lp = row.get("depth_ref"), row.get("depth_novel"), row.get("lpips_novel")
+            depth = "-" if d_ref is None else f"{d_ref:.3f} / " + ("-" if d_nov is None else f"{d_nov:.3f}")
+            lines.append(
+                f"| {TASK_LABELS.get(c['task'], c['task'])} | {Path(c[name]).name} | {len(c['episodes'])} "
+                f"({c['frames']}) | {pair(row, 'ref')} | {pair(row, 'global')} | {pair(row, 'novel')} | {depth} | "
+                f"{'unavailable' if lp is None else f'{lp:.3f}'} |"
+            )
+    return lines
+
+
 def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
     """Find results under `root`, write RESULTS.md and results.png (into `out`, default `root`)."""
     from gaudp.io import atomic_write_text
@@ -345,6 +390,9 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out = Path(out) if out is not None else Path(root)
     out.mkdir(parents=True, exist_ok=True)
     md = build_tables(results, find_speed_runs(root))
+    compares = find_recon_compares(root)
+    if compares:
+        md += "\n### Reconstruction per task\n\n" + "\n".join(recon_table_markdown(compares)) + "\n"
     ledgers = read_ledgers(root)
     if ledgers:
         md += "\n### Compute ledger\n\n" + ledger_markdown(ledgers)

@@ -125,6 +125,53 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 )
             )
             recon_ckpt, recon_deps = str(rdir / "final.ckpt"), [f"recon/{task}"]
+        if needs_recon and r.compare_to:
+            heldout, cdir = w / "heldout" / task, w / "recon-compare" / task
+            add(
+                Job(
+                    f"collect-heldout/{task}",
+                    "collect",
+                    task,
+                    None,
+                    [
+                        "collect",
+                        "--task",
+                        task,
+                        "--episodes",
+                        str(r.heldout_episodes),
+                        "--out",
+                        str(heldout),
+                        "--profile",
+                        c.profile,
+                        "--seed-start",
+                        str(r.heldout_seed_start),
+                        "--quiet",
+                    ],
+                    out=str(heldout),
+                )
+            )
+            add(
+                Job(
+                    f"recon-compare/{task}",
+                    "recon-compare",
+                    task,
+                    None,
+                    [
+                        "compare",
+                        "--a",
+                        r.compare_to,
+                        "--b",
+                        recon_ckpt,
+                        "--data",
+                        str(heldout),
+                        "--out",
+                        str(cdir),
+                    ]
+                    + ["--images", "2", "--seed", "0"],
+                    deps=[f"collect-heldout/{task}", *recon_deps],
+                    out=str(cdir),
+                )
+            )
         for method in plan.methods:
             v = method_variant(method)
             fixed = plan.checkpoints.get(f"{task}/{method}")

@@ -41,7 +41,10 @@ class ReconStage:
     (finetune steps = `steps`; 0 reuses `init` unchanged). The loss weights are train-recon finetune's.
     recipe: train-recon's --recipe, "supervised" (adds a pose loss; what `init`'s own stages used) or
     "paper" (GauDP eq. 4, L_rgb + alpha * L_depth). checkpoints: task -> a reconstructor used as it is for
-    that task (no finetune job), e.g. the shipped one that was itself finetuned on the task's demos."""
+    that task (no finetune job), e.g. the shipped one that was itself finetuned on the task's demos.
+    compare_to: a reconstructor (e.g. the pretrained one) that `compare` scores beside each task's on
+    `heldout_episodes` fresh expert episodes from seed `heldout_seed_start` (seeds no training, finetune or
+    evaluation uses), reference views, global camera and a novel camera apart; empty: no comparison."""
 
     init: str = "checkpoints/recon_slim_cpu"
     steps: int = 1000
@@ -51,8 +54,13 @@ class ReconStage:
     preset: str = ""  # empty: the plan's preset
     recipe: str = "supervised"
     checkpoints: dict[str, str] = field(default_factory=dict)
+    compare_to: str = ""
+    heldout_episodes: int = 4
+    heldout_seed_start: int = 5000
 
     def __post_init__(self) -> None:
+        if self.heldout_episodes < 1:
+            raise BadInputError(f"[recon] heldout_episodes: must be >= 1, got {self.heldout_episodes}")
         if self.recipe not in RECON_RECIPES:
             raise BadInputError(
                 f"[recon] recipe: expected one of {', '.join(RECON_RECIPES)}, got {self.recipe!r}"
@@ -217,6 +225,18 @@ def load_plan(path: str | os.PathLike) -> Plan:
     ):
         if n < 1:
             raise BadInputError(f"{path}: {name} must be >= 1, got {n}")
+    if plan.recon.compare_to:
+        lo, hi = (
+            plan.recon.heldout_seed_start,
+            plan.recon.heldout_seed_start + 2 * plan.recon.heldout_episodes + 20,
+        )
+        taken = [(plan.collect.seed_start, plan.collect.seed_start + 2 * plan.collect.episodes + 20)]
+        taken += [(e.seed_start, e.seed_start + e.episodes) for e in plan.eval]
+        if any(lo < b and a < hi for a, b in taken):
+            raise BadInputError(
+                f"{path} [recon] heldout_seed_start: seeds from {lo} may reach the expert or evaluation "
+                "seeds; move it up"
+            )
     for e in plan.eval:
         if plan.collect.seed_start + 2 * plan.collect.episodes + 20 > e.seed_start:
             raise BadInputError(

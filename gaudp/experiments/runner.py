@@ -38,6 +38,7 @@ DEFAULT_ESTIMATE_S = {
     "recon": 600.0,
     "train": 3600.0,
     "eval": 1800.0,
+    "recon-compare": 300.0,
     "export-recon": 10.0,
     "export": 10.0,
 }
@@ -218,7 +219,8 @@ class Runner:
         stack = [
             jid
             for jid, st in states.items()
-            if st.status != "done" and (jid in explicit or st.job.stage in ("eval", "export"))
+            if st.status != "done"
+            and (jid in explicit or st.job.stage in ("eval", "export", "recon-compare"))
         ]
         while stack:
             jid = stack.pop()
@@ -234,6 +236,8 @@ class Runner:
         checkpoint is in place."""
         if job.stage == "export":
             return (Path(job.out) / "meta.json").exists() and (Path(job.out) / "model.safetensors").exists()
+        if job.stage == "recon-compare":
+            return (self.results / job.task / "recon" / "compare.json").exists()
         if job.stage != "eval":
             return False
         res = self.results / job.task / Path(job.out).name / "results.json"
@@ -348,6 +352,8 @@ class Runner:
         changed = [ledger]
         if job.stage == "eval":
             changed += self._publish_cell(job)
+        if job.stage == "recon-compare":
+            changed += self._publish_compare(job)
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")
@@ -373,6 +379,20 @@ class Runner:
                     **({"work_s": work} if work is not None else {}),
                 }
         return out
+
+    def _publish_compare(self, job: Job) -> list[Path]:
+        """A task's reconstructor comparison (compare.json, compare.md) into results/<plan>/<task>/recon/,
+        checkpoint and store paths inside the checkout made relative."""
+        src, dst = Path(job.out), self.results / job.task / "recon"
+        dst.mkdir(parents=True, exist_ok=True)
+        res = _read_json(src / "compare.json")
+        for key in ("a", "b", "data"):
+            if res.get(key):
+                res[key] = _repo_relative(res[key])
+        res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
+        atomic_write_json(dst / "compare.json", res)
+        shutil.copyfile(src / "compare.md", dst / "compare.md")
+        return [dst / "compare.json", dst / "compare.md"]
 
     def _publish_cell(self, job: Job) -> list[Path]:
         src = Path(job.out)

@@ -90,3 +90,36 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
     assert "8.010M (17.000M full) | 0.600 (1.20x) | 0.40 (0.80x) | 2.50 (0.62x)" in rows["GauDP"]
     assert "6.5 (1.35x) | 1.28 (0.86x)" in rows["GauDP"]
     assert "efficiency/policy_speed_cpu.json" in md and "DP3" not in rows
+
+
+def test_recon_comparisons_render_per_task_beside_the_paper(tmp_path):
+    """The runner publishes <plan>/<task>/recon/compare.json; `results` tables a and b per task and view."""
+    import json
+
+    from gaudp.evaluate.tables import write_tables
+
+    def row(psnr, ssim):
+        views = ("ref", "global", "novel")
+        return {
+            **{f"psnr_{v}": psnr + i for i, v in enumerate(views)},
+            **{f"ssim_{v}": ssim for v in views},
+            **{"depth_ref": 0.012, "depth_novel": 0.034, "lpips_novel": None},
+        }
+
+    c = {
+        "task": "PlaceFood-rf",
+        "a": "checkpoints/recon_pretrain_cpu",
+        "b": "runs/recon/PlaceFood-rf/final.ckpt",
+        "episodes": [0, 1, 2, 3],
+        "frames": 16,
+        "table": {"a": row(9.0, 0.3), "b": row(23.0, 0.8)},
+    }
+    (tmp_path / "p" / "PlaceFood-rf" / "recon").mkdir(parents=True)
+    (tmp_path / "p" / "PlaceFood-rf" / "recon" / "compare.json").write_text(json.dumps(c))
+    md = write_tables(tmp_path)["text"].split("### Reconstruction per task")[1]
+    assert "PSNR 17.918 -> 23.424" in md
+    assert (
+        "| recon_pretrain_cpu | 4 (16) | 9.00 / 0.300 | 10.00 / 0.300 | 11.00 / 0.300 | 0.012 / 0.034 |" in md
+    )
+    assert "| final.ckpt | 4 (16) | 23.00 / 0.800 | 24.00 / 0.800 | 25.00 / 0.800 |" in md
+    assert "unavailable" in md

@@ -47,7 +47,15 @@ def test_shipped_plans_load_and_span_their_cells():
     assert len(plan.cells) == 36 and plan.eval[0].episodes == 100  # six tasks x the main table's six rows
     jobs = build_jobs(plan, "/w")
     assert sum(j.stage == "eval" for j in jobs.values()) == 36
-    assert sum(j.stage == "collect" for j in jobs.values()) == 6
+    assert sum(jid.startswith("collect/") for jid in jobs) == 6
+    # every task's reconstructor is scored beside the pretrained one on fresh-seed episodes of its own
+    cmp = jobs["recon-compare/PlaceFood-rf"]
+    assert cmp.deps == ["collect-heldout/PlaceFood-rf", "recon/PlaceFood-rf"]
+    assert cmp.argv[cmp.argv.index("--b") + 1].endswith("recon/PlaceFood-rf/final.ckpt")
+    held = jobs["collect-heldout/PlaceFood-rf"].argv
+    assert held[held.index("--seed-start") + 1] == "5000"
+    lb = jobs["recon-compare/LiftBarrier-rf"].argv
+    assert lb[lb.index("--b") + 1] == "checkpoints/recon_slim_cpu"
     # GauDP waits for its task's reconstructor; DP and the Dense Policies do not
     assert "recon/PlaceFood-rf" in jobs["train/PlaceFood-rf/gaudp"].deps
     for method in ("dp", "dense2d", "dense3d"):
@@ -79,6 +87,7 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ("max_steps = 12", 'max_steps = 12\nname = "p"\nrobustness = ["fog"]', "fog"),
         ("max_steps = 12", 'max_steps = 12\nrobustness = ["lighting"]', "needs a name"),
         ("steps = 0", 'steps = 0\ncheckpoints = { "PlaceFood-rf" = "x" }', "PlaceFood-rf"),
+        ("steps = 0", 'steps = 0\ncompare_to = "x"\nheldout_seed_start = 995', "heldout_seed_start"),
     ],
 )
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
