@@ -3,8 +3,8 @@ LargeDP (DP widened to GauDP-full's parameter count), GauDP (its frozen reconstr
 model at the same preset, or a trained one with --recon) and DP3, and the 2-D / 3-D Dense Policies (one
 coarse-to-fine expansion per call), on random data.
 
-Prints seconds (training: minimum over repeats after a warm-up; inference: medians, the policies taking turns
-so that load on a shared machine hits them alike) and GauDP/DP and Dense/DP ratios measured in this same run.
+Prints seconds (training: minimum over repeats after a warm-up; inference: medians; in both the policies take
+turns, so that load on a shared machine hits them alike) and GauDP/DP and Dense/DP ratios measured in this same run.
 Goal: GauDP's policy-call rate >= 0.9x DP's (the paper: 1.28 vs 1.49 calls/s = 0.86x).
 With --out FILE the run is also written as JSON; `gaudp-workbench results DIR` renders every
 policy_speed*.json under DIR as the efficiency table (results/efficiency/ holds the committed one).
@@ -124,7 +124,7 @@ def main() -> None:
     flushed = False if args.keep_denormals else flush_denormals()
     dev = resolve_device(args.device)
     trunk_dtype = resolve_trunk_dtype(args.recon_dtype, dev)
-    results, loaded = {}, {}
+    results, loaded, steps = {}, {}, {}
     methods = ["dp", *(m for m in dict.fromkeys(args.methods.split(",")) if m and m != "dp")]
     variants = {m: method_variant(m) for m in methods}  # a bad name fails here, before any timing
     for kind, v in variants.items():  # keyed by variant name (dp/large); v.kind is the policy kind
@@ -154,10 +154,24 @@ def main() -> None:
             with torch.no_grad():
                 derived = {k: v.half().float() for k, v in policy.derived_inputs(batch).items()}
             batch = {**batch, **derived}
-        r["train_step_s"] = best_of(lambda b=batch: step(batch=b), args.repeats)
-        policy.eval()
+        steps[kind] = lambda b=batch, step=step: step(batch=b)
         results[kind] = r
         loaded[kind] = (policy, one)
+    # training: the methods take turns within each repeat (the first round a warm-up), as inference does below,
+    # so a load spike on a shared machine hits them alike; the minimum over repeats is each one's step time
+    train_times = {k: [] for k in steps}
+    for rep in range(args.repeats + 1):
+        for kind, fn in steps.items():
+            t0 = time.perf_counter()
+            fn()
+            if torch.cuda.is_available():
+                torch.cuda.synchronize()
+            if rep:
+                train_times[kind].append(time.perf_counter() - t0)
+    for kind, (policy, one) in list(loaded.items()):
+        r = results[kind]
+        r["train_step_s"] = min(train_times[kind])
+        policy.eval()
         if kind == "gaudp" and trunk_dtype != torch.float32:
             loaded["gaudp_fp32"] = (copy.deepcopy(policy), one)
             results["gaudp_fp32"] = dict(r)
