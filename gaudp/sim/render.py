@@ -84,8 +84,10 @@ def render_task(
     sim_backend: str = "cpu",
     width: int | None = None,
     height: int | None = None,
+    perturb=None,
 ) -> list[Path]:
-    """Reset `task_id` with `seed` and write every camera's RGB and depth to `out_dir`."""
+    """Reset `task_id` with `seed` and write every camera's RGB and depth to `out_dir`. perturb(env, seed),
+    e.g. gaudp.evaluate.robustness.make_perturbation(...), is applied after the reset, as evaluation does."""
     from gaudp.sim import check_task, get_observation, get_profile, make_env
 
     check_task(task_id)
@@ -95,6 +97,8 @@ def render_task(
         task_id, profile=profile, render=True, seed=seed, sim_backend=sim_backend, width=width, height=height
     )
     try:
+        if perturb is not None:
+            perturb(env, seed)
         return write_observation(get_observation(env), out_dir)
     finally:
         env.close()

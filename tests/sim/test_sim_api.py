@@ -147,6 +147,7 @@ def test_cli_render_writes_rgb_and_depth(tmp_path):
     [
         (["render", "--task", "Nope-rf"], "'Nope-rf'"),
         (["render", "--task", "LiftBarrier-rf", "--profile", "slow"], "'slow'"),
+        (["render", "--task", "LiftBarrier-rf", "--robustness", "fog"], "'fog'"),
     ],
 )
 def test_cli_render_bad_input(tmp_path, args, needle):
@@ -163,3 +164,16 @@ def test_cli_render_unwritable_out(tmp_path):
     assert res.exit_code == 2
     lines = [ln for ln in res.output.strip().splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and "--out" in lines[0] and str(blocker / "sub") in lines[0]
+
+
+def test_cli_render_shows_the_scene_as_eval_perturbs_it(tmp_path):
+    """--robustness applies eval's perturbations after the reset: the same seed renders another picture, the
+    same again on a second run."""
+    args = ["render", "--task", "LiftBarrier-rf", "--seed", "3", "--width", "64", "--height", "48"]
+    pert = ["--robustness", "lighting", "--robustness", "distractors"]
+    for name, extra in (("clean", []), ("a", pert), ("b", pert)):
+        res = runner.invoke(app, [*args, *extra, "--out", str(tmp_path / name)])
+        assert res.exit_code == 0, res.output
+    cam = S.TASKS["LiftBarrier-rf"].camera_names[0]
+    img = {n: cv2.imread(str(tmp_path / n / f"{cam}_rgb.png")).astype(int) for n in ("clean", "a", "b")}
+    assert np.abs(img["a"] - img["clean"]).mean() > 2 and np.array_equal(img["a"], img["b"])

@@ -31,11 +31,20 @@ def render(
     width: int = typer.Option(None, "--width", help="override the profile's image width"),
     height: int = typer.Option(None, "--height", help="override the profile's image height"),
     sim_backend: str = typer.Option("cpu", "--sim-backend", help="cpu | gpu | auto"),
+    robustness: list[str] = typer.Option(
+        None,
+        "--robustness",
+        help="lighting | distractors | camera-jitter (repeat): the scene as eval perturbs it",
+    ),
 ) -> None:
     """Reset --task with --seed and write every camera's RGB, depth (16-bit mm) and a depth preview as PNGs."""
+    from gaudp.evaluate.robustness import make_perturbation
     from gaudp.sim.render import render_task
 
-    paths = render_task(task, seed, out, profile=profile, sim_backend=sim_backend, width=width, height=height)
+    perturb = make_perturbation(tuple(robustness or ()))
+    paths = render_task(
+        task, seed, out, profile=profile, sim_backend=sim_backend, width=width, height=height, perturb=perturb
+    )
     typer.echo(f"wrote {len(paths)} files to {paths[0].parent}")
     for p in paths:
         typer.echo(f"  {p}")
