@@ -4,8 +4,9 @@ A job's wall and CPU seconds count only its last attempt: a training killed at a
 on the next one restarts those clocks. Its own records do not: a training's metrics.jsonl holds one line
 per optimisation step with that step's time (cut back to the checkpoint on resume, so a redone step counts
 once), an evaluation's episodes.jsonl one line per episode with its wall time. `work_of` sums those, so
-the ledger's `work_s` is the job's compute over every attempt. Every job runs on one core with one torch
-thread, so work seconds are core-seconds.
+the ledger's `work_s` is the job's time over every attempt. Every job runs on one core with one torch thread,
+so work seconds are the seconds one core was held; they are wall time, so a machine shared with more
+processes than cores inflates them (a single attempt's `cpu_s` beside its `wall_s` shows by how much).
 """
 
 from __future__ import annotations
@@ -97,7 +98,7 @@ def _h(seconds: float) -> str:
 
 
 def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
-    """Core-hours per stage and per cell, and the plan's wall time on `cores` cores, as markdown."""
+    """Hours of one core per stage and per cell, and the plan's wall time on `cores` cores, as markdown."""
     if not lines:
         return "No ledger lines yet.\n"
     by_stage: dict[str, list[float]] = defaultdict(list)
@@ -105,7 +106,7 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
         by_stage[r["stage"]].append(core_seconds(r))
     total = sum(map(sum, by_stage.values()))
     out = [
-        "| stage | jobs | core-hours |",
+        "| stage | jobs | core-hours (wall, one job per core) |",
         "|---|---|---|",
         *(f"| {s} | {len(v)} | {_h(sum(v))} |" for s, v in sorted(by_stage.items())),
         f"| all | {len(lines)} | {_h(total)} |",
@@ -139,6 +140,11 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
             )
             + " core-hours.",
         ]
+    out += [
+        "",
+        "Core-hours are the jobs' own step and episode times summed over every attempt (a training resumed on "
+        "another day counts whole); with more processes than cores they include the wait for a core.",
+    ]
     return "\n".join(out) + "\n"
 
 
