@@ -90,7 +90,8 @@ _SAPIEN_FROM_CV = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]
 
 
 def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """OpenCV world_from_cam (4, 4) for a camera at `eye` looking at `target`."""
+    """OpenCV world_from_cam (4, 4) for a camera at `eye` looking at `target` (any 3-sequences)."""
+    eye, target = np.asarray(eye, dtype=np.float64), np.asarray(target, dtype=np.float64)
     z = target - eye
     z = z / np.linalg.norm(z)
     x = np.cross(z, np.asarray(up, dtype=np.float64))

@@ -5,24 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from gaudp.recon.scenes import look_at  # noqa: F401  (re-exported: the tests' camera poses)
 from gaudp.types import Camera, EpisodeRecord, StepRecord, intrinsics_from_fov
 from workbench.app.depth_gaussians import gaussians_from_depth, stack_views
 
 HOME = np.array([0.0, np.pi / 8, 0.0, -5 * np.pi / 8, 0.0, 3 * np.pi / 4, np.pi / 4])
-
-
-def look_at(eye, target) -> np.ndarray:
-    """world_from_cam (OpenCV) for a camera at eye looking at target, world up +z."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = target - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 0, 1.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, y, z], 1)
-    T[:3, 3] = eye
-    return T
 
 
 def plane_depth(cam: Camera) -> np.ndarray:
