@@ -119,7 +119,8 @@ def test_recon_comparisons_render_per_task_beside_the_paper(tmp_path):
     md = write_tables(tmp_path)["text"].split("### Reconstruction per task")[1]
     assert "PSNR 17.918 -> 23.424" in md
     assert (
-        "| recon_pretrain_cpu | 4 (16) | 9.00 / 0.300 | 10.00 / 0.300 | 11.00 / 0.300 | 0.012 / 0.034 |" in md
+        "| pretrained: recon_pretrain_cpu | 4 (16) | 9.00 / 0.300 | 10.00 / 0.300 | 11.00 / 0.300 | 0.012 / 0.034 |"
+        in md
     )
     assert (
         "| the task's: recon/PlaceFood-rf/final.ckpt | 4 (16) | 23.00 / 0.800 | 24.00 / 0.800 | 25.00 / 0.800 |"
