@@ -206,7 +206,8 @@ class Runner:
         states = {jid: JobState(j) for jid, j in self.all_jobs.items() if jid in wanted}
         for st in states.values():
             m = marker_path(self.workdir, st.job.id)
-            if m.exists():
+            exported = st.job.stage not in ("export", "export-recon") or _export_in_place(st.job.out)
+            if m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
                 rec = _read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
@@ -235,7 +236,7 @@ class Runner:
         denoising steps, step cap) is done, whatever the work directory holds; an export is done when its
         checkpoint is in place."""
         if job.stage == "export":
-            return (Path(job.out) / "meta.json").exists() and (Path(job.out) / "model.safetensors").exists()
+            return _export_in_place(job.out)
         if job.stage == "recon-compare":
             return (self.results / job.task / "recon" / "compare.json").exists()
         if job.stage != "eval":
@@ -416,6 +417,13 @@ class Runner:
         atomic_write_json(dst / "results.json", res)
         shutil.copyfile(src / "episodes.jsonl", dst / "episodes.jsonl")
         return [dst / "results.json", dst / "episodes.jsonl"]
+
+
+def _export_in_place(out: str) -> bool:
+    """An export's folder holds its weights and their description (meta.json for a policy, config.json for a
+    reconstructor), in the runner's checkout (relative paths from its cwd)."""
+    o = Path(out)
+    return (o / "model.safetensors").exists() and ((o / "meta.json").exists() or (o / "config.json").exists())
 
 
 def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:

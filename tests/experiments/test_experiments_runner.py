@@ -131,6 +131,30 @@ def test_ablation_plan_reuses_cpu_mains_stores_and_reconstructors():
     assert {aj[j].protocol["episodes"] for j in aj if j.startswith("eval/")} == {50}
 
 
+def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
+    """Exports are written into the checkout, markers into the work directory: a marker whose export folder
+    is missing here (a fresh clone beside an old work directory) does not count, one with the folder does."""
+    ck = tmp_path / "ck"
+    text = TINY_PLAN + f'[export]\nmethods = ["gaudp"]\nout = "{ck}"\n'
+    plan, workdir = load_plan(_write_plan(tmp_path, text)), tmp_path / "w"
+    for jid in ("export-recon/LiftBarrier-rf", "export/LiftBarrier-rf/gaudp"):
+        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
+        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
+    states = Runner(plan, workdir, tmp_path / "results").states
+    assert states["export-recon/LiftBarrier-rf"].status != "done"
+    assert states["export/LiftBarrier-rf/gaudp"].status != "done"
+    for name, desc in (
+        ("recon_LiftBarrier-rf_tiny", "config.json"),
+        ("gaudp_LiftBarrier-rf_tiny", "meta.json"),
+    ):
+        (ck / name).mkdir(parents=True)
+        (ck / name / desc).write_text("{}")
+        (ck / name / "model.safetensors").write_bytes(b"")
+    states = Runner(plan, workdir, tmp_path / "results").states
+    assert states["export-recon/LiftBarrier-rf"].status == "done"
+    assert states["export/LiftBarrier-rf/gaudp"].status == "done"
+
+
 def test_bad_stage_field_and_overlapping_seeds(tmp_path):
     with pytest.raises(BadInputError, match=r"\[eval\].*episods"):
         load_plan(_write_plan(tmp_path, TINY_PLAN.replace("episodes = 2", "episods = 2")))
