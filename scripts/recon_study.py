@@ -103,16 +103,16 @@ def write_table(rows: list[tuple[str, str, dict]], args) -> None:
         f"{args.num_scenes} procedural scenes, {args.finetune_steps} finetuning steps on `{args.data.name}`; "
         f"scored on the fresh-seed store `{args.heldout.name}`. PSNR / SSIM.",
         "",
-        "| recipe | head | model | frames | reference views | global camera | novel camera | depth err ref (m) |",
+        "| recipe | head | model | frames | reference views | global camera | novel camera | depth err ref / novel (m) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for recipe, head, c in rows:
         for stage, key in (("pretrained", "a"), ("finetuned", "b")):
             t = c["table"][key]
-            d = t.get("depth_ref")
+            d = " / ".join("-" if t.get(k) is None else f"{t[k]:.3f}" for k in ("depth_ref", "depth_novel"))
             lines.append(
                 f"| {recipe} | {head} | {stage} | {c['frames']} | {pair(t, 'ref')} | {pair(t, 'global')} | "
-                f"{pair(t, 'novel')} | {'-' if d is None else f'{d:.3f}'} |"
+                f"{pair(t, 'novel')} | {d} |"
             )
     (args.out / "README.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
