@@ -281,6 +281,92 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
     return path
 
 
+def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None:
+    """Per method with a perturbed result: ours clean, ours perturbed (each perturbation set its own bar, 95 %
+    Wilson intervals) and the paper's perturbed number. Clean: the result on the perturbed cell's seeds when
+    its episodes are at hand, else the method's best clean cell of the task. None without perturbed results."""
+    robust = [r for r in results if r.get("robustness")]
+    if not robust:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gaudp.evaluate.stats import wilson_interval
+    from gaudp.io import atomic_path
+
+    groups = sorted(
+        {(method_name(r), r["task"]) for r in robust},
+        key=lambda g: (MAIN_ROWS.index(g[0]) if g[0] in MAIN_ROWS else 99, g),
+    )
+    kinds = sorted({", ".join(r["robustness"]) for r in robust}, key=len, reverse=True)
+    fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=110)
+    w = 0.8 / (2 + len(kinds))
+    colours = plt.get_cmap("tab10").colors
+    for gi, (m, task) in enumerate(groups):
+        bars = []
+        mine = [r for r in robust if method_name(r) == m and r["task"] == task]
+        clean = _best(results, m, task, robust=False)
+        if clean is not None and mine and (Path(clean["path"]) / "episodes.jsonl").exists():
+            seeds = {int(e["seed"]) for r in mine for e in _episodes(r)}
+            eps = [e for e in _episodes(clean) if int(e["seed"]) in seeds] or _episodes(clean)
+            k, n = sum(bool(e["success"]) for e in eps), len(eps)
+            bars.append(("clean (ours)", k, n, 0))
+        for ki, kind in enumerate(kinds):
+            r = next((r for r in mine if ", ".join(r["robustness"]) == kind), None)
+            if r is not None:
+                bars.append((f"{kind} (ours)", int(r["successes"]), int(r["episodes"]), 1 + ki))
+        for bi, (label, k, n, ci) in enumerate(bars):
+            lo, hi = wilson_interval(k, n)
+            rate = 100 * k / n
+            xx = gi + (bi - len(bars) / 2) * w
+            ax.bar(
+                xx,
+                rate,
+                w,
+                color=colours[ci],
+                edgecolor="black",
+                linewidth=0.4,
+                hatch="//",
+                label=label if gi == 0 or label not in ax.get_legend_handles_labels()[1] else None,
+            )
+            ax.errorbar(
+                xx, rate, yerr=[[rate - 100 * lo], [100 * hi - rate]], fmt="none", ecolor="black", capsize=2
+            )
+        if m in PAPER_ROBUSTNESS:
+            xx = gi + (len(bars) - len(bars) / 2) * w
+            ax.bar(
+                xx,
+                PAPER_ROBUSTNESS[m],
+                w,
+                color="grey",
+                alpha=0.5,
+                edgecolor="black",
+                linewidth=0.4,
+                label="paper (Grab Roller)"
+                if "paper (Grab Roller)" not in ax.get_legend_handles_labels()[1]
+                else None,
+            )
+    ax.set_xticks(range(len(groups)), [f"{m}\n{TASK_LABELS.get(t, t)}" for m, t in groups], fontsize=8)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 122)
+    ax.set_yticks(range(0, 101, 20))
+    ax.set_title("Robustness: clean vs perturbed (ours, 95% Wilson) and the paper's perturbed", fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", ncol=4)
+    fig.tight_layout()
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+    return path
+
+
+def _episodes(result: dict) -> list[dict]:
+    p = Path(result["path"]) / "episodes.jsonl"
+    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
+
+
 def find_speed_runs(root: str | os.PathLike) -> list[dict]:
     """Every policy_speed*.json under `root` (benchmarks/policy_speed.py --out), each with its path added."""
     root, runs = Path(root), []
@@ -405,7 +491,14 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
         md += "\n### Compute ledger\n\n" + ledger_markdown(ledgers)
     atomic_write_text(out / "RESULTS.md", md)
     png = bar_plot([r for r in results if protocol_of(r) == ""] or results, out / "results.png")
-    return {"results": len(results), "markdown": str(out / "RESULTS.md"), "plot": str(png), "text": md}
+    robust_png = robustness_plot(results, out / "robustness.png")
+    return {
+        "results": len(results),
+        "markdown": str(out / "RESULTS.md"),
+        "plot": str(png),
+        "robustness_plot": None if robust_png is None else str(robust_png),
+        "text": md,
+    }
 
 
 def parameter_table_markdown(

@@ -127,3 +127,13 @@ def test_recon_comparisons_render_per_task_beside_the_paper(tmp_path):
         in md
     )
     assert "unavailable" in md
+
+
+def test_robustness_plot_needs_perturbed_results(tmp_path):
+    from gaudp.evaluate.tables import robustness_plot
+
+    clean = {**_result("dp", "none", 39, 50), "path": str(tmp_path)}
+    assert robustness_plot([clean], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+    robust = {**_result("dp", "none", 35, 50, "perturbed"), "robustness": ["lighting", "distractors"]}
+    png = robustness_plot([clean, {**robust, "path": str(tmp_path)}], tmp_path / "r.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
