@@ -216,8 +216,6 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from gaudp.io import atomic_path
-
     paper = {**PAPER_MAIN, **PAPER_ABLATION}
     order = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
     methods = sorted({method_name(r) for r in results}, key=lambda m: (order.get(m, len(order)), m))
@@ -273,12 +271,7 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
     ax.set_ylim(0, 100)
     ax.set_title("Success rate: the paper (plain) vs ours (hatched, 95% Wilson interval)")
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
-    return path
+    return _save_figure(fig, path)
 
 
 def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None:
@@ -294,7 +287,6 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
     import matplotlib.pyplot as plt
 
     from gaudp.evaluate.stats import wilson_interval
-    from gaudp.io import atomic_path
 
     groups = sorted(
         {(method_name(r), r["task"]) for r in robust},
@@ -354,6 +346,15 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
     ax.set_yticks(range(0, 101, 20))
     ax.set_title("Robustness: clean vs perturbed (ours, 95% Wilson) and the paper's perturbed", fontsize=9)
     ax.legend(fontsize=7, loc="upper center", ncol=4)
+    return _save_figure(fig, path)
+
+
+def _save_figure(fig, path: str | os.PathLike) -> Path:
+    """Lay out, write atomically as PNG, close."""
+    import matplotlib.pyplot as plt
+
+    from gaudp.io import atomic_path
+
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
