@@ -31,3 +31,17 @@ def test_shipped_policies_load_with_their_reconstructor():
         policy, meta = load_policy(ckpt, task="LiftBarrier-rf", num_arms=2)
         assert meta["exported"]["weights"] == "ema"
         assert (policy.reconstructor is not None) == policy.cfg.uses_gaussians
+
+
+def test_every_shipped_gaudp_loads_for_its_task():
+    """`serve --task T` opens checkpoints/gaudp_<T>_cpu: each shipped one loads for its task and arm count with
+    the reconstructor its meta names."""
+    from gaudp.policy.checkpoint import load_policy
+    from gaudp.sim import TASKS
+    from workbench.commands.serve import shipped_policy
+
+    shipped = {t: p for t in TASKS if (p := shipped_policy(t)) is not None}
+    assert {"LiftBarrier-rf", "PlaceFood-rf"} <= set(shipped)
+    for task, ckpt in shipped.items():
+        policy, meta = load_policy(ckpt, task=task, num_arms=TASKS[task].num_arms)
+        assert meta["task"] == task and policy.reconstructor is not None
