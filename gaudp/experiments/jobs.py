@@ -49,6 +49,15 @@ def export_name(method: str, task: str, preset: str) -> str:
     return f"{method_dirname(method)}_{task}_{preset}"
 
 
+def _collect_argv(
+    task: str, episodes: int, out: Path, profile: str, seed_start: int, workers: int = 0
+) -> list[str]:
+    """A `collect` command: `episodes` successful expert episodes of `task` from seed `seed_start` into `out`."""
+    argv = ["collect", "--task", task, "--episodes", str(episodes), "--out", str(out), "--profile", profile]
+    argv += ["--seed-start", str(seed_start)] + (["--workers", str(workers)] if workers else [])
+    return argv + ["--quiet"]
+
+
 def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
     """Every job of the plan, in an order that respects the dependencies."""
     w = Path(workdir)
@@ -67,22 +76,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 "collect",
                 task,
                 None,
-                [
-                    "collect",
-                    "--task",
-                    task,
-                    "--episodes",
-                    str(c.episodes),
-                    "--out",
-                    str(store),
-                    "--profile",
-                    c.profile,
-                    "--seed-start",
-                    str(c.seed_start),
-                    "--workers",
-                    str(c.workers),
-                    "--quiet",
-                ],
+                _collect_argv(task, c.episodes, store, c.profile, c.seed_start, c.workers),
                 out=str(store),
             )
         )
@@ -133,20 +127,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     "collect",
                     task,
                     None,
-                    [
-                        "collect",
-                        "--task",
-                        task,
-                        "--episodes",
-                        str(r.heldout_episodes),
-                        "--out",
-                        str(heldout),
-                        "--profile",
-                        c.profile,
-                        "--seed-start",
-                        str(r.heldout_seed_start),
-                        "--quiet",
-                    ],
+                    _collect_argv(task, r.heldout_episodes, heldout, c.profile, r.heldout_seed_start),
                     out=str(heldout),
                 )
             )
