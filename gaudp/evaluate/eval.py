@@ -584,14 +584,11 @@ def _train_info(ckpt_dir: Path | None) -> dict:
     for run in (ckpt_dir.parent.parent, ckpt_dir.parent):
         m = run / "metrics.jsonl"
         if m.is_file():
-            total, steps = 0.0, 0
-            for line in m.read_text().splitlines():
-                try:
-                    r = json.loads(line)
-                except ValueError:
-                    continue
-                total += float(r.get("step_time_s", 0.0))
-                steps = max(steps, int(r.get("step", 0)))
+            from gaudp.training.metrics import MetricsLog
+
+            rows = MetricsLog(m).records()
+            total = sum(float(r.get("step_time_s", 0.0)) for r in rows)
+            steps = max((int(r.get("step", 0)) for r in rows), default=0)
             return {"train_hours": total / 3600.0, "train_steps": steps, "run_dir": str(run)}
     return {}
 

@@ -364,21 +364,29 @@ def _save_figure(fig, path: str | os.PathLike) -> Path:
 
 
 def _episodes(result: dict) -> list[dict]:
-    p = Path(result["path"]) / "episodes.jsonl"
-    return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.exists() else []
+    from gaudp.evaluate.eval import read_results
+
+    return read_results(Path(result["path"]) / "episodes.jsonl")[0]
+
+
+def _json_files(root: str | os.PathLike, pattern: str, what: str) -> list[tuple[Path, dict]]:
+    """(path, parsed) of every file under `root` matching `pattern`; an unreadable one is a one-line error."""
+    root, out = Path(root), []
+    for p in sorted(root.rglob(pattern)) if root.is_dir() else []:
+        try:
+            out.append((p, json.loads(p.read_text())))
+        except (OSError, ValueError) as e:
+            raise BadInputError(f"{p}: not a readable {what} ({e})") from None
+    return out
 
 
 def find_speed_runs(root: str | os.PathLike) -> list[dict]:
     """Every policy_speed*.json under `root` (benchmarks/policy_speed.py --out), each with its path added."""
-    root, runs = Path(root), []
-    for p in sorted(root.rglob("policy_speed*.json")) if root.is_dir() else []:
-        try:
-            run = json.loads(p.read_text())
-        except (OSError, ValueError) as e:
-            raise BadInputError(f"{p}: not a readable policy_speed run ({e})") from None
-        if run.get("benchmark") == "policy_speed":
-            runs.append({**run, "path": p.relative_to(root).as_posix()})
-    return runs
+    return [
+        {**run, "path": p.relative_to(root).as_posix()}
+        for p, run in _json_files(root, "policy_speed*.json", "policy_speed run")
+        if run.get("benchmark") == "policy_speed"
+    ]
 
 
 # the efficiency table's rows: (variant name in a policy_speed run, paper row); the paper's ratio column is
@@ -426,13 +434,7 @@ def efficiency_table_markdown(run: dict) -> list[str]:
 
 def find_recon_compares(root: str | os.PathLike) -> list[dict]:
     """Every reconstructor comparison the runner published under `root` (<plan>/<task>/recon/compare.json)."""
-    root, out = Path(root), []
-    for p in sorted(root.rglob("recon/compare.json")) if root.is_dir() else []:
-        try:
-            out.append(json.loads(p.read_text()))
-        except (OSError, ValueError) as e:
-            raise BadInputError(f"{p}: not a readable compare.json ({e})") from None
-    return out
+    return [c for _, c in _json_files(root, "recon/compare.json", "compare.json")]
 
 
 # the paper's reconstruction table (pretrained NoPoSplat vs finetuned on the tasks): PSNR, SSIM, LPIPS

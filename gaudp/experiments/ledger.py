@@ -37,13 +37,15 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
     """A finished job's work over all its attempts, read from its own records in `out`: train and recon
     (steps, work_s = summed step times), eval (episodes, work_s, and the seconds spent in successful and in
     failed episodes). {} where the stage keeps no per-step records (collect, export)."""
+    from gaudp.training.metrics import MetricsLog
+
     out = Path(out)
     if stage in ("train", "recon"):
-        rows = [r for r in _jsonl(out / "metrics.jsonl") if "step_time_s" in r]
+        rows = [r for r in MetricsLog(out / "metrics.jsonl").records() if "step_time_s" in r]
         if rows:
             return {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
     if stage == "eval":
-        eps = _jsonl(out / "episodes.jsonl")
+        eps = _episodes(out)
         if eps:
             ok = [e["wall_s"] for e in eps if e.get("success")]
             bad = [e["wall_s"] for e in eps if not e.get("success")]
@@ -74,6 +76,13 @@ def backfill_ledger(ledger: str | os.PathLike, outs: dict[str, str]) -> int:
     if changed:
         atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in lines))
     return changed
+
+
+def _episodes(folder: Path) -> list[dict]:
+    """An eval folder's episodes, read as evaluation reads them (one per seed, torn lines skipped)."""
+    from gaudp.evaluate.eval import read_results
+
+    return read_results(Path(folder) / "episodes.jsonl")[0]
 
 
 def read_ledgers(root: str | os.PathLike) -> list[dict]:
@@ -153,7 +162,7 @@ def episode_throughput(results_root: str | os.PathLike) -> list[dict]:
     (a failure runs to the task's step limit), with the median episode seconds, from its episodes.jsonl."""
     rows = []
     for ep in sorted(Path(results_root).rglob("episodes.jsonl")):
-        eps = _jsonl(ep)
+        eps = _episodes(ep.parent)
         if not eps:
             continue
         res = (

@@ -167,6 +167,7 @@ def load_plan(path: str | os.PathLike) -> Plan:
     """Read and validate a plan file; every problem is one line naming the file and the field."""
     from gaudp.evaluate.robustness import check_perturbations
     from gaudp.sim import check_task
+    from gaudp.sim.spec import expert_seed_budget
 
     path = Path(path)
     if path.is_dir() or (not path.exists() and path.with_suffix(".toml").exists()):
@@ -225,12 +226,11 @@ def load_plan(path: str | os.PathLike) -> Plan:
     ):
         if n < 1:
             raise BadInputError(f"{path}: {name} must be >= 1, got {n}")
+    expert_end = plan.collect.seed_start + expert_seed_budget(plan.collect.episodes)
     if plan.recon.compare_to:
-        lo, hi = (
-            plan.recon.heldout_seed_start,
-            plan.recon.heldout_seed_start + 2 * plan.recon.heldout_episodes + 20,
-        )
-        taken = [(plan.collect.seed_start, plan.collect.seed_start + 2 * plan.collect.episodes + 20)]
+        lo = plan.recon.heldout_seed_start
+        hi = lo + expert_seed_budget(plan.recon.heldout_episodes)
+        taken = [(plan.collect.seed_start, expert_end)]
         taken += [(e.seed_start, e.seed_start + e.episodes) for e in plan.eval]
         if any(lo < b and a < hi for a, b in taken):
             raise BadInputError(
@@ -238,7 +238,7 @@ def load_plan(path: str | os.PathLike) -> Plan:
                 "seeds; move it up"
             )
     for e in plan.eval:
-        if plan.collect.seed_start + 2 * plan.collect.episodes + 20 > e.seed_start:
+        if expert_end > e.seed_start:
             raise BadInputError(
                 f"{path}: expert seeds from {plan.collect.seed_start} may reach the evaluation "
                 f"seeds from {e.seed_start}; move eval.seed_start up"

@@ -35,7 +35,7 @@ from gaudp.io import die_with_parent
 
 @dataclass
 class CollectConfig:
-    """What `gaudp-workbench collect` runs. `max_seeds` bounds the seeds tried (None: 2 * episodes + 20)."""
+    """What `gaudp-workbench collect` runs. `max_seeds` bounds the seeds tried (None: gaudp.sim.spec.expert_seed_budget)."""
 
     task: str = "TwoRobotsStackCube-rf"
     episodes: int = 50
@@ -60,7 +60,9 @@ class CollectConfig:
 
     @property
     def seed_budget(self) -> int:
-        return self.max_seeds if self.max_seeds is not None else 2 * self.episodes + 20
+        from gaudp.sim.spec import expert_seed_budget
+
+        return self.max_seeds if self.max_seeds is not None else expert_seed_budget(self.episodes)
 
     def seeds(self, worker: int = 0) -> range:
         """This worker's shard of the seed budget."""

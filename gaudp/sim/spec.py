@@ -115,6 +115,12 @@ def agent_cams(*looks, near: float = 0.01, far: float = 10.0, global_pose=None) 
 SEED_LIMIT = 2**32  # numpy's seeds: 0 <= seed < 2**32
 
 
+def expert_seed_budget(episodes: int) -> int:
+    """How many seeds an expert run may try for `episodes` successes (some seeds fail): the seeds a store
+    collected from seed s can use are s .. s + this - 1, which evaluation and held-out seeds must avoid."""
+    return 2 * episodes + 20
+
+
 def check_seed(seed: int, field: str = "seed", count: int = 1) -> int:
     """Refuse, naming its field, a seed (or the run of `count` seeds from it) numpy cannot seed an episode with."""
     seed = int(seed)

@@ -28,6 +28,20 @@ class MetricsLog:
         keep = [ln for ln in self.path.read_text().splitlines() if _logged_step(ln) <= step]
         atomic_write_text(self.path, "".join(ln + "\n" for ln in keep))
 
+    def records(self) -> list[dict[str, Any]]:
+        """The complete records in order (a torn or unparsable line, from a kill mid-append, is skipped)."""
+        if not self.path.is_file():
+            return []
+        out = []
+        for ln in self.path.read_text().splitlines():
+            try:
+                rec = json.loads(ln) if ln.strip() else None
+            except ValueError:
+                continue
+            if isinstance(rec, dict):
+                out.append(rec)
+        return out
+
     def append(self, record: dict[str, Any]) -> None:
         """One line, flushed to the OS on return, so a reader (or a kill) sees whole records."""
         with open(self.path, "a") as f:

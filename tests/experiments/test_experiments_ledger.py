@@ -72,7 +72,7 @@ def test_ledger_table_counts_core_hours_per_stage_and_cell():
 
 def test_episode_throughput_separates_successes_and_failures(tmp_path):
     cell = tmp_path / "A" / "dp"
-    eps = [{"success": True, "wall_s": 10.0}] * 3 + [{"success": False, "wall_s": 90.0}]
+    eps = [{"seed": 1000 + i, "success": i < 3, "wall_s": 10.0 if i < 3 else 90.0} for i in range(4)]
     _write_jsonl(cell / "episodes.jsonl", eps)
     (cell / "results.json").write_text(json.dumps({"task": "A"}))
     (row,) = episode_throughput(tmp_path)
