@@ -4,19 +4,28 @@ The reconstructor is frozen and the clouds are a fixed function of depth and pos
 for every window (each frame appears in To windows, every epoch) is waste: on the cpu preset it made a
 GauDP step ~8x and a DP3 step ~20x a DP step. Frames are keyed by a hash of the raw inputs that
 determine the feature, so the cache works on any Dataset of window dicts and is exact.
+
+With `cache_file` the features are also kept on disk beside the run, so a resumed training skips the
+derivation (minutes for GauDP on the cpu preset). The file holds the frame keys and the features; it is
+used only when every frame's key is in it and the policy, run on a few of the frames now, gives back the
+stored features (a changed reconstructor or dispatch setting fails that check and the file is rebuilt).
 """
 
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import torch
 from torch.utils.data import Dataset
 
+from gaudp.io import atomic_path
 from gaudp.policy.policy import GRIDS, POINTS, PolicyBase
 from gaudp.types import OBS_DEPTH, OBS_K, OBS_RGB, OBS_WORLD_FROM_CAM
 
 _FRAME_KEYS = (OBS_RGB, OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM)
+CACHE_FILE = "derived_inputs.pt"  # beside a run's checkpoints; not part of any export
+_CHECK_FRAMES = 2  # frames re-derived to check a cache file against the policy as it is now
 
 
 def needs_cache(policy: PolicyBase) -> bool:
@@ -36,6 +45,7 @@ class DerivedInputCache(Dataset):
         batch_frames: int = 32,
         dtype=torch.float16,
         progress: bool = False,
+        cache_file: str | Path | None = None,
     ) -> None:
         from tqdm.auto import tqdm
 
@@ -60,17 +70,14 @@ class DerivedInputCache(Dataset):
                     pending.append(frame)
                 ids.append(slot[key])
             self.frame_slots.append(ids)
-        dev = next(policy.parameters()).device
-        feats = []
-        with torch.no_grad():
-            for s in tqdm(range(0, len(pending), batch_frames), desc="derive inputs", disable=not progress):
-                chunk = pending[s : s + batch_frames]
-                obs = {k: torch.stack([f[k] for f in chunk])[:, None].to(dev) for k in chunk[0]}  # To = 1
-                out = policy.derived_inputs(obs)  # one frame per row (To = 1)
-                ((name, value),) = out.items()
-                self.key = name
-                feats.append(value[:, 0].to("cpu", dtype))
-        self.features = torch.cat(feats) if feats else torch.empty(0)
+        keys = list(slot)
+        stored = _load_cache_file(cache_file, keys, pending, policy, batch_frames, dtype)
+        if stored is None:
+            self.key, self.features = _derive(policy, pending, batch_frames, dtype, progress)
+            if cache_file is not None:
+                _save_cache_file(cache_file, keys, self.key, self.features)
+        else:
+            self.key, self.features = stored
         self.num_frames = len(pending)
 
     def __len__(self) -> int:
@@ -89,4 +96,60 @@ class DerivedInputCache(Dataset):
         return getattr(inner, name)
 
 
-__all__ = ["GRIDS", "POINTS", "DerivedInputCache", "needs_cache"]
+def _derive(
+    policy: PolicyBase, frames: list[dict], batch_frames: int, dtype, progress: bool = False
+) -> tuple[str, torch.Tensor]:
+    """(feature name, features (F, ...)) for the frames, one policy call per batch."""
+    from tqdm.auto import tqdm
+
+    dev = next(policy.parameters()).device
+    name, feats = GRIDS, []
+    with torch.no_grad():
+        for s in tqdm(range(0, len(frames), batch_frames), desc="derive inputs", disable=not progress):
+            chunk = frames[s : s + batch_frames]
+            obs = {k: torch.stack([f[k] for f in chunk])[:, None].to(dev) for k in chunk[0]}  # To = 1
+            ((name, value),) = policy.derived_inputs(obs).items()  # one frame per row (To = 1)
+            feats.append(value[:, 0].to("cpu", dtype))
+    return name, torch.cat(feats) if feats else torch.empty(0)
+
+
+def _load_cache_file(
+    path: str | Path | None,
+    keys: list[bytes],
+    frames: list[dict],
+    policy: PolicyBase,
+    batch_frames: int,
+    dtype,
+) -> tuple[str, torch.Tensor] | None:
+    """The stored (name, features) in `keys`' order, or None when absent, unreadable or stale."""
+    if path is None or not Path(path).is_file() or not keys:
+        return None
+    try:
+        blob = torch.load(
+            path, map_location="cpu", weights_only=True, mmap=True
+        )  # one copy in memory, not two
+        row = {bytes(k): i for i, k in enumerate(blob["keys"].numpy())}
+        features = blob["features"][[row[k] for k in keys]]
+    except Exception:  # noqa: BLE001 - torn, foreign or missing frames: derive again and overwrite
+        return None
+    if features.dtype != dtype:
+        return None
+    picks = sorted({0, len(keys) - 1})[:_CHECK_FRAMES]
+    name, now = _derive(policy, [frames[i] for i in picks], batch_frames, dtype)
+    if name != blob["name"] or now.shape[1:] != features.shape[1:]:
+        return None
+    tol = max(
+        2 * torch.finfo(dtype).eps, 1e-4
+    )  # the stored quantum, twice (float16); batching noise (float32)
+    if not torch.allclose(now.float(), features[picks].float(), rtol=tol, atol=tol):
+        return None
+    return name, features
+
+
+def _save_cache_file(path: str | Path, keys: list[bytes], name: str, features: torch.Tensor) -> None:
+    digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
+    with atomic_path(path) as tmp:
+        torch.save({"keys": digests, "name": name, "features": features}, tmp)
+
+
+__all__ = ["CACHE_FILE", "GRIDS", "POINTS", "DerivedInputCache", "needs_cache"]

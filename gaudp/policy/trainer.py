@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset, default_collate
 from gaudp.config import from_dict, register_presets, renamed_fields, to_dict
 from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
 from gaudp.io import atomic_write_json
-from gaudp.policy.cache import DerivedInputCache, needs_cache
+from gaudp.policy.cache import CACHE_FILE, DerivedInputCache, needs_cache
 from gaudp.policy.checkpoint import (
     EMA_FILE,
     MODEL_FILE,
@@ -84,7 +84,9 @@ class TrainConfig:
     keep_checkpoints: int = 2
     normalizer_batches: int = 4
     num_workers: int = 0
-    cache_derived_inputs: bool = True  # GauDP grids / DP3 clouds computed once per frame (gaudp.policy.cache)
+    cache_derived_inputs: bool = (
+        True  # GauDP grids / DP3 clouds once per frame, on disk till the run ends (gaudp.policy.cache)
+    )
 
     def __post_init__(self) -> None:
         self.betas = tuple(float(b) for b in self.betas)
@@ -203,7 +205,9 @@ def train(
     policy.to(dev)
     finished = existing is not None and int(read_meta(existing).get("step", 0)) >= max_steps
     if cfg.cache_derived_inputs and needs_cache(policy) and not finished:  # a finished run needs no cache
-        dataset = DerivedInputCache(dataset, policy, progress=progress and rank == 0)
+        dataset = DerivedInputCache(
+            dataset, policy, progress=progress and rank == 0, cache_file=run_dir / CACHE_FILE
+        )
     start_step = 0
     if existing is not None:
         load_policy_state(policy, _load_tensors(existing / MODEL_FILE), existing)
@@ -296,6 +300,8 @@ def train(
                         )
                 if step >= max_steps:
                     break
+        if rank == 0:  # the on-disk cache serves resumes only; a finished run frees its disk
+            (run_dir / CACHE_FILE).unlink(missing_ok=True)
     finally:
         bar.close()
         if created_group:

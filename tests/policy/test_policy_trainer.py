@@ -75,6 +75,7 @@ def test_train_writes_run_dir_and_loads_back(tmp_path):
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in lines] == list(range(1, 9)) and all("lr" in r and "loss" in r for r in lines)
     assert json.loads((run / "config.json").read_text())["task"] == "LiftBarrier-rf"
+    assert not (run / "derived_inputs.pt").exists()  # the grid cache serves resumes; a finished run drops it
     meta = json.loads((res.checkpoint / "meta.json").read_text())
     for key in (
         "format_version",
@@ -215,3 +216,38 @@ def test_derived_input_cache_is_exact_and_per_frame(kind):
         direct = policy.derived_inputs(item)[key][0]
         assert torch.allclose(cache[i][key], direct, atol=1e-5)
     assert "depth" not in cache[0]  # gaudp data has none; DP3 items drop it (only clouds are used)
+
+
+def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
+    """A resumed run reads the grids back; a changed reconstructor or a torn file derives them again."""
+    from gaudp.policy.cache import DerivedInputCache
+    from gaudp.policy.policy import GRIDS
+
+    cfg, policy, _ = _setup("gaudp")
+    data = SlidingDataset(cfg)
+    path = tmp_path / "derived_inputs.pt"
+    first = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
+    assert path.is_file()
+
+    calls = []
+    derive = policy.derived_inputs
+    policy.derived_inputs = lambda obs: calls.append(obs["rgb"].shape[0]) or derive(obs)
+    again = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
+    assert sum(calls) == 2 < first.num_frames  # only the check frames were derived
+    assert torch.equal(again.features, first.features)
+
+    with torch.no_grad():  # another reconstructor: the stored grids no longer match it
+        next(policy.reconstructor.parameters()).add_(0.5)
+    calls.clear()
+    stale = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
+    assert sum(calls) == 2 + first.num_frames
+    direct = derive({k: v[None] for k, v in data[0].items()})[GRIDS][0]
+    assert torch.allclose(stale[0][GRIDS], direct, atol=1e-5)
+    assert not torch.allclose(stale.features, first.features, atol=1e-3)
+
+    path.write_bytes(path.read_bytes()[:100])  # torn: rebuilt, not a crash
+    torn = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
+    assert torch.equal(torn.features, stale.features)
+    assert torch.equal(
+        DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path).features, stale.features
+    )
