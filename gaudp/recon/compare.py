@@ -1,8 +1,9 @@
 """Compare two reconstructors (e.g. pretrained vs finetuned) on held-out episodes, as the paper's Table 3.
 
-Each model reconstructs from two reference views (the first two agent cameras; view 0 = agent 0) and is
-rendered, at ground-truth relative poses, at three kinds of view reported apart:
-- reference: the input views themselves;
+Each model reconstructs from the reference views (every agent camera, 2 to 4, as the policy's
+reconstructor sees them; view 0 = agent 0) and is rendered, at ground-truth relative poses, at three kinds
+of view reported apart:
+- reference: the input views themselves (the mean over the agents' cameras);
 - global: the task's global camera. It is *not* a novel view: it sits at one fixed pose in every episode
   and is a render target at finetuning, so only the episodes are new to the model there;
 - novel: a camera no training episode rendered (gaudp.recon.novel_view: the global camera orbited by a
@@ -32,8 +33,9 @@ from gaudp.recon.metrics import Lpips, depth_abs_error, load_lpips, psnr, ssim, 
 from gaudp.recon.train import render
 from gaudp.training import resolve_device
 
-COMPARE_FORMAT = 2  # 1: "novel" meant the global camera; 2: reference / global / novel reported apart
-REFERENCE_VIEWS = 2
+# 1: "novel" meant the global camera; 2: reference / global / novel reported apart; 3: every agent view
+COMPARE_FORMAT = 3
+MIN_REFERENCE_VIEWS = 2
 VIEWS = ("ref", "global", "novel")
 VIEW_NAMES = {"ref": "reference", "global": "global camera", "novel": "novel camera"}
 METRICS = ("psnr", "ssim", "lpips", "depth")
@@ -72,18 +74,18 @@ def _with_novel(
 
 def _evaluate(model, batch: ReconBatch, lp: Lpips | None, has_novel: bool):
     """-> per-sample metrics dict, rendered rgb (B, S, H, W, 3), depth (B, S, H, W), alpha, gt, gt depth,
-    for the S = 2 reference views, the global camera and (has_novel) the novel camera, in that order."""
+    for the S = V reference views, the global camera and (has_novel) the novel camera, in that order."""
     cfg = model.cfg
-    ctx_rgb, ctx_K = batch.context_rgb[:, :REFERENCE_VIEWS], batch.context_K[:, :REFERENCE_VIEWS]
-    sel = list(range(REFERENCE_VIEWS)) + [batch.num_context]  # refs + the first non-agent (global) camera
+    v = batch.num_context  # every agent camera
+    sel = list(range(v)) + [v]  # refs + the first non-agent (global) camera
     if has_novel:
         sel.append(batch.render_rgb.shape[1] - 1)
-    groups = {"ref": list(range(REFERENCE_VIEWS)), "global": [REFERENCE_VIEWS]}
+    groups = {"ref": list(range(v)), "global": [v]}
     if has_novel:
-        groups["novel"] = [REFERENCE_VIEWS + 1]
+        groups["novel"] = [v + 1]
     with torch.inference_mode():
         model.eval()
-        g = model(ctx_rgb, ctx_K)
+        g = model(batch.context_rgb, batch.context_K)
         out = render(g, batch.render_K[:, sel], batch.render_cam0_from_cam[:, sel], cfg)
     pred = out.rgb.permute(0, 1, 4, 2, 3).clamp(0, 1)  # (B, S, 3, H, W)
     gt = batch.render_rgb[:, sel]
@@ -112,7 +114,7 @@ def _depth_image(d: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 def _sample_image(gt, gt_depth, ra, da, rb, db) -> np.ndarray:
-    """Rows: ref 0, ref 1, global, novel (when rendered). Columns: ground truth (= the input for the refs),
+    """Rows: ref 0 .. ref V-1, global, novel (when rendered). Columns: ground truth (= the input for the refs),
     render A, render B, depth GT, depth A, depth B."""
     rows = []
     valid = gt_depth[gt_depth > 0]
@@ -163,9 +165,9 @@ def compare(
             f"{cb.image_height}x{cb.image_width}; compare models of one size"
         )
     store = EpisodeStore.open(data)
-    if len(store.spec.agent_cameras) < REFERENCE_VIEWS:
+    if len(store.spec.agent_cameras) < MIN_REFERENCE_VIEWS:
         raise MismatchError(
-            f"need >= {REFERENCE_VIEWS} agent cameras, store has {store.spec.agent_cameras}", field="data"
+            f"need >= {MIN_REFERENCE_VIEWS} agent cameras, store has {store.spec.agent_cameras}", field="data"
         )
     if len(store.spec.cameras) <= len(store.spec.agent_cameras):
         raise MismatchError("the store has no global (non-agent) camera to render", field="data")
@@ -246,7 +248,7 @@ def compare(
         "episode_seeds": [int(store.episodes[e]["seed"]) for e in eps],
         "frames": len(take),
         "heldout_rule": "every store episode whose seed is not a training seed of a or b (for this task)",
-        "reference_views": list(store.spec.agent_cameras[:REFERENCE_VIEWS]),
+        "reference_views": list(store.spec.agent_cameras),
         "global_view": {
             "camera": global_cam,
             "note": "same pose in every episode; a render target at finetuning",
@@ -301,6 +303,6 @@ def format_table(result: dict[str, Any]) -> str:
     if not result["lpips"]["available"]:
         lines.append(f"LPIPS unavailable: {result['lpips']['reason']}.")
     lines.append(
-        "Images: rows ref 0, ref 1, global, novel (when rendered); columns ground truth, render A, render B, depth GT, A, B."
+        "Images: rows ref 0 .. ref V-1 (every agent camera), global, novel (when rendered); columns ground truth, render A, render B, depth GT, A, B."
     )
     return "\n".join(lines) + "\n"

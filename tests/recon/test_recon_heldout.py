@@ -18,18 +18,21 @@ from gaudp.recon.heldout import heldout_by_seed, lineage, run_lineage, trained_s
 from gaudp.recon.model import ReconModel
 from tests.helpers.paths import ROOT
 
-CAMS = ["head_camera_agent0", "head_camera_agent1", "head_camera_global"]
+
+def _cams(agents: int = 2) -> list[str]:
+    return [f"head_camera_agent{i}" for i in range(agents)] + ["head_camera_global"]
 
 
-def _store(path, seeds, task="ReconFixture", T=3, h=32, w=40):
+def _store(path, seeds, task="ReconFixture", T=3, h=32, w=40, agents=2):
     """A real store of random pictures; cameras 0.2 m apart along x, looking down +z at depth 1 m."""
-    spec = StoreSpec(task, "fast", 2, {c: (h, w) for c in CAMS}, CAMS[:2])
+    cams = _cams(agents)
+    spec = StoreSpec(task, "fast", agents, {c: (h, w) for c in cams}, cams[:agents])
     store = EpisodeStore.create_or_open(path, spec)
     K = np.array([[30.0, 0, w / 2], [0, 30.0, h / 2], [0, 0, 1]], np.float32)
     for s in seeds:
         rng = np.random.default_rng(s)
         poses = {}
-        for i, c in enumerate(CAMS):
+        for i, c in enumerate(cams):
             p = np.eye(4, dtype=np.float32)
             p[0, 3] = 0.2 * i
             poses[c] = np.repeat(p[None], T, 0)
@@ -37,13 +40,13 @@ def _store(path, seeds, task="ReconFixture", T=3, h=32, w=40):
             Episode(
                 seed=s,
                 success=True,
-                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in CAMS},
-                depth={c: np.ones((T, h, w), np.float32) for c in CAMS},
-                K={c: np.repeat(K[None], T, 0) for c in CAMS},
+                rgb={c: rng.integers(0, 255, (T, h, w, 3), dtype=np.uint8) for c in cams},
+                depth={c: np.ones((T, h, w), np.float32) for c in cams},
+                K={c: np.repeat(K[None], T, 0) for c in cams},
                 world_from_cam=poses,
-                qpos=np.zeros((T, 2, 9), np.float32),
-                state=np.zeros((T, 16), np.float32),
-                action=np.zeros((T, 16), np.float32),
+                qpos=np.zeros((T, agents, 9), np.float32),
+                state=np.zeros((T, 8 * agents), np.float32),
+                action=np.zeros((T, 8 * agents), np.float32),
             )
         )
     return EpisodeStore.open(path)
@@ -153,7 +156,7 @@ def test_compare_scores_the_fresh_seed_store_and_refuses_a_fully_trained_one(tmp
         a, b, fresh.path, tmp_path / "cmp", frames_per_episode=2, device="cpu", images=1, novel_view=False
     )
     assert res["episodes"] == [0, 1] and res["episode_seeds"] == [5000, 5001] and res["frames"] == 4
-    assert res["format"] == 2 and res["global_view"]["camera"] == "head_camera_global"
+    assert res["format"] == 3 and res["global_view"]["camera"] == "head_camera_global"
     assert res["novel_view"] == {"available": False, "reason": "skipped (novel_view off)"}
     for name in ("a", "b"):
         row = res["table"][name]
@@ -175,3 +178,21 @@ def test_export_writes_the_seeds_while_the_training_store_is_there(tmp_path):
     meta = read_meta(export_recon(src, tmp_path / "export"))
     assert meta["trained_seeds"] == {"ReconFixture": [30, 32]} and meta["trained_unresolved"] == []
     assert meta["train_episodes"] == [0, 2]  # the old record stays beside it
+
+
+def test_compare_reconstructs_from_every_agent_camera(tmp_path):
+    """A 3-arm store: all three agent views go in and are scored, as the policy's reconstructor sees them."""
+    from PIL import Image
+
+    from gaudp.recon.compare import compare
+
+    h = 32
+    fresh = _store(tmp_path / "fresh", [5000], T=4, h=h, agents=3)
+    a = _ckpt(tmp_path / "a.ckpt", stage="pretrain")
+    res = compare(a, a, fresh.path, tmp_path / "cmp", frames_per_episode=1, device="cpu", novel_view=False)
+    assert res["reference_views"] == _cams(3)[:3]
+    per_frame = res["per_frame"]["a"][0]
+    assert math.isfinite(per_frame["psnr_ref"]) and math.isfinite(per_frame["psnr_global"])
+    rows = 3 + 1  # three references and the global camera
+    sample = Image.open(tmp_path / "cmp" / "images" / "sample_00.png")
+    assert sample.height == 3 * (rows * h + (rows - 1) * 2)

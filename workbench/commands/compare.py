@@ -38,7 +38,7 @@ def compare_cmd(
     device: Device = "auto",
     seed: Seed = 0,
 ) -> None:
-    """Reconstruct held-out episodes (seeds neither model trained on) from two reference views; PSNR / SSIM /
+    """Reconstruct held-out episodes (seeds neither model trained on) from every agent camera; PSNR / SSIM /
     LPIPS / depth on the reference views, the global camera and a novel camera, reported apart."""
     from gaudp.recon.compare import compare, format_table
 
