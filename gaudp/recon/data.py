@@ -207,3 +207,21 @@ class EpisodeBatches:
 
     def batch_of(self, indices: list[int]) -> ReconBatch:
         return _collate([self.item(i) for i in indices], self.num_context)
+
+
+class TaskMixture:
+    """Batches from several tasks' stores for one joint finetune: each batch comes from one task (a batch
+    has one view count, and tasks have 2 to 4 arms), the task drawn uniformly, so every task gets the same
+    share of steps whatever its episode lengths (ThreeRobotsStackCube-rf's demos are 5x LiftBarrier-rf's)."""
+
+    def __init__(self, sources: list[EpisodeBatches]) -> None:
+        if not sources:
+            raise BadInputError("no stores for a joint finetune", field="data")
+        self.sources = sources
+
+    def __len__(self) -> int:
+        return sum(len(s) for s in self.sources)
+
+    def sample(self, batch_size: int, gen: torch.Generator) -> ReconBatch:
+        k = int(torch.randint(len(self.sources), (1,), generator=gen))
+        return self.sources[k].sample(batch_size, gen)

@@ -115,10 +115,11 @@ def lineage(
     return out
 
 
-def run_lineage(init_meta: dict[str, Any], init_path: str, task: str, seeds) -> dict[str, Any]:
-    """The meta entries of a run that starts from `init` and trains on `seeds` of `task`."""
+def run_lineage(init_meta: dict[str, Any], init_path: str, seeds: dict[str, Any]) -> dict[str, Any]:
+    """The meta entries of a run that starts from `init` and trains on `seeds` (task -> seeds)."""
     out = lineage(init_meta, init_path)
-    out.add(task, seeds)
+    for task, task_seeds in seeds.items():
+        out.add(task, task_seeds)
     return out.to_meta()
 
 

@@ -112,14 +112,14 @@ def test_lineage_adds_the_init_on_disk_and_new_runs_record_it(tmp_path):
         "ReconFixture": {22}
     }
     # a run from `parent` on another task records both, JSON-ready
-    rec = json.loads(json.dumps(run_lineage(read_meta(parent), str(parent), "PlaceFood-rf", [3, 1])))
+    rec = json.loads(json.dumps(run_lineage(read_meta(parent), str(parent), {"PlaceFood-rf": [3, 1]})))
     assert rec == {
         "trained_seeds": {"PlaceFood-rf": [1, 3], "ReconFixture": [20, 21]},
         "trained_unresolved": [],
     }
     # an init whose store is gone is kept unresolved, and read later through a copy
     gone = {"stage": "finetune", "data": str(tmp_path / "gone"), "train_episodes": [0, 3]}
-    rec = run_lineage(gone, "old.ckpt", "PlaceFood-rf", [7])
+    rec = run_lineage(gone, "old.ckpt", {"PlaceFood-rf": [7]})
     assert rec["trained_unresolved"][0]["train_episodes"] == [0, 3]
     assert lineage(rec, "new.ckpt", train_data=tmp_path / "train").seeds == {
         "PlaceFood-rf": {7},

@@ -108,17 +108,17 @@ def test_resize_views_scales_intrinsics():
 # --------------------------------------------------------------------------------------------------
 
 
-def make_store(path, episodes: int = 3, steps: int = 3):
+def make_store(path, episodes: int = 3, steps: int = 3, task: str = "ReconFixture", agents: int = 2):
     from gaudp.data.store import Episode, EpisodeStore, StoreSpec
 
-    cams = ["head_camera_agent0", "head_camera_agent1", "head_camera_global"]
-    cfg = SceneConfig(height=64, width=80, context_views=2, target_views=1, num_scenes=1)
+    cams = [f"head_camera_agent{i}" for i in range(agents)] + ["head_camera_global"]
+    cfg = SceneConfig(height=64, width=80, context_views=agents, target_views=1, num_scenes=1)
     spec = StoreSpec(
-        task="ReconFixture",
+        task=task,
         profile="fast",
-        num_arms=2,
+        num_arms=agents,
         cameras={c: (64, 80) for c in cams},
-        agent_cameras=cams[:2],
+        agent_cameras=cams[:agents],
     )
     store = EpisodeStore.create_or_open(path, spec)
     for e in range(episodes):
@@ -131,9 +131,9 @@ def make_store(path, episodes: int = 3, steps: int = 3):
             depth={c: rep(s["depth"][i]) for i, c in enumerate(cams)},
             K={c: rep(s["K"][i]) for i, c in enumerate(cams)},
             world_from_cam={c: rep(s["world_from_cam"][i]) for i, c in enumerate(cams)},
-            qpos=np.zeros((steps, 2, 9), np.float32),
-            state=np.zeros((steps, 16), np.float32),
-            action=np.zeros((steps, 16), np.float32),
+            qpos=np.zeros((steps, agents, 9), np.float32),
+            state=np.zeros((steps, 8 * agents), np.float32),
+            action=np.zeros((steps, 8 * agents), np.float32),
         )
         store.write_episode(ep)
     return EpisodeStore.open(path)
@@ -226,6 +226,41 @@ def test_cli_pretrain_finetune_compare(tmp_path):
     assert np.isfinite(res["table"]["b"]["psnr_global"])
     assert (tmp_path / "cmp" / "images" / "sample_00.png").is_file()
     assert "unavailable" in r.output or res["lpips"]["available"]
+
+
+def test_joint_finetune_over_tasks_of_two_and_three_arms(tmp_path):
+    """One reconstructor over two tasks' stores: batches of both view counts, seeds recorded per task."""
+    from typer.testing import CliRunner
+
+    from gaudp.recon.checkpoint import save_checkpoint
+    from gaudp.recon.model import ReconModel
+    from workbench.cli import app
+
+    two = make_store(tmp_path / "two", episodes=3, steps=2, task="FixtureTwo", agents=2)
+    three = make_store(tmp_path / "three", episodes=3, steps=2, task="FixtureThree", agents=3)
+    init = tmp_path / "init.ckpt"
+    save_checkpoint(init, ReconModel(preset(ReconConfig, "tiny")), {"stage": "pretrain"})
+    args = ["train-recon", "finetune", "--init", str(init), "--preset", "tiny", "--steps", "8"]
+    args += ["--frame-stride", "1", "--val-ratio", "0.34", "--no-progress", "--device", "cpu"]
+    run = CliRunner()
+    r = run.invoke(
+        app, [*args, "--data", str(two.path), "--data", str(three.path), "--out", str(tmp_path / "ft")]
+    )
+    assert r.exit_code == 0, r.output
+    views = {json.loads(x)["views"] for x in (tmp_path / "ft" / "metrics.jsonl").read_text().splitlines()}
+    assert views == {2, 3}
+    meta = json.loads((tmp_path / "ft" / "final.ckpt" / "config.json").read_text())
+    assert set(meta["trained_seeds"]) == {"FixtureTwo", "FixtureThree"}
+    assert set(meta["train_episodes"]) == {"FixtureTwo", "FixtureThree"}
+    for task in ("FixtureTwo", "FixtureThree"):  # each task's held-out episodes are the ones it never saw
+        seen = set(meta["trained_seeds"][task])
+        assert seen and seen.isdisjoint(meta["heldout_episodes"][task]) and len(seen) == 2
+
+    r = run.invoke(
+        app, [*args, "--data", str(two.path), "--data", str(two.path), "--out", str(tmp_path / "x")]
+    )
+    assert r.exit_code != 0 and "more than one store of FixtureTwo" in r.output
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.mark.slow

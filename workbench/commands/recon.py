@@ -140,7 +140,11 @@ def finetune(
     init: Path = typer.Option(
         ..., "--init", help="pretrained checkpoint (e.g. runs/recon/pretrain/final.ckpt)"
     ),
-    data: Path = typer.Option(..., "--data", help="episode store (gaudp-workbench collect)"),
+    data: list[Path] = typer.Option(
+        ...,
+        "--data",
+        help="episode store (gaudp-workbench collect); repeat for one joint finetune over tasks",
+    ),
     out: Path = typer.Option(Path("runs/recon/finetune"), "--out", help="run directory (resumes if present)"),
     preset: Preset = "cpu",
     steps: int = typer.Option(None, "--steps"),
@@ -172,12 +176,13 @@ def finetune(
     threads: Threads = None,
     progress: Progress = True,
 ) -> None:
-    """Finetune on task episodes with L = L_rgb + alpha * L_depth, rendering the agent views and the global view."""
+    """Finetune on task episodes with L = L_rgb + alpha * L_depth, rendering the agent views and the global
+    view. Several --data stores (one per task) make one joint model; each batch comes from one task."""
     from gaudp.data.sampler import split_episodes
     from gaudp.data.store import EpisodeStore
     from gaudp.recon.checkpoint import load_checkpoint
     from gaudp.recon.config import SCALE_CAPS
-    from gaudp.recon.data import EpisodeBatches
+    from gaudp.recon.data import EpisodeBatches, TaskMixture
     from gaudp.recon.heldout import run_lineage
     from gaudp.recon.train import train
 
@@ -202,14 +207,33 @@ def finetune(
         ckpt_every=ckpt_every,
         seed=seed,
     )
-    store = EpisodeStore.open(data)
-    train_eps, val_eps = split_episodes(len(store), val_ratio=tcfg.val_ratio, seed=tcfg.seed)
+    stores = [EpisodeStore.open(d) for d in data]
+    tasks = [s.spec.task for s in stores]
+    if len(set(tasks)) < len(tasks):
+        twice = sorted({t for t in tasks if tasks.count(t) > 1})
+        raise BadInputError(f"--data: more than one store of {', '.join(twice)}; give each task once")
+    splits = [split_episodes(len(s), val_ratio=tcfg.val_ratio, seed=tcfg.seed) for s in stores]
     loaded = load_checkpoint(init)
     mcfg = loaded.model.cfg
-    batches = EpisodeBatches(store, train_eps, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
+    sources = [
+        EpisodeBatches(s, tr, mcfg, frame_stride=tcfg.frame_stride, progress=progress)
+        for s, (tr, _) in zip(stores, splits, strict=True)
+    ]
     seeds = run_lineage(
-        loaded.meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps]
+        loaded.meta,
+        str(init),
+        {s.spec.task: [s.episodes[e]["seed"] for e in tr] for s, (tr, _) in zip(stores, splits, strict=True)},
     )
+    if len(stores) == 1:
+        batches, (train_eps, val_eps) = sources[0], splits[0]
+        where = {"data": str(data[0]), "train_episodes": train_eps, "heldout_episodes": val_eps}
+    else:  # per task, keyed by task: the episode indices are into that task's store
+        batches = TaskMixture(sources)
+        where = {
+            "data": {t: str(d) for t, d in zip(tasks, data, strict=True)},
+            "train_episodes": {t: tr for t, (tr, _) in zip(tasks, splits, strict=True)},
+            "heldout_episodes": {t: va for t, (_, va) in zip(tasks, splits, strict=True)},
+        }
     summary = train(
         out,
         tcfg,
@@ -217,7 +241,7 @@ def finetune(
         init=init,
         device=device,
         progress=progress,
-        extra_meta={"data": str(data), "train_episodes": train_eps, "heldout_episodes": val_eps, **seeds},
+        extra_meta={**where, **seeds},
         init_overrides={"scale_cap": scale_cap} if scale_cap else None,
         lpips_weights=lpips_weights,
     )
@@ -274,10 +298,13 @@ def slim(
         )
     store = EpisodeStore.open(data)
     # the teacher's own training episodes when it records them, so its held-out split stays unseen
-    train_eps = meta.get("train_episodes") or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
+    train_eps = meta.get("train_episodes")
+    if isinstance(train_eps, dict):  # a joint finetune's teacher: its episodes of this store's task
+        train_eps = train_eps.get(store.spec.task)
+    train_eps = train_eps or split_episodes(len(store), val_ratio=0.1, seed=0)[0]
     heldout = [e for e in range(len(store)) if e not in set(train_eps)]
     batches = EpisodeBatches(store, train_eps, teacher_cfg, progress=progress)
-    seeds = run_lineage(meta, str(init), store.spec.task, [store.episodes[e]["seed"] for e in train_eps])
+    seeds = run_lineage(meta, str(init), {store.spec.task: [store.episodes[e]["seed"] for e in train_eps]})
     summary = distill_heads(
         out,
         init,
