@@ -53,13 +53,13 @@ class DerivedInputCache(Dataset):
         self.drop = (OBS_DEPTH,) if policy.cfg.uses_points else ()
         to = policy.cfg.n_obs_steps
         slot: dict[bytes, int] = {}
-        pending: list[dict] = []
+        refs: list[tuple[int, int]] = []  # (window, step) of each distinct frame, fetched again to derive
         self.frame_slots: list[list[int]] = []
         for i in tqdm(range(len(dataset)), desc="index frames", disable=not progress):
             item = dataset[i]
             ids = []
             for t in range(to):
-                frame = {k: item[k][t] for k in _FRAME_KEYS if k in item}
+                frame = _frame(item, t)
                 h = hashlib.blake2b(digest_size=16)
                 for k in sorted(frame):
                     h.update(k.encode())
@@ -67,10 +67,10 @@ class DerivedInputCache(Dataset):
                 key = h.digest()
                 if key not in slot:
                     slot[key] = len(slot)
-                    pending.append(frame)
+                    refs.append((i, t))
                 ids.append(slot[key])
             self.frame_slots.append(ids)
-        keys = list(slot)
+        keys, pending = list(slot), _Frames(dataset, refs)
         stored = _load_cache_file(cache_file, keys, pending, policy, batch_frames, dtype)
         if stored is None:
             self.key, self.features = _derive(policy, pending, batch_frames, dtype, progress)
@@ -78,7 +78,7 @@ class DerivedInputCache(Dataset):
                 _save_cache_file(cache_file, keys, self.key, self.features)
         else:
             self.key, self.features = stored
-        self.num_frames = len(pending)
+        self.num_frames = len(refs)
 
     def __len__(self) -> int:
         return len(self.dataset)
@@ -96,27 +96,56 @@ class DerivedInputCache(Dataset):
         return getattr(inner, name)
 
 
+def _frame(item: dict, t: int) -> dict[str, torch.Tensor]:
+    return {k: item[k][t] for k in _FRAME_KEYS if k in item}
+
+
+class _Frames:
+    """The distinct frames, read back from the dataset a batch at a time: holding them all (each a view that
+    keeps its whole window alive) would cost more memory than the features themselves."""
+
+    def __init__(self, dataset: Dataset, refs: list[tuple[int, int]]) -> None:
+        self.dataset, self.refs = dataset, refs
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+    def __getitem__(self, which: slice) -> list[dict[str, torch.Tensor]]:
+        items: dict[int, dict] = {}
+        out = []
+        for i, t in self.refs[which]:
+            if i not in items:
+                items[i] = self.dataset[i]
+            out.append(_frame(items[i], t))
+        return out
+
+    def subset(self, picks: list[int]) -> _Frames:
+        return _Frames(self.dataset, [self.refs[i] for i in picks])
+
+
 def _derive(
-    policy: PolicyBase, frames: list[dict], batch_frames: int, dtype, progress: bool = False
+    policy: PolicyBase, frames: _Frames, batch_frames: int, dtype, progress: bool = False
 ) -> tuple[str, torch.Tensor]:
     """(feature name, features (F, ...)) for the frames, one policy call per batch."""
     from tqdm.auto import tqdm
 
     dev = next(policy.parameters()).device
-    name, feats = GRIDS, []
+    name, feats = GRIDS, torch.empty(0)
     with torch.no_grad():
         for s in tqdm(range(0, len(frames), batch_frames), desc="derive inputs", disable=not progress):
             chunk = frames[s : s + batch_frames]
             obs = {k: torch.stack([f[k] for f in chunk])[:, None].to(dev) for k in chunk[0]}  # To = 1
             ((name, value),) = policy.derived_inputs(obs).items()  # one frame per row (To = 1)
-            feats.append(value[:, 0].to("cpu", dtype))
-    return name, torch.cat(feats) if feats else torch.empty(0)
+            if s == 0:  # filled in place: a cat of the chunks would hold every feature twice at its peak
+                feats = torch.empty((len(frames), *value.shape[2:]), dtype=dtype)
+            feats[s : s + len(chunk)] = value[:, 0].to("cpu", dtype)
+    return name, feats
 
 
 def _load_cache_file(
     path: str | Path | None,
     keys: list[bytes],
-    frames: list[dict],
+    frames: _Frames,
     policy: PolicyBase,
     batch_frames: int,
     dtype,
@@ -135,7 +164,7 @@ def _load_cache_file(
     if features.dtype != dtype:
         return None
     picks = sorted({0, len(keys) - 1})[:_CHECK_FRAMES]
-    name, now = _derive(policy, [frames[i] for i in picks], batch_frames, dtype)
+    name, now = _derive(policy, frames.subset(picks), batch_frames, dtype)
     if name != blob["name"] or now.shape[1:] != features.shape[1:]:
         return None
     tol = max(
