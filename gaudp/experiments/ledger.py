@@ -86,14 +86,23 @@ def _episodes(folder: Path) -> list[dict]:
 
 
 def read_ledgers(root: str | os.PathLike) -> list[dict]:
-    """Every ledger.jsonl line under `root`, each with its plan (the ledger's folder name) added."""
+    """Every job's ledger line under `root`, each with its plan (the ledger's folder name) added.
+
+    One line per (plan, job): where a job has several (two runners' branches merged, one side backfilled),
+    the one with its work over every attempt wins, then the latest finished."""
     root = Path(root)
     if not root.is_dir():
         raise BadInputError(f"DIR: {root} is not a directory of results")
-    lines = []
+    best: dict[tuple[str, str], dict] = {}
     for p in sorted(root.rglob("ledger.jsonl")):
-        lines += [{**r, "plan": p.parent.name} for r in _jsonl(p)]
-    return lines
+        for r in _jsonl(p):
+            line = {**r, "plan": p.parent.name}
+            key = (line["plan"], str(line.get("id")))
+            rank = ("work_s" in line, str(line.get("finished") or ""))
+            old = best.get(key)
+            if old is None or rank >= ("work_s" in old, str(old.get("finished") or "")):
+                best[key] = line
+    return list(best.values())
 
 
 def core_seconds(line: dict) -> float:

@@ -237,8 +237,11 @@ class Runner:
         checkpoint is in place."""
         if job.stage == "export":
             return _export_in_place(job.out)
-        if job.stage == "recon-compare":
-            return (self.results / job.task / "recon" / "compare.json").exists()
+        if job.stage == "recon-compare":  # published by this version of compare
+            from gaudp.recon.compare import COMPARE_FORMAT
+
+            path = self.results / job.task / "recon" / "compare.json"
+            return path.exists() and _read_json(path).get("format") == COMPARE_FORMAT
         if job.stage != "eval":
             return False
         res = self.results / job.task / Path(job.out).name / "results.json"

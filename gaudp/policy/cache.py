@@ -25,7 +25,7 @@ from gaudp.types import OBS_DEPTH, OBS_K, OBS_RGB, OBS_WORLD_FROM_CAM
 
 _FRAME_KEYS = (OBS_RGB, OBS_DEPTH, OBS_K, OBS_WORLD_FROM_CAM)
 CACHE_FILE = "derived_inputs.pt"  # beside a run's checkpoints; not part of any export
-_CHECK_FRAMES = 2  # frames re-derived to check a cache file against the policy as it is now
+_CHECK_FRAMES = 2  # frames re-derived (evenly spaced) to check a cache file against the policy as it is now
 
 
 def needs_cache(policy: PolicyBase) -> bool:
@@ -35,7 +35,9 @@ def needs_cache(policy: PolicyBase) -> bool:
 class DerivedInputCache(Dataset):
     """Wraps a window dataset; items gain GRIDS (To, V, 14, H, W) or POINTS (To, P, c), stored as `dtype`.
 
-    Point-cloud items (dp3, dense3d) drop their depth maps (only the clouds are used). Built once, in batches of frames.
+    Point-cloud items (dp3, dense3d) drop their depth maps (only the clouds are used). Built once, in batches
+    of frames; with `cache_file`, read from that file when it holds every frame and passes the check of
+    re-derived frames, else derived and written there.
     """
 
     def __init__(
@@ -74,7 +76,7 @@ class DerivedInputCache(Dataset):
         stored = _load_cache_file(cache_file, keys, pending, policy, batch_frames, dtype)
         if stored is None:
             self.key, self.features = _derive(policy, pending, batch_frames, dtype, progress)
-            if cache_file is not None:
+            if cache_file is not None and keys:
                 _save_cache_file(cache_file, keys, self.key, self.features)
         else:
             self.key, self.features = stored
@@ -163,22 +165,36 @@ def _load_cache_file(
         return None
     if features.dtype != dtype:
         return None
-    picks = sorted({0, len(keys) - 1})[:_CHECK_FRAMES]
+    picks = sorted({int(i) for i in torch.linspace(0, len(keys) - 1, _CHECK_FRAMES).round()})
     name, now = _derive(policy, frames.subset(picks), batch_frames, dtype)
     if name != blob["name"] or now.shape[1:] != features.shape[1:]:
         return None
-    tol = max(
-        2 * torch.finfo(dtype).eps, 1e-4
-    )  # the stored quantum, twice (float16); batching noise (float32)
-    if not torch.allclose(now.float(), features[picks].float(), rtol=tol, atol=tol):
+    # relative: two of the stored format's quanta (float16), or float32's batching noise; absolute: near zero
+    rtol = max(2 * torch.finfo(dtype).eps, 1e-4)
+    if not torch.allclose(now.float(), features[picks].float(), rtol=rtol, atol=1e-5):
         return None
     return name, features
 
 
+def _stale_temp_files(path: Path) -> list[Path]:
+    """What a save killed mid-write left beside `path` (gaudp.io.atomic_path's temp names)."""
+    return list(path.parent.glob(f".{path.name}.*.tmp"))
+
+
+def remove_cache_files(run_dir: str | Path) -> None:
+    """A run's cache file and any temp file a killed save left beside it."""
+    path = Path(run_dir) / CACHE_FILE
+    for f in [path, *_stale_temp_files(path)]:
+        f.unlink(missing_ok=True)
+
+
 def _save_cache_file(path: str | Path, keys: list[bytes], name: str, features: torch.Tensor) -> None:
+    path = Path(path)
+    for f in _stale_temp_files(path):
+        f.unlink(missing_ok=True)
     digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
     with atomic_path(path) as tmp:
         torch.save({"keys": digests, "name": name, "features": features}, tmp)
 
 
-__all__ = ["CACHE_FILE", "GRIDS", "POINTS", "DerivedInputCache", "needs_cache"]
+__all__ = ["CACHE_FILE", "GRIDS", "POINTS", "DerivedInputCache", "needs_cache", "remove_cache_files"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from pathlib import Path
 
 import torch
@@ -12,6 +13,16 @@ from gaudp.errors import BadInputError, MismatchError
 from gaudp.policy.config import make_policy_config
 from gaudp.policy.policy import build_policy
 from gaudp.policy.trainer import TrainConfig, TrainResult, train
+
+
+def weights_digest(model: torch.nn.Module) -> str:
+    """sha256 over a model's state (names, dtypes, shapes and bytes), in name order."""
+    h = hashlib.sha256()
+    for name, t in sorted(model.state_dict().items()):
+        t = t.detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}".encode())
+        h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
+    return h.hexdigest()
 
 
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
@@ -63,7 +74,11 @@ def train_from_store(
 
         loaded = load_checkpoint(recon)
         reconstructor = loaded.model
-        recon_meta = {"path": str(Path(recon).resolve()), "kind": loaded.meta.get("kind")}
+        recon_meta = {
+            "path": str(Path(recon).resolve()),
+            "kind": loaded.meta.get("kind"),
+            "weights_sha256": weights_digest(reconstructor),  # a resume refuses other weights
+        }
     torch.manual_seed(seed)  # --seed fixes the initial weights too, not only batches and noise
     policy = build_policy(cfg, reconstructor)
     tcfg = preset(TrainConfig, preset_name)

@@ -26,7 +26,7 @@ from torch.utils.data import DataLoader, Dataset, default_collate
 from gaudp.config import from_dict, register_presets, renamed_fields, to_dict
 from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
 from gaudp.io import atomic_write_json
-from gaudp.policy.cache import CACHE_FILE, DerivedInputCache, needs_cache
+from gaudp.policy.cache import CACHE_FILE, DerivedInputCache, needs_cache, remove_cache_files
 from gaudp.policy.checkpoint import (
     EMA_FILE,
     MODEL_FILE,
@@ -84,9 +84,8 @@ class TrainConfig:
     keep_checkpoints: int = 2
     normalizer_batches: int = 4
     num_workers: int = 0
-    cache_derived_inputs: bool = (
-        True  # GauDP grids / DP3 clouds once per frame, on disk till the run ends (gaudp.policy.cache)
-    )
+    # GauDP grids / DP3 clouds once per frame, kept on disk until the run ends (gaudp.policy.cache)
+    cache_derived_inputs: bool = True
 
     def __post_init__(self) -> None:
         self.betas = tuple(float(b) for b in self.betas)
@@ -205,8 +204,12 @@ def train(
     policy.to(dev)
     finished = existing is not None and int(read_meta(existing).get("step", 0)) >= max_steps
     if cfg.cache_derived_inputs and needs_cache(policy) and not finished:  # a finished run needs no cache
+        # rank 0 alone keeps the file: other ranks derive their own (no rank reads a file another replaces)
         dataset = DerivedInputCache(
-            dataset, policy, progress=progress and rank == 0, cache_file=run_dir / CACHE_FILE
+            dataset,
+            policy,
+            progress=progress and rank == 0,
+            cache_file=run_dir / CACHE_FILE if rank == 0 else None,
         )
     start_step = 0
     if existing is not None:
@@ -301,7 +304,7 @@ def train(
                 if step >= max_steps:
                     break
         if rank == 0:  # the on-disk cache serves resumes only; a finished run frees its disk
-            (run_dir / CACHE_FILE).unlink(missing_ok=True)
+            remove_cache_files(run_dir)
     finally:
         bar.close()
         if created_group:
@@ -357,6 +360,12 @@ def _write_run_config(run_dir: Path, run_config: dict, resume: bool) -> None:
                 raise MismatchError(
                     f"{run_dir}: resuming a run whose {key} differs from this one; use a new --out"
                 )
+        was, now = ((c.get("recon") or {}).get("weights_sha256") for c in (old, run_config))
+        if was and was != now:  # the path may be the same file, overwritten by another finetune
+            raise MismatchError(
+                f"{run_dir}: resuming a GauDP run with other reconstructor weights than it started with; "
+                "use a new --out"
+            )
     atomic_write_json(path, run_config)
 
 

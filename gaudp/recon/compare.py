@@ -165,7 +165,14 @@ def compare(
             f"{cb.image_height}x{cb.image_width}; compare models of one size"
         )
     store = EpisodeStore.open(data)
-    if len(store.spec.agent_cameras) < MIN_REFERENCE_VIEWS:
+    views = len(store.spec.agent_cameras)
+    for name, c in (("a", ca), ("b", cb)):
+        if not c.min_views <= views <= c.max_views:
+            raise MismatchError(
+                f"--{name} takes {c.min_views}..{c.max_views} views; the store has {views} agent cameras",
+                field="data",
+            )
+    if views < MIN_REFERENCE_VIEWS:
         raise MismatchError(
             f"need >= {MIN_REFERENCE_VIEWS} agent cameras, store has {store.spec.agent_cameras}", field="data"
         )

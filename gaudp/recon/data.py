@@ -220,6 +220,7 @@ class TaskMixture:
         self.sources = sources
 
     def __len__(self) -> int:
+        """Frames over every task (sampling weighs tasks equally, not frames)."""
         return sum(len(s) for s in self.sources)
 
     def sample(self, batch_size: int, gen: torch.Generator) -> ReconBatch:

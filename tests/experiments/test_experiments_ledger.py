@@ -2,7 +2,13 @@
 
 import json
 
-from gaudp.experiments.ledger import backfill_ledger, episode_throughput, ledger_markdown, work_of
+from gaudp.experiments.ledger import (
+    backfill_ledger,
+    episode_throughput,
+    ledger_markdown,
+    read_ledgers,
+    work_of,
+)
 
 
 def _write_jsonl(path, rows, torn: str = ""):
@@ -80,3 +86,15 @@ def test_episode_throughput_separates_successes_and_failures(tmp_path):
     assert row["success"] == {"episodes": 3, "per_hour": 360.0, "median_s": 10.0}
     assert row["failure"] == {"episodes": 1, "per_hour": 40.0, "median_s": 90.0}
     assert row["all"]["per_hour"] == 120.0
+
+
+def test_a_job_counts_once_when_merged_branches_hold_two_of_its_lines(tmp_path):
+    """Two runners' branches merged by union: one side backfilled a line the other kept as it was."""
+    old = {"id": "train/A/dp", "stage": "train", "task": "A", "method": "dp", "wall_s": 5.0, "cpu_s": 4.0}
+    old["finished"] = "2026-12-17T10:00:00"
+    backfilled = {**old, "work_s": 7200.0, "steps": 8000}
+    other = {**old, "id": "eval/A/dp", "stage": "eval", "finished": "2026-12-17T11:00:00"}
+    _write_jsonl(tmp_path / "p" / "ledger.jsonl", [old, other, backfilled, old])
+    lines = read_ledgers(tmp_path)
+    assert sorted(x["id"] for x in lines) == ["eval/A/dp", "train/A/dp"]
+    assert next(x for x in lines if x["id"] == "train/A/dp")["work_s"] == 7200.0

@@ -246,8 +246,66 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     assert not torch.allclose(stale.features, first.features, atol=1e-3)
 
     path.write_bytes(path.read_bytes()[:100])  # torn: rebuilt, not a crash
+    calls.clear()
     torn = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
-    assert torch.equal(torn.features, stale.features)
-    assert torch.equal(
-        DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path).features, stale.features
-    )
+    assert sum(calls) == first.num_frames and torch.equal(torn.features, stale.features)
+    calls.clear()
+    DerivedInputCache(data, policy, dtype=torch.float16, cache_file=path)  # another dtype: derived again
+    assert sum(calls) == first.num_frames
+    calls.clear()
+    grown = SlidingDataset(cfg, frames=12)  # frames the file lacks: derived again
+    assert DerivedInputCache(grown, policy, dtype=torch.float16, cache_file=path).num_frames == 12
+    assert sum(calls) == 12
+
+
+class _StopsTraining(torch.utils.data.Dataset):
+    """A dataset whose `stop_at`-th read raises, as a kill would end the run (the cache reads come first)."""
+
+    def __init__(self, inner, stop_at: int):
+        self.inner, self.stop_at, self.reads = inner, stop_at, 0
+
+    def __len__(self):
+        return len(self.inner)
+
+    def __getitem__(self, i):
+        self.reads += 1
+        if self.reads == self.stop_at:
+            raise KeyboardInterrupt
+        return self.inner[i]
+
+
+def test_an_interrupted_gaudp_run_resumes_from_its_grid_file(tmp_path):
+    cfg, policy, tcfg = _setup("gaudp")
+    data, run = ListDataset(cfg), tmp_path / "run"
+    # 16 windows are read to index and again to derive; then 4 per step: stop in step 6, after step 4's checkpoint
+    with pytest.raises(KeyboardInterrupt):
+        train(
+            policy, _StopsTraining(data, 2 * 16 + 4 * 5 + 2), tcfg, run, seed=1, device="cpu", progress=False
+        )
+    assert resolve_checkpoint(run).name == "step_00000004" and (run / "derived_inputs.pt").is_file()
+    calls = []
+    derive = policy.derived_inputs
+    policy.derived_inputs = lambda obs: calls.append(obs["rgb"].shape[0]) or derive(obs)
+    res = train(policy, data, tcfg, run, seed=1, device="cpu", progress=False)
+    assert res.step == 8 and sum(calls) == 2  # only the check frames were derived on resume
+    assert not list(run.glob("*derived_inputs.pt*"))  # finished: the file is gone
+
+
+def test_a_gaudp_run_refuses_to_resume_on_other_reconstructor_weights(tmp_path):
+    from gaudp.policy.run import weights_digest
+    from gaudp.policy.trainer import _write_run_config
+
+    _, policy, _ = _setup("gaudp")
+    run_config = {
+        "policy": {},
+        "task": "T",
+        "seed": 0,
+        "recon": {"weights_sha256": weights_digest(policy.reconstructor)},
+    }
+    _write_run_config(tmp_path, run_config, resume=False)
+    _write_run_config(tmp_path, run_config, resume=True)  # the same weights resume
+    with torch.no_grad():
+        next(policy.reconstructor.parameters()).add_(1e-3)
+    other = {**run_config, "recon": {"weights_sha256": weights_digest(policy.reconstructor)}}
+    with pytest.raises(MismatchError, match="other reconstructor weights"):
+        _write_run_config(tmp_path, other, resume=True)

@@ -3,6 +3,7 @@ their store, the init's lineage), and compare scores exactly the episodes no mod
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -196,3 +197,15 @@ def test_compare_reconstructs_from_every_agent_camera(tmp_path):
     rows = 3 + 1  # three references and the global camera
     sample = Image.open(tmp_path / "cmp" / "images" / "sample_00.png")
     assert sample.height == 3 * (rows * h + (rows - 1) * 2)
+
+
+def test_compare_refuses_a_model_that_takes_fewer_views_than_the_store_has(tmp_path):
+    from gaudp.recon.compare import compare
+
+    fresh = _store(tmp_path / "fresh", [5000], T=4, agents=3)
+    a = _ckpt(tmp_path / "a.ckpt", stage="pretrain")
+    two_views = tmp_path / "b.ckpt"
+    cfg = dataclasses.replace(preset(ReconConfig, "tiny"), max_views=2)
+    save_checkpoint(two_views, ReconModel(cfg), {"stage": "pretrain"})
+    with pytest.raises(MismatchError, match=r"--b takes 2\.\.2 views; the store has 3 agent cameras"):
+        compare(a, two_views, fresh.path, tmp_path / "cmp", device="cpu", novel_view=False)

@@ -252,10 +252,15 @@ def test_joint_finetune_over_tasks_of_two_and_three_arms(tmp_path):
     meta = json.loads((tmp_path / "ft" / "final.ckpt" / "config.json").read_text())
     assert set(meta["trained_seeds"]) == {"FixtureTwo", "FixtureThree"}
     assert set(meta["train_episodes"]) == {"FixtureTwo", "FixtureThree"}
-    for task in ("FixtureTwo", "FixtureThree"):  # each task's held-out episodes are the ones it never saw
-        seen = set(meta["trained_seeds"][task])
-        assert seen and seen.isdisjoint(meta["heldout_episodes"][task]) and len(seen) == 2
+    for task, store in (("FixtureTwo", two), ("FixtureThree", three)):  # per task: 2 trained, 1 held out
+        train_eps, heldout = meta["train_episodes"][task], meta["heldout_episodes"][task]
+        assert sorted(train_eps + heldout) == [0, 1, 2] and len(heldout) == 1
+        assert set(meta["trained_seeds"][task]) == {store.episodes[e]["seed"] for e in train_eps}
 
+    r = run.invoke(
+        app, [*args, "--data", str(two.path), "--out", str(tmp_path / "ft")]
+    )  # resume, a task fewer
+    assert r.exit_code != 0 and "started on FixtureThree, FixtureTwo, not FixtureTwo" in r.output
     r = run.invoke(
         app, [*args, "--data", str(two.path), "--data", str(two.path), "--out", str(tmp_path / "x")]
     )

@@ -19,6 +19,22 @@ def _threads(n: int | None) -> None:
         torch.set_num_threads(n)
 
 
+def _same_stores_on_resume(out: Path, tasks: list[str]) -> None:
+    """A finetune resumes on the tasks it started with (its batches draw a task by index)."""
+    run = out / "run.json"
+    if not run.is_file():
+        return
+    try:
+        was = json.loads(run.read_text()).get("tasks")
+    except ValueError:
+        return  # the trainer reports an unreadable run
+    if was is not None and was != tasks:
+        raise BadInputError(
+            f"{out}: this finetune started on {', '.join(was)}, not {', '.join(tasks)}; use a new --out",
+            field="data",
+        )
+
+
 def _train_cfg(preset_name: str, stage: str, recipe: str | None, out: Path, **overrides):
     """The preset's TrainConfig under `recipe` (default: the run's own when `out` holds one, else paper),
     then the flags given."""
@@ -207,11 +223,15 @@ def finetune(
         ckpt_every=ckpt_every,
         seed=seed,
     )
-    stores = [EpisodeStore.open(d) for d in data]
-    tasks = [s.spec.task for s in stores]
+    opened = [(EpisodeStore.open(d), d) for d in data]
+    tasks = [s.spec.task for s, _ in opened]
     if len(set(tasks)) < len(tasks):
         twice = sorted({t for t in tasks if tasks.count(t) > 1})
         raise BadInputError(f"--data: more than one store of {', '.join(twice)}; give each task once")
+    opened.sort(key=lambda sd: sd[0].spec.task)  # the task a batch draws is by index: fix the order
+    stores, data = [s for s, _ in opened], [d for _, d in opened]
+    tasks = sorted(tasks)
+    _same_stores_on_resume(out, tasks)
     splits = [split_episodes(len(s), val_ratio=tcfg.val_ratio, seed=tcfg.seed) for s in stores]
     loaded = load_checkpoint(init)
     mcfg = loaded.model.cfg
@@ -241,7 +261,7 @@ def finetune(
         init=init,
         device=device,
         progress=progress,
-        extra_meta={**where, **seeds},
+        extra_meta={**where, "tasks": tasks, **seeds},
         init_overrides={"scale_cap": scale_cap} if scale_cap else None,
         lpips_weights=lpips_weights,
     )
