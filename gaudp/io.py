@@ -32,6 +32,12 @@ def atomic_path(path: str | os.PathLike):
         raise
 
 
+def stale_temp_files(path: str | os.PathLike) -> list[Path]:
+    """The temp files `atomic_path(path)` left behind when its process was killed mid-write."""
+    path = Path(path)
+    return list(path.parent.glob(f".{path.name}.*.tmp"))
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     with atomic_path(path) as tmp:
         Path(tmp).write_bytes(data)

@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 from torch.utils.data import Dataset
 
-from gaudp.io import atomic_path
+from gaudp.io import atomic_path, stale_temp_files
 from gaudp.policy.policy import GRIDS, POINTS, PolicyBase
 from gaudp.types import OBS_DEPTH, OBS_K, OBS_RGB, OBS_WORLD_FROM_CAM
 
@@ -156,9 +156,8 @@ def _load_cache_file(
     if path is None or not Path(path).is_file() or not keys:
         return None
     try:
-        blob = torch.load(
-            path, map_location="cpu", weights_only=True, mmap=True
-        )  # one copy in memory, not two
+        # mapped, so the features are in memory once (the reordered copy), not twice
+        blob = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
         row = {bytes(k): i for i, k in enumerate(blob["keys"].numpy())}
         features = blob["features"][[row[k] for k in keys]]
     except Exception:  # noqa: BLE001 - torn, foreign or missing frames: derive again and overwrite
@@ -176,21 +175,15 @@ def _load_cache_file(
     return name, features
 
 
-def _stale_temp_files(path: Path) -> list[Path]:
-    """What a save killed mid-write left beside `path` (gaudp.io.atomic_path's temp names)."""
-    return list(path.parent.glob(f".{path.name}.*.tmp"))
-
-
 def remove_cache_files(run_dir: str | Path) -> None:
     """A run's cache file and any temp file a killed save left beside it."""
     path = Path(run_dir) / CACHE_FILE
-    for f in [path, *_stale_temp_files(path)]:
+    for f in [path, *stale_temp_files(path)]:
         f.unlink(missing_ok=True)
 
 
 def _save_cache_file(path: str | Path, keys: list[bytes], name: str, features: torch.Tensor) -> None:
-    path = Path(path)
-    for f in _stale_temp_files(path):
+    for f in stale_temp_files(path):
         f.unlink(missing_ok=True)
     digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
     with atomic_path(path) as tmp:

@@ -35,7 +35,6 @@ from gaudp.training import resolve_device
 
 # 1: "novel" meant the global camera; 2: reference / global / novel reported apart; 3: every agent view
 COMPARE_FORMAT = 3
-MIN_REFERENCE_VIEWS = 2
 VIEWS = ("ref", "global", "novel")
 VIEW_NAMES = {"ref": "reference", "global": "global camera", "novel": "novel camera"}
 METRICS = ("psnr", "ssim", "lpips", "depth")
@@ -172,10 +171,6 @@ def compare(
                 f"--{name} takes {c.min_views}..{c.max_views} views; the store has {views} agent cameras",
                 field="data",
             )
-    if views < MIN_REFERENCE_VIEWS:
-        raise MismatchError(
-            f"need >= {MIN_REFERENCE_VIEWS} agent cameras, store has {store.spec.agent_cameras}", field="data"
-        )
     if len(store.spec.cameras) <= len(store.spec.agent_cameras):
         raise MismatchError("the store has no global (non-agent) camera to render", field="data")
     trained = [trained_seeds(la.meta, "a", a, train_data), trained_seeds(lb.meta, "b", b, train_data)]

@@ -230,7 +230,7 @@ def finetune(
         raise BadInputError(f"--data: more than one store of {', '.join(twice)}; give each task once")
     opened.sort(key=lambda sd: sd[0].spec.task)  # the task a batch draws is by index: fix the order
     stores, data = [s for s, _ in opened], [d for _, d in opened]
-    tasks = sorted(tasks)
+    tasks = [s.spec.task for s in stores]
     _same_stores_on_resume(out, tasks)
     splits = [split_episodes(len(s), val_ratio=tcfg.val_ratio, seed=tcfg.seed) for s in stores]
     loaded = load_checkpoint(init)
