@@ -1,7 +1,8 @@
 """The closed loop: any ActionSource on a task env, up to the step limit, judged only by the task's evaluate().
 
-One step: observe (render only when the source or the record needs pictures), act, env.step, then ask
-the task's own predicate. `success_check="step"` stops at the first step it holds; `"chunk"` is
+One step: observe, act, env.step, then ask the task's own predicate. A recorded rollout renders every camera at
+every step; an unrecorded one only the cameras its source reads, at the steps it reads them (a policy with
+To 3 and Ta 6 reads half of them). `success_check="step"` stops at the first step it holds; `"chunk"` is
 RoboFactory's protocol (eval_multi_dp.py checks `info["success"]` only after each executed chunk).
 Every rollout yields an EpisodeRecord (gaudp.types): frames when `record_frames`, always qpos,
 executed actions, predicted chunks per arm, TCP positions and timings, so a failure can be replayed.
@@ -94,11 +95,13 @@ def rollout(
     success, first_success = False, None
     t_render = t_act = t_sim = 0.0
     latencies: list[float] = []
+    # recording keeps every camera at every step; otherwise only what the source reads is rendered
+    shown = None if cfg.record_frames else getattr(source, "cameras", None)
     for t in range(max_steps):
         t0 = time.perf_counter()
         obs = (
-            get_observation(env, depth=cfg.record_depth or _needs_depth(source))
-            if render
+            get_observation(env, depth=cfg.record_depth or _needs_depth(source), cameras=shown)
+            if render and (cfg.record_frames or _reads_this_step(source))
             else {"qpos": get_qpos(env)}
         )
         t1 = time.perf_counter()
@@ -171,6 +174,11 @@ def rollout(
         source=source.name,
         meta=meta,
     )
+
+
+def _reads_this_step(source) -> bool:
+    needed = getattr(source, "observation_needed", None)
+    return needed() if needed is not None else True
 
 
 def _needs_depth(source) -> bool:

@@ -37,7 +37,11 @@ class Act:
 @runtime_checkable
 class ActionSource(Protocol):
     """reset(seed) once per episode, then act(obs) once per env step. `obs` is gaudp.sim.get_observation
-    output (only {"qpos"} when `needs_observation` is False and no frames are recorded)."""
+    output (only {"qpos"} when `needs_observation` is False and no frames are recorded).
+
+    A source that reads pictures may also say which it reads, so that a rollout that records no frames
+    renders nothing else: `cameras` (the names it reads) and `observation_needed()` (whether the next
+    act() reads this step's pictures; when False it gets only {"qpos"})."""
 
     name: str
     needs_observation: bool
@@ -186,8 +190,12 @@ class PolicySource:
         state = policy_state(obs["qpos"], self._grip)
         return policy_observation(obs, state, self.cameras, self.cfg.image_size, self.keys, self.device)
 
+    def observation_needed(self) -> bool:
+        """False on the steps whose observation no prediction reads (gaudp.policy's To-step history)."""
+        return self.policy.observation_needed()
+
     def act(self, obs: dict) -> Act:
-        o = self.observation(obs)
+        o = self.observation(obs) if "cameras" in obs else None  # None: a step no prediction reads
         before = self.policy.last_chunk
         t0 = time.perf_counter()
         a = self.policy.select_action(o, self._gen)

@@ -125,12 +125,27 @@ class PolicyBase(nn.Module):
         self.last_chunk: torch.Tensor | None = None
         self.last_grids: torch.Tensor | None = None  # GauDP: the dispatched grids of the last prediction
 
+    def observation_needed(self) -> bool:
+        """Whether the next select_action's observation enters a prediction's To-step history.
+
+        The chunk is predicted q steps from now (q = actions still queued) from the last To observations,
+        so this step's is read only when q < To; with Ta 6 and To 3 half of all steps need none, and a
+        rollout need not render them (select_action(None) then keeps the step's place in the history).
+        """
+        return not self._obs_queue or len(self._action_queue) < self.cfg.n_obs_steps
+
     @torch.no_grad()
-    def select_action(self, obs: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+    def select_action(self, obs: dict | None, generator: torch.Generator | None = None) -> torch.Tensor:
         """One observation step (keys without the To dim, e.g. rgb (B, V, 3, H, W)) -> one action (B, A*8).
 
         The first observation fills the history; a new chunk is predicted only when the queue is empty.
+        obs None: a step whose observation no prediction reads (observation_needed() is False).
         """
+        if obs is None and self.observation_needed():
+            raise BadInputError(
+                "select_action: this step's observation enters the next prediction; None is only for "
+                "steps where observation_needed() is False"
+            )
         if not self._obs_queue:
             self._obs_queue.extend([obs] * self.cfg.n_obs_steps)
         else:

@@ -1,11 +1,13 @@
 """Observations for the rest of the project: per camera RGB, depth (metres), K and world_from_cam (OpenCV).
 
 Rendering happens here, on demand, and only here: envs are built with obs_mode "none" so env.step() never
-renders, and a caller that needs pictures for every step pays exactly one render per step. Cameras are static,
+renders, and a caller pays one render for each step it asks pictures of, for the cameras it names. Cameras are static,
 so their K and pose are read once per scene build and cached on the env.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 import numpy as np
 import torch
@@ -56,22 +58,31 @@ def get_qpos(env, env_idx: int = 0) -> np.ndarray:
     return np.stack([_np(a.robot.get_qpos())[env_idx] for a in agents]).astype(np.float32)
 
 
-def get_observation(env, env_idx: int = 0, depth: bool = True) -> dict:
-    """Render all cameras once and return {"cameras": {name: {rgb, depth, K, world_from_cam}}, "qpos": (A, 9)}.
+def get_observation(env, env_idx: int = 0, depth: bool = True, cameras: Iterable[str] | None = None) -> dict:
+    """Render the cameras once and return {"cameras": {name: {rgb, depth, K, world_from_cam}}, "qpos": (A, 9)}.
 
+    cameras: the names to render (default: every task camera); a policy reads only its agents' cameras,
+    and each one left out saves a capture (~7 ms at the fast profile on this CPU).
     rgb (H, W, 3) uint8; depth (H, W) float32 metres along the camera z axis (0 where nothing was hit; both
     shader packs hand depth over as int16 millimetres, so it is quantised to 1 mm);
     K (3, 3) float64; world_from_cam (4, 4) float64, OpenCV convention.
     """
     u = env.unwrapped
     cams = get_cameras(env)
-    u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
     sensors = u.scene.sensors
-    for s in sensors.values():
-        s.capture()
+    names = list(sensors) if cameras is None else list(cameras)
+    unknown = [n for n in names if n not in sensors]
+    if unknown:
+        raise BadInputError(
+            f"get_observation: no camera {', '.join(unknown)}; this task has {', '.join(sensors)}",
+            field="cameras",
+        )
+    u.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+    for name in names:
+        sensors[name].capture()
     out = {}
-    for name, s in sensors.items():
-        pics = s.get_obs(rgb=True, depth=depth, position=False, segmentation=False)
+    for name in names:
+        pics = sensors[name].get_obs(rgb=True, depth=depth, position=False, segmentation=False)
         entry = {
             "rgb": np.ascontiguousarray(_np(pics["rgb"])[env_idx, ..., :3]).astype(np.uint8, copy=False),
             "K": cams[name].K,

@@ -115,7 +115,7 @@ def test_observation_matches_training_windows(render_env, tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
-def test_policy_rollout_calls_once_per_chunk(render_env) -> None:
+def test_policy_rollout_calls_once_per_chunk(render_env, monkeypatch) -> None:
     torch.manual_seed(0)
     cfg = make_policy_config("dp", "tiny", 2)
     policy = build_policy(cfg)
@@ -140,9 +140,25 @@ def test_policy_rollout_calls_once_per_chunk(render_env) -> None:
         np.testing.assert_allclose(s.action, chunk[:, s.step - chunk_step], rtol=0, atol=1e-6)
         assert set(s.rgb) == set(rec.cameras) and s.qpos.shape == (2, 9)
     assert all(lat > 0 for lat in rec.meta["policy_latency_s"])
-    # same seed, same actions (the sampler's generator is seeded per episode)
-    rec2 = rollout(render_env, src, 1000, RolloutConfig(max_steps=ta, record_frames=False))
-    np.testing.assert_allclose(rec2.steps[0].predicted_chunk, rec.steps[0].predicted_chunk)
+    # same seed, same actions (the sampler's generator is seeded per episode); unrecorded, only the agent
+    # cameras are rendered, at the steps whose observation a prediction reads (To 3: 0, 4, 5, 6, 10, ...)
+    import gaudp.sim
+
+    rendered = []
+    real = gaudp.sim.get_observation
+
+    def counted(env, *args, **kwargs):
+        obs = real(env, *args, **kwargs)
+        rendered.append(sorted(obs["cameras"]))
+        return obs
+
+    monkeypatch.setattr(gaudp.sim, "get_observation", counted)
+    rec2 = rollout(render_env, src, 1000, RolloutConfig(max_steps=2 * ta + 1, record_frames=False))
+    assert len(rendered) == 2 * cfg.n_obs_steps + 1
+    assert all(names == sorted(agent_cameras(TASK)) for names in rendered)
+    assert len(set(agent_cameras(TASK))) < len(rec.cameras)  # the global camera was left out
+    for a, b in zip(rec.steps, rec2.steps, strict=True):
+        np.testing.assert_array_equal(a.action, b.action)
 
 
 @pytest.mark.slow

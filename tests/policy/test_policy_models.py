@@ -129,6 +129,35 @@ def test_select_action_queues():
     assert len(policy._action_queue) == cfg.n_action_steps - 1
 
 
+def test_select_action_reads_only_the_steps_it_predicts_from():
+    """To 3, Ta 6: chunks are predicted at steps 0, 6, 12 from the three latest observations, so steps 1-3
+    and 7-9 need none. Feeding None there gives the actions that distinct real observations give."""
+    policy, cfg = _policy("dp", "none")
+    assert (cfg.n_obs_steps, cfg.n_action_steps) == (3, 6)
+    batch = make_batch(cfg, 1)
+    policy.fit_normalizer([batch])
+    g = torch.Generator().manual_seed(1)
+    frames = [  # a different observation at every step: reading the wrong one changes the actions
+        {k: torch.rand(v[:, 0].shape, generator=g) for k, v in batch.items() if k != "action"}
+        for _ in range(13)
+    ]
+    policy.reset()
+    full = [policy.select_action(o, torch.Generator().manual_seed(0)) for o in frames]
+    policy.reset()
+    needed, skipped = [], []
+    for o in frames:
+        needed.append(policy.observation_needed())
+        skipped.append(policy.select_action(o if needed[-1] else None, torch.Generator().manual_seed(0)))
+    assert [t for t, n in enumerate(needed) if n] == [0, 4, 5, 6, 10, 11, 12]
+    assert all(torch.equal(a, b) for a, b in zip(full, skipped, strict=True))
+    policy.reset()
+    for o in frames[:4]:
+        policy.select_action(o)
+    assert policy.observation_needed()
+    with pytest.raises(BadInputError, match="enters the next prediction"):
+        policy.select_action(None)
+
+
 def test_bad_inputs_name_the_key():
     policy, cfg = _policy("dp", "none")
     batch = make_batch(cfg, 2)

@@ -84,6 +84,15 @@ def test_profiles_share_layout_and_physics_and_states_round_trip():
     np.testing.assert_allclose(S.get_qpos(fast), q_paper, atol=1e-6)
     obs = S.get_observation(fast)
     assert obs["cameras"]["head_camera_global"]["rgb"].std() > 5
+    # one camera alone renders the same picture as among all of them
+    one = S.get_observation(fast, cameras=["head_camera_agent1"])
+    assert list(one["cameras"]) == ["head_camera_agent1"]
+    for key in ("rgb", "depth"):
+        np.testing.assert_array_equal(
+            one["cameras"]["head_camera_agent1"][key], obs["cameras"]["head_camera_agent1"][key]
+        )
+    with pytest.raises(BadInputError, match="no camera head_camera_agent7"):
+        S.get_observation(fast, cameras=["head_camera_agent7"])
     with pytest.raises(BadInputError, match="render=True"):
         S.get_observation(paper)
     fast.close()
