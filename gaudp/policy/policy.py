@@ -319,8 +319,9 @@ class DiffusionPolicy(ObservationPolicy):
         """The whole denoised window (B, H, A*8), un-normalised."""
         cond = self.encode(obs)
         shape = (cond.shape[0], self.cfg.horizon, self.cfg.action_dim)
+        films = self.unet.film_cache(cond)  # the FiLM layers' global parts, once for every pass
         x = sample(
-            self.unet,
+            lambda x, t, _cond: self.unet(x, t, film_cache=films),
             cond,
             shape,
             self.cfg.diffusion,

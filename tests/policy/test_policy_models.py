@@ -43,6 +43,41 @@ def test_unet_parameter_formula():
     assert sum(p.numel() for p in unet.parameters()) == 62_977_408 + 14_336 * 3120 + 1_793 * 16
 
 
+@pytest.mark.parametrize("batch", [1, 3])
+@pytest.mark.parametrize(
+    "c_in,c_out,kernel,stride,pad", [(24, 40, 5, 1, 2), (40, 40, 3, 2, 1), (40, 16, 1, 1, 0)]
+)
+def test_inference_conv1d_matches_torch(batch, c_in, c_out, kernel, stride, pad):
+    """Without autograd the UNet's Conv1d is an im2col matmul; it must give torch's convolution."""
+    from gaudp.policy.unet1d import Conv1d
+
+    torch.manual_seed(0)
+    conv = Conv1d(c_in, c_out, kernel, stride, pad)
+    x = torch.randn(batch, c_in, 8)
+    want = torch.nn.functional.conv1d(x, conv.weight, conv.bias, stride, pad)
+    with torch.no_grad():
+        got = conv(x)
+    assert got.shape == want.shape
+    torch.testing.assert_close(got, want, rtol=1e-5, atol=1e-5)
+    assert torch.equal(conv(x), want)  # with autograd it is torch's convolution itself
+
+
+def test_unet_film_cache_matches_the_fused_conditioning():
+    """Sampling's passes take each FiLM layer's global part from a cache; the output is the fused one's."""
+    torch.manual_seed(0)
+    cfg = make_policy_config("dp", "tiny").unet
+    unet = ConditionalUnet1D(16, 40, cfg)
+    x, g = torch.randn(3, 8, 16), torch.randn(3, 40)
+    t = torch.tensor([0, 7, 99])
+    want = unet(x, t, g)
+    cache = unet.film_cache(g)
+    torch.testing.assert_close(unet(x, t, film_cache=cache), want, rtol=1e-5, atol=1e-5)
+    other = unet.film_cache(torch.randn(3, 40))
+    assert not torch.allclose(
+        unet(x, t, film_cache=other), want, atol=1e-3
+    )  # the cache carries the condition
+
+
 @pytest.mark.parametrize(
     "kind,abl",
     [
