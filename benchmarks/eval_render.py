@@ -12,7 +12,6 @@ must execute the same actions. Reports the median render seconds per episode of 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._medians import print_medians  # noqa: E402
 from gaudp.evaluate import PolicySource, RolloutConfig, agent_cameras, rollout  # noqa: E402
 from gaudp.policy import build_policy, make_policy_config  # noqa: E402
 from gaudp.sim import TASKS, make_env  # noqa: E402
@@ -65,10 +65,9 @@ def main() -> None:
     if not np.array_equal(a, b):
         raise SystemExit("the two modes executed different actions: rendering changed what the policy saw")
     print(f"{args.task}: {len(spec.camera_names)} cameras, {spec.num_arms} agent cameras, {args.steps} steps")
-    med = {m: statistics.median(v) for m, v in render_s.items()}
-    for m, v in med.items():
-        print(f"  {m:36s} render {v:7.3f} s per rollout ({1000 * v / args.steps:5.1f} ms per env step)")
-    every, policy = med.values()
+    every, policy = print_medians(
+        render_s, lambda v: f"render {v:7.3f} s per rollout ({1000 * v / args.steps:5.1f} ms per env step)"
+    )
     print(f"  ratio (policy's / every): {policy / every:.3f}; the same actions in both modes")
 
 

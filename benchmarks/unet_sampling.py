@@ -12,7 +12,6 @@ medians and their ratio are printed, with the largest output difference.
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._medians import print_medians  # noqa: E402
 from gaudp.policy import build_policy, make_policy_config  # noqa: E402
 
 
@@ -61,10 +61,7 @@ def main() -> None:
             times[k].append(time.perf_counter() - t0)
     diff = (training_path() - sampling_path()).abs().max().item()
     print(f"UNet pass, {args.preset} preset, {args.arms} arms (global condition {g_dim}), batch 1, 1 thread")
-    med = {k: statistics.median(v) for k, v in times.items()}
-    for k, v in med.items():
-        print(f"  {k:42s} {1000 * v:7.2f} ms")
-    old, new = med.values()
+    old, new = print_medians(times, lambda v: f"{1000 * v:7.2f} ms")
     print(f"  ratio (sampling / training path): {new / old:.3f}; largest output difference {diff:.2e}")
 
 
