@@ -5,15 +5,21 @@ for every window (each frame appears in To windows, every epoch) is waste: on th
 GauDP step ~8x and a DP3 step ~20x a DP step. Frames are keyed by a hash of the raw inputs that
 determine the feature, so the cache works on any Dataset of window dicts and is exact.
 
-With `cache_file` the features are also kept on disk beside the run, so a resumed training skips the
-derivation (minutes for GauDP on the cpu preset). The file holds the frame keys and the features; it is
-used only when every frame's key is in it and the policy, run on a few of the frames now, gives back the
-stored features (a changed reconstructor or dispatch setting fails that check and the file is rebuilt).
+With `cache_file` the features live on disk beside the run: written there as they are derived and read
+back through a memory map, so they are page cache the kernel can drop and re-read, not process memory
+(ThreeRobotsStackCube-rf's grids are 6.7 GB at float16; two such trainings would not fit this 23 GB machine
+in RAM), and a resumed training skips the derivation (minutes for GauDP on the cpu preset). `cache_file`
+(.pt) holds the frame keys, the feature name, shape and dtype; the raw features are in the .bin beside it.
+The pair is used only when every frame's key is in it, the .bin has exactly the recorded size, and the
+policy, run on a few of the frames now, gives back the stored features (a changed reconstructor or
+dispatch setting fails that check and both files are rebuilt).
 """
 
 from __future__ import annotations
 
 import hashlib
+import math
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -74,12 +80,14 @@ class DerivedInputCache(Dataset):
             self.frame_slots.append(ids)
         keys, pending = list(slot), _Frames(dataset, refs)
         stored = _load_cache_file(cache_file, keys, pending, policy, batch_frames, dtype)
-        if stored is None:
-            self.key, self.features = _derive(policy, pending, batch_frames, dtype, progress)
-            if cache_file is not None and keys:
-                _save_cache_file(cache_file, keys, self.key, self.features)
-        else:
+        if stored is not None:
             self.key, self.features = stored
+        elif cache_file is not None and keys:
+            self.key, self.features = _derive_to_file(
+                cache_file, keys, policy, pending, batch_frames, dtype, progress
+            )
+        else:
+            self.key, self.features = _derive(policy, pending, batch_frames, dtype, progress)
         self.num_frames = len(refs)
 
     def __len__(self) -> int:
@@ -126,11 +134,18 @@ class _Frames:
 
 
 def _derive(
-    policy: PolicyBase, frames: _Frames, batch_frames: int, dtype, progress: bool = False
+    policy: PolicyBase,
+    frames: _Frames,
+    batch_frames: int,
+    dtype,
+    progress: bool = False,
+    allocate: Callable[[tuple[int, ...]], torch.Tensor] | None = None,
 ) -> tuple[str, torch.Tensor]:
-    """(feature name, features (F, ...)) for the frames, one policy call per batch."""
+    """(feature name, features (F, ...)) for the frames, one policy call per batch, filled into
+    allocate(shape) (default: memory; a cat of the chunks would hold every feature twice at its peak)."""
     from tqdm.auto import tqdm
 
+    allocate = allocate or (lambda shape: torch.empty(shape, dtype=dtype))
     dev = next(policy.parameters()).device
     name, feats = GRIDS, torch.empty(0)
     with torch.no_grad():
@@ -138,9 +153,48 @@ def _derive(
             chunk = frames[s : s + batch_frames]
             obs = {k: torch.stack([f[k] for f in chunk])[:, None].to(dev) for k in chunk[0]}  # To = 1
             ((name, value),) = policy.derived_inputs(obs).items()  # one frame per row (To = 1)
-            if s == 0:  # filled in place: a cat of the chunks would hold every feature twice at its peak
-                feats = torch.empty((len(frames), *value.shape[2:]), dtype=dtype)
+            if s == 0:
+                feats = allocate((len(frames), *value.shape[2:]))
             feats[s : s + len(chunk)] = value[:, 0].to("cpu", dtype)
+    return name, feats
+
+
+def _data_file(path: str | Path) -> Path:
+    return Path(path).with_suffix(".bin")
+
+
+def _mapped(path: Path, shape: tuple[int, ...], dtype, shared: bool) -> torch.Tensor:
+    """The raw file as a (shape) tensor through a memory map (MAP_SHARED when shared: writes go to the file)."""
+    n = math.prod(shape)
+    return torch.from_file(str(path), shared=shared, size=n, dtype=dtype).view(shape)
+
+
+def _derive_to_file(
+    path: str | Path,
+    keys: list[bytes],
+    policy: PolicyBase,
+    frames: _Frames,
+    batch_frames: int,
+    dtype,
+    progress,
+) -> tuple[str, torch.Tensor]:
+    """Derive straight into the .bin (a shared map of a temp file, renamed when full), then write the .pt
+    that describes it; the .pt goes first, so a kill mid-way leaves no description of a half-written .bin."""
+    path = Path(path)
+    for f in [path, *stale_temp_files(path), *stale_temp_files(_data_file(path))]:
+        f.unlink(missing_ok=True)
+    with atomic_path(_data_file(path)) as tmp:
+        name, feats = _derive(
+            policy,
+            frames,
+            batch_frames,
+            dtype,
+            progress,
+            lambda shape: _mapped(tmp, shape, dtype, shared=True),
+        )
+    digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
+    with atomic_path(path) as tmp:
+        torch.save({"keys": digests, "name": name, "shape": list(feats.shape), "dtype": str(dtype)}, tmp)
     return name, feats
 
 
@@ -156,13 +210,17 @@ def _load_cache_file(
     if path is None or not Path(path).is_file() or not keys:
         return None
     try:
-        # mapped, so the features are in memory once (the reordered copy), not twice
-        blob = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-        row = {bytes(k): i for i, k in enumerate(blob["keys"].numpy())}
-        features = blob["features"][[row[k] for k in keys]]
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        shape = tuple(int(v) for v in blob["shape"])
+        data = _data_file(path)
+        if blob["dtype"] != str(dtype) or data.stat().st_size != math.prod(shape) * dtype.itemsize:
+            return None  # another dtype, or a .bin that is not the one described
+        stored = [bytes(k) for k in blob["keys"].numpy()]
+        features = _mapped(data, shape, dtype, shared=True)  # nothing writes to it; its size is checked
+        if stored != keys:  # other frames, or the same in another order: gather (a copy in memory)
+            row = {k: i for i, k in enumerate(stored)}
+            features = features[[row[k] for k in keys]]
     except Exception:  # noqa: BLE001 - torn, foreign or missing frames: derive again and overwrite
-        return None
-    if features.dtype != dtype:
         return None
     picks = sorted({int(i) for i in torch.linspace(0, len(keys) - 1, _CHECK_FRAMES).round()})
     name, now = _derive(policy, frames.subset(picks), batch_frames, dtype)
@@ -176,18 +234,11 @@ def _load_cache_file(
 
 
 def remove_cache_files(run_dir: str | Path) -> None:
-    """A run's cache file and any temp file a killed save left beside it."""
+    """A run's cache files (.pt and .bin) and any temp file a killed save left beside them."""
     path = Path(run_dir) / CACHE_FILE
-    for f in [path, *stale_temp_files(path)]:
+    data = _data_file(path)
+    for f in [path, data, *stale_temp_files(path), *stale_temp_files(data)]:
         f.unlink(missing_ok=True)
-
-
-def _save_cache_file(path: str | Path, keys: list[bytes], name: str, features: torch.Tensor) -> None:
-    for f in stale_temp_files(path):
-        f.unlink(missing_ok=True)
-    digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
-    with atomic_path(path) as tmp:
-        torch.save({"keys": digests, "name": name, "features": features}, tmp)
 
 
 __all__ = ["CACHE_FILE", "GRIDS", "POINTS", "DerivedInputCache", "needs_cache", "remove_cache_files"]

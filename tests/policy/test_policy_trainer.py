@@ -228,6 +228,9 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     path = tmp_path / "derived_inputs.pt"
     first = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert path.is_file()
+    # the features are a memory map of the .bin beside it (its temp name while it was written), not memory
+    assert first.features.untyped_storage().filename is not None
+    assert (tmp_path / "derived_inputs.bin").stat().st_size == first.features.numel() * 4
 
     calls = []
     derive = policy.derived_inputs
@@ -235,6 +238,7 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     again = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert sum(calls) == 2 < first.num_frames  # only the check frames were derived
     assert torch.equal(again.features, first.features)
+    assert again.features.untyped_storage().filename == str(tmp_path / "derived_inputs.bin")
 
     with torch.no_grad():  # another reconstructor: the stored grids no longer match it
         next(policy.reconstructor.parameters()).add_(0.5)
@@ -249,6 +253,11 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     calls.clear()
     torn = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert sum(calls) == first.num_frames and torch.equal(torn.features, stale.features)
+    bin_file = tmp_path / "derived_inputs.bin"
+    bin_file.write_bytes(bin_file.read_bytes()[:-4])  # a .bin shorter than its description: rebuilt
+    calls.clear()
+    short = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
+    assert sum(calls) == first.num_frames and torch.equal(short.features, stale.features)
     calls.clear()
     DerivedInputCache(data, policy, dtype=torch.float16, cache_file=path)  # another dtype: derived again
     assert sum(calls) == first.num_frames
@@ -288,7 +297,7 @@ def test_an_interrupted_gaudp_run_resumes_from_its_grid_file(tmp_path):
     policy.derived_inputs = lambda obs: calls.append(obs["rgb"].shape[0]) or derive(obs)
     res = train(policy, data, tcfg, run, seed=1, device="cpu", progress=False)
     assert res.step == 8 and sum(calls) == 2  # only the check frames were derived on resume
-    assert not list(run.glob("*derived_inputs.pt*"))  # finished: the file is gone
+    assert not list(run.glob("*derived_inputs*"))  # finished: the .pt and the .bin are gone
 
 
 def test_a_gaudp_run_refuses_to_resume_on_other_reconstructor_weights(tmp_path):
