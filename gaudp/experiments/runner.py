@@ -33,6 +33,7 @@ from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
 
 # rough single-core seconds per job, for the ETA until a stage has a measured job in this plan
+CELL_FINISHING_STAGES = ("eval", "export", "export-recon", "recon-compare")  # scheduled before the others
 DEFAULT_ESTIMATE_S = {
     "collect": 900.0,
     "recon": 600.0,
@@ -252,11 +253,15 @@ class Runner:
 
     # -- queries ----------------------------------------------------------------------------------
     def ready(self) -> list[JobState]:
-        return [
+        """Queued jobs whose dependencies are done: the stages that finish a cell first (an eval, an export,
+        a comparison: its results are committed the sooner, and a stopped session loses no finished work),
+        then the rest in plan order."""
+        ready = [
             s
             for s in self.states.values()
             if s.status == "queued" and all(self._dep_done(d) for d in s.job.deps)
         ]
+        return sorted(ready, key=lambda s: s.job.stage not in CELL_FINISHING_STAGES)  # stable: plan order
 
     def _dep_done(self, jid: str) -> bool:
         st = self.states.get(jid)

@@ -172,6 +172,21 @@ def _children_of(pid: int) -> list[int]:
 
 
 @pytest.mark.slow
+def test_a_ready_eval_runs_before_a_ready_training(tmp_path):
+    """Finishing a cell comes first: its results are committed before a stop could cost them."""
+    plan = load_plan(_write_plan(tmp_path, TINY_PLAN.replace('["dp", "gaudp"]', '["gaudp", "dp"]')))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results")
+    for jid in ("collect/LiftBarrier-rf", "train/LiftBarrier-rf/dp"):  # recon steps = 0: the init itself
+        runner.states[jid].status = "done"
+    plan_order = [
+        s.job.id
+        for s in runner.states.values()
+        if s.job.id in {"train/LiftBarrier-rf/gaudp", "eval/LiftBarrier-rf/dp"}
+    ]
+    assert plan_order == ["train/LiftBarrier-rf/gaudp", "eval/LiftBarrier-rf/dp"]
+    assert [s.job.id for s in runner.ready()] == ["eval/LiftBarrier-rf/dp", "train/LiftBarrier-rf/gaudp"]
+
+
 def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     plan_path = _write_plan(tmp_path)
     workdir, results = tmp_path / "w", tmp_path / "results"
