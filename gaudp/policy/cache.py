@@ -179,7 +179,8 @@ def _derive_to_file(
     progress,
 ) -> tuple[str, torch.Tensor]:
     """Derive straight into the .bin (a shared map of a temp file, renamed when full), then write the .pt
-    that describes it; the .pt goes first, so a kill mid-way leaves no description of a half-written .bin."""
+    that describes it. The old .pt is removed first, so a kill mid-way leaves no .pt describing a .bin it
+    does not match."""
     path = Path(path)
     for f in [path, *stale_temp_files(path), *stale_temp_files(_data_file(path))]:
         f.unlink(missing_ok=True)
