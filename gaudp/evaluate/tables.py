@@ -15,6 +15,7 @@ from typing import Any
 
 from gaudp.errors import BadInputError
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
+from gaudp.experiments.plan import method_variant
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
 from gaudp.variants import VARIANTS
 
@@ -391,7 +392,7 @@ def find_speed_runs(root: str | os.PathLike) -> list[dict]:
 
 # the efficiency table's rows: (variant name in a policy_speed run, paper row); the paper's ratio column is
 # against its DP row
-_SPEED_ROWS = (("dp", "DP"), ("dp/large", "LargeDP"), ("gaudp", "GauDP"), ("dp3", "DP3(XYZ)"))
+_SPEED_ROWS = ("dp", "dp/large", "gaudp", "dp3", "dense2d", "dense3d")  # policy_speed's keys (variant names)
 
 
 def efficiency_table_markdown(run: dict) -> list[str]:
@@ -408,18 +409,21 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         "paper train GPU h (x DP) | paper FPS (x DP) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for key, label in _SPEED_ROWS:
+    for key in _SPEED_ROWS:
         r = res.get(key)
         if r is None:
             continue
+        label = method_variant(key).label
         p = PAPER_EFFICIENCY.get(label)
         params = _fmt_params(r["params"]) + (
             f" ({_fmt_params(r['params_full'])} full)" if "params_full" in r else ""
         )
 
         def calls(c: str, r=r) -> str:
-            s = r.get(f"chunk_{c}_s")
-            return "-" if s is None else f"{1 / s:.2f} ({dp[f'chunk_{c}_s'] / s:.2f}x)"
+            """The rate of protocol c; a dense policy has one expansion per call, compared with DP's c."""
+            s = r.get(f"chunk_{c}_s", r.get("chunk_dense_s"))
+            tag = " one expansion" if f"chunk_{c}_s" not in r and s is not None else ""
+            return "-" if s is None else f"{1 / s:.2f} ({dp[f'chunk_{c}_s'] / s:.2f}x{tag})"
 
         paper_h = (
             "-" if p is None else f"{p['train_gpu_h']} ({p['train_gpu_h'] / paper_dp['train_gpu_h']:.2f}x)"

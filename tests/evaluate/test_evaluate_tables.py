@@ -79,6 +79,7 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
             "dp": timed(8_000_000, 0.5, 2.0, 0.25),
             "dp/large": timed(17_000_000, 1.0, 4.0, 0.5),
             "gaudp": {**timed(8_010_000, 0.6, 2.5, 0.4), "params_full": 17_000_000},
+            "dense2d": {"params": 2_000_000, "train_step_s": 0.5, "chunk_dense_s": 0.05},
         },
     }
     (tmp_path / "efficiency").mkdir()
@@ -90,6 +91,11 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
     assert "8.010M (17.000M full) | 0.600 (1.20x) | 0.40 (0.80x) | 2.50 (0.62x)" in rows["GauDP"]
     assert "6.5 (1.35x) | 1.28 (0.86x)" in rows["GauDP"]
     assert "efficiency/policy_speed_cpu.json" in md and "DP3" not in rows
+    # one expansion per call, against each of DP's protocols
+    assert (
+        "0.500 (1.00x) | 20.00 (40.00x one expansion) | 20.00 (5.00x one expansion)"
+        in rows["2D Dense Policy"]
+    )
 
 
 def test_recon_comparisons_render_per_task_beside_the_paper(tmp_path):
