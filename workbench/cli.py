@@ -66,6 +66,7 @@ COMMANDS = (
     ("variants", train.variants_cmd),
     ("params", train.params_cmd),
     ("eval", evaluate.eval_cmd),
+    ("open-loop", evaluate.open_loop_cmd),
     ("results", evaluate.results_cmd),
     ("compare", compare.compare_cmd),
     ("reproduce", experiments.reproduce_cmd),

@@ -114,3 +114,35 @@ def results_cmd(
     info = write_tables(root, out)
     typer.echo(info["text"])
     typer.echo(f"{info['results']} result files; tables {info['markdown']}; plot {info['plot']}")
+
+
+def open_loop_cmd(
+    ckpt: Path = typer.Option(..., "--ckpt", help="policy checkpoint dir or run dir"),
+    data: Path = typer.Option(..., "--data", help="an episode store: the training store or held-out demos"),
+    episodes: list[int] = typer.Option(None, "--episode", help="episode index to use (repeat; default all)"),
+    every: int = typer.Option(6, "--every", help="use every N-th window (6 = one per executed chunk)"),
+    inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
+    out: Path = typer.Option(None, "--out", help="also write the numbers as JSON here"),
+    device: Device = "auto",
+    threads: Threads = 1,
+) -> None:
+    """Open-loop action error on stored demos: fit (or generalisation) apart from closed-loop drift."""
+    import torch
+
+    from gaudp.evaluate.open_loop import open_loop_error
+    from gaudp.io import atomic_write_json
+    from gaudp.policy.checkpoint import load_policy
+    from gaudp.training import resolve_device
+
+    torch.set_num_threads(threads)
+    policy, _ = load_policy(ckpt, device=resolve_device(device))
+    err = open_loop_error(
+        policy, data, episodes=episodes or None, every=every, inference_steps=inference_steps
+    )
+    arms = ", ".join(f"{j:.4f}" for j in err.joint_rad_per_arm)
+    typer.echo(
+        f"{data}: {err.windows} windows of {len(err.episodes)} episodes; joint error {err.joint_rad:.4f} rad "
+        f"(median {err.joint_rad_median:.4f}; per arm {arms}), gripper {err.gripper:.4f}"
+    )
+    if out is not None:
+        atomic_write_json(out, err.to_dict())

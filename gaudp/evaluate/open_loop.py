@@ -1,0 +1,108 @@
+"""Open-loop action error: a policy's predicted chunk for a stored demonstration's observation window, against
+the actions the expert took there.
+
+A closed-loop failure has two possible causes: the policy does not fit the demonstrations (a large error here,
+on the training store or on held-out demos), or it fits them and drifts off their distribution once its own
+actions choose what it sees next (a small error here and a low success rate). This separates the two; it runs
+no simulator. The sampling noise is seeded per window, so two policies meet the same noise schedule.
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+from torch.utils.data import default_collate
+
+from gaudp.errors import BadInputError, MismatchError
+from gaudp.types import ACTION, ARM_ACTION_DIM
+
+
+@dataclass
+class OpenLoopError:
+    """Means over the windows: joint error is the L2 norm over an arm's 7 joint targets (rad), gripper the
+    absolute error of its gripper command; both averaged over the Ta executed steps of each chunk."""
+
+    store: str
+    episodes: list[int]
+    windows: int
+    joint_rad: float
+    joint_rad_median: float
+    gripper: float
+    joint_rad_per_arm: list[float]
+    gripper_per_arm: list[float]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def open_loop_error(
+    policy,
+    store,
+    *,
+    episodes: list[int] | None = None,
+    every: int = 6,
+    inference_steps: int | None = None,
+    seed: int = 0,
+) -> OpenLoopError:
+    """Every `every`-th window of the store's `episodes` (default all): the policy's Ta executed actions
+    against the stored ones (the same slice of the window that a rollout would execute)."""
+    from gaudp.data import EpisodeStore, WindowDataset
+
+    cfg = policy.cfg
+    if every < 1:
+        raise BadInputError(f"expected >= 1, got {every}", field="every")
+    if inference_steps is not None and cfg.head != "diffusion":
+        raise BadInputError(
+            f"{cfg.kind} expands its actions in one pass: it has no denoising steps", field="inference_steps"
+        )
+    store = store if isinstance(store, EpisodeStore) else EpisodeStore.open(store)
+    if store.spec.num_arms != cfg.num_arms:
+        raise MismatchError(
+            f"{store.path}: the store has {store.spec.num_arms} arms, the policy {cfg.num_arms}", field="data"
+        )
+    ids = list(range(len(store))) if episodes is None else list(episodes)
+    bad = [e for e in ids if not 0 <= e < len(store)]
+    if bad or not ids:
+        raise BadInputError(
+            f"episodes {bad or ids}: the store {store.path} has episodes 0..{len(store) - 1}",
+            field="episode",
+        )
+    ds = WindowDataset(
+        store,
+        cfg.n_obs_steps,
+        cfg.horizon,
+        episodes=ids,
+        image_size=cfg.image_size,
+        extra_keys=cfg.variant.extra_keys,
+    )
+    dev = next(policy.parameters()).device
+    start, ta, arms = cfg.action_start, cfg.n_action_steps, cfg.num_arms
+    joint: list[torch.Tensor] = []  # (A,) per window
+    grip: list[torch.Tensor] = []
+    policy.eval()
+    with torch.no_grad():
+        for i in range(0, len(ds), every):
+            batch = default_collate([ds[i]])
+            obs = {k: v.to(dev) for k, v in batch.items() if k != ACTION}
+            g = torch.Generator(device=dev).manual_seed(seed * 1_000_003 + i)
+            kwargs = {"num_inference_steps": inference_steps} if cfg.head == "diffusion" else {}
+            pred = policy.predict_chunk(obs, g, **kwargs).float().cpu()  # (1, Ta, A*8)
+            want = batch[ACTION][:, start : start + ta].float()
+            d = (pred - want).reshape(ta, arms, ARM_ACTION_DIM)
+            joint.append(d[..., :7].norm(dim=-1).mean(0))
+            grip.append(d[..., 7].abs().mean(0))
+    j, gr = torch.stack(joint), torch.stack(grip)  # (N, A)
+    per_window = j.mean(1).tolist()
+    return OpenLoopError(
+        store=str(Path(store.path)),
+        episodes=ids,
+        windows=len(per_window),
+        joint_rad=float(j.mean()),
+        joint_rad_median=float(statistics.median(per_window)),
+        gripper=float(gr.mean()),
+        joint_rad_per_arm=[float(v) for v in j.mean(0)],
+        gripper_per_arm=[float(v) for v in gr.mean(0)],
+    )
