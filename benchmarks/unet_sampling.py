@@ -1,12 +1,12 @@
-"""One denoising pass of the 1-D UNet at batch 1, as sampling runs it vs as training runs it, same run.
+"""A DDPM-10 chunk's ten passes of the 1-D UNet at batch 1, as sampling runs them vs as training would, same run.
 
-Sampling (gaudp.policy.unet1d): every FiLM layer's global part comes from a cache made once per chunk, and
+Sampling (gaudp.policy.unet1d): every FiLM layer's global part comes from a cache made once per chunk (timed), and
 the convolutions run as im2col matmuls (no autograd). Training's path: one fused Linear per FiLM layer and
 PyTorch's convolution, which at batch 1 picks its native kernel. The UNet is the preset's DP/GauDP UNet for
 the given arm count (random weights: the cost does not depend on them). The two paths take turns; the
 medians and their ratio are printed, with the largest output difference.
 
-    .venv/bin/python benchmarks/unet_sampling.py [--preset cpu] [--arms 2] [--repeats 60]
+    .venv/bin/python benchmarks/unet_sampling.py [--preset cpu] [--arms 2] [--repeats 20]
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="cpu", choices=["tiny", "cpu", "paper"])
     ap.add_argument("--arms", type=int, default=2, choices=[2, 3, 4])
-    ap.add_argument("--repeats", type=int, default=60)
+    ap.add_argument("--repeats", type=int, default=20)
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -37,15 +37,20 @@ def main() -> None:
     g_dim = unet.down[0][0].cond_encoder[1].in_features - unet.step_embed_dim
     x, g = torch.randn(1, cfg.horizon, cfg.action_dim), torch.randn(1, g_dim)
 
+    passes = 10  # one DDPM-10 chunk; the sampling path builds its FiLM cache once for it
+
     def training_path() -> torch.Tensor:
         with torch.enable_grad():  # autograd on: torch's convolution, the fused FiLM Linear
-            return unet(x, 7, g)
-
-    cache = unet.film_cache(g)  # made once per chunk, for all of its passes
+            for _ in range(passes):
+                y = unet(x, 7, g)
+        return y
 
     def sampling_path() -> torch.Tensor:
         with torch.no_grad():
-            return unet(x, 7, film_cache=cache)
+            cache = unet.film_cache(g)
+            for _ in range(passes):
+                y = unet(x, 7, film_cache=cache)
+        return y
 
     paths = {
         "training path (fused FiLM, torch conv)": training_path,
@@ -60,7 +65,9 @@ def main() -> None:
             f()
             times[k].append(time.perf_counter() - t0)
     diff = (training_path() - sampling_path()).abs().max().item()
-    print(f"UNet pass, {args.preset} preset, {args.arms} arms (global condition {g_dim}), batch 1, 1 thread")
+    print(
+        f"{passes} UNet passes, {args.preset} preset, {args.arms} arms (global condition {g_dim}), batch 1, 1 thread"
+    )
     old, new = print_medians(times, lambda v: f"{1000 * v:7.2f} ms")
     print(f"  ratio (sampling / training path): {new / old:.3f}; largest output difference {diff:.2e}")
 

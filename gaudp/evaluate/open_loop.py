@@ -4,7 +4,7 @@ the actions the expert took there.
 A closed-loop failure has two possible causes: the policy does not fit the demonstrations (a large error here,
 on the training store or on held-out demos), or it fits them and drifts off their distribution once its own
 actions choose what it sees next (a small error here and a low success rate). This separates the two; it runs
-no simulator. The sampling noise is seeded per window, so two policies meet the same noise schedule.
+no simulator. The sampling noise is seeded per window, so two policies on one device meet the same noise.
 """
 
 from __future__ import annotations
@@ -43,20 +43,26 @@ def open_loop_error(
     store,
     *,
     episodes: list[int] | None = None,
-    every: int = 6,
+    every: int | None = None,
     inference_steps: int | None = None,
     seed: int = 0,
 ) -> OpenLoopError:
-    """Every `every`-th window of the store's `episodes` (default all): the policy's Ta executed actions
-    against the stored ones (the same slice of the window that a rollout would execute)."""
+    """Every `every`-th window (default Ta: one per executed chunk) of the store's `episodes` (default all):
+    the policy's Ta executed actions against the stored ones (the slice of the window a rollout executes).
+    The policy is put in eval mode."""
     from gaudp.data import EpisodeStore, WindowDataset
 
     cfg = policy.cfg
+    every = cfg.n_action_steps if every is None else every
     if every < 1:
         raise BadInputError(f"expected >= 1, got {every}", field="every")
     if inference_steps is not None and cfg.head != "diffusion":
         raise BadInputError(
             f"{cfg.kind} expands its actions in one pass: it has no denoising steps", field="inference_steps"
+        )
+    if inference_steps is not None and not 1 <= inference_steps <= cfg.diffusion.num_train_timesteps:
+        raise BadInputError(
+            f"expected 1..{cfg.diffusion.num_train_timesteps}, got {inference_steps}", field="inference_steps"
         )
     store = store if isinstance(store, EpisodeStore) else EpisodeStore.open(store)
     if store.spec.num_arms != cfg.num_arms:

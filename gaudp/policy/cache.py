@@ -12,13 +12,15 @@ in RAM), and a resumed training skips the derivation (minutes for GauDP on the c
 (.pt) holds the frame keys, the feature name, shape and dtype; the raw features are in the .bin beside it.
 The pair is used only when every frame's key is in it, the .bin has exactly the recorded size, and the
 policy, run on a few of the frames now, gives back the stored features (a changed reconstructor or
-dispatch setting fails that check and both files are rebuilt).
+dispatch setting fails that check and both files are rebuilt). Under DDP only rank 0 keeps the files; the
+other ranks derive their features into memory.
 """
 
 from __future__ import annotations
 
 import hashlib
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -182,16 +184,19 @@ def _derive_to_file(
     that describes it. The old .pt is removed first, so a kill mid-way leaves no .pt describing a .bin it
     does not match."""
     path = Path(path)
-    for f in [path, *stale_temp_files(path), *stale_temp_files(_data_file(path))]:
+    data = _data_file(path)
+    for f in [path, data, *stale_temp_files(path), *stale_temp_files(data)]:  # no two .bin on disk at once
         f.unlink(missing_ok=True)
-    with atomic_path(_data_file(path)) as tmp:
+
+    def reserve_and_map(tmp: Path, shape: tuple[int, ...]) -> torch.Tensor:
+        # blocks reserved up front: a full disk is an OSError here, not a SIGBUS while writing through the map
+        with open(tmp, "r+b") as f:
+            os.posix_fallocate(f.fileno(), 0, math.prod(shape) * dtype.itemsize)
+        return _mapped(tmp, shape, dtype, shared=True)
+
+    with atomic_path(data) as tmp:
         name, feats = _derive(
-            policy,
-            frames,
-            batch_frames,
-            dtype,
-            progress,
-            lambda shape: _mapped(tmp, shape, dtype, shared=True),
+            policy, frames, batch_frames, dtype, progress, lambda shape: reserve_and_map(tmp, shape)
         )
     digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
     with atomic_path(path) as tmp:

@@ -10,7 +10,7 @@ and the passes that take it add only the step parts (the FiLM layers read most o
 batch 1). Training keeps the single fused Linear.
 At batch 1 PyTorch sends these short convolutions to its native kernel, 4-7x slower than the same product as
 one matmul (256 channels, length 2: 456 vs 100 us on this CPU), so `Conv1d` runs them as im2col + addmm
-whenever no gradient is taken; training keeps PyTorch's convolution.
+on CPU whenever no gradient is taken; training, and any GPU, keep PyTorch's convolution.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from gaudp.errors import BadInputError
 from gaudp.policy.config import UnetConfig
 
 
@@ -38,13 +39,16 @@ class SinusoidalPosEmb(nn.Module):
 
 
 class Conv1d(nn.Conv1d):
-    """nn.Conv1d (same parameters and state dict) that, without autograd, computes as im2col + addmm."""
+    """nn.Conv1d (same parameters and state dict) that, without autograd on CPU, computes as im2col + addmm."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if (
             torch.is_grad_enabled()
+            or x.device.type != "cpu"  # measured on CPU only; cuDNN's kernels (and TF32) stay on GPUs
+            or x.dim() != 3
             or self.groups != 1
             or self.dilation != (1,)
+            or isinstance(self.padding, str)
             or self.padding_mode != "zeros"
         ):
             return super().forward(x)
@@ -150,16 +154,16 @@ class ConditionalUnet1D(nn.Module):
         self.final = nn.Sequential(Conv1dBlock(d0, d0, k, g), Conv1d(d0, action_dim, 1))
 
     def film_cache(self, global_cond: torch.Tensor) -> FilmCache:
-        """The FiLM layers' global parts for global_cond (B, G), for the passes of one sampling run."""
+        """The FiLM layers' global parts for global_cond (B, G), for the passes of one sampling run. Each
+        layer's global columns are used in place (a slice): stacking them would copy most of the UNet."""
         blocks = [m for m in self.modules() if isinstance(m, CondResBlock1D)]
         linears = [b.cond_encoder[1] for b in blocks]
         ds = self.step_embed_dim
-        weight = torch.cat([lin.weight for lin in linears])  # (sum F, Ds + G)
-        bias = torch.cat([lin.bias for lin in linears])
+        g = F.mish(global_cond)
         return FilmCache(
             blocks=blocks,
-            step_weight=weight[:, :ds].contiguous(),
-            global_film=torch.addmm(bias, F.mish(global_cond), weight[:, ds:].T),
+            step_weight=torch.cat([lin.weight[:, :ds] for lin in linears]),  # (sum F, Ds): small
+            global_film=torch.cat([F.linear(g, lin.weight[:, ds:], lin.bias) for lin in linears], dim=1),
             sizes=[lin.out_features for lin in linears],
         )
 
@@ -177,6 +181,8 @@ class ConditionalUnet1D(nn.Module):
             t = t[None]
         t = t.expand(sample.shape[0])
         step = self.step_encoder(t)
+        if film_cache is None and global_cond is None:
+            raise BadInputError("ConditionalUnet1D: pass global_cond (B, G) or a film_cache made from it")
         if film_cache is not None:
             films = film_cache.films(step)
             film = films.__getitem__

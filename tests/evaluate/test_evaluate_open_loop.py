@@ -71,3 +71,6 @@ def test_training_lowers_the_open_loop_error_and_the_cli_reports_it(tmp_path):
     assert bad.exit_code != 0 and "--episode" in bad.output and "episodes 0..2" in bad.output
     with pytest.raises(BadInputError, match="no denoising steps"):
         open_loop_error(untrained, store, inference_steps=10)
+    other = smooth_store(tmp_path / "other", task="PlaceFood-rf", episodes=1)  # same arm count, other task
+    wrong = CliRunner().invoke(app, ["open-loop", "--ckpt", str(tmp_path / "run"), "--data", str(other.path)])
+    assert wrong.exit_code != 0 and "PlaceFood-rf" in wrong.output

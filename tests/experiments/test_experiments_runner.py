@@ -171,7 +171,6 @@ def _children_of(pid: int) -> list[int]:
     return [int(x) for x in out]
 
 
-@pytest.mark.slow
 def test_a_ready_eval_runs_before_a_ready_training(tmp_path):
     """Finishing a cell comes first: its results are committed before a stop could cost them."""
     plan = load_plan(_write_plan(tmp_path, TINY_PLAN.replace('["dp", "gaudp"]', '["gaudp", "dp"]')))
@@ -187,6 +186,7 @@ def test_a_ready_eval_runs_before_a_ready_training(tmp_path):
     assert [s.job.id for s in runner.ready()] == ["eval/LiftBarrier-rf/dp", "train/LiftBarrier-rf/gaudp"]
 
 
+@pytest.mark.slow
 def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     plan_path = _write_plan(tmp_path)
     workdir, results = tmp_path / "w", tmp_path / "results"

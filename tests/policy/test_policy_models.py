@@ -72,6 +72,10 @@ def test_unet_film_cache_matches_the_fused_conditioning():
     want = unet(x, t, g)
     cache = unet.film_cache(g)
     torch.testing.assert_close(unet(x, t, film_cache=cache), want, rtol=1e-5, atol=1e-5)
+    with torch.no_grad():  # sampling's path: the cache and the im2col convolutions together
+        torch.testing.assert_close(unet(x, t, film_cache=unet.film_cache(g)), want, rtol=1e-5, atol=1e-5)
+    with pytest.raises(BadInputError, match="global_cond"):
+        unet(x, t)
     other = unet.film_cache(torch.randn(3, 40))
     assert not torch.allclose(
         unet(x, t, film_cache=other), want, atol=1e-3

@@ -120,8 +120,16 @@ def open_loop_cmd(
     ckpt: Path = typer.Option(..., "--ckpt", help="policy checkpoint dir or run dir"),
     data: Path = typer.Option(..., "--data", help="an episode store: the training store or held-out demos"),
     episodes: list[int] = typer.Option(None, "--episode", help="episode index to use (repeat; default all)"),
-    every: int = typer.Option(6, "--every", help="use every N-th window (6 = one per executed chunk)"),
+    every: int = typer.Option(
+        None, "--every", help="use every N-th window (default Ta: one per executed chunk)"
+    ),
     inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
+    recon: Path = typer.Option(
+        None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"
+    ),
+    recon_dtype: str = typer.Option(
+        "auto", "--recon-dtype", help="GauDP reconstructor blocks: auto (as eval) | float32 | bfloat16"
+    ),
     out: Path = typer.Option(None, "--out", help="also write the numbers as JSON here"),
     device: Device = "auto",
     threads: Threads = 1,
@@ -129,15 +137,18 @@ def open_loop_cmd(
     """Open-loop action error on stored demos: fit (or generalisation) apart from closed-loop drift."""
     import torch
 
+    from gaudp.data import EpisodeStore
+    from gaudp.evaluate.eval import load_eval_policy
     from gaudp.evaluate.open_loop import open_loop_error
     from gaudp.io import atomic_write_json
-    from gaudp.policy.checkpoint import load_policy
-    from gaudp.training import resolve_device
 
     torch.set_num_threads(threads)
-    policy, _ = load_policy(ckpt, device=resolve_device(device))
+    store = EpisodeStore.open(data)
+    policy, _, _ = load_eval_policy(
+        ckpt, store.spec.task, device, recon, recon_dtype
+    )  # the way eval loads it
     err = open_loop_error(
-        policy, data, episodes=episodes or None, every=every, inference_steps=inference_steps
+        policy, store, episodes=episodes or None, every=every, inference_steps=inference_steps
     )
     arms = ", ".join(f"{j:.4f}" for j in err.joint_rad_per_arm)
     typer.echo(
