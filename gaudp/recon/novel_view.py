@@ -77,10 +77,13 @@ def _novel_pose(task: str, yaw_deg: float):
     import sapien
 
     from gaudp.sim import TASKS
-    from gaudp.sim.base import camera_pose, yaw_quat
+    from gaudp.sim.base import camera_pose, sp, yaw_quat
 
     spec = next(c for c in TASKS[task].cameras if c.uid == GLOBAL_CAMERA)
-    return sapien.Pose(q=yaw_quat(math.radians(yaw_deg))) * camera_pose(spec)
+    pose = camera_pose(spec)
+    if not isinstance(pose, sapien.Pose):  # an eye / target camera is a batched ManiSkill Pose (look_at)
+        pose = sp(pose)
+    return sapien.Pose(q=yaw_quat(math.radians(yaw_deg))) * pose
 
 
 def render_novel_views(store, wanted: dict[int, list[int]], yaw_deg: float = NOVEL_YAW_DEG) -> NovelFrames:

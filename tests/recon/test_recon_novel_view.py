@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gaudp.recon.novel_view import GLOBAL_CAMERA, NOVEL_YAW_DEG, orbit_about_vertical
+from gaudp.sim import TASKS
 
 
 def _global_pose() -> np.ndarray:
@@ -133,3 +134,14 @@ def test_replayed_episode_renders_the_novel_camera_and_compare_reports_it(tmp_pa
     assert (
         "Novel camera: head_camera_global orbited by 30 deg" in (tmp_path / "cmp" / "compare.md").read_text()
     )
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_every_task_has_a_novel_camera_pose(task):
+    """The novel camera is the global one turned about the world's vertical axis (look_at specs included)."""
+    from gaudp.recon.novel_view import _novel_pose
+
+    turned, base = _novel_pose(task, 30.0), _novel_pose(task, 0.0)
+    assert np.isclose(turned.p[2], base.p[2]) and np.isclose(np.hypot(*turned.p[:2]), np.hypot(*base.p[:2]))
+    angle = math.atan2(turned.p[1], turned.p[0]) - math.atan2(base.p[1], base.p[0])
+    assert np.isclose((math.degrees(angle) + 180) % 360 - 180, 30.0, atol=1e-4)
