@@ -9,6 +9,7 @@ the library's list reaches every command. A command gives its own default in its
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Annotated, Literal
 
 import typer
@@ -40,3 +41,16 @@ Task = Annotated[
     str, typer.Option("--task", help="task id, e.g. LiftBarrier-rf (`gaudp-workbench tasks` lists them)")
 ]
 Policy = Annotated[PolicyKind, typer.Option("--policy", help="policy kind (`gaudp-workbench variants`)")]
+
+Recon = Annotated[
+    Path | None, typer.Option("--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)")
+]
+ReconDtype = Annotated[
+    str,
+    typer.Option(
+        "--recon-dtype", help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16"
+    ),
+]
+InferenceSteps = Annotated[
+    int | None, typer.Option("--inference-steps", help="diffusion denoising steps override")
+]

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from workbench.options import Device, Progress, Task, Threads
+from workbench.options import Device, InferenceSteps, Progress, Recon, ReconDtype, Task, Threads
 
 
 def write_episode_files(record, stem: Path) -> list[str]:
@@ -44,9 +44,7 @@ def eval_cmd(
     source: str = typer.Option(
         "policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"
     ),
-    recon: Path = typer.Option(
-        None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"
-    ),
+    recon: Recon = None,
     max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
     profile: str = typer.Option(
         None, "--profile", help="render profile (default: the checkpoint's, else fast)"
@@ -54,14 +52,10 @@ def eval_cmd(
     success_check: str = typer.Option(
         "step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"
     ),
-    inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
+    inference_steps: InferenceSteps = None,
     train_data: Path = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
     threads: Threads = 1,
-    recon_dtype: str = typer.Option(
-        "auto",
-        "--recon-dtype",
-        help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16",
-    ),
+    recon_dtype: ReconDtype = "auto",
     progress: Progress = True,
 ) -> None:
     """Evaluate a policy (or the expert / do-nothing baselines) in closed loop; writes results.json and .md."""
@@ -123,13 +117,9 @@ def open_loop_cmd(
     every: int = typer.Option(
         None, "--every", help="use every N-th window (default Ta: one per executed chunk)"
     ),
-    inference_steps: int = typer.Option(None, "--inference-steps", help="diffusion denoising steps override"),
-    recon: Path = typer.Option(
-        None, "--recon", help="GauDP reconstructor checkpoint (default: the one in the meta)"
-    ),
-    recon_dtype: str = typer.Option(
-        "auto", "--recon-dtype", help="GauDP reconstructor blocks: auto (as eval) | float32 | bfloat16"
-    ),
+    inference_steps: InferenceSteps = None,
+    recon: Recon = None,
+    recon_dtype: ReconDtype = "auto",
     out: Path = typer.Option(None, "--out", help="also write the numbers as JSON here"),
     device: Device = "auto",
     threads: Threads = 1,
