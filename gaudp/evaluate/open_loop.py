@@ -17,6 +17,7 @@ import torch
 from torch.utils.data import default_collate
 
 from gaudp.errors import BadInputError, MismatchError
+from gaudp.evaluate.sources import check_inference_steps
 from gaudp.types import ACTION, ARM_ACTION_DIM
 
 
@@ -56,14 +57,8 @@ def open_loop_error(
     every = cfg.n_action_steps if every is None else every
     if every < 1:
         raise BadInputError(f"expected >= 1, got {every}", field="every")
-    if inference_steps is not None and cfg.head != "diffusion":
-        raise BadInputError(
-            f"{cfg.kind} expands its actions in one pass: it has no denoising steps", field="inference_steps"
-        )
-    if inference_steps is not None and not 1 <= inference_steps <= cfg.diffusion.num_train_timesteps:
-        raise BadInputError(
-            f"expected 1..{cfg.diffusion.num_train_timesteps}, got {inference_steps}", field="inference_steps"
-        )
+    if inference_steps is not None:
+        inference_steps = check_inference_steps(cfg, inference_steps)
     store = store if isinstance(store, EpisodeStore) else EpisodeStore.open(store)
     if store.spec.num_arms != cfg.num_arms:
         raise MismatchError(

@@ -130,6 +130,20 @@ class ExpertReplaySource:
         return self._replay.act(obs)
 
 
+def check_inference_steps(cfg, n: int) -> int:
+    """A denoising-step override for the policy `cfg` describes: a diffusion head and 1..T steps."""
+    if cfg.head != "diffusion":
+        raise BadInputError(
+            f"{cfg.kind} expands its actions in one pass: it has no denoising steps", field="inference_steps"
+        )
+    n = int(n)
+    if not 1 <= n <= cfg.diffusion.num_train_timesteps:
+        raise BadInputError(
+            f"expected 1..{cfg.diffusion.num_train_timesteps}, got {n}", field="inference_steps"
+        )
+    return n
+
+
 class PolicySource:
     """A trained policy (diffusion or dense) in the loop through `select_action`: one call per Ta env steps.
 
@@ -163,18 +177,8 @@ class PolicySource:
         self.record_gaussians = (
             record_gaussians and self.cfg.uses_gaussians and policy.reconstructor is not None
         )
-        if num_inference_steps is not None and self.cfg.head != "diffusion":
-            raise BadInputError(
-                f"{self.cfg.kind} expands its actions in one pass: it has no denoising steps",
-                field="inference_steps",
-            )
         if num_inference_steps is not None:  # select_action has no such argument: the config is what it reads
-            n = int(num_inference_steps)
-            if not 1 <= n <= self.cfg.diffusion.num_train_timesteps:
-                raise BadInputError(
-                    f"expected 1..{self.cfg.diffusion.num_train_timesteps}, got {n}", field="inference_steps"
-                )
-            self.cfg.diffusion.num_inference_steps = n
+            self.cfg.diffusion.num_inference_steps = check_inference_steps(self.cfg, num_inference_steps)
         self._gen = torch.Generator()
         self._grip = np.full(self.cfg.num_arms, GRIPPER_OPEN)
         self._since_call = 0
