@@ -22,7 +22,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ from gaudp.errors import BadInputError, GaudpError, MismatchError
 from gaudp.evaluate.robustness import check_perturbations, make_perturbation
 from gaudp.evaluate.rollout import SUCCESS_CHECKS, RolloutConfig, rollout
 from gaudp.evaluate.stats import summarize_episodes
+from gaudp.evaluate.step_cap import capped_limit, check_step_cap, longest_demo
 from gaudp.io import (
     atomic_write_json,
     atomic_write_text,
@@ -55,6 +56,7 @@ RESUME_KEYS = (
     "ckpt",
     "robustness",
     "max_steps",
+    "step_cap",
     "success_check",
     "profile",
     "inference_steps",
@@ -76,6 +78,9 @@ class EvalConfig:
     robustness: tuple[str, ...] = ()
     device: str = "auto"
     max_steps: int | None = None
+    step_cap: float | None = (
+        None  # stop at ceil(step_cap x the longest training demo) (gaudp.evaluate.step_cap)
+    )
     profile: str | None = None
     success_check: str = "step"
     inference_steps: int | None = None
@@ -110,6 +115,7 @@ class EvalConfig:
             raise BadInputError(
                 f"expected a positive number of steps, got {self.max_steps}", field="max_steps"
             )
+        self.step_cap = check_step_cap(self.step_cap)
         if self.profile is not None:
             get_profile(self.profile)
         if self.threads < 1:
@@ -238,15 +244,13 @@ def build_source(spec: dict):
     )
 
 
-def training_seeds(
+def training_store(
     meta: dict, ckpt_dir: Path | None, train_data: str | os.PathLike | None = None
-) -> tuple[set[int] | None, str]:
-    """Seeds the policy was trained on, from meta ("train_seeds" or a "data" store path), the run's
-    config.json, or an explicit store; (None, "") when nothing records them."""
+) -> tuple[Any, str]:
+    """The policy's training store: an explicit one, else the path its checkpoint meta or run config.json
+    records; (None, "") when none of them opens."""
     from gaudp.data import EpisodeStore
 
-    if meta.get("train_seeds"):
-        return {int(s) for s in meta["train_seeds"]}, "checkpoint meta"
     cands = [train_data] if train_data else []
     for d in (meta.get("data"), meta.get("data_path"), meta.get("store")):
         if isinstance(d, dict):
@@ -267,11 +271,23 @@ def training_seeds(
                     cands.append(d)
     for c in cands:
         try:
-            store = EpisodeStore.open(c)
+            return EpisodeStore.open(c), str(c)
         except GaudpError:
             continue
-        return {int(e["seed"]) for e in store.episodes}, str(c)
     return None, ""
+
+
+def training_seeds(
+    meta: dict, ckpt_dir: Path | None, train_data: str | os.PathLike | None = None
+) -> tuple[set[int] | None, str]:
+    """Seeds the policy was trained on, from meta ("train_seeds" or a "data" store path), the run's
+    config.json, or an explicit store; (None, "") when nothing records them."""
+    if meta.get("train_seeds"):
+        return {int(s) for s in meta["train_seeds"]}, "checkpoint meta"
+    store, where = training_store(meta, ckpt_dir, train_data)
+    if store is None:
+        return None, ""
+    return {int(e["seed"]) for e in store.episodes}, where
 
 
 # ---------------------------------------------------------------------------------------------- JSONL
@@ -416,6 +432,7 @@ def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses
         "ckpt": str(Path(ckpt).resolve()) if ckpt else None,
         "robustness": list(cfg.robustness),
         "max_steps": cfg.max_steps,
+        "step_cap": cfg.step_cap,
         "success_check": cfg.success_check,
         "profile": profile,
         "inference_steps": cfg.inference_steps,
@@ -482,6 +499,25 @@ def evaluate(
                 )
     elif train_data is not None:
         raise BadInputError("only meaningful with --source policy", field="train_data")
+    longest = None
+    if cfg.step_cap is not None:
+        from gaudp.sim import check_task
+
+        if cfg.max_steps is not None:
+            raise BadInputError("give a step limit or a step cap, not both", field="step_cap")
+        store, where = training_store(meta, ckpt_dir, train_data) if source == "policy" else (None, "")
+        if store is None:
+            raise BadInputError(
+                "a step cap is a multiple of the policy's longest training demo: pass --train-data STORE",
+                field="step_cap",
+            )
+        longest = longest_demo(store.episodes, where)
+        limit = capped_limit(cfg.step_cap, longest, check_task(cfg.task).max_episode_steps)
+        cfg = replace(cfg, max_steps=limit)
+        notes.append(
+            f"step cap {cfg.step_cap:g} x the longest training demo ({longest} steps): "
+            + (f"episodes stop at {limit} steps" if limit else "at or above the task's limit, which stands")
+        )
     profile = cfg.profile or meta.get("profile") or meta.get("render_profile") or "fast"
     ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile, uses_reconstructor(meta))
     out.mkdir(parents=True, exist_ok=True)
@@ -542,6 +578,8 @@ def evaluate(
     if len(rows) != cfg.episodes:
         raise GaudpError(f"eval {out}: {len(rows)} of {cfg.episodes} episodes finished; rerun to resume")
     summary = build_summary(cfg, ident, rows, meta, ckpt_dir, notes, time.perf_counter() - t0)
+    if longest is not None:
+        summary["longest_demo"] = longest
     atomic_write_json(out / RESULTS_FILE, summary)
     atomic_write_text(out / RESULTS_MD, results_markdown(summary))
     return EvalReport(out=out, summary=summary, new_episodes=len(todo), warnings=notes)

@@ -124,6 +124,30 @@ def _success_table(
     return lines
 
 
+def step_cap_lines(results: list[dict]) -> list[str]:
+    """Which cells stopped their episodes short of the task's limit (a step cap), and how close each cell's
+    latest success came to its cap: successes crowding a cap would say the cap cost outcomes."""
+    capped = [r for r in results if r.get("step_cap") and r.get("max_steps")]
+    if not capped:
+        return []
+    lines = [
+        "Step caps: episodes stop at ceil(k x the longest training demo) where that is below the task's limit "
+        "(`gaudp.evaluate.step_cap`); the other cells ran to the task's limit.",
+        "",
+        "| task | method | k | longest demo | cap (task limit) | latest success step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in sorted(capped, key=lambda r: (TASK_ORDER.index(r["task"]), method_name(r))):
+        wins = [int(e["first_success_step"]) for e in _episodes(r) if e.get("success")]
+        latest = f"{max(wins)} ({100 * max(wins) / r['max_steps']:.0f}% of the cap)" if wins else "-"
+        limit = TASKS[r["task"]].max_episode_steps
+        lines.append(
+            f"| {r['task']} | {method_name(r)} | {r['step_cap']:g} | {r.get('longest_demo', '-')} | "
+            f"{r['max_steps']} ({limit}) | {latest} |"
+        )
+    return [*lines, ""]
+
+
 def _fmt_params(n: float | None) -> str:
     return "-" if n is None else f"{n / 1e6:.3f}M"
 
@@ -162,6 +186,7 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
             f"Ablations (paper ablation table + global vs local appendix){tag}", PAPER_ABLATION, rs, []
         )
         parts += [""]
+        parts += step_cap_lines(rs)
     results = [
         r for r in results if protocol_of(r) == ""
     ] or results  # efficiency and plot: the main protocol

@@ -205,20 +205,23 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     "--record",
                     "none",
                 ]
-                argv += [] if fixed else ["--train-data", str(store)]
+                # the plan's store: the seed-overlap check, and what a step cap is a multiple of (fixed
+                # checkpoints were trained on the same recipe's store)
+                argv += ["--train-data", str(store)] if not fixed or e.step_cap else []
                 steps = e.inference_steps.get(v.kind)
                 argv += ["--inference-steps", str(steps)] if steps else []
                 argv += ["--max-steps", str(e.max_steps)] if e.max_steps else []
+                argv += ["--step-cap", f"{e.step_cap:g}"] if e.step_cap else []
+                deps = list(train_deps) or ([f"collect/{task}"] if e.step_cap else [])
                 argv += [a for p in e.robustness for a in ("--robustness", p)]
                 jid = f"eval/{task}/{method}" + (f"@{e.name}" if e.name else "")
-                protocol = {
-                    "episodes": e.episodes,
-                    "seed_start": e.seed_start,
-                    "max_steps": e.max_steps or None,
-                }
+                protocol = {"episodes": e.episodes, "seed_start": e.seed_start}
+                protocol |= (
+                    {"step_cap": float(e.step_cap)} if e.step_cap else {"max_steps": e.max_steps or None}
+                )
                 protocol |= {"inference_steps": steps} if steps else {}
                 protocol |= {"robustness": list(e.robustness)} if e.robustness else {}
-                add(Job(jid, "eval", task, method, argv, list(train_deps), out=str(edir), protocol=protocol))
+                add(Job(jid, "eval", task, method, argv, deps, out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(r.checkpoints.get(task) or Path(x.out) / f"recon_{task}_{plan.preset}")
         if task not in r.checkpoints and any(method_variant(m).uses_gaussians for m in exported):

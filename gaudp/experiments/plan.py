@@ -80,7 +80,9 @@ class TrainStage:
 class EvalStage:
     """Closed-loop evaluation on seeds seed_start .. seed_start + episodes - 1, judged by the task's own
     success predicate. inference_steps: denoising steps per method kind (missing kind: the policy's own);
-    max_steps 0: the task's own limit; workers: processes per cell. name: empty for a plan's main
+    max_steps 0: the task's own limit; step_cap k > 0: episodes stop at ceil(k x the task's longest training
+    demo) where that is below its limit (gaudp.evaluate.step_cap; not with max_steps), and an evaluation
+    that ran to the task's limit stands for it; workers: processes per cell. name: empty for a plan's main
     protocol, else a suffix (results/<plan>/<task>/<method>@<name>) for a second protocol in `[[eval]]`.
     methods: the plan's methods this protocol evaluates (empty: all of them), so a costly protocol can
     measure a subset."""
@@ -90,6 +92,7 @@ class EvalStage:
     seed_start: int = 1000
     inference_steps: dict[str, int] = field(default_factory=dict)
     max_steps: int = 0
+    step_cap: float = 0.0
     workers: int = 1
     methods: list[str] = field(default_factory=list)
     robustness: list[str] = field(default_factory=list)
@@ -166,6 +169,7 @@ def method_variant(method: str):
 def load_plan(path: str | os.PathLike) -> Plan:
     """Read and validate a plan file; every problem is one line naming the file and the field."""
     from gaudp.evaluate.robustness import check_perturbations
+    from gaudp.evaluate.step_cap import check_step_cap
     from gaudp.sim import check_task
     from gaudp.sim.spec import expert_seed_budget
 
@@ -209,6 +213,13 @@ def load_plan(path: str | os.PathLike) -> Plan:
             e.robustness = list(check_perturbations(e.robustness))
         except BadInputError as err:
             raise BadInputError(f"{path} [eval {e.name or 'main'}]: {err}") from None
+        if e.step_cap and e.max_steps:
+            raise BadInputError(f"{path} [eval {e.name or 'main'}]: give max_steps or step_cap, not both")
+        if e.step_cap:
+            try:
+                check_step_cap(e.step_cap)
+            except BadInputError as err:
+                raise BadInputError(f"{path} [eval {e.name or 'main'}] step_cap: {err}") from None
         if e.robustness and not e.name:
             raise BadInputError(f"{path} [eval]: a perturbed protocol (robustness) needs a name")
     names = [e.name for e in plan.eval]

@@ -234,7 +234,8 @@ class Runner:
 
     def _published(self, job: Job) -> bool:
         """An eval whose result files are committed under results/ with the same protocol (episodes, seeds,
-        denoising steps, step cap) is done, whatever the work directory holds; an export is done when its
+        denoising steps, step limit or cap; an uncapped eval stands for a capped one) is done, whatever the
+        work directory holds; an export is done when its
         checkpoint is in place."""
         if job.stage == "export":
             return _export_in_place(job.out)
@@ -249,7 +250,10 @@ class Runner:
         if not res.exists() or not (res.parent / "episodes.jsonl").exists():
             return False
         r = _read_json(res)
-        return r.get("task") == job.task and all(r.get(k) == v for k, v in job.protocol.items())
+        want = dict(job.protocol)
+        if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
+            del want["step_cap"]  # ran to the task's own limit: the capped outcomes and more
+        return r.get("task") == job.task and all(r.get(k) == v for k, v in want.items())
 
     # -- queries ----------------------------------------------------------------------------------
     def ready(self) -> list[JobState]:

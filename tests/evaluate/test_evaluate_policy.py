@@ -274,3 +274,28 @@ def test_eval_identity_records_the_resolved_reconstructor_dtype() -> None:
     assert (
         _identity(EvalConfig(device="cpu"), "policy", None, "fast")["recon_dtype"] is None
     )  # DP, DP3, no_gaussian
+
+
+def test_step_cap_stops_episodes_at_a_multiple_of_the_longest_training_demo(tmp_path: Path) -> None:
+    """--step-cap 2 over a store whose longest demo has 3 steps: every episode stops at step 6 (well inside
+    LiftBarrier-rf's 500), results.json records the cap and what it was derived from, and a resume under
+    another cap or beside --max-steps is refused."""
+    from gaudp.errors import BadInputError, MismatchError
+    from gaudp.evaluate.eval import EvalConfig, evaluate
+    from tests.helpers.store import synthetic_store
+
+    ckpt = save_tiny(tmp_path / "ckpt")
+    store = synthetic_store(tmp_path / "store", T=3, episodes=2).path
+    cfg = EvalConfig(task=TASK, episodes=1, record="none", device="cpu", step_cap=2)
+    rep = evaluate(cfg, tmp_path / "ev", ckpt=ckpt, train_data=store, progress=False)
+    s = rep.summary
+    assert (s["step_cap"], s["longest_demo"], s["max_steps"]) == (2.0, 3, 6)
+    row = json.loads((tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()[0])
+    assert row["steps"] == 6 and not row["success"]
+    assert any("episodes stop at 6 steps" in n for n in rep.warnings)
+    with pytest.raises(MismatchError, match="step_cap"):
+        evaluate(dataclasses.replace(cfg, step_cap=3), tmp_path / "ev", ckpt=ckpt, train_data=store)
+    with pytest.raises(BadInputError, match="not both"):
+        evaluate(dataclasses.replace(cfg, max_steps=5), tmp_path / "ev2", ckpt=ckpt, train_data=store)
+    with pytest.raises(BadInputError, match="longest demo >= 1"):
+        EvalConfig(task=TASK, step_cap=0.5)

@@ -143,3 +143,24 @@ def test_robustness_plot_needs_perturbed_results(tmp_path):
     robust = {**_result("dp", "none", 35, 50, "perturbed"), "robustness": ["lighting", "distractors"]}
     png = robustness_plot([clean, {**robust, "path": str(tmp_path)}], tmp_path / "r.png")
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_capped_cells_are_listed_with_their_latest_success(tmp_path):
+    """A cell that stopped its episodes at a step cap is named under the table, with its cap, the task's own
+    limit and its latest success step; a cell that ran to the limit is not."""
+    import json
+
+    capped = _result("dp", "none", 2, 3) | {
+        "task": "CameraAlignment-rf",
+        "step_cap": 4.0,
+        "longest_demo": 129,
+        "max_steps": 516,
+        "path": str(tmp_path),
+    }
+    rows = [(1000, True, 120), (1001, False, None), (1002, True, 387)]
+    (tmp_path / "episodes.jsonl").write_text(
+        "".join(json.dumps({"seed": s, "success": w, "first_success_step": k}) + "\n" for s, w, k in rows)
+    )
+    md = build_tables([capped, _result("gaudp", "none", 97, 100)])
+    assert "| CameraAlignment-rf | DP | 4 | 129 | 516 (1500) | 387 (75% of the cap) |" in md
+    assert md.count("| LiftBarrier-rf |") == 0

@@ -87,6 +87,8 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ("max_steps = 12", 'max_steps = 12\nname = "p"\nrobustness = ["fog"]', "fog"),
         ("max_steps = 12", 'max_steps = 12\nrobustness = ["lighting"]', "needs a name"),
         ("steps = 0", 'steps = 0\ncheckpoints = { "PlaceFood-rf" = "x" }', "PlaceFood-rf"),
+        ("max_steps = 12", "max_steps = 12\nstep_cap = 4", "not both"),
+        ("max_steps = 12", "step_cap = 0.5", "step_cap"),
         ("steps = 0", 'steps = 0\ncompare_to = "x"\nheldout_seed_start = 995', "heldout_seed_start"),
     ],
 )
@@ -129,6 +131,29 @@ def test_ablation_plan_reuses_cpu_mains_stores_and_reconstructors():
     )
     assert "train/LiftBarrier-rf/gaudp/unify_coords" not in aj  # shipped
     assert {aj[j].protocol["episodes"] for j in aj if j.startswith("eval/")} == {50}
+
+
+def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_path):
+    """A capped eval job passes the cap and the plan's store (what the cap is a multiple of); a committed
+    result stands for it when it ran under the same cap or to the task's own limit, not under another cap or
+    a fixed step limit."""
+    plan = load_plan(_write_plan(tmp_path, TINY_PLAN.replace("max_steps = 12", "step_cap = 4")))
+    job = build_jobs(plan, tmp_path / "w")["eval/LiftBarrier-rf/dp"]
+    assert job.argv[job.argv.index("--step-cap") + 1] == "4"
+    assert job.argv[job.argv.index("--train-data") + 1] == str(tmp_path / "w" / "data" / "LiftBarrier-rf")
+    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
+    res.mkdir(parents=True)
+    (res / "episodes.jsonl").write_text("")
+    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000}
+    for fields, done in (
+        ({"step_cap": 4.0, "max_steps": 440}, True),
+        ({"step_cap": None, "max_steps": None}, True),
+        ({"step_cap": 3.0, "max_steps": 330}, False),
+        ({"max_steps": 440}, False),
+    ):
+        (res / "results.json").write_text(json.dumps(base | fields))
+        state = Runner(plan, tmp_path / "w", tmp_path / "results").states["eval/LiftBarrier-rf/dp"]
+        assert (state.status == "done") is done, fields
 
 
 def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):

@@ -46,6 +46,13 @@ def eval_cmd(
     ),
     recon: Recon = None,
     max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
+    step_cap: float = typer.Option(
+        None,
+        "--step-cap",
+        help="stop episodes at ceil(K x the longest training demo) where below the task's limit (needs the "
+        "training store: --train-data or the checkpoint's recorded one)",
+        metavar="K",
+    ),
     profile: str = typer.Option(
         None, "--profile", help="render profile (default: the checkpoint's, else fast)"
     ),
@@ -53,7 +60,9 @@ def eval_cmd(
         "step", "--success-check", help="step | chunk (RoboFactory checks per chunk)"
     ),
     inference_steps: InferenceSteps = None,
-    train_data: Path = typer.Option(None, "--train-data", help="training store, to warn about seed overlap"),
+    train_data: Path = typer.Option(
+        None, "--train-data", help="training store: seed-overlap warning, --step-cap"
+    ),
     threads: Threads = 1,
     recon_dtype: ReconDtype = "auto",
     progress: Progress = True,
@@ -70,6 +79,7 @@ def eval_cmd(
         robustness=tuple(robustness or ()),
         device=device,
         max_steps=max_steps,
+        step_cap=step_cap,
         profile=profile,
         success_check=success_check,
         inference_steps=inference_steps,
