@@ -166,7 +166,8 @@ def _data_file(path: str | Path) -> Path:
 
 
 def _mapped(path: Path, shape: tuple[int, ...], dtype, shared: bool) -> torch.Tensor:
-    """The raw file as a (shape) tensor through a memory map (MAP_SHARED when shared: writes go to the file)."""
+    """The raw file as a (shape) tensor through a memory map: MAP_SHARED when shared (writes go to the file),
+    else MAP_PRIVATE (pages still read from the file and droppable; a write copies its page, the file stays)."""
     n = math.prod(shape)
     return torch.from_file(str(path), shared=shared, size=n, dtype=dtype).view(shape)
 
@@ -198,6 +199,9 @@ def _derive_to_file(
         name, feats = _derive(
             policy, frames, batch_frames, dtype, progress, lambda shape: reserve_and_map(tmp, shape)
         )
+    shape = tuple(feats.shape)
+    del feats  # the writable map of the temp file; training reads a private map of the finished one
+    feats = _mapped(data, shape, dtype, shared=False)
     digests = torch.frombuffer(bytearray(b"".join(keys)), dtype=torch.uint8).view(len(keys), -1)
     with atomic_path(path) as tmp:
         torch.save({"keys": digests, "name": name, "shape": list(feats.shape), "dtype": str(dtype)}, tmp)
@@ -222,7 +226,7 @@ def _load_cache_file(
         if blob["dtype"] != str(dtype) or data.stat().st_size != math.prod(shape) * dtype.itemsize:
             return None  # another dtype, or a .bin that is not the one described
         stored = [bytes(k) for k in blob["keys"].numpy()]
-        features = _mapped(data, shape, dtype, shared=True)  # nothing writes to it; its size is checked
+        features = _mapped(data, shape, dtype, shared=False)  # its size is checked above
         if stored != keys:  # other frames, or the same in another order: gather (a copy in memory)
             row = {k: i for i, k in enumerate(stored)}
             features = features[[row[k] for k in keys]]

@@ -7,6 +7,7 @@ import json
 import os
 import shutil
 import socket
+from pathlib import Path
 
 import pytest
 import torch
@@ -228,9 +229,15 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     path = tmp_path / "derived_inputs.pt"
     first = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert path.is_file()
-    # the features are a memory map of the .bin beside it (its temp name while it was written), not memory
-    assert first.features.untyped_storage().filename is not None
-    assert (tmp_path / "derived_inputs.bin").stat().st_size == first.features.numel() * 4
+    # the features are a private memory map of the .bin beside it, not process memory: the file is mapped,
+    # and a write to the features stays in this process
+    bin_file = tmp_path / "derived_inputs.bin"
+    assert bin_file.stat().st_size == first.features.numel() * 4
+    assert str(bin_file) in Path("/proc/self/maps").read_text()
+    on_disk, row = bin_file.read_bytes(), first.features[0].clone()
+    first.features[0].add_(1.0)
+    assert bin_file.read_bytes() == on_disk
+    first.features[0].copy_(row)
 
     calls = []
     derive = policy.derived_inputs
@@ -238,7 +245,7 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     again = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert sum(calls) == 2 < first.num_frames  # only the check frames were derived
     assert torch.equal(again.features, first.features)
-    assert again.features.untyped_storage().filename == str(tmp_path / "derived_inputs.bin")
+    assert str(bin_file) in Path("/proc/self/maps").read_text()
 
     with torch.no_grad():  # another reconstructor: the stored grids no longer match it
         next(policy.reconstructor.parameters()).add_(0.5)
