@@ -88,7 +88,8 @@ def open_loop_error(
         for i in range(0, len(ds), every):
             batch = default_collate([ds[i]])
             obs = {k: v.to(dev) for k, v in batch.items() if k != ACTION}
-            g = torch.Generator(device=dev).manual_seed(seed * 1_000_003 + i)
+            # on the CPU whatever the policy's device (as PolicySource's): the same noise on CPU and GPU
+            g = torch.Generator().manual_seed(seed * 1_000_003 + i)
             kwargs = {"num_inference_steps": inference_steps} if cfg.head == "diffusion" else {}
             pred = policy.predict_chunk(obs, g, **kwargs).float().cpu()  # (1, Ta, A*8)
             want = batch[ACTION][:, start : start + ta].float()
