@@ -247,11 +247,16 @@ def build_source(spec: dict):
 def training_store(
     meta: dict, ckpt_dir: Path | None, train_data: str | os.PathLike | None = None
 ) -> tuple[Any, str]:
-    """The policy's training store: an explicit one, else the path its checkpoint meta or run config.json
-    records; (None, "") when none of them opens."""
+    """The policy's training store: an explicit one (which must open), else the path its checkpoint meta or
+    run config.json records; (None, "") when none of those opens."""
     from gaudp.data import EpisodeStore
 
-    cands = [train_data] if train_data else []
+    if train_data:
+        try:
+            return EpisodeStore.open(train_data), str(train_data)
+        except GaudpError as e:
+            raise BadInputError(f"--train-data {train_data}: {e}", field="train_data") from None
+    cands = []
     for d in (meta.get("data"), meta.get("data_path"), meta.get("store")):
         if isinstance(d, dict):
             d = d.get("path")
@@ -505,13 +510,19 @@ def evaluate(
 
         if cfg.max_steps is not None:
             raise BadInputError("give a step limit or a step cap, not both", field="step_cap")
-        store, where = training_store(meta, ckpt_dir, train_data) if source == "policy" else (None, "")
+        if source != "policy":
+            raise BadInputError("a step cap is a multiple of a policy's training demos", field="step_cap")
+        store, cap_store = training_store(meta, ckpt_dir, train_data)
         if store is None:
             raise BadInputError(
                 "a step cap is a multiple of the policy's longest training demo: pass --train-data STORE",
                 field="step_cap",
             )
-        longest = longest_demo(store.episodes, where)
+        if store.spec.task != cfg.task:
+            raise BadInputError(
+                f"{cap_store}: a store of {store.spec.task}, not of {cfg.task}", field="train_data"
+            )
+        longest = longest_demo(store.episodes, cap_store)
         limit = capped_limit(cfg.step_cap, longest, check_task(cfg.task).max_episode_steps)
         cfg = replace(cfg, max_steps=limit)
         notes.append(
@@ -579,7 +590,7 @@ def evaluate(
         raise GaudpError(f"eval {out}: {len(rows)} of {cfg.episodes} episodes finished; rerun to resume")
     summary = build_summary(cfg, ident, rows, meta, ckpt_dir, notes, time.perf_counter() - t0)
     if longest is not None:
-        summary["longest_demo"] = longest
+        summary |= {"longest_demo": longest, "step_cap_store": cap_store}
     atomic_write_json(out / RESULTS_FILE, summary)
     atomic_write_text(out / RESULTS_MD, results_markdown(summary))
     return EvalReport(out=out, summary=summary, new_episodes=len(todo), warnings=notes)

@@ -14,6 +14,7 @@ checked against evaluations that ran to the task's limit.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 
 from gaudp.errors import BadInputError
 
@@ -37,11 +38,12 @@ def longest_demo(episodes: list[dict], where: str) -> int:
 
 def capped_limit(step_cap: float, longest: int, task_limit: int) -> int | None:
     """ceil(step_cap x longest) when it is below the task's limit, else None (the task's own limit)."""
-    cap = math.ceil(step_cap * longest)
+    cap = math.ceil(Fraction(str(step_cap)) * longest)  # exact: 1.1 x 100 is 110, not 111
     return cap if cap < task_limit else None
 
 
 def outcomes_kept(episodes: list[dict], max_steps: int) -> bool:
     """Whether stopping these episodes at `max_steps` would leave every outcome as it is: every success came
-    at a step index below the cap (an episode of max_steps steps runs steps 0 .. max_steps - 1)."""
+    at a step index below the cap (an episode of max_steps steps runs steps 0 .. max_steps - 1). For the
+    "step" success check, where an episode succeeds at its first successful step; "chunk" counts it later."""
     return all(int(e["first_success_step"]) < max_steps for e in episodes if e.get("success"))

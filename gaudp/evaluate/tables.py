@@ -139,7 +139,8 @@ def step_cap_lines(results: list[dict]) -> list[str]:
     ]
     for r in sorted(capped, key=lambda r: (TASK_ORDER.index(r["task"]), method_name(r))):
         wins = [int(e["first_success_step"]) for e in _episodes(r) if e.get("success")]
-        latest = f"{max(wins)} ({100 * max(wins) / r['max_steps']:.0f}% of the cap)" if wins else "-"
+        # step index k is the (k + 1)-th step of the cap's max_steps
+        latest = f"{max(wins)} ({100 * (max(wins) + 1) / r['max_steps']:.0f}% of the cap)" if wins else "-"
         limit = TASKS[r["task"]].max_episode_steps
         lines.append(
             f"| {r['task']} | {method_name(r)} | {r['step_cap']:g} | {r.get('longest_demo', '-')} | "

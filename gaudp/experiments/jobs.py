@@ -211,7 +211,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 steps = e.inference_steps.get(v.kind)
                 argv += ["--inference-steps", str(steps)] if steps else []
                 argv += ["--max-steps", str(e.max_steps)] if e.max_steps else []
-                argv += ["--step-cap", f"{e.step_cap:g}"] if e.step_cap else []
+                argv += ["--step-cap", repr(float(e.step_cap))] if e.step_cap else []  # exact
                 deps = list(train_deps) or ([f"collect/{task}"] if e.step_cap else [])
                 argv += [a for p in e.robustness for a in ("--robustness", p)]
                 jid = f"eval/{task}/{method}" + (f"@{e.name}" if e.name else "")

@@ -215,7 +215,7 @@ class Runner:
                 st.status, st.published = "done", True
         # only what an unfinished cell (eval, export, or a job --only names) waits for runs: on a fresh
         # machine (no work directory) the committed cells stay done and their stores and trainings are not
-        # rebuilt, and a cell with a fixed checkpoint needs no store at all
+        # rebuilt, and a cell with a fixed checkpoint needs no store (unless a step cap is derived from it)
         explicit = {jid for jid, j in self.all_jobs.items() if only is not None and only(j)}
         needed: set[str] = set()
         stack = [
@@ -253,7 +253,30 @@ class Runner:
         want = dict(job.protocol)
         if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
             del want["step_cap"]  # ran to the task's own limit: the capped outcomes and more
+            self._warn_if_cap_changes_outcomes(job, res.parent)
         return r.get("task") == job.task and all(r.get(k) == v for k, v in want.items())
+
+    def _warn_if_cap_changes_outcomes(self, job: Job, cell: Path) -> None:
+        """An uncapped result standing for a capped protocol: say so when its store is here to give the cap
+        and a success came at or after it (the cell's rate is then the uncapped one, above the capped)."""
+        from gaudp.data import EpisodeStore
+        from gaudp.errors import GaudpError
+        from gaudp.evaluate.eval import read_results
+        from gaudp.evaluate.step_cap import capped_limit, longest_demo, outcomes_kept
+        from gaudp.sim import check_task
+
+        store = self.workdir / "data" / job.task
+        try:
+            longest = longest_demo(EpisodeStore.open(store).episodes, str(store))
+        except GaudpError:
+            return  # no store on this machine: nothing to derive the cap from
+        cap = capped_limit(job.protocol["step_cap"], longest, check_task(job.task).max_episode_steps)
+        if cap is not None and not outcomes_kept(read_results(cell / "episodes.jsonl")[0], cap):
+            print(
+                f"warning: {job.id}: the committed result ran to the task's limit and has successes at or "
+                f"after the {cap}-step cap; it stands with its uncapped rate",
+                file=sys.stderr,
+            )
 
     # -- queries ----------------------------------------------------------------------------------
     def ready(self) -> list[JobState]:

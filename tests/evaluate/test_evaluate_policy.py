@@ -293,9 +293,17 @@ def test_step_cap_stops_episodes_at_a_multiple_of_the_longest_training_demo(tmp_
     row = json.loads((tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()[0])
     assert row["steps"] == 6 and not row["success"]
     assert any("episodes stop at 6 steps" in n for n in rep.warnings)
-    with pytest.raises(MismatchError, match="step_cap"):
+    with pytest.raises(MismatchError, match="max_steps=6, this run has 9"):
         evaluate(dataclasses.replace(cfg, step_cap=3), tmp_path / "ev", ckpt=ckpt, train_data=store)
+    with pytest.raises(MismatchError, match="step_cap=2.0, this run has 1.9"):  # the same 6 steps
+        evaluate(dataclasses.replace(cfg, step_cap=1.9), tmp_path / "ev", ckpt=ckpt, train_data=store)
     with pytest.raises(BadInputError, match="not both"):
         evaluate(dataclasses.replace(cfg, max_steps=5), tmp_path / "ev2", ckpt=ckpt, train_data=store)
     with pytest.raises(BadInputError, match="longest demo >= 1"):
         EvalConfig(task=TASK, step_cap=0.5)
+    with pytest.raises(BadInputError, match="--train-data .*nowhere"):
+        evaluate(cfg, tmp_path / "ev3", ckpt=ckpt, train_data=tmp_path / "nowhere")
+    other = synthetic_store(tmp_path / "other", task="TwoRobotsStackCube-rf", T=3, episodes=1).path
+    with pytest.raises(BadInputError, match="a store of TwoRobotsStackCube-rf, not of LiftBarrier-rf"):
+        evaluate(cfg, tmp_path / "ev4", ckpt=ckpt, train_data=other)
+    assert not (tmp_path / "ev2").exists() and not (tmp_path / "ev3").exists()

@@ -12,6 +12,7 @@ def test_the_cap_is_a_multiple_of_the_longest_demo_below_the_task_limit():
     assert capped_limit(4, 129, 1500) == 516  # CameraAlignment-rf: demos of at most 129 steps
     assert capped_limit(4, 243, 1500) == 972  # TakePhoto-rf
     assert capped_limit(2.5, 101, 1500) == 253  # rounded up: never below k demos
+    assert capped_limit(1.1, 100, 1500) == 110  # exact decimal arithmetic (1.1 * 100 is 110.00000000000001)
     assert capped_limit(4, 572, 800) is None  # ThreeRobotsStackCube-rf keeps its own limit
     assert capped_limit(4, 125, 500) is None  # exactly the limit: the limit stands
 

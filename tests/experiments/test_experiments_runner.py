@@ -133,13 +133,13 @@ def test_ablation_plan_reuses_cpu_mains_stores_and_reconstructors():
     assert {aj[j].protocol["episodes"] for j in aj if j.startswith("eval/")} == {50}
 
 
-def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_path):
+def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_path, capsys):
     """A capped eval job passes the cap and the plan's store (what the cap is a multiple of); a committed
     result stands for it when it ran under the same cap or to the task's own limit, not under another cap or
     a fixed step limit."""
     plan = load_plan(_write_plan(tmp_path, TINY_PLAN.replace("max_steps = 12", "step_cap = 4")))
     job = build_jobs(plan, tmp_path / "w")["eval/LiftBarrier-rf/dp"]
-    assert job.argv[job.argv.index("--step-cap") + 1] == "4"
+    assert job.argv[job.argv.index("--step-cap") + 1] == "4.0"
     assert job.argv[job.argv.index("--train-data") + 1] == str(tmp_path / "w" / "data" / "LiftBarrier-rf")
     res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
     res.mkdir(parents=True)
@@ -154,6 +154,17 @@ def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_pa
         (res / "results.json").write_text(json.dumps(base | fields))
         state = Runner(plan, tmp_path / "w", tmp_path / "results").states["eval/LiftBarrier-rf/dp"]
         assert (state.status == "done") is done, fields
+    # with the store here (longest demo 3 steps: a 12-step cap), an uncapped cell that succeeded at or past
+    # the cap is said to keep its uncapped rate; one whose successes all came before it is not
+    from tests.helpers.store import synthetic_store
+
+    synthetic_store(tmp_path / "w" / "data" / "LiftBarrier-rf", T=3, episodes=1)
+    (res / "results.json").write_text(json.dumps(base | {"step_cap": None, "max_steps": None}))
+    for step, warned in ((12, True), (11, False)):
+        row = {"seed": 1000, "success": True, "first_success_step": step}
+        (res / "episodes.jsonl").write_text(json.dumps(row) + "\n")
+        Runner(plan, tmp_path / "w", tmp_path / "results")
+        assert ("at or after the 12-step cap" in capsys.readouterr().err) is warned
 
 
 def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):

@@ -245,29 +245,33 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     again = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert sum(calls) == 2 < first.num_frames  # only the check frames were derived
     assert torch.equal(again.features, first.features)
+    first_features, num_frames = first.features.clone(), first.num_frames
+    del first  # the loaded features alone: still a private map of the file
     assert str(bin_file) in Path("/proc/self/maps").read_text()
+    again.features[-1].add_(1.0)
+    assert bin_file.read_bytes() == on_disk
 
     with torch.no_grad():  # another reconstructor: the stored grids no longer match it
         next(policy.reconstructor.parameters()).add_(0.5)
     calls.clear()
     stale = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
-    assert sum(calls) == 2 + first.num_frames
+    assert sum(calls) == 2 + num_frames
     direct = derive({k: v[None] for k, v in data[0].items()})[GRIDS][0]
     assert torch.allclose(stale[0][GRIDS], direct, atol=1e-5)
-    assert not torch.allclose(stale.features, first.features, atol=1e-3)
+    assert not torch.allclose(stale.features, first_features, atol=1e-3)
 
     path.write_bytes(path.read_bytes()[:100])  # torn: rebuilt, not a crash
     calls.clear()
     torn = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
-    assert sum(calls) == first.num_frames and torch.equal(torn.features, stale.features)
+    assert sum(calls) == num_frames and torch.equal(torn.features, stale.features)
     bin_file = tmp_path / "derived_inputs.bin"
     bin_file.write_bytes(bin_file.read_bytes()[:-4])  # a .bin shorter than its description: rebuilt
     calls.clear()
     short = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
-    assert sum(calls) == first.num_frames and torch.equal(short.features, stale.features)
+    assert sum(calls) == num_frames and torch.equal(short.features, stale.features)
     calls.clear()
     DerivedInputCache(data, policy, dtype=torch.float16, cache_file=path)  # another dtype: derived again
-    assert sum(calls) == first.num_frames
+    assert sum(calls) == num_frames
     calls.clear()
     grown = SlidingDataset(cfg, frames=12)  # frames the file lacks: derived again
     assert DerivedInputCache(grown, policy, dtype=torch.float16, cache_file=path).num_frames == 12
