@@ -20,24 +20,15 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from scripts._cli_step import run  # noqa: E402
+
 VARIANTS = (("paper", "pose_depth"), ("paper", "xyz"), ("supervised", "pose_depth"))
-
-
-def run(argv: list[str], log: Path) -> None:
-    """One CLI step, its output appended to `log`; a failure stops the study with the log's name."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "workbench.cli", *argv]
-    print("$ gaudp-workbench " + " ".join(argv), flush=True)
-    with open(log, "ab") as fh:
-        if subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT, cwd=ROOT) != 0:
-            sys.exit(f"error: step failed; see {log}")
 
 
 def main() -> None:
