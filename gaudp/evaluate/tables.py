@@ -286,12 +286,12 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
         have = [(xx, a, c) for xx, a, c in zip(xs, vals, cis, strict=True) if a is not None and c is not None]
         if have:
             xx, a, c = zip(*have, strict=True)
-            err = np.array(
+            err = np.array(  # clipped at 0: an interval's end can sit a rounding error past its rate
                 [
                     [ai - lo for ai, (lo, _) in zip(a, c, strict=True)],
                     [hi - ai for ai, (_, hi) in zip(a, c, strict=True)],
                 ]
-            )
+            ).clip(min=0.0)
             ax.errorbar(xx, a, yerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
     ax.set_xticks(x, [TASK_LABELS[t] for t in TASK_ORDER], fontsize=8)
     ax.set_ylabel("success rate (%)")
@@ -351,7 +351,12 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
                 label=label if gi == 0 or label not in ax.get_legend_handles_labels()[1] else None,
             )
             ax.errorbar(
-                xx, rate, yerr=[[rate - 100 * lo], [100 * hi - rate]], fmt="none", ecolor="black", capsize=2
+                xx,
+                rate,
+                yerr=[[max(0.0, rate - 100 * lo)], [max(0.0, 100 * hi - rate)]],
+                fmt="none",
+                ecolor="black",
+                capsize=2,
             )
         if m in PAPER_ROBUSTNESS:
             xx = gi + (len(bars) - len(bars) / 2) * w

@@ -46,3 +46,10 @@ def test_summary_numbers() -> None:
     assert s["mean_steps_to_success"] == pytest.approx(20.0)
     assert s["policy_calls_per_s"] == pytest.approx(15 / 7.0)
     assert s["wilson95"] == pytest.approx(list(wilson_interval(2, 3)))
+
+
+@pytest.mark.parametrize("n", [1, 7, 100])
+def test_wilson_edges_are_exact(n: int) -> None:
+    """No successes: the interval starts at exactly 0; all successes: it ends at exactly 1 (a plot's error bar
+    below a 0 % bar must not be negative)."""
+    assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0

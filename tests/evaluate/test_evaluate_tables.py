@@ -53,6 +53,7 @@ def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
     from gaudp.evaluate.tables import bar_plot
 
     ours = [_result("gaudp", "none", 97, 100), _result("expert", "none", 100, 100)]
+    ours.append(_result("dp", "none", 0, 100) | {"wilson95": [3.5e-18, 0.037]})  # an old file's rounding
     a = bar_plot(ours, tmp_path / "a.png").read_bytes()
     b = bar_plot([], tmp_path / "b.png").read_bytes()
     assert a[:8] == b[:8] == b"\x89PNG\r\n\x1a\n" and a != b
