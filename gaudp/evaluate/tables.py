@@ -124,6 +124,31 @@ def _success_table(
     return lines
 
 
+def step_cap_lines(results: list[dict]) -> list[str]:
+    """Which cells stopped their episodes short of the task's limit (a step cap), and how close each cell's
+    latest success came to its cap: successes crowding a cap would say the cap cost outcomes."""
+    capped = [r for r in results if r.get("step_cap") and r.get("max_steps")]
+    if not capped:
+        return []
+    lines = [
+        "Step caps: episodes stop at ceil(k x the longest training demo) where that is below the task's limit "
+        "(`gaudp.evaluate.step_cap`); the other cells ran to the task's limit.",
+        "",
+        "| task | method | k | longest demo | cap (task limit) | latest success step |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in sorted(capped, key=lambda r: (TASK_ORDER.index(r["task"]), method_name(r))):
+        wins = [int(e["first_success_step"]) for e in _episodes(r) if e.get("success")]
+        # step index k is the (k + 1)-th step of the cap's max_steps
+        latest = f"{max(wins)} ({100 * (max(wins) + 1) / r['max_steps']:.0f}% of the cap)" if wins else "-"
+        limit = TASKS[r["task"]].max_episode_steps
+        lines.append(
+            f"| {r['task']} | {method_name(r)} | {r['step_cap']:g} | {r.get('longest_demo', '-')} | "
+            f"{r['max_steps']} ({limit}) | {latest} |"
+        )
+    return [*lines, ""]
+
+
 def _fmt_params(n: float | None) -> str:
     return "-" if n is None else f"{n / 1e6:.3f}M"
 
@@ -162,6 +187,7 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
             f"Ablations (paper ablation table + global vs local appendix){tag}", PAPER_ABLATION, rs, []
         )
         parts += [""]
+        parts += step_cap_lines(rs)
     results = [
         r for r in results if protocol_of(r) == ""
     ] or results  # efficiency and plot: the main protocol
@@ -260,12 +286,12 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
         have = [(xx, a, c) for xx, a, c in zip(xs, vals, cis, strict=True) if a is not None and c is not None]
         if have:
             xx, a, c = zip(*have, strict=True)
-            err = np.array(
+            err = np.array(  # clipped at 0: an interval's end can sit a rounding error past its rate
                 [
                     [ai - lo for ai, (lo, _) in zip(a, c, strict=True)],
                     [hi - ai for ai, (_, hi) in zip(a, c, strict=True)],
                 ]
-            )
+            ).clip(min=0.0)
             ax.errorbar(xx, a, yerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
     ax.set_xticks(x, [TASK_LABELS[t] for t in TASK_ORDER], fontsize=8)
     ax.set_ylabel("success rate (%)")
@@ -325,7 +351,12 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
                 label=label if gi == 0 or label not in ax.get_legend_handles_labels()[1] else None,
             )
             ax.errorbar(
-                xx, rate, yerr=[[rate - 100 * lo], [100 * hi - rate]], fmt="none", ecolor="black", capsize=2
+                xx,
+                rate,
+                yerr=[[max(0.0, rate - 100 * lo)], [max(0.0, 100 * hi - rate)]],
+                fmt="none",
+                ecolor="black",
+                capsize=2,
             )
         if m in PAPER_ROBUSTNESS:
             xx = gi + (len(bars) - len(bars) / 2) * w
