@@ -31,7 +31,7 @@ from gaudp.errors import BadInputError, GaudpError, MismatchError
 from gaudp.evaluate.robustness import check_perturbations, make_perturbation
 from gaudp.evaluate.rollout import SUCCESS_CHECKS, RolloutConfig, rollout
 from gaudp.evaluate.stats import summarize_episodes
-from gaudp.evaluate.step_cap import capped_limit, check_step_cap, longest_demo
+from gaudp.evaluate.step_cap import cap_for_store, check_step_cap
 from gaudp.io import (
     atomic_write_json,
     atomic_write_text,
@@ -506,8 +506,6 @@ def evaluate(
         raise BadInputError("only meaningful with --source policy", field="train_data")
     longest = None
     if cfg.step_cap is not None:
-        from gaudp.sim import check_task
-
         if cfg.max_steps is not None:
             raise BadInputError("give a step limit or a step cap, not both", field="step_cap")
         if source != "policy":
@@ -522,8 +520,7 @@ def evaluate(
             raise BadInputError(
                 f"{cap_store}: a store of {store.spec.task}, not of {cfg.task}", field="train_data"
             )
-        longest = longest_demo(store.episodes, cap_store)
-        limit = capped_limit(cfg.step_cap, longest, check_task(cfg.task).max_episode_steps)
+        limit, longest = cap_for_store(cfg.step_cap, store, cfg.task)
         cfg = replace(cfg, max_steps=limit)
         notes.append(
             f"step cap {cfg.step_cap:g} x the longest training demo ({longest} steps): "

@@ -42,6 +42,14 @@ def capped_limit(step_cap: float, longest: int, task_limit: int) -> int | None:
     return cap if cap < task_limit else None
 
 
+def cap_for_store(step_cap: float, store, task: str) -> tuple[int | None, int]:
+    """(the capped limit or None, the longest demo) for a policy trained on `store` (an EpisodeStore) of `task`."""
+    from gaudp.sim import check_task
+
+    longest = longest_demo(store.episodes, str(store.path))
+    return capped_limit(step_cap, longest, check_task(task).max_episode_steps), longest
+
+
 def outcomes_kept(episodes: list[dict], max_steps: int) -> bool:
     """Whether stopping these episodes at `max_steps` would leave every outcome as it is: every success came
     at a step index below the cap (an episode of max_steps steps runs steps 0 .. max_steps - 1). For the

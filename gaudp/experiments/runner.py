@@ -262,15 +262,13 @@ class Runner:
         from gaudp.data import EpisodeStore
         from gaudp.errors import GaudpError
         from gaudp.evaluate.eval import read_results
-        from gaudp.evaluate.step_cap import capped_limit, longest_demo, outcomes_kept
-        from gaudp.sim import check_task
+        from gaudp.evaluate.step_cap import cap_for_store, outcomes_kept
 
-        store = self.workdir / "data" / job.task
         try:
-            longest = longest_demo(EpisodeStore.open(store).episodes, str(store))
+            store = EpisodeStore.open(self.workdir / "data" / job.task)
+            cap, _ = cap_for_store(job.protocol["step_cap"], store, job.task)
         except GaudpError:
             return  # no store on this machine: nothing to derive the cap from
-        cap = capped_limit(job.protocol["step_cap"], longest, check_task(job.task).max_episode_steps)
         if cap is not None and not outcomes_kept(read_results(cell / "episodes.jsonl")[0], cap):
             print(
                 f"warning: {job.id}: the committed result ran to the task's limit and has successes at or "
