@@ -61,6 +61,7 @@ RESUME_KEYS = (
     "profile",
     "inference_steps",
     "recon_dtype",
+    "parameters",
 )
 
 RecordWriter = Callable[[EpisodeRecord, Path], list[str]]
@@ -423,9 +424,17 @@ def uses_reconstructor(meta: dict) -> bool:
     return get_variant(str(meta.get("policy_kind")), str(meta.get("ablation", "none"))).uses_gaussians
 
 
-def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses_recon: bool = False) -> dict:
+def _identity(
+    cfg: EvalConfig,
+    source: str,
+    ckpt: str | None,
+    profile: str,
+    uses_recon: bool = False,
+    parameters: int | None = None,
+) -> dict:
     """What an eval's episodes depend on; a resumed eval must match it (RESUME_KEYS). recon_dtype is the
-    resolved dtype of GauDP's reconstructor blocks (None for policies without one)."""
+    resolved dtype of GauDP's reconstructor blocks (None for policies without one); parameters the policy's
+    count, so a checkpoint of another architecture at the same path is not resumed into."""
     recon_dtype = None
     if uses_recon:
         from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name
@@ -442,6 +451,7 @@ def _identity(cfg: EvalConfig, source: str, ckpt: str | None, profile: str, uses
         "profile": profile,
         "inference_steps": cfg.inference_steps,
         "recon_dtype": recon_dtype,
+        "parameters": parameters,
     }
 
 
@@ -449,6 +459,8 @@ def _same_identity_value(key: str, old, new) -> bool:
     """Checkpoints compare by their place in their checkout, so a clone or worktree resumes the same eval."""
     if key == "ckpt" and old and new:
         return checkout_relative(old) == checkout_relative(new)
+    if key == "parameters" and old is None:
+        return True  # an eval begun before its identity carried the count
     return old == new
 
 
@@ -527,7 +539,14 @@ def evaluate(
             + (f"episodes stop at {limit} steps" if limit else "at or above the task's limit, which stands")
         )
     profile = cfg.profile or meta.get("profile") or meta.get("render_profile") or "fast"
-    ident = _identity(cfg, source, str(ckpt_dir) if ckpt_dir else None, profile, uses_reconstructor(meta))
+    ident = _identity(
+        cfg,
+        source,
+        str(ckpt_dir) if ckpt_dir else None,
+        profile,
+        uses_reconstructor(meta),
+        _meta_parameters(meta) if ckpt_dir else None,
+    )
     out.mkdir(parents=True, exist_ok=True)
     eval_file = out / EVAL_FILE
     if eval_file.exists():
@@ -665,12 +684,20 @@ def build_summary(
         "package_versions": package_versions(),
     }
     if ckpt_dir is not None:
-        from gaudp.config import from_dict
-        from gaudp.policy import PolicyConfig, build_policy, count_parameters
-
-        info["parameters"] = count_parameters(build_policy(from_dict(PolicyConfig, meta["config"])))
+        info["parameters"] = _meta_parameters(meta)
         info.update(_train_info(ckpt_dir))
     return info
+
+
+def _meta_parameters(meta: dict) -> int:
+    """The policy's parameter count from its checkpoint's config (built on the meta device: no weights)."""
+    import torch
+
+    from gaudp.config import from_dict
+    from gaudp.policy import PolicyConfig, build_policy, count_parameters
+
+    with torch.device("meta"):
+        return count_parameters(build_policy(from_dict(PolicyConfig, meta["config"])))
 
 
 def _pct(x: float | None) -> str:

@@ -23,7 +23,8 @@ STAGES = ("collect", "recon", "train", "eval", "export-recon", "export")
 class Job:
     """id: stage/task[/method]; argv: the gaudp-workbench arguments; deps: job ids that must finish first;
     out: the directory the command writes; protocol: for an eval, the fields its results.json must carry
-    for a committed result to stand for it (episodes, seeds, denoising steps, step cap)."""
+    for a committed result to stand for it (episodes, seeds, denoising steps, step cap, and for a trained
+    cell the policy's parameter count); for a training, the parameter count its run must have."""
 
     id: str
     stage: str
@@ -33,6 +34,16 @@ class Job:
     deps: list[str] = field(default_factory=list)
     out: str = ""
     protocol: dict = field(default_factory=dict)
+
+
+def _parameters(method: str, preset: str, task: str) -> int:
+    """The policy's parameter count under this plan's recipe: a trained run or a result of another
+    architecture (another preset's widths, a recipe changed since) is not this cell's."""
+    from gaudp.policy.params import policy_parameters
+    from gaudp.sim import TASKS
+
+    v = method_variant(method)
+    return policy_parameters(v.kind, preset, TASKS[task].num_arms, v.ablation)
 
 
 def method_dirname(method: str) -> str:
@@ -183,7 +194,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 if v.uses_gaussians:
                     argv += ["--recon", recon_ckpt]
                     deps += recon_deps
-                add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, out=str(tdir)))
+                recipe = {"parameters": _parameters(method, plan.preset, task)}
+                add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, str(tdir), recipe))
                 train_deps = [f"train/{task}/{method}"]
             for e in (e for e in plan.eval if not e.methods or method in e.methods):
                 cell = cell_dirname(method, e.name)
@@ -221,6 +233,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 )
                 protocol |= {"inference_steps": steps} if steps else {}
                 protocol |= {"robustness": list(e.robustness)} if e.robustness else {}
+                protocol |= {} if fixed else {"parameters": _parameters(method, plan.preset, task)}
                 add(Job(jid, "eval", task, method, argv, deps, out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(r.checkpoints.get(task) or Path(x.out) / f"recon_{task}_{plan.preset}")

@@ -208,7 +208,9 @@ class Runner:
         for st in states.values():
             m = marker_path(self.workdir, st.job.id)
             exported = st.job.stage not in ("export", "export-recon") or _export_in_place(st.job.out)
-            if m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
+            if m.exists() and exported and self._stale(st.job):
+                pass  # its output is of another recipe: not done, and the job's own check says why
+            elif m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
                 rec = _read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
@@ -231,6 +233,26 @@ class Runner:
             needed.add(jid)
             stack += states[jid].job.deps
         self.states = {jid: st for jid, st in states.items() if st.status == "done" or jid in needed}
+
+    def _stale(self, job: Job) -> bool:
+        """A finished training or evaluation whose output has another parameter count than the plan's
+        recipe (the recipe changed since it ran): it is redone, which the trainer and eval refuse until the
+        old run is moved aside, so the warning names it."""
+        want = job.protocol.get("parameters")
+        if want is None or job.stage not in ("train", "eval"):
+            return False
+        path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
+        if not path.exists():
+            return False
+        got = _read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
+        if got is None or got == want:
+            return False
+        print(
+            f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
+            f"{want:,}; move {job.out} aside to redo it",
+            file=sys.stderr,
+        )
+        return True
 
     def _published(self, job: Job) -> bool:
         """An eval whose result files are committed under results/ with the same protocol (episodes, seeds,

@@ -23,13 +23,24 @@ GAUSSIAN_CHANNELS = 14  # means 3, opacity 1, log-scales 3, quats 4, colors 3 (d
 
 @dataclass
 class UnetConfig:
-    """ConditionalUnet1D size (Diffusion Policy's network; RoboFactory's numbers in the paper preset)."""
+    """ConditionalUnet1D size (Diffusion Policy's network; RoboFactory's numbers in the paper preset).
+
+    min_width_per_action: when > 0, every level is widened by one factor until level 0 has at least this
+    many channels per action dimension (`PolicyConfig` applies it for its arm count; 0 keeps down_dims).
+    Why: the first level's skip is never consumed (as in the original), so the noisy H x A*8 window
+    reaches the output only through the first downsampling, down_dims[0] x H/2 numbers. The cpu preset's
+    64 channels give 2 arms 2 of them per window entry; at 3 and 4 arms (1.33 and 1) the denoiser does not
+    learn to pass the window through, even at high noise, and its loss levels off 10-70x above the 2-arm
+    tasks'. cpu's 4 per action dimension keeps 2 arms at 64 and gives 3 and 4 arms 96 and 128. The paper's
+    256 channels leave 4 arms 4 numbers per entry, so its preset keeps RoboFactory's widths.
+    """
 
     down_dims: tuple[int, ...] = (256, 512, 1024)
     step_embed_dim: int = 128
     kernel_size: int = 5
     n_groups: int = 8
     film_scale: bool = True
+    min_width_per_action: int = 0
 
     def __post_init__(self) -> None:
         self.down_dims = tuple(int(d) for d in self.down_dims)
@@ -41,6 +52,22 @@ class UnetConfig:
             )
         if self.step_embed_dim % 2 or self.kernel_size % 2 == 0:
             raise BadInputError("UnetConfig: step_embed_dim must be even and kernel_size odd")
+        if self.min_width_per_action < 0:
+            raise BadInputError(
+                f"UnetConfig.min_width_per_action={self.min_width_per_action}: need >= 0",
+                field="min_width_per_action",
+            )
+
+    def for_action_dim(self, action_dim: int) -> UnetConfig:
+        """These widths, each scaled by one factor (rounded up to a multiple of n_groups) so that level 0
+        has min_width_per_action channels per action dimension; never narrower, so applying it twice is
+        applying it once."""
+        need = self.min_width_per_action * action_dim
+        if need <= self.down_dims[0]:
+            return self
+        g = self.n_groups
+        dims = tuple(-(-d * need // (self.down_dims[0] * g)) * g for d in self.down_dims)
+        return dataclasses.replace(self, down_dims=dims)
 
 
 @dataclass
@@ -170,6 +197,7 @@ class PolicyConfig:
         get_variant(self.kind, self.ablation)  # refuses an unknown kind or ablation by its flag
         if self.num_arms < 1:
             raise BadInputError(f"PolicyConfig.num_arms={self.num_arms}: need >= 1")
+        self.unet = self.unet.for_action_dim(self.action_dim)
         levels = len(self.unet.down_dims)
         if self.horizon < 1:
             raise BadInputError(f"PolicyConfig.horizon={self.horizon}: need >= 1", field="horizon")
@@ -233,7 +261,7 @@ _BASE = {
         resnet_width=16,
         fusion_hidden=16,
         fusion_kernel=1,
-        unet=UnetConfig(down_dims=(64, 128, 256)),
+        unet=UnetConfig(down_dims=(64, 128, 256), min_width_per_action=4),
         points=PointCloudConfig(num_points=512),
         dense=DenseConfig(d_model=128, num_layers=4, num_heads=4, ffn_dim=512),
     ),
@@ -267,6 +295,6 @@ def make_policy_config(
     if get_variant(kind, ablation).widened:
         from gaudp.policy.params import large_unet
 
-        fields_["unet"] = large_unet(preset_name)
+        fields_["unet"] = large_unet(preset_name, num_arms)
     fields_.update(overrides)
     return dataclasses.replace(base, **fields_)

@@ -66,10 +66,11 @@ def _widened(unet, factor: float):
 
 
 @cache
-def large_unet(preset_name: str):
-    """DP's UNet widened until DP has GauDP-full's parameter count at LARGE_MATCH_ARMS arms (not above it).
+def large_factor(preset_name: str) -> float:
+    """The one factor LargeDP widens every UNet level of DP by: the largest that keeps DP at or below
+    GauDP-full's parameter count at LARGE_MATCH_ARMS arms.
 
-    Only the UNet changes, so DP's count is its encoder's plus the UNet's; the widening factor is found by
+    Only the UNet changes, so DP's count is its encoder's plus the UNet's; the factor is found by
     bisection on the UNet alone.
     """
     from gaudp.policy.config import make_policy_config
@@ -89,7 +90,17 @@ def large_unet(preset_name: str):
         mid = (lo + hi) / 2
         fits = _unet_parameters(base.action_dim, cond_dim, _widened(base.unet, mid)) <= budget
         lo, hi = (mid, hi) if fits else (lo, mid)
-    return _widened(base.unet, lo)
+    return lo
+
+
+def large_unet(preset_name: str, num_arms: int = LARGE_MATCH_ARMS):
+    """LargeDP's UNet for `num_arms`: DP's, widened by `large_factor`. Where DP keeps one width for every
+    arm count (the paper and tiny presets) so does LargeDP, as in the paper; where DP's UNet widens with
+    the arms (cpu: `UnetConfig.min_width_per_action`) LargeDP keeps the same ratio to it."""
+    from gaudp.policy.config import make_policy_config
+
+    dp = make_policy_config("dp", preset_name, num_arms).unet
+    return _widened(dp, large_factor(preset_name))
 
 
 def parameter_rows(preset_name: str, arms: tuple[int, ...] = (2, 3, 4)) -> dict[str, dict[int, int]]:

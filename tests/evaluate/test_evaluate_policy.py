@@ -307,3 +307,21 @@ def test_step_cap_stops_episodes_at_a_multiple_of_the_longest_training_demo(tmp_
     with pytest.raises(BadInputError, match="a store of TwoRobotsStackCube-rf, not of LiftBarrier-rf"):
         evaluate(cfg, tmp_path / "ev4", ckpt=ckpt, train_data=other)
     assert not (tmp_path / "ev2").exists() and not (tmp_path / "ev3").exists()
+
+
+def test_a_checkpoint_of_another_architecture_at_the_same_path_is_not_resumed_into(tmp_path: Path) -> None:
+    """A run retrained under another recipe ends at the same step path: the eval begun on the old one is
+    refused, by its parameter count, instead of mixing two policies' episodes."""
+    import shutil
+
+    from gaudp.errors import MismatchError
+    from gaudp.evaluate.eval import EvalConfig, evaluate
+
+    ckpt = save_tiny(tmp_path / "ckpt")
+    cfg = EvalConfig(task=TASK, episodes=1, record="none", device="cpu", max_steps=2)
+    evaluate(cfg, tmp_path / "ev", ckpt=ckpt, progress=False)
+    first = json.loads((tmp_path / "ev" / "results.json").read_text())["parameters"]
+    shutil.rmtree(ckpt)
+    save_tiny(tmp_path / "ckpt", kind="dense2d")
+    with pytest.raises(MismatchError, match=f"parameters={first}"):
+        evaluate(dataclasses.replace(cfg, episodes=2), tmp_path / "ev", ckpt=ckpt, progress=False)

@@ -145,6 +145,7 @@ def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_pa
     res.mkdir(parents=True)
     (res / "episodes.jsonl").write_text("")
     base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000}
+    base["parameters"] = job.protocol["parameters"]  # the recipe's policy (test below)
     for fields, done in (
         ({"step_cap": 4.0, "max_steps": 440}, True),
         ({"step_cap": None, "max_steps": None}, True),
@@ -165,6 +166,40 @@ def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_pa
         (res / "episodes.jsonl").write_text(json.dumps(row) + "\n")
         Runner(plan, tmp_path / "w", tmp_path / "results")
         assert ("at or after the 12-step cap" in capsys.readouterr().err) is warned
+
+
+def test_a_run_or_result_of_another_architecture_is_not_the_cells(tmp_path, capsys):
+    """A trained cell's jobs carry the recipe's parameter count: a committed result, a finished evaluation
+    or a finished training with another count (trained before the recipe changed) is not done, and the
+    warning names the folder to move aside; one with the recipe's count is done."""
+    plan, workdir = load_plan(_write_plan(tmp_path)), tmp_path / "w"
+    jobs = build_jobs(plan, workdir)
+    train, ev = jobs["train/LiftBarrier-rf/dp"], jobs["eval/LiftBarrier-rf/dp"]
+    n = train.protocol["parameters"]
+    assert n == ev.protocol["parameters"] and n > 1000
+    assert jobs["train/LiftBarrier-rf/gaudp"].protocol["parameters"] > n  # GauDP's prefuse conv
+    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
+    res.mkdir(parents=True)
+    (res / "episodes.jsonl").write_text("")
+    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000, "max_steps": 12}
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
+        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
+    Path(train.out).mkdir(parents=True)
+    Path(ev.out).mkdir(parents=True)
+    for count, done in ((n + 8, False), (n, True)):
+        (res / "results.json").write_text(json.dumps(base | {"parameters": count}))
+        (Path(ev.out) / "results.json").write_text(json.dumps(base | {"parameters": count}))
+        (Path(train.out) / "summary.json").write_text(json.dumps({"trainable_parameters": count}))
+        states = Runner(plan, workdir, tmp_path / "results").states
+        err = capsys.readouterr().err
+        assert (states[train.id].status == "done") is done
+        assert (states[ev.id].status == "done") is done
+        assert (f"move {train.out} aside" in err) is not done
+        assert (f"move {ev.out} aside" in err) is not done
+    # the marker gone, the committed result alone is this cell's
+    marker_path(workdir, ev.id).unlink()
+    assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
 
 
 def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):

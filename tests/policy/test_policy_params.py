@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
-from gaudp.policy.config import make_policy_config
+from gaudp.config import from_dict, to_dict
+from gaudp.errors import BadInputError
+from gaudp.policy.config import PolicyConfig, UnetConfig, make_policy_config
 from gaudp.policy.params import gaudp_full_parameters, parameter_rows, policy_parameters, recon_parameters
 
 
@@ -36,3 +40,31 @@ def test_paper_preset_matches_the_papers_policy_sizes():
         assert abs(dp - paper_m) / paper_m < 0.005, (arms, dp)
         extra = policy_parameters("gaudp", "paper", arms) / 1e6 - dp
         assert abs(extra - 0.010) < 0.001, extra
+
+
+def test_cpu_unet_widens_with_the_arms_and_the_paper_keeps_its_widths():
+    """cpu keeps 4 level-0 channels per action dimension (2 arms: the shipped checkpoints' 64); the paper
+    preset keeps RoboFactory's 256/512/1024 at every arm count; applying the rule again changes nothing."""
+    widths = {a: make_policy_config("dp", "cpu", a).unet.down_dims for a in (1, 2, 3, 4)}
+    assert widths == {1: (64, 128, 256), 2: (64, 128, 256), 3: (96, 192, 384), 4: (128, 256, 512)}
+    for a in (2, 3, 4):
+        assert make_policy_config("gaudp", "paper", a).unet.down_dims == (256, 512, 1024)
+    cfg = make_policy_config("gaudp", "cpu", 3)
+    assert from_dict(PolicyConfig, to_dict(cfg)) == cfg
+    assert dataclasses.replace(cfg, num_arms=1).unet == cfg.unet  # the local ablation's arms: never narrower
+    # a config saved before the rule existed (no field) loads at the widths it was trained with
+    old = to_dict(cfg)
+    old["unet"] = {k: v for k, v in old["unet"].items() if k != "min_width_per_action"}
+    old["unet"]["down_dims"] = [64, 128, 256]
+    assert from_dict(PolicyConfig, old).unet.down_dims == (64, 128, 256)
+    with pytest.raises(BadInputError, match="min_width_per_action"):
+        UnetConfig(min_width_per_action=-1)
+
+
+def test_large_dp_keeps_its_ratio_to_dp_where_dp_widens_with_the_arms():
+    ratios = set()
+    for a in (2, 3, 4):
+        dp, large = (make_policy_config("dp", "cpu", a, abl).unet.down_dims for abl in ("none", "large"))
+        ratios.add(large[0] / dp[0])
+        assert all(w > d for w, d in zip(large, dp, strict=True))
+    assert max(ratios) - min(ratios) < 0.1  # one factor, each width rounded to a multiple of n_groups
