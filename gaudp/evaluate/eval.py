@@ -683,8 +683,7 @@ def build_summary(
         "device": str(resolve_device(cfg.device)) if ident["source"] == "policy" else "cpu",
         "package_versions": package_versions(),
     }
-    if ckpt_dir is not None:
-        info["parameters"] = _meta_parameters(meta)
+    if ckpt_dir is not None:  # the policy's parameter count is in the identity
         info.update(_train_info(ckpt_dir))
     return info
 

@@ -168,6 +168,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             v = method_variant(method)
             fixed = plan.checkpoints.get(f"{task}/{method}")
             tdir = Path(fixed) if fixed else w / "train" / task / method_dirname(method)
+            recipe = {} if fixed else {"parameters": _parameters(method, plan.preset, task)}
             train_deps = []
             if not fixed:
                 argv = [
@@ -194,7 +195,6 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 if v.uses_gaussians:
                     argv += ["--recon", recon_ckpt]
                     deps += recon_deps
-                recipe = {"parameters": _parameters(method, plan.preset, task)}
                 add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, str(tdir), recipe))
                 train_deps = [f"train/{task}/{method}"]
             for e in (e for e in plan.eval if not e.methods or method in e.methods):
@@ -233,7 +233,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 )
                 protocol |= {"inference_steps": steps} if steps else {}
                 protocol |= {"robustness": list(e.robustness)} if e.robustness else {}
-                protocol |= {} if fixed else {"parameters": _parameters(method, plan.preset, task)}
+                protocol |= recipe
                 add(Job(jid, "eval", task, method, argv, deps, out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(r.checkpoints.get(task) or Path(x.out) / f"recon_{task}_{plan.preset}")
