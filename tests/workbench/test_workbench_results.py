@@ -3,8 +3,6 @@ drawing, and the A/B .rrd. Expected rows and seeds are the committed results' ow
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import rerun as rr
@@ -23,13 +21,6 @@ from workbench.rerun_compare import write_compare_rrd
 pytestmark = pytest.mark.timeout(300)  # the first read of the cells imports the simulator's task table
 LB_FRAMES = ROOT / "results" / "cpu-lb-frames"
 GAUDP_FAILURES = [1012, 1029, 1031, 1040, 1041, 1046]
-
-
-def _wait(cond, timeout=120.0):
-    deadline = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(0.1)
 
 
 def test_pad_record_holds_the_last_step():
@@ -112,8 +103,9 @@ def test_results_tab_lists_every_cell_and_a_cell_its_episodes_failures_first(res
 def test_compare_tab_offers_every_policy_of_the_task(results_app):
     app = results_app(tiny_record(task="LiftBarrier-rf"))
     # cpu-lb-frames' five cells (three DDPM-10, two DDPM-100) and the shipped DP3, which is in none of them
-    _wait(lambda: len(app.a_dropdown.options) == 6, timeout=240)
+    assert app.choices_ready.wait(timeout=240), "the compare tab never listed its policies"
     options = app.a_dropdown.options
+    assert len(options) == 6
     assert sum(o.startswith("dp3_LiftBarrier-rf_cpu · ") for o in options) == 1
     assert "GauDP (cpu-lb-frames) · checkpoints/gaudp_LiftBarrier-rf_cpu" in options
     assert "w/ unify coor. (cpu-lb-frames) · checkpoints/gaudp-unify_coords_LiftBarrier-rf_cpu" in options

@@ -37,6 +37,9 @@ class ComparePanel(Panel):
         self._labels: tuple[str, str] = cv.NAMES
         self._paths: dict[int, kinematics.RecordPaths] = {}
         self.other: EpisodeRecord | None = None  # the one of A, B that is not the page's record
+        # set once A and B hold the task's policies and their default pair (or the listing failed): a
+        # dropdown's options change before its value does, so their options alone do not say it is done
+        self.choices_ready = threading.Event()
         self.compare_images: dict[str, Any] = {}
         with tab:
             self.compare_md = self._gui.add_markdown(INTRO if app.results is not None else NO_RESULTS)
@@ -68,11 +71,14 @@ class ComparePanel(Panel):
     def _offer(self, task: str) -> None:
         """Fill A and B with the task's policies (in the background: resolving checkpoints reads files)."""
 
+        self.choices_ready.clear()
+
         def load() -> None:
             try:
                 choices = self._app.results.policies(task)
             except Exception as e:  # noqa: BLE001 - shown in the page
                 self.compare_md.content = f"Could not list the policies of {task}: `{type(e).__name__}: {e}`"
+                self.choices_ready.set()
                 return
             if task != self._task:
                 return
@@ -86,6 +92,7 @@ class ComparePanel(Panel):
             self.compare_md.content = (
                 INTRO if len(self._choices) >= 2 else f"_Fewer than two policies of {task} here._"
             )
+            self.choices_ready.set()
 
         threading.Thread(target=load, name="workbench-compare-choices", daemon=True).start()
 
