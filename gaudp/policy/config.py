@@ -25,14 +25,17 @@ GAUSSIAN_CHANNELS = 14  # means 3, opacity 1, log-scales 3, quats 4, colors 3 (d
 class UnetConfig:
     """ConditionalUnet1D size (Diffusion Policy's network; RoboFactory's numbers in the paper preset).
 
-    min_width_per_action: when > 0, every level is widened by one factor until level 0 has at least this
-    many channels per action dimension (`PolicyConfig` applies it for its arm count; 0 keeps down_dims).
-    Why: the first level's skip is never consumed (as in the original), so the noisy H x A*8 window
-    reaches the output only through the first downsampling, down_dims[0] x H/2 numbers. The cpu preset's
-    64 channels give 2 arms 2 of them per window entry; at 3 and 4 arms (1.33 and 1) the denoiser does not
-    learn to pass the window through, even at high noise, and its loss levels off 10-70x above the 2-arm
-    tasks'. cpu's 4 per action dimension keeps 2 arms at 64 and gives 3 and 4 arms 96 and 128. The paper's
-    256 channels leave 4 arms 4 numbers per entry, so its preset keeps RoboFactory's widths.
+    min_width_per_action: when > 0, level 0 is widened (to a multiple of n_groups) until it has at least
+    this many channels per action dimension; the deeper levels keep their widths (`PolicyConfig` applies
+    it for its arm count; 0 keeps down_dims). Why: the first level's skip is never consumed (as in the
+    original), so the noisy H x A*8 window reaches the output only through the first downsampling,
+    down_dims[0] x H/2 numbers. The cpu preset's 64 channels give 2 arms 2 of them per window entry; at 3
+    and 4 arms (1.33 and 1) the denoiser does not learn to pass the window through, even at high noise,
+    and its loss levels off 10-70x above the 2-arm tasks'. cpu's 4 per action dimension keeps 2 arms at
+    64/128/256 and gives 3 and 4 arms 96 and 128 channels at level 0. Widening level 0 alone fits the
+    copied-arm windows as well as the 2-arm ones (and better than widening every level, whose FiLM layers
+    multiply). The paper's 256 channels leave 4 arms 4 numbers per entry, so its preset keeps
+    RoboFactory's widths.
     """
 
     down_dims: tuple[int, ...] = (256, 512, 1024)
@@ -59,15 +62,13 @@ class UnetConfig:
             )
 
     def for_action_dim(self, action_dim: int) -> UnetConfig:
-        """These widths, each scaled by one factor (rounded up to a multiple of n_groups) so that level 0
-        has min_width_per_action channels per action dimension; never narrower, so applying it twice is
-        applying it once."""
+        """These widths with level 0 raised (to a multiple of n_groups) to min_width_per_action channels
+        per action dimension; never narrower, so applying it twice is applying it once."""
         need = self.min_width_per_action * action_dim
         if need <= self.down_dims[0]:
             return self
         g = self.n_groups
-        dims = tuple(-(-d * need // (self.down_dims[0] * g)) * g for d in self.down_dims)
-        return dataclasses.replace(self, down_dims=dims)
+        return dataclasses.replace(self, down_dims=(-(-need // g) * g, *self.down_dims[1:]))
 
 
 @dataclass

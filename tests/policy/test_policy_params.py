@@ -43,10 +43,10 @@ def test_paper_preset_matches_the_papers_policy_sizes():
 
 
 def test_cpu_unet_widens_with_the_arms_and_the_paper_keeps_its_widths():
-    """cpu keeps 4 level-0 channels per action dimension (2 arms: the shipped checkpoints' 64); the paper
+    """cpu widens level 0 to 4 channels per action dimension (2 arms: the shipped checkpoints' 64); the paper
     preset keeps RoboFactory's 256/512/1024 at every arm count; applying the rule again changes nothing."""
     widths = {a: make_policy_config("dp", "cpu", a).unet.down_dims for a in (1, 2, 3, 4)}
-    assert widths == {1: (64, 128, 256), 2: (64, 128, 256), 3: (96, 192, 384), 4: (128, 256, 512)}
+    assert widths == {1: (64, 128, 256), 2: (64, 128, 256), 3: (96, 128, 256), 4: (128, 128, 256)}
     for a in (2, 3, 4):
         assert make_policy_config("gaudp", "paper", a).unet.down_dims == (256, 512, 1024)
     cfg = make_policy_config("gaudp", "cpu", 3)
