@@ -211,6 +211,11 @@ def serve_cmd(
     ):
         ckpt = shipped
         typer.echo(f"workbench: rollouts of the shipped policy {shipped}")
+    elif task is not None and ckpt is None and record is None:
+        typer.echo(
+            f"workbench: no policy is shipped for {task}; rollouts run the task's expert (pass --ckpt, or "
+            f"train one: gaudp-workbench reproduce plans/cpu-main.toml --only 'eval/{task}/gaudp')"
+        )
     if ckpt is not None and task is None:
         raise BadInputError("--ckpt: also pass --task TASK")
     if device not in ("auto", "cpu", "cuda"):
