@@ -12,6 +12,8 @@ import torch.nn.functional as F
 from torch import nn
 from torchvision.models.resnet import BasicBlock
 
+from gaudp.policy.point_pool import max_over_points
+
 _IMAGENET_MEAN = (0.485, 0.456, 0.406)
 _IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -102,7 +104,7 @@ class PrefuseConv(nn.Module):
 class PointMLP(nn.Module):
     """DP3's encoder. xyz: 3->64->128->256 (LayerNorm+ReLU), max-pool, Linear 256->out + LayerNorm.
     xyzrgb: 6->64->128->256->512 (no activation after the last), max-pool, Linear 512->out + LayerNorm.
-    points (N, P, 3 or 6) -> (N, out_dim)."""
+    points (..., P, 3 or 6) -> (..., out_dim)."""
 
     def __init__(self, in_dim: int = 3, out_dim: int = 64) -> None:
         super().__init__()
@@ -121,7 +123,10 @@ class PointMLP(nn.Module):
         self.proj = nn.Sequential(nn.Linear(c, out_dim), nn.LayerNorm(out_dim))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        return self.proj(self.mlp(points).max(dim=-2).values)
+        lead, (p, d) = points.shape[:-2], points.shape[-2:]
+        # the max-pool's backward reaches only each channel's winning point: autograd runs on those alone
+        pooled = max_over_points(self.mlp, points.reshape(-1, p, d))  # (N, width)
+        return self.proj(pooled).reshape(*lead, self.out_dim)
 
 
 def mlp(in_dim: int, widths: tuple[int, ...]) -> nn.Sequential:
