@@ -5,7 +5,10 @@ Idempotent and resumable by construction:
   atomically after the command exits 0, so a job killed at any point has none and runs again;
 - every command resumes its own work (stores, checkpoints, episode logs), so running a job again finishes
   it instead of redoing it;
-- children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun.
+- children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun;
+- a job runs under an exclusive lock (W/jobs/<id>.lock, flock), so two runners on one work directory (two
+  `--only` selections that share a store or a training) never run the same job at once: the second waits
+  for the first's marker. The lock dies with the process that held it, so a killed runner leaves none.
 
 When an eval finishes, its small result files (results.json, episodes.jsonl) are copied to
 results/<plan>/<task>/<method>/ with the cell's compute (wall and CPU seconds of every job the cell
@@ -16,6 +19,7 @@ committed at once, so no finished cell is ever lost to a lost machine.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -52,12 +56,14 @@ class JobFailed(GaudpError):
 @dataclass
 class JobState:
     job: Job
-    status: str = "queued"  # queued | running | done | failed
+    status: str = "queued"  # queued | running | elsewhere (another runner holds its lock) | done | failed
     started: float = 0.0
     wall_s: float = 0.0
     cpu_s: float = 0.0
     handle: object = None
     published: bool = False  # done because its result files are committed, not by a marker here
+    lock: int | None = None  # the fd of the job's lock while this runner runs it
+    stale_marker: bool = False  # a marker found at start that does not make it done (recipe, checkout)
 
 
 @dataclass
@@ -69,6 +75,23 @@ class RunReport:
 
 def marker_path(workdir: Path, job_id: str) -> Path:
     return workdir / "jobs" / (job_id.replace("/", "__") + ".json")
+
+
+def lock_path(workdir: Path, job_id: str) -> Path:
+    return workdir / "jobs" / (job_id.replace("/", "__") + ".lock")
+
+
+def try_lock(path: Path) -> int | None:
+    """An exclusive lock on `path`, held until the returned fd is closed or this process dies; None when
+    another process (or another open of the file) holds it. Children do not inherit it (close_fds)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
 
 
 def log_path(workdir: Path, job_id: str) -> Path:
@@ -215,6 +238,7 @@ class Runner:
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
                 st.status, st.published = "done", True
+            st.stale_marker = m.exists() and st.status != "done"  # a marker that proves nothing here
         # only what an unfinished cell (eval, export, or a job --only names) waits for runs: on a fresh
         # machine (no work directory) the committed cells stay done and their stores and trainings are not
         # rebuilt, and a cell with a fixed checkpoint needs no store (unless a step cap is derived from it)
@@ -338,7 +362,7 @@ class Runner:
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
         now = time.time()
-        left = sum(self.estimate_s(s) for s in self.states.values() if s.status == "queued")
+        left = sum(self.estimate_s(s) for s in self.states.values() if s.status in ("queued", "elsewhere"))
         left += sum(
             max(0.0, self.estimate_s(s) - (now - s.started))
             for s in self.states.values()
@@ -369,22 +393,66 @@ class Runner:
                     else:
                         st.status = "failed"
                         report.failed.append(st.job.id)
+                    self._unlock(st)  # after its marker: a waiting runner then finds the job done
                     if on_change:
                         on_change(self)
-                for st in self.ready()[: self.slots - len(running)]:
-                    st.status, st.started = "running", time.time()
-                    st.handle = self.engine.start(st.job, log_path(self.workdir, st.job.id))
-                    running.append(st)
+                for st in [s for s in self.states.values() if s.status == "elsewhere"]:
+                    if self._done_elsewhere(st):
+                        report.skipped.append(st.job.id)
+                    elif self._lock_free(st):
+                        st.status = "queued"  # its other runner stopped before finishing it
+                    else:
+                        continue
+                    if on_change:
+                        on_change(self)
+                for st in self.ready():
+                    if len(running) >= self.slots:
+                        break
+                    if self._done_elsewhere(st):
+                        report.skipped.append(st.job.id)
+                    elif (lock := try_lock(lock_path(self.workdir, st.job.id))) is None:
+                        st.status = "elsewhere"
+                    else:
+                        st.lock, st.status, st.started = lock, "running", time.time()
+                        st.handle = self.engine.start(st.job, log_path(self.workdir, st.job.id))
+                        running.append(st)
                     if on_change:
                         on_change(self)
                 self.blocked_by_failure()
-                if not running and not self.ready():
+                if (
+                    not running
+                    and not self.ready()
+                    and not any(s.status == "elsewhere" for s in self.states.values())
+                ):
                     break
                 time.sleep(poll_s)
         finally:
             for st in running:
                 self.engine.stop(st.handle)
+            for st in self.states.values():
+                self._unlock(st)
         return report
+
+    def _done_elsewhere(self, st: JobState) -> bool:
+        """Another runner on this work directory finished the job since this one started: take its marker."""
+        m = marker_path(self.workdir, st.job.id)
+        if st.stale_marker or not m.exists():
+            return False
+        rec = _read_json(m)
+        st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
+        return True
+
+    def _lock_free(self, st: JobState) -> bool:
+        lock = try_lock(lock_path(self.workdir, st.job.id))
+        if lock is not None:
+            os.close(lock)
+        return lock is not None
+
+    @staticmethod
+    def _unlock(st: JobState) -> None:
+        if st.lock is not None:
+            os.close(st.lock)
+            st.lock = None
 
     def _finish(self, st: JobState) -> None:
         job = st.job

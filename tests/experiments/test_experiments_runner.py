@@ -362,3 +362,56 @@ def test_published_paths_inside_the_checkout_are_relative(tmp_path, monkeypatch)
     monkeypatch.chdir(tmp_path / "repo")
     assert _repo_relative(str(tmp_path / "repo" / "checkpoints" / "dp")) == "checkpoints/dp"
     assert _repo_relative(str(tmp_path / "elsewhere")) == str(tmp_path / "elsewhere")
+
+
+def _in_thread(runner: Runner, seen: list[str]):
+    """Run `runner` in a thread, noting every status its collect job passes through."""
+    import threading
+
+    def note(r):
+        seen.append(r.states["collect/LiftBarrier-rf"].status)
+
+    out: dict = {}
+    t = threading.Thread(target=lambda: out.setdefault("report", runner.run(on_change=note, poll_s=0.1)))
+    t.start()
+    return t, out
+
+
+@pytest.mark.slow
+def test_two_runners_on_one_work_directory_run_a_job_once(tmp_path):
+    """A job's lock keeps a second runner (another --only selection on the same work directory) from
+    running it beside the first: it waits, then takes the first's marker; a lock whose holder is gone
+    frees the job."""
+    from gaudp.experiments.runner import lock_path, try_lock
+
+    plan = load_plan(_write_plan(tmp_path))
+    workdir = tmp_path / "w"
+
+    def runner():
+        return Runner(plan, workdir, tmp_path / "results", jobs=1, only=lambda j: j.stage == "collect")
+
+    # another holder (here: this test) has the job: the runner waits and starts nothing
+    held = try_lock(lock_path(workdir, "collect/LiftBarrier-rf"))
+    assert held is not None and try_lock(lock_path(workdir, "collect/LiftBarrier-rf")) is None
+    first, seen_first = runner(), []
+    t1, out1 = _in_thread(first, seen_first)
+    time.sleep(2.0)
+    assert seen_first and set(seen_first) == {"elsewhere"} and t1.is_alive()
+    log = workdir / "logs" / "collect__LiftBarrier-rf.log"
+    assert not log.exists()
+    # a second runner comes along while the first will run the job once its holder lets go
+    os.close(held)  # the holder stops without finishing: the first runner takes the job
+    deadline = time.time() + 60
+    while first.states["collect/LiftBarrier-rf"].status != "running":
+        assert time.time() < deadline, seen_first
+        time.sleep(0.1)
+    second, seen_second = runner(), []
+    t2, out2 = _in_thread(second, seen_second)
+    t1.join(600)
+    t2.join(600)
+    assert not t1.is_alive() and not t2.is_alive()
+    assert out1["report"].done == ["collect/LiftBarrier-rf"] and not out1["report"].failed
+    assert out2["report"].done == [] and out2["report"].skipped == ["collect/LiftBarrier-rf"]
+    assert "elsewhere" in seen_second and seen_second[-1] == "done"
+    assert log.read_text().count("$ gaudp-workbench collect") == 1  # the job ran once
+    assert (workdir / "data" / "LiftBarrier-rf" / "store.json").exists()

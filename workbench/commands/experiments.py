@@ -19,18 +19,19 @@ def _table(runner):
 
     from rich.table import Table
 
-    counts = {k: 0 for k in ("done", "running", "queued", "failed", "blocked")}
+    counts = {k: 0 for k in ("done", "running", "elsewhere", "queued", "failed", "blocked")}
     for s in runner.states.values():
         counts[s.status] = counts.get(s.status, 0) + 1
     title = (
         f"{runner.plan.name}: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
+        + (f", {counts['elsewhere']} running in another runner" if counts["elsewhere"] else "")
         + (f", {counts['failed']} failed, {counts['blocked']} blocked" if counts["failed"] else "")
         + f"  ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s)"
     )
     t = Table(title=title, expand=False)
     for col in ("job", "status", "wall", "note"):
         t.add_column(col)
-    order = {"running": 0, "failed": 1, "queued": 2, "blocked": 3, "done": 4}
+    order = {"running": 0, "elsewhere": 1, "failed": 2, "queued": 3, "blocked": 4, "done": 5}
     for s in sorted(runner.states.values(), key=lambda s: order.get(s.status, 5))[:40]:
         wall = time.time() - s.started if s.status == "running" else s.wall_s
         note = ""
@@ -47,6 +48,8 @@ def _table(runner):
             note = "in place"
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
+        elif s.status == "elsewhere":
+            note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
     return t
 
@@ -98,11 +101,12 @@ def reproduce_cmd(
         def line(r):
             c = {
                 k: sum(s.status == k for s in r.states.values())
-                for k in ("done", "running", "queued", "failed")
+                for k in ("done", "running", "elsewhere", "queued", "failed")
             }
             typer.echo(
-                f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed; "
-                f"ETA {_fmt_s(r.eta_s())}"
+                f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
+                + (f", {c['elsewhere']} in another runner" if c["elsewhere"] else "")
+                + f"; ETA {_fmt_s(r.eta_s())}"
             )
 
         report = runner.run(on_change=line)
