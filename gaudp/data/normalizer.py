@@ -70,11 +70,17 @@ class LimitsNormalizer(nn.Module):
             raise MismatchError(f"normalizer: no statistics for {key!r}; fitted keys: {self._keys}")
         return getattr(self, self._buf(key, field))
 
-    def normalize(self, key: str, x: torch.Tensor) -> torch.Tensor:
+    def normalize(self, key: str, x: torch.Tensor, dim: int = -1) -> torch.Tensor:
+        """x * scale + offset along the fitted dimension `dim` (the last by default), so a channel dimension
+        that is not the last (GauDP's grids, (..., 14, H, W)) is normalised in its own layout, with no
+        strided moves and copies."""
         scale, offset = self._get(key, "scale"), self._get(key, "offset")
-        if x.shape[-1] != scale.shape[0]:
-            raise MismatchError(f"normalizer[{key!r}]: last dim {x.shape[-1]} != fitted {scale.shape[0]}")
-        return x * scale.to(x) + offset.to(x)
+        if x.shape[dim] != scale.shape[0]:
+            raise MismatchError(
+                f"normalizer[{key!r}]: dim {dim} is {x.shape[dim]} != fitted {scale.shape[0]}"
+            )
+        tail = (1,) * (-dim - 1 if dim < 0 else x.dim() - dim - 1)
+        return x * scale.to(x).view(-1, *tail) + offset.to(x).view(-1, *tail)
 
     def unnormalize(self, key: str, y: torch.Tensor) -> torch.Tensor:
         scale, offset = self._get(key, "scale"), self._get(key, "offset")

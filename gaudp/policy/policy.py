@@ -235,10 +235,9 @@ class ObservationPolicy(PolicyBase):
             raw = self.raw_grids(obs)
             if not self.training:
                 self.last_grids = raw[:, -1].detach()  # (B, V, 14, H, W) current step, for the viewer
-            grids = self.normalizer.normalize("grid", raw.movedim(-3, -1)).movedim(-1, -3)
-            grids = grids.clamp(
-                -1.5, 1.5
-            ).contiguous()  # contiguous NCHW: the convs are ~1.5x slower otherwise
+            # per channel, in the grids' own (..., 14, H, W) layout; contiguous NCHW: the convs are ~1.5x
+            # slower otherwise
+            grids = self.normalizer.normalize("grid", raw, dim=-3).clamp_(-1.5, 1.5).contiguous()
         return self.encoder(state, rgb, grids)
 
     def check_fitted(self) -> None:

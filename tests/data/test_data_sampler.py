@@ -123,3 +123,14 @@ def test_normalizer_round_trip_constant_dims_and_state_dict() -> None:
         norm.normalize("nope", x)
     with pytest.raises(MismatchError):
         norm.normalize("state", x)
+
+
+def test_normalizer_along_a_channel_dimension_equals_moving_it_last() -> None:
+    g = torch.Generator().manual_seed(0)
+    grids = torch.rand(2, 3, 2, 14, 6, 8, generator=g) * torch.linspace(0.1, 5.0, 14).view(14, 1, 1)
+    norm = LimitsNormalizer().fit({"grid": grids.movedim(-3, -1)})
+    moved = norm.normalize("grid", grids.movedim(-3, -1)).movedim(-1, -3)
+    assert torch.equal(norm.normalize("grid", grids, dim=-3), moved)  # the same ops, element for element
+    assert torch.equal(norm.normalize("grid", grids, dim=3), moved)
+    with pytest.raises(MismatchError, match="grid"):
+        norm.normalize("grid", grids, dim=-2)
