@@ -245,6 +245,7 @@ def main() -> None:
         "device": str(dev),
         "threads": args.threads,
         "preset": args.preset,
+        "arms": args.arms,
         "batch_size": args.batch_size,
         "recon": args.recon or f"{args.preset} preset",
         "flush_denormals": flushed,

@@ -207,7 +207,12 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
             f"{_fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |"
         )
     for run in speed_runs:
-        parts += ["", "### Efficiency, measured in one run", "", *efficiency_table_markdown(run)]
+        parts += [
+            "",
+            f"### Efficiency, measured in one run ({run.get('arms', 2)} arms)",
+            "",
+            *efficiency_table_markdown(run),
+        ]
     parts += [
         "",
         "### Robustness (random lighting, distractors, camera jitter)",
@@ -432,7 +437,7 @@ def efficiency_table_markdown(run: dict) -> list[str]:
     res, dp = run["results"], run["results"]["dp"]
     paper_dp = PAPER_EFFICIENCY["DP"]
     lines = [
-        f"Measured in one run ({run.get('preset')} preset, device {run.get('device')}, "
+        f"Measured in one run ({run.get('preset')} preset, {run.get('arms', 2)} arms, device {run.get('device')}, "
         f"{run.get('threads')} thread(s), batch {run.get('batch_size')}, reconstructor {run.get('recon')}, "
         f"random inputs; `{run['path']}`). Ratios are to DP in the same run.",
         "",
@@ -445,7 +450,9 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         if r is None:
             continue
         label = method_variant(key).label
-        p = PAPER_EFFICIENCY.get(label)
+        p = (
+            PAPER_EFFICIENCY.get(label) if run.get("arms", 2) == 2 else None
+        )  # the paper's: Lift Barrier, 2 arms
         params = _fmt_params(r["params"]) + (
             f" ({_fmt_params(r['params_full'])} full)" if "params_full" in r else ""
         )

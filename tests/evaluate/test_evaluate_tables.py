@@ -84,8 +84,13 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
         },
     }
     (tmp_path / "efficiency").mkdir()
-    (tmp_path / "efficiency" / "policy_speed_cpu.json").write_text(json.dumps(run))
-    md = write_tables(tmp_path)["text"].split("### Efficiency, measured in one run")[1]
+    (tmp_path / "efficiency" / "policy_speed_cpu.json").write_text(json.dumps(run))  # no "arms": 2
+    four = {**run, "arms": 4, "results": {"dp": timed(14_000_000, 1.0, 3.0, 0.3)}}
+    (tmp_path / "efficiency" / "policy_speed_cpu_4arms.json").write_text(json.dumps(four))
+    text = write_tables(tmp_path)["text"]
+    md, md4 = text.split("### Efficiency, measured in one run (2 arms)")[1].split("(4 arms)")
+    dp4 = next(line for line in md4.splitlines() if line.startswith("| DP |"))
+    assert dp4.endswith("| 1.000 (1.00x) | 0.33 (1.00x) | 3.33 (1.00x) | - | - |")  # the paper's: 2 arms only
     rows = {line.split(" | ")[0].strip("| "): line for line in md.splitlines() if line.startswith("| ")}
     assert "0.500 (1.00x) | 0.50 (1.00x) | 4.00 (1.00x) | 4.8 (1.00x) | 1.49 (1.00x)" in rows["DP"]
     assert "1.000 (2.00x) | 0.25 (0.50x) | 2.00 (0.50x) | - | -" in rows["LargeDP"]
