@@ -32,12 +32,12 @@ from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
 from gaudp.experiments.jobs import Job, build_jobs
-from gaudp.experiments.ledger import backfill_ledger, work_of
+from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
 
-# rough single-core seconds per job, for the ETA until a stage has a measured job in this plan
 CELL_FINISHING_STAGES = ("eval", "export", "export-recon", "recon-compare")  # scheduled before the others
+# rough single-core seconds per job, for the ETA where neither this run nor a committed ledger has measured one
 DEFAULT_ESTIMATE_S = {
     "collect": 900.0,
     "recon": 600.0,
@@ -218,6 +218,8 @@ class Runner:
         self.slots = jobs or os.cpu_count() or 1
         self.commit = commit
         self.all_jobs = build_jobs(plan, self.workdir)
+        # the committed ledgers' jobs, for estimates before this run has measured any
+        self.history = read_ledgers(results_root) if Path(results_root).is_dir() else []
         self.engine = make_engine(engine, self.workdir)
         wanted = {j.id for j in self.all_jobs.values() if only is None or only(j)}
         for jid in list(wanted):  # a selected job brings the jobs it waits for
@@ -352,12 +354,32 @@ class Runner:
         return out
 
     def estimate_s(self, st: JobState) -> float:
-        done = [
+        """A job's expected wall seconds: the median of the most alike measured jobs. Alike, best first: the
+        same stage and method done in this run; the same stage, task and method in a committed ledger (any
+        plan under results/, whose work over every attempt is what a fresh run costs); the same stage and
+        method there; the same stage there; else DEFAULT_ESTIMATE_S."""
+        j = st.job
+        here = [
             s.wall_s
             for s in self.states.values()
-            if s.status == "done" and s.job.stage == st.job.stage and s.wall_s > 0
+            if s.status == "done"
+            and not s.published
+            and s.wall_s > 0
+            and (s.job.stage, s.job.method) == (j.stage, j.method)
         ]
-        return sorted(done)[len(done) // 2] if done else DEFAULT_ESTIMATE_S[st.job.stage]
+        tiers = [here] + [
+            [core_seconds(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
+            for keep in (
+                lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
+                lambda line: line.get("method") == j.method,
+                lambda line: True,
+            )
+        ]
+        for seconds in tiers:
+            seconds = sorted(x for x in seconds if x > 0)
+            if seconds:
+                return seconds[len(seconds) // 2]
+        return DEFAULT_ESTIMATE_S[j.stage]
 
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
