@@ -11,7 +11,7 @@ and the exports go to the plan's export.out (checkpoints/): export-recon/<task>,
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from gaudp.experiments.plan import Plan, method_variant
@@ -24,7 +24,8 @@ class Job:
     """id: stage/task[/method]; argv: the gaudp-workbench arguments; deps: job ids that must finish first;
     out: the directory the command writes; protocol: for an eval, the fields its results.json must carry
     for a committed result to stand for it (episodes, seeds, denoising steps, step cap, and for a trained
-    cell the policy's parameter count); for a training, the parameter count its run must have."""
+    cell the policy's parameter count); for a training, the parameter count its run must have. threads: the
+    torch threads its process runs (see spread_over_cores)."""
 
     id: str
     stage: str
@@ -34,6 +35,27 @@ class Job:
     deps: list[str] = field(default_factory=list)
     out: str = ""
     protocol: dict = field(default_factory=dict)
+    threads: int = 1
+
+
+def spread_over_cores(job: Job, cores: int) -> Job:
+    """The job with `cores` cores to use: torch threads for a training or a reconstructor finetune, worker
+    processes (one thread each, disjoint seeds) for an evaluation. A collection keeps the plan's workers: its
+    workers shard the seeds, so their count is part of which demos the store holds. Threads and eval workers
+    change no result a cell reports, only how soon it is there: a job longer than the time a machine is held
+    can finish on two cores where it cannot on one."""
+    if cores < 1:
+        raise ValueError(f"cores must be >= 1, got {cores}")
+    argv = list(job.argv)
+    threads = job.threads
+    if job.stage in ("train", "recon"):
+        threads = cores
+        if "--threads" in argv:
+            argv[argv.index("--threads") + 1] = str(cores)
+    elif job.stage == "eval" and "--workers" in argv:
+        i = argv.index("--workers") + 1
+        argv[i] = str(max(int(argv[i]), cores))
+    return replace(job, argv=argv, threads=threads)
 
 
 def _parameters(method: str, preset: str, task: str) -> int:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
-from gaudp.experiments.jobs import Job, build_jobs
+from gaudp.experiments.jobs import Job, build_jobs, spread_over_cores
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
@@ -113,7 +113,7 @@ class LocalEngine:
 
     def start(self, job: Job, log: Path):
         log.parent.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        env = {**os.environ, "OMP_NUM_THREADS": str(job.threads), "MKL_NUM_THREADS": str(job.threads)}
         fh = open(log, "ab")
         fh.write(f"\n$ gaudp-workbench {' '.join(job.argv)}\n".encode())
         fh.flush()
@@ -142,13 +142,13 @@ class LocalEngine:
             handle.wait()
 
 
-def _run_in_worker(argv: list[str], log: str) -> tuple[int, float]:
+def _run_in_worker(argv: list[str], log: str, threads: int = 1) -> tuple[int, float]:
     """What a submitit worker executes: the job's command, its exit code and CPU seconds."""
     import resource
 
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     with open(log, "ab") as fh:
         rc = subprocess.call(cli_command(argv), stdout=fh, stderr=subprocess.STDOUT, env=env)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -171,7 +171,8 @@ class SubmititEngine:
         self.executor.update_parameters(**{"timeout_min": 24 * 60, "cpus_per_task": 1, **(parameters or {})})
 
     def start(self, job: Job, log: Path):
-        return self.executor.submit(_run_in_worker, job.argv, str(log))
+        self.executor.update_parameters(cpus_per_task=max(job.threads, _workers(job)))
+        return self.executor.submit(_run_in_worker, job.argv, str(log), job.threads)
 
     def poll(self, handle) -> tuple[int, float] | None:
         if not handle.done():
@@ -183,6 +184,10 @@ class SubmititEngine:
 
     def stop(self, handle) -> None:
         handle.cancel()
+
+
+def _workers(job: Job) -> int:
+    return int(job.argv[job.argv.index("--workers") + 1]) if "--workers" in job.argv else 1
 
 
 def make_engine(name: str, workdir: Path):
@@ -209,15 +214,20 @@ class Runner:
         engine: str = "local",
         commit: bool = False,
         only: Callable[[Job], bool] | None = None,
+        cores_per_job: int = 1,
     ) -> None:
         if jobs is not None and jobs < 1:
             raise BadInputError(f"expected >= 1, got {jobs}", field="jobs")
+        if cores_per_job < 1:
+            raise BadInputError(f"expected >= 1, got {cores_per_job}", field="cores-per-job")
         self.plan = plan
         self.workdir = Path(workdir)
         self.results = Path(results_root) / plan.name
-        self.slots = jobs or os.cpu_count() or 1
+        self.slots = jobs or max(1, (os.cpu_count() or 1) // cores_per_job)
         self.commit = commit
-        self.all_jobs = build_jobs(plan, self.workdir)
+        self.all_jobs = {
+            jid: spread_over_cores(j, cores_per_job) for jid, j in build_jobs(plan, self.workdir).items()
+        }
         # the committed ledgers' jobs, for estimates before this run has measured any
         self.history = read_ledgers(results_root) if Path(results_root).is_dir() else []
         self.engine = make_engine(engine, self.workdir)

@@ -470,3 +470,24 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     done = runner.states["train/LiftBarrier-rf/gaudp"]
     done.status, done.wall_s = "done", 1234.0
     assert runner.estimate_s(done) == 1234.0
+
+
+def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
+    """--cores-per-job 2: trainings and reconstructor finetunes run two torch threads, evaluations two worker
+    processes, collections keep the plan's workers (they decide the store's demos), and the runner runs half
+    as many jobs at once."""
+    plan = load_plan(ROOT / "plans" / "cpu-main.toml")
+    one = Runner(plan, tmp_path / "w", tmp_path / "results").all_jobs
+    two_runner = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
+    two = two_runner.all_jobs
+    assert two_runner.slots == max(1, (os.cpu_count() or 1) // 2)
+    train, recon = two["train/PlaceFood-rf/dp3/xyzrgb"], two["recon/PlaceFood-rf"]
+    assert (train.threads, one["train/PlaceFood-rf/dp3/xyzrgb"].threads) == (2, 1)
+    assert train.argv == one["train/PlaceFood-rf/dp3/xyzrgb"].argv
+    assert recon.threads == 2 and recon.argv[recon.argv.index("--threads") + 1] == "2"
+    ev = two["eval/PlaceFood-rf/dp"].argv
+    assert ev[ev.index("--workers") + 1] == "2"
+    assert two["collect/PlaceFood-rf"].argv == one["collect/PlaceFood-rf"].argv
+    assert two["eval/PlaceFood-rf/dp"].protocol == one["eval/PlaceFood-rf/dp"].protocol
+    with pytest.raises(BadInputError, match="cores-per-job"):
+        Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=0)

@@ -62,7 +62,16 @@ def reproduce_cmd(
         help="stores, runs and evals (default runs/experiments/<plan>, or the plan's `shares`)",
     ),
     results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
-    jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
+    jobs: int = typer.Option(
+        None, "--jobs", help="jobs at once (default: the machine's cores over --cores-per-job)"
+    ),
+    cores_per_job: int = typer.Option(
+        1,
+        "--cores-per-job",
+        min=1,
+        help="cores each job uses: torch threads for trainings and reconstructor finetunes, worker processes "
+        "for evaluations (collections keep the plan's workers); for a job longer than the machine is held",
+    ),
     engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
     commit: bool = typer.Option(
         False, "--commit/--no-commit", help="git-commit each cell's results as it ends"
@@ -83,7 +92,9 @@ def reproduce_cmd(
     p = load_plan(plan)
     wd = workdir or Path("runs") / "experiments" / p.workdir_name
     keep = (lambda j: any(fnmatch.fnmatchcase(j.id, o) for o in only)) if only else None
-    runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
+    runner = Runner(
+        p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep, cores_per_job=cores_per_job
+    )
     if dry_run:
         for s in runner.states.values():
             deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
