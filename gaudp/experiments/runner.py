@@ -190,6 +190,42 @@ def _workers(job: Job) -> int:
     return int(job.argv[job.argv.index("--workers") + 1]) if "--workers" in job.argv else 1
 
 
+@dataclass
+class TrainProgress:
+    step: int
+    steps: int
+    left_s: float  # the steps still to run at the median time of the last logged ones
+
+
+def train_progress(out: str | os.PathLike, recent: int = 50) -> TrainProgress | None:
+    """How far a training run in `out` is, from its config.json (the run's length) and the last lines of its
+    metrics.jsonl (one per logged step, with its step time); None before it has logged a step."""
+    out = Path(out)
+    config, metrics = out / "config.json", out / "metrics.jsonl"
+    if not (config.exists() and metrics.exists()):
+        return None
+    try:
+        steps = int(json.loads(config.read_text())["train"]["steps"])
+        with open(metrics, "rb") as fh:
+            start = max(0, fh.seek(0, os.SEEK_END) - 200 * recent)
+            fh.seek(start)
+            tail = fh.read().decode(errors="replace").splitlines()[1 if start else 0 :]
+    except (OSError, ValueError, KeyError):
+        return None
+    lines = []
+    for t in tail[-recent:]:
+        try:
+            lines.append(json.loads(t))
+        except ValueError:
+            continue  # a line cut by a kill or still being written
+    lines = [x for x in lines if isinstance(x, dict) and "step" in x]
+    times = sorted(float(x["step_time_s"]) for x in lines if "step_time_s" in x)
+    if not lines or not times:
+        return None
+    step = int(lines[-1]["step"])
+    return TrainProgress(step, steps, max(0, steps - step) * times[len(times) // 2])
+
+
 def make_engine(name: str, workdir: Path):
     if name == "local":
         return LocalEngine()
@@ -391,15 +427,18 @@ class Runner:
                 return seconds[len(seconds) // 2]
         return DEFAULT_ESTIMATE_S[j.stage]
 
+    def left_s(self, st: JobState) -> float:
+        """A running job's remaining wall seconds: a training's from its own progress where it has logged
+        steps (it may have resumed from a checkpoint), else the estimate less the time it has run."""
+        progress = train_progress(st.job.out) if st.job.stage == "train" else None
+        if progress is not None:
+            return progress.left_s
+        return max(0.0, self.estimate_s(st) - (time.time() - st.started))
+
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
-        now = time.time()
         left = sum(self.estimate_s(s) for s in self.states.values() if s.status in ("queued", "elsewhere"))
-        left += sum(
-            max(0.0, self.estimate_s(s) - (now - s.started))
-            for s in self.states.values()
-            if s.status == "running"
-        )
+        left += sum(self.left_s(s) for s in self.states.values() if s.status == "running")
         return left / self.slots
 
     # -- running ----------------------------------------------------------------------------------

@@ -491,3 +491,25 @@ def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
     assert two["eval/PlaceFood-rf/dp"].protocol == one["eval/PlaceFood-rf/dp"].protocol
     with pytest.raises(BadInputError, match="cores-per-job"):
         Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=0)
+
+
+def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
+    """The live view and the ETA read a training's progress from its own files: a real tiny run, then the same
+    run as a killed one leaves it (its metrics cut after step 2 of 6)."""
+    from gaudp.experiments.runner import train_progress
+    from tests.helpers.policy import tiny_dp
+    from tests.helpers.store import synthetic_store
+
+    out = tmp_path / "run"
+    assert train_progress(out) is None  # nothing logged yet
+    tiny_dp(synthetic_store(tmp_path / "store", T=12, episodes=2).path, out, steps=6)
+    done = train_progress(out)
+    assert (done.step, done.steps, done.left_s) == (6, 6, 0.0)
+    metrics = out / "metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    assert [json.loads(x)["step"] for x in lines][-1] == 6
+    kept = [x for x in lines if json.loads(x)["step"] <= 2]
+    metrics.write_text("\n".join(kept) + "\n" + '{"step": 3, "lo')  # a torn last line, as a kill leaves it
+    mid = train_progress(out)
+    times = sorted(json.loads(x)["step_time_s"] for x in kept)
+    assert (mid.step, mid.steps) == (2, 6) and mid.left_s == pytest.approx(4 * times[len(times) // 2])

@@ -48,6 +48,11 @@ def _table(runner):
             note = "in place"
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
+        elif s.status == "running" and s.job.stage == "train":
+            from gaudp.experiments.runner import train_progress
+
+            pr = train_progress(s.job.out)
+            note = f"step {pr.step:,}/{pr.steps:,}, {_fmt_s(pr.left_s)} left" if pr else ""
         elif s.status == "elsewhere":
             note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
