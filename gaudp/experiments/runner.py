@@ -191,13 +191,23 @@ def _workers(job: Job) -> int:
 
 
 @dataclass
-class TrainProgress:
-    step: int
-    steps: int
-    left_s: float  # the steps still to run at the median time of the last logged ones
+class JobProgress:
+    done: int  # training steps or evaluation episodes finished
+    total: int
+    left_s: float  # wall seconds still to run, at the median time of the last steps or episodes
+    successes: int | None = None  # an evaluation's so far
+
+    def note(self, unit: str) -> str:
+        wins = f", {self.successes} successes" if self.successes is not None else ""
+        return f"{unit} {self.done:,}/{self.total:,}{wins}"
 
 
-def train_progress(out: str | os.PathLike, recent: int = 50) -> TrainProgress | None:
+def _median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[len(xs) // 2]
+
+
+def train_progress(out: str | os.PathLike, recent: int = 50) -> JobProgress | None:
     """How far a training run in `out` is, from its config.json (the run's length) and the last lines of its
     metrics.jsonl (one per logged step, with its step time); None before it has logged a step."""
     out = Path(out)
@@ -219,11 +229,34 @@ def train_progress(out: str | os.PathLike, recent: int = 50) -> TrainProgress | 
         except ValueError:
             continue  # a line cut by a kill or still being written
     lines = [x for x in lines if isinstance(x, dict) and "step" in x]
-    times = sorted(float(x["step_time_s"]) for x in lines if "step_time_s" in x)
-    if not lines or not times:
+    times = [float(x["step_time_s"]) for x in lines if "step_time_s" in x]
+    if not times:
         return None
     step = int(lines[-1]["step"])
-    return TrainProgress(step, steps, max(0, steps - step) * times[len(times) // 2])
+    return JobProgress(step, steps, max(0, steps - step) * _median(times))
+
+
+def eval_progress(job: Job) -> JobProgress | None:
+    """How far an evaluation is, from the episodes its episodes.jsonl holds (one line per finished seed) over
+    the episodes it runs, its workers sharing what is left; None before its first episode."""
+    from gaudp.evaluate.eval import read_results
+
+    rows, _ = read_results(Path(job.out) / "episodes.jsonl")
+    times = [float(r["wall_s"]) for r in rows if "wall_s" in r]
+    total = int(job.protocol.get("episodes") or 0)
+    if not times or not total:
+        return None
+    left = max(0, total - len(rows)) * _median(times) / _workers(job)
+    return JobProgress(len(rows), total, left, successes=sum(bool(r.get("success")) for r in rows))
+
+
+def job_progress(job: Job) -> JobProgress | None:
+    """A running training's or evaluation's progress from its own files (None for other stages)."""
+    if job.stage == "train":
+        return train_progress(job.out)
+    if job.stage == "eval":
+        return eval_progress(job)
+    return None
 
 
 def make_engine(name: str, workdir: Path):
@@ -428,9 +461,9 @@ class Runner:
         return DEFAULT_ESTIMATE_S[j.stage]
 
     def left_s(self, st: JobState) -> float:
-        """A running job's remaining wall seconds: a training's from its own progress where it has logged
-        steps (it may have resumed from a checkpoint), else the estimate less the time it has run."""
-        progress = train_progress(st.job.out) if st.job.stage == "train" else None
+        """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
+        it has logged some (it may have resumed), else the estimate less the time it has run."""
+        progress = job_progress(st.job)
         if progress is not None:
             return progress.left_s
         return max(0.0, self.estimate_s(st) - (time.time() - st.started))

@@ -504,7 +504,7 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     assert train_progress(out) is None  # nothing logged yet
     tiny_dp(synthetic_store(tmp_path / "store", T=12, episodes=2).path, out, steps=6)
     done = train_progress(out)
-    assert (done.step, done.steps, done.left_s) == (6, 6, 0.0)
+    assert (done.done, done.total, done.left_s) == (6, 6, 0.0)
     metrics = out / "metrics.jsonl"
     lines = metrics.read_text().splitlines()
     assert [json.loads(x)["step"] for x in lines][-1] == 6
@@ -512,4 +512,36 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     metrics.write_text("\n".join(kept) + "\n" + '{"step": 3, "lo')  # a torn last line, as a kill leaves it
     mid = train_progress(out)
     times = sorted(json.loads(x)["step_time_s"] for x in kept)
-    assert (mid.step, mid.steps) == (2, 6) and mid.left_s == pytest.approx(4 * times[len(times) // 2])
+    assert (mid.done, mid.total) == (2, 6) and mid.left_s == pytest.approx(4 * times[len(times) // 2])
+
+
+def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_path):
+    """An evaluation's progress is read from its episodes.jsonl: the committed TwoRobotsStackCube-rf DP cell
+    (15 of 100), whole and as a run cut after 40 episodes with a torn line, its workers sharing the rest."""
+    import statistics
+
+    from gaudp.experiments.jobs import Job
+    from gaudp.experiments.runner import job_progress
+
+    cell = ROOT / "results" / "cpu-main" / "TwoRobotsStackCube-rf" / "dp" / "episodes.jsonl"
+    out = tmp_path / "eval"
+    out.mkdir()
+    job = Job(
+        "eval/T/dp",
+        "eval",
+        "TwoRobotsStackCube-rf",
+        "dp",
+        ["eval", "--workers", "2"],
+        out=str(out),
+        protocol={"episodes": 100, "seed_start": 1000},
+    )
+    assert job_progress(job) is None
+    (out / "episodes.jsonl").write_text(cell.read_text())
+    whole = job_progress(job)
+    assert (whole.done, whole.total, whole.successes, whole.left_s) == (100, 100, 15, 0.0)
+    first = cell.read_text().splitlines()[:40]
+    (out / "episodes.jsonl").write_text("\n".join(first) + '\n{"seed": 10')
+    cut = job_progress(job)
+    median = statistics.median_high(json.loads(x)["wall_s"] for x in first)
+    assert (cut.done, cut.total) == (40, 100) and cut.left_s == pytest.approx(60 * median / 2)
+    assert cut.note("episode").startswith("episode 40/100, ")

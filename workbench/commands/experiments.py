@@ -48,11 +48,12 @@ def _table(runner):
             note = "in place"
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
-        elif s.status == "running" and s.job.stage == "train":
-            from gaudp.experiments.runner import train_progress
+        elif s.status == "running" and s.job.stage in ("train", "eval"):
+            from gaudp.experiments.runner import job_progress
 
-            pr = train_progress(s.job.out)
-            note = f"step {pr.step:,}/{pr.steps:,}, {_fmt_s(pr.left_s)} left" if pr else ""
+            pr = job_progress(s.job)
+            unit = "step" if s.job.stage == "train" else "episode"
+            note = f"{pr.note(unit)}, {_fmt_s(pr.left_s)} left" if pr else ""
         elif s.status == "elsewhere":
             note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
