@@ -435,8 +435,9 @@ class Runner:
     def estimate_s(self, st: JobState) -> float:
         """A job's expected wall seconds: the median of the most alike measured jobs. Alike, best first: the
         same stage and method done in this run; the same stage, task and method in a committed ledger (any
-        plan under results/, whose work over every attempt is what a fresh run costs); the same stage and
-        method there; the same stage there; else DEFAULT_ESTIMATE_S."""
+        plan under results/, whose work over every attempt is what a fresh run costs); for an evaluation the
+        same task there (its episode lengths and failures set its time), for the other stages the same
+        method; the same stage there; else DEFAULT_ESTIMATE_S."""
         j = st.job
         here = [
             s.wall_s
@@ -450,7 +451,9 @@ class Runner:
             [core_seconds(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
             for keep in (
                 lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
-                lambda line: line.get("method") == j.method,
+                (lambda line: line.get("task") == j.task)
+                if j.stage == "eval"
+                else (lambda line: line.get("method") == j.method),
                 lambda line: True,
             )
         ]

@@ -419,45 +419,24 @@ def test_two_runners_on_one_work_directory_run_a_job_once(tmp_path):
 
 def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     """Before this run has measured a job, a job's estimate is the median of the committed ledgers' most alike
-    jobs (same stage, task and method; then stage and method; then stage), each at its work over every attempt."""
+    jobs (same stage, task and method; then the task for an evaluation, the method for the rest; then the
+    stage), each at its work over every attempt."""
     plan = load_plan(_write_plan(tmp_path))
     ledger = tmp_path / "results" / plan.name / "ledger.jsonl"
     ledger.parent.mkdir(parents=True)
+
+    def line(jid: str, wall_s: float, cpu_s: float, work_s: float | None = None) -> dict:
+        stage, task, *method = jid.split("/")
+        out = {"id": jid, "stage": stage, "task": task, "method": "/".join(method) or None}
+        return out | {"wall_s": wall_s, "cpu_s": cpu_s} | ({"work_s": work_s} if work_s else {})
+
     lines = [
-        {
-            "id": "train/LiftBarrier-rf/dp",
-            "stage": "train",
-            "task": "LiftBarrier-rf",
-            "method": "dp",
-            "wall_s": 900.0,
-            "cpu_s": 800.0,
-            "work_s": 3000.0,
-        },
-        {
-            "id": "train/PlaceFood-rf/gaudp",
-            "stage": "train",
-            "task": "PlaceFood-rf",
-            "method": "gaudp",
-            "wall_s": 500.0,
-            "cpu_s": 400.0,
-            "work_s": 7000.0,
-        },
-        {
-            "id": "train/TakePhoto-rf/gaudp",
-            "stage": "train",
-            "task": "TakePhoto-rf",
-            "method": "gaudp",
-            "wall_s": 5000.0,
-            "cpu_s": 5000.0,
-        },
-        {
-            "id": "collect/PlaceFood-rf",
-            "stage": "collect",
-            "task": "PlaceFood-rf",
-            "method": None,
-            "wall_s": 700.0,
-            "cpu_s": 410.0,
-        },
+        line("train/LiftBarrier-rf/dp", 900.0, 800.0, 3000.0),
+        line("train/PlaceFood-rf/gaudp", 500.0, 400.0, 7000.0),
+        line("train/TakePhoto-rf/gaudp", 5000.0, 5000.0),
+        line("collect/PlaceFood-rf", 700.0, 410.0),
+        line("eval/LiftBarrier-rf/gaudp", 2100.0, 900.0, 2000.0),
+        line("eval/PlaceFood-rf/dp", 600.0, 300.0, 600.0),
     ]
     ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
     runner = Runner(plan, tmp_path / "w", tmp_path / "results")
@@ -465,7 +444,7 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     assert est["train/LiftBarrier-rf/dp"] == 3000.0  # its own cell, at its work over every attempt
     assert est["train/LiftBarrier-rf/gaudp"] == 7000.0  # the method's median elsewhere (5000 and 7000)
     assert est["collect/LiftBarrier-rf"] == 410.0  # the stage elsewhere, at the larger of work and CPU
-    assert est["eval/LiftBarrier-rf/dp"] == 1800.0  # nothing measured: the default
+    assert est["eval/LiftBarrier-rf/dp"] == 2000.0  # an evaluation: its task's (not its method's 600)
     # a job done in this run outranks the ledger
     done = runner.states["train/LiftBarrier-rf/gaudp"]
     done.status, done.wall_s = "done", 1234.0

@@ -105,7 +105,12 @@ def reproduce_cmd(
         for s in runner.states.values():
             deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
             state = "committed" if s.published else s.status
-            typer.echo(f"[{state}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
+            est = f"  ~{_fmt_s(runner.estimate_s(s))}" if s.status != "done" else ""
+            typer.echo(f"[{state}] {s.job.id}{deps}{est}\n    gaudp-workbench {' '.join(s.job.argv)}")
+        typer.echo(
+            f"ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s) "
+            "(estimates: the committed ledgers' most alike jobs, at one core each)"
+        )
         return
     if live:
         from rich.live import Live
