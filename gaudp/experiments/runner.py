@@ -216,6 +216,8 @@ def train_progress(out: str | os.PathLike, recent: int = 50) -> JobProgress | No
         return None
     try:
         steps = int(json.loads(config.read_text())["train"]["steps"])
+        if steps <= 0 and (out / "summary.json").exists():  # a run sized in epochs: its summary has the steps
+            steps = int(json.loads((out / "summary.json").read_text()).get("max_steps") or 0)
         with open(metrics, "rb") as fh:
             start = max(0, fh.seek(0, os.SEEK_END) - 200 * recent)
             fh.seek(start)
@@ -230,7 +232,7 @@ def train_progress(out: str | os.PathLike, recent: int = 50) -> JobProgress | No
             continue  # a line cut by a kill or still being written
     lines = [x for x in lines if isinstance(x, dict) and "step" in x]
     times = [float(x["step_time_s"]) for x in lines if "step_time_s" in x]
-    if not times:
+    if not times or steps <= 0:
         return None
     step = int(lines[-1]["step"])
     return JobProgress(step, steps, max(0, steps - step) * _median(times))
@@ -257,6 +259,14 @@ def job_progress(job: Job) -> JobProgress | None:
     if job.stage == "eval":
         return eval_progress(job)
     return None
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity: a SLURM allocation or taskset), not the host's."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:  # no affinity call on this platform
+        return os.cpu_count() or 1
 
 
 def make_engine(name: str, workdir: Path):
@@ -292,7 +302,7 @@ class Runner:
         self.plan = plan
         self.workdir = Path(workdir)
         self.results = Path(results_root) / plan.name
-        self.slots = jobs or max(1, (os.cpu_count() or 1) // cores_per_job)
+        self.slots = jobs or max(1, usable_cores() // cores_per_job)
         self.commit = commit
         self.all_jobs = {
             jid: spread_over_cores(j, cores_per_job) for jid, j in build_jobs(plan, self.workdir).items()
@@ -312,8 +322,8 @@ class Runner:
         for st in states.values():
             m = marker_path(self.workdir, st.job.id)
             exported = st.job.stage not in ("export", "export-recon") or _export_in_place(st.job.out)
-            if m.exists() and exported and self._stale(st.job):
-                pass  # its output is of another recipe: not done, and the job's own check says why
+            if m.exists() and exported and (self._stale(st.job) or self._marker_of_other_protocol(st.job, m)):
+                pass  # its output is of another recipe or protocol: not done, and the job's own check says why
             elif m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
                 rec = _read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
@@ -355,6 +365,20 @@ class Runner:
         print(
             f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
             f"{want:,}; move {job.out} aside to redo it",
+            file=sys.stderr,
+        )
+        return True
+
+    @staticmethod
+    def _marker_of_other_protocol(job: Job, marker: Path) -> bool:
+        """A marker written under another protocol (the plan's episodes, seeds, steps or recipe changed since
+        the job ran): the job runs again, and its command resumes or refuses its old output. A marker that
+        records no protocol stands."""
+        recorded = _read_json(marker).get("protocol")
+        if recorded is None or recorded == job.protocol:
+            return False
+        print(
+            f"warning: {job.id}: done under {recorded}, the plan now asks {job.protocol}; it runs again",
             file=sys.stderr,
         )
         return True
@@ -433,21 +457,13 @@ class Runner:
         return out
 
     def estimate_s(self, st: JobState) -> float:
-        """A job's expected wall seconds: the median of the most alike measured jobs. Alike, best first: the
-        same stage and method done in this run; the same stage, task and method in a committed ledger (any
-        plan under results/, whose work over every attempt is what a fresh run costs); for an evaluation the
-        same task there (its episode lengths and failures set its time), for the other stages the same
-        method; the same stage there; else DEFAULT_ESTIMATE_S."""
+        """A job's expected wall seconds: the median of the most alike measured jobs in the ledgers (every plan's
+        committed lines under results/ and this run's, each at its work over every attempt, which is what a
+        fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
+        (its episode lengths and failures set its time), for the other stages the same method; the same stage;
+        else DEFAULT_ESTIMATE_S. An evaluation's workers divide it."""
         j = st.job
-        here = [
-            s.wall_s
-            for s in self.states.values()
-            if s.status == "done"
-            and not s.published
-            and s.wall_s > 0
-            and (s.job.stage, s.job.method) == (j.stage, j.method)
-        ]
-        tiers = [here] + [
+        tiers = [
             [core_seconds(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
             for keep in (
                 lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
@@ -460,8 +476,8 @@ class Runner:
         for seconds in tiers:
             seconds = sorted(x for x in seconds if x > 0)
             if seconds:
-                return seconds[len(seconds) // 2]
-        return DEFAULT_ESTIMATE_S[j.stage]
+                return seconds[len(seconds) // 2] / _workers(j)  # an eval's workers share its episodes
+        return DEFAULT_ESTIMATE_S[j.stage] / _workers(j)
 
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
@@ -484,6 +500,7 @@ class Runner:
         outs = {jid: j.out for jid, j in self.all_jobs.items() if j.out}
         if ledger.exists() and backfill_ledger(ledger, outs) and self.commit:
             commit_results([ledger], f"results {self.plan.name}: ledger work over every attempt")
+        self._republish_unpublished()
         running: list[JobState] = []
         try:
             while True:
@@ -519,6 +536,9 @@ class Runner:
                         report.skipped.append(st.job.id)
                     elif (lock := try_lock(lock_path(self.workdir, st.job.id))) is None:
                         st.status = "elsewhere"
+                    elif self._done_elsewhere(st):  # finished and unlocked between the check and the lock
+                        os.close(lock)
+                        report.skipped.append(st.job.id)
                     else:
                         st.lock, st.status, st.started = lock, "running", time.time()
                         st.handle = self.engine.start(st.job, log_path(self.workdir, st.job.id))
@@ -539,6 +559,24 @@ class Runner:
             for st in self.states.values():
                 self._unlock(st)
         return report
+
+    def _republish_unpublished(self) -> None:
+        """Evals done here (a marker) whose cell is missing under results/ (a commit that failed, a checkout
+        reset): their result files are published and committed again, so no finished cell is lost."""
+        changed = []
+        for st in self.states.values():
+            job = st.job
+            cell = self.results / job.task / Path(job.out).name / "results.json"
+            if (
+                job.stage == "eval"
+                and st.status == "done"
+                and not st.published
+                and not cell.exists()
+                and (Path(job.out) / "results.json").exists()
+            ):
+                changed += self._publish_cell(job)
+        if changed and self.commit:
+            commit_results(changed, f"results {self.plan.name}: cells finished here, published again")
 
     def _done_elsewhere(self, st: JobState) -> bool:
         """Another runner on this work directory finished the job since this one started: take its marker."""
@@ -574,23 +612,28 @@ class Runner:
             "cpu_s": round(st.cpu_s, 1),
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "engine": self.engine.name,
+            "protocol": job.protocol,
             **work_of(job.stage, job.out),  # compute over every attempt, from the job's own records
         }
         self.results.mkdir(parents=True, exist_ok=True)
         ledger = self.results / "ledger.jsonl"
         with open(ledger, "a") as fh:
-            fh.write(json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine")}) + "\n")
+            fh.write(
+                json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
+            )
+        self.history.append({**rec, "plan": self.plan.name})  # this run's measurements inform its estimates
         changed = [ledger]
         if job.stage == "eval":
-            changed += self._publish_cell(job)
+            changed += self._publish_cell(job, own=rec)
         if job.stage == "recon-compare":
             changed += self._publish_compare(job)
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")
 
-    def cell_compute(self, eval_id: str) -> dict:
-        """Wall and CPU seconds of every finished job a cell's eval needed, by stage (shared jobs included)."""
+    def cell_compute(self, eval_id: str, own: dict | None = None) -> dict:
+        """Wall and CPU seconds of every finished job a cell's eval needed, by stage (shared jobs included);
+        `own`: the eval's record when it has just finished (its marker is written after the cell)."""
         need, stack = set(), [eval_id]
         while stack:
             jid = stack.pop()
@@ -603,7 +646,10 @@ class Runner:
             st = self.states.get(jid)
             if st is not None and st.status == "done":
                 m = marker_path(self.workdir, jid)
-                work = _read_json(m).get("work_s") if m.exists() else None
+                if jid == eval_id and own is not None:
+                    work = own.get("work_s")
+                else:
+                    work = _read_json(m).get("work_s") if m.exists() else None
                 out[self.all_jobs[jid].stage] = {
                     "wall_s": round(st.wall_s, 1),
                     "cpu_s": round(st.cpu_s, 1),
@@ -625,7 +671,7 @@ class Runner:
         shutil.copyfile(src / "compare.md", dst / "compare.md")
         return [dst / "compare.json", dst / "compare.md"]
 
-    def _publish_cell(self, job: Job) -> list[Path]:
+    def _publish_cell(self, job: Job, own: dict | None = None) -> list[Path]:
         src = Path(job.out)
         dst = self.results / job.task / src.name  # the cell's folder: method[@protocol]
         dst.mkdir(parents=True, exist_ok=True)
@@ -636,7 +682,7 @@ class Runner:
         ):  # inside the checkout: relative, so the file reads the same on any clone
             if res.get(key):
                 res[key] = _repo_relative(res[key])
-        res["compute"] = self.cell_compute(job.id)
+        res["compute"] = self.cell_compute(job.id, own)
         protocol = job.id.partition("@")[2]
         res["plan"] = {
             "name": self.plan.name,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -312,6 +313,21 @@ def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     # a third run has nothing left to do
     again = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "0 job(s) finished" in again.stdout
+    # a cell lost from results/ (a failed commit, a reset checkout) is published again from its eval, not rerun
+    episodes = (cell / "episodes.jsonl").read_bytes()
+    shutil.rmtree(cell)
+    again = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "0 job(s) finished" in again.stdout
+    assert (cell / "episodes.jsonl").read_bytes() == episodes
+    assert json.loads((cell / "results.json").read_text())["episodes"] == 2
+    # markers record their protocol: with more episodes asked, the evals run again here, the trainings stand
+    (tmp_path / "more").mkdir()
+    more = load_plan(_write_plan(tmp_path / "more", TINY_PLAN.replace("episodes = 2", "episodes = 3")))
+    here = Runner(more, workdir, tmp_path / "other-results")
+    assert {jid for jid, s in here.states.items() if s.status != "done"} == {
+        "eval/LiftBarrier-rf/dp",
+        "eval/LiftBarrier-rf/gaudp",
+    }
     # a fresh machine (no work directory) finds the committed cells done and rebuilds nothing for them
     fresh = Runner(load_plan(plan_path), tmp_path / "fresh", results)
     assert sorted(fresh.states) == ["eval/LiftBarrier-rf/dp", "eval/LiftBarrier-rf/gaudp"]
@@ -445,10 +461,9 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     assert est["train/LiftBarrier-rf/gaudp"] == 7000.0  # the method's median elsewhere (5000 and 7000)
     assert est["collect/LiftBarrier-rf"] == 410.0  # the stage elsewhere, at the larger of work and CPU
     assert est["eval/LiftBarrier-rf/dp"] == 2000.0  # an evaluation: its task's (not its method's 600)
-    # a job done in this run outranks the ledger
-    done = runner.states["train/LiftBarrier-rf/gaudp"]
-    done.status, done.wall_s = "done", 1234.0
-    assert runner.estimate_s(done) == 1234.0
+    # with two eval workers, half the time
+    two = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
+    assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 1000.0
 
 
 def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
@@ -459,7 +474,7 @@ def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
     one = Runner(plan, tmp_path / "w", tmp_path / "results").all_jobs
     two_runner = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
     two = two_runner.all_jobs
-    assert two_runner.slots == max(1, (os.cpu_count() or 1) // 2)
+    assert two_runner.slots == max(1, len(os.sched_getaffinity(0)) // 2)
     train, recon = two["train/PlaceFood-rf/dp3/xyzrgb"], two["recon/PlaceFood-rf"]
     assert (train.threads, one["train/PlaceFood-rf/dp3/xyzrgb"].threads) == (2, 1)
     assert train.argv == one["train/PlaceFood-rf/dp3/xyzrgb"].argv
