@@ -461,10 +461,16 @@ class Runner:
         committed lines under results/ and this run's, each at its work over every attempt, which is what a
         fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
         (its episode lengths and failures set its time), for the other stages the same method; the same stage;
-        else DEFAULT_ESTIMATE_S. An evaluation's workers divide it."""
+        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count and divided by its workers."""
         j = st.job
+        episodes = j.protocol.get("episodes")
+
+        def cost(line: dict) -> float:  # an eval's at this job's episode count
+            per = line.get("episodes") if j.stage == "eval" and episodes else None
+            return core_seconds(line) * (episodes / per if per else 1.0)
+
         tiers = [
-            [core_seconds(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
+            [cost(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
             for keep in (
                 lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
                 (lambda line: line.get("task") == j.task)

@@ -454,16 +454,20 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
         line("eval/LiftBarrier-rf/gaudp", 2100.0, 900.0, 2000.0),
         line("eval/PlaceFood-rf/dp", 600.0, 300.0, 600.0),
     ]
+    for x in lines[-2:]:
+        x["episodes"] = 4  # the tiny plan's evals run 2: half of it
     ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
     runner = Runner(plan, tmp_path / "w", tmp_path / "results")
     est = {jid: runner.estimate_s(s) for jid, s in runner.states.items()}
     assert est["train/LiftBarrier-rf/dp"] == 3000.0  # its own cell, at its work over every attempt
     assert est["train/LiftBarrier-rf/gaudp"] == 7000.0  # the method's median elsewhere (5000 and 7000)
     assert est["collect/LiftBarrier-rf"] == 410.0  # the stage elsewhere, at the larger of work and CPU
-    assert est["eval/LiftBarrier-rf/dp"] == 2000.0  # an evaluation: its task's (not its method's 600)
+    assert (
+        est["eval/LiftBarrier-rf/dp"] == 1000.0
+    )  # an evaluation: its task's (not its method's), per episode
     # with two eval workers, half the time
     two = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
-    assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 1000.0
+    assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 500.0
 
 
 def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
