@@ -45,7 +45,9 @@ class Variant:
     frame (None without Gaussians). fusion: how image and grid meet. local: one policy per arm on its
     own view and slice. point_color: point clouds carry RGB. widened: the UNet is widened to
     GauDP-full's parameter count (gaudp.policy.params.large_unet). head: how actions are generated
-    (HEADS). summary: one line for the CLI help.
+    (HEADS). same_as: the variant whose network and inputs this one has, parameter for parameter (the
+    paper's "w/o Gaussian" is DP): the result tables show that variant's cells in this row when it has
+    none of its own. summary: one line for the CLI help.
     """
 
     kind: str
@@ -60,6 +62,7 @@ class Variant:
     point_color: bool = False
     widened: bool = False
     head: str = "diffusion"
+    same_as: str = ""
     summary: str = ""
 
     def __post_init__(self) -> None:
@@ -159,6 +162,7 @@ VARIANTS: tuple[Variant, ...] = (
         False,
         None,
         "image",
+        same_as="dp",
         summary="no reconstructor: DP's inputs under GauDP's name",
     ),
     Variant(
@@ -219,6 +223,12 @@ def get_variant(kind: str, ablation: str = "none") -> Variant:
             f"{ablation!r} is not an ablation of {kind}; valid: {', '.join(ABLATIONS[kind])}",
             field="ablation",
         ) from None
+
+
+def variant_named(name: str) -> Variant:
+    """'gaudp/unify_coords' (kind[/ablation], as plans, run directories and logs spell it) -> its Variant."""
+    kind, _, ablation = name.partition("/")
+    return get_variant(kind, ablation or "none")
 
 
 def ablation_help() -> str:

@@ -17,7 +17,7 @@ from gaudp.errors import BadInputError
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.experiments.plan import method_variant
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
-from gaudp.variants import VARIANTS
+from gaudp.variants import VARIANTS, variant_named
 
 TASK_ORDER = tuple(TASKS)
 TASK_LABELS = {t: spec.label for t, spec in TASKS.items()}
@@ -57,6 +57,11 @@ METHOD_NAMES = {
     ("expert", "none"): "Expert (scripted replay)",
     ("hold", "none"): "Do nothing (hold)",
 }
+
+
+# a row with no cells of its own shows those of the variant it is, parameter for parameter (Variant.same_as):
+# {"w/o Gaussian": "DP"}
+STANDS_IN = {v.label: variant_named(v.same_as).label for v in VARIANTS if v.same_as}
 
 
 def method_name(result: dict) -> str:
@@ -113,7 +118,11 @@ def _success_table(
         cells, ours_rates = [], []
         for i, t in enumerate(TASK_ORDER):
             r = _best(results, method, t, robust=False)
-            cells.append(f"{'-' if p is None else f'{p[i]}%'} | {_ours(r)}")
+            note = ""
+            if r is None and method in STANDS_IN:
+                r = _best(results, STANDS_IN[method], t, robust=False)
+                note = f" ({STANDS_IN[method]}'s)" if r is not None else ""
+            cells.append(f"{'-' if p is None else f'{p[i]}%'} | {_ours(r)}{note}")
             if r is not None:
                 ours_rates.append(r["success_rate"])
         avg_p = "-" if p is None else f"{sum(p) / len(p):.2f}%"

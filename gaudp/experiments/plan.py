@@ -17,7 +17,7 @@ import tomllib
 
 from gaudp.config import PRESET_NAMES
 from gaudp.errors import BadInputError
-from gaudp.variants import get_variant
+from gaudp.variants import variant_named
 
 
 @dataclass
@@ -162,8 +162,7 @@ def _build(cls, data: dict, where: str):
 
 def method_variant(method: str):
     """'gaudp/unify_coords' -> its Variant (a clear error for a name that is none)."""
-    kind, _, ablation = method.partition("/")
-    return get_variant(kind, ablation or "none")
+    return variant_named(method)
 
 
 def load_plan(path: str | os.PathLike) -> Plan:

@@ -47,6 +47,21 @@ def test_protocols_get_their_own_tables():
     assert "24% [0-100] n=50" in rest and "n=100" not in rest.split("### Efficiency")[0]
 
 
+def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
+    """The paper's "w/o Gaussian" is DP (gaudp/no_gaussian has DP's network, parameter for parameter): its
+    ablation row shows DP's cell, named as DP's; a cell of its own replaces it."""
+
+    def row(md: str, name: str) -> str:
+        abl = md.split("### Ablations")[1]
+        return next(line for line in abl.splitlines() if line.startswith(f"| {name} |"))
+
+    dp_only = build_tables([_result("dp", "none", 84, 100)])
+    assert "84% [0-100] n=100 (DP's)" in row(dp_only, "w/o Gaussian")
+    own = build_tables([_result("dp", "none", 84, 100), _result("gaudp", "no_gaussian", 30, 50)])
+    assert "60% [0-100] n=50 |" in row(own, "w/o Gaussian") and "DP's" not in row(own, "w/o Gaussian")
+    assert "(DP's)" not in row(dp_only, "GauDP")
+
+
 def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
     """Ours beside the paper's bar for every method, including one the paper has no row for (the expert),
     and the paper's own bars alone when nothing was evaluated."""
