@@ -500,13 +500,28 @@ class Runner:
         return left / self.slots
 
     # -- running ----------------------------------------------------------------------------------
-    def run(self, on_change: Callable[[Runner], None] | None = None, poll_s: float = 1.0) -> RunReport:
+    def run(
+        self,
+        on_change: Callable[[Runner], None] | None = None,
+        poll_s: float = 1.0,
+        heartbeat_s: float | None = None,
+    ) -> RunReport:
+        """Run the selected jobs to the end. on_change is called after every change of a job's status, and
+        every heartbeat_s seconds without one (a log that shows a long training's progress)."""
         report = RunReport(skipped=[jid for jid, s in self.states.items() if s.status == "done"])
         ledger = self.results / "ledger.jsonl"
         outs = {jid: j.out for jid, j in self.all_jobs.items() if j.out}
         if ledger.exists() and backfill_ledger(ledger, outs) and self.commit:
             commit_results([ledger], f"results {self.plan.name}: ledger work over every attempt")
         self._republish_unpublished()
+        self._last_change = time.time()
+        if on_change:
+            user_callback = on_change
+
+            def on_change(r: Runner) -> None:
+                r._last_change = time.time()
+                user_callback(r)
+
         running: list[JobState] = []
         try:
             while True:
@@ -558,6 +573,8 @@ class Runner:
                     and not any(s.status == "elsewhere" for s in self.states.values())
                 ):
                     break
+                if on_change and heartbeat_s and time.time() - self._last_change >= heartbeat_s:
+                    on_change(self)
                 time.sleep(poll_s)
         finally:
             for st in running:

@@ -3,6 +3,7 @@ mid-plan finishes the same cells on a rerun without touching the finished ones (
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -543,3 +544,33 @@ def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_pat
     median = statistics.median_high(json.loads(x)["wall_s"] for x in first)
     assert (cut.done, cut.total) == (40, 100) and cut.left_s == pytest.approx(60 * median / 2)
     assert cut.note("episode").startswith("episode 40/100, ")
+
+
+def test_a_runner_with_nothing_changing_still_reports_on_its_heartbeat(tmp_path):
+    """--no-live logs a line per change and one every heartbeat without: here the one ready job waits on a lock
+    this test holds (another runner's, as far as the runner can tell), so only the heartbeat calls back."""
+    from gaudp.experiments.runner import lock_path, try_lock
+
+    runner = Runner(load_plan(_write_plan(tmp_path)), tmp_path / "w", tmp_path / "results")
+    waiting = [s.job.id for s in runner.ready()]
+    assert waiting == ["collect/LiftBarrier-rf"]  # the others wait for it
+    held = [try_lock(lock_path(tmp_path / "w", jid)) for jid in waiting]
+    calls: list[float] = []
+
+    class Enough(Exception):
+        pass
+
+    def on_change(r):
+        calls.append(time.time())
+        if len(calls) >= len(waiting) + 3:
+            raise Enough
+
+    try:
+        with pytest.raises(Enough):
+            runner.run(on_change=on_change, poll_s=0.02, heartbeat_s=0.2)
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert all(runner.states[jid].status == "elsewhere" for jid in waiting)
+    beats = calls[len(waiting) :]  # after one change per job going elsewhere, the heartbeats
+    assert all(b - a >= 0.19 for a, b in itertools.pairwise(beats))

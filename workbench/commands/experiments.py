@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import time
 from pathlib import Path
 
 import typer
@@ -13,10 +14,23 @@ def _fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
+def _progress_note(job) -> str:
+    """'step 1,200/8,000, 41m10s left' for a running training, 'episode 37/100, 12 successes, ...' for an eval."""
+    from gaudp.experiments.runner import job_progress
+
+    pr = job_progress(job)
+    unit = "step" if job.stage == "train" else "episode"
+    return f"{pr.note(unit)}, {_fmt_s(pr.left_s)} left" if pr else ""
+
+
+def _running_notes(runner) -> list[tuple[str, str]]:
+    return [
+        (jid, n) for jid, s in runner.states.items() if s.status == "running" and (n := _progress_note(s.job))
+    ]
+
+
 def _table(runner):
     """The live view: one row per job, its status, wall time and the cell's result once evaluated."""
-    import time
-
     from rich.table import Table
 
     counts = {k: 0 for k in ("done", "running", "elsewhere", "queued", "failed", "blocked")}
@@ -48,12 +62,8 @@ def _table(runner):
             note = "in place"
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
-        elif s.status == "running" and s.job.stage in ("train", "eval"):
-            from gaudp.experiments.runner import job_progress
-
-            pr = job_progress(s.job)
-            unit = "step" if s.job.stage == "train" else "episode"
-            note = f"{pr.note(unit)}, {_fmt_s(pr.left_s)} left" if pr else ""
+        elif s.status == "running":
+            note = _progress_note(s.job)
         elif s.status == "elsewhere":
             note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
@@ -126,12 +136,14 @@ def reproduce_cmd(
                 for k in ("done", "running", "elsewhere", "queued", "failed")
             }
             typer.echo(
-                f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
+                time.strftime("%H:%M:%S ")
+                + f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
                 + (f", {c['elsewhere']} in another runner" if c["elsewhere"] else "")
                 + f"; ETA {_fmt_s(r.eta_s())}"
+                + "".join(f"; {jid}: {note}" for jid, note in _running_notes(r))
             )
 
-        report = runner.run(on_change=line)
+        report = runner.run(on_change=line, heartbeat_s=600.0)
     typer.echo(
         f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, {len(report.failed)} failed"
     )
