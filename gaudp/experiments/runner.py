@@ -31,13 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
-from gaudp.experiments.jobs import Job, build_jobs
-from gaudp.experiments.ledger import backfill_ledger, work_of
+from gaudp.experiments.jobs import Job, build_jobs, spread_over_cores
+from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
 
-# rough single-core seconds per job, for the ETA until a stage has a measured job in this plan
 CELL_FINISHING_STAGES = ("eval", "export", "export-recon", "recon-compare")  # scheduled before the others
+# rough single-core seconds per job, for the ETA where neither this run nor a committed ledger has measured one
 DEFAULT_ESTIMATE_S = {
     "collect": 900.0,
     "recon": 600.0,
@@ -113,7 +113,7 @@ class LocalEngine:
 
     def start(self, job: Job, log: Path):
         log.parent.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        env = {**os.environ, "OMP_NUM_THREADS": str(job.threads), "MKL_NUM_THREADS": str(job.threads)}
         fh = open(log, "ab")
         fh.write(f"\n$ gaudp-workbench {' '.join(job.argv)}\n".encode())
         fh.flush()
@@ -142,13 +142,13 @@ class LocalEngine:
             handle.wait()
 
 
-def _run_in_worker(argv: list[str], log: str) -> tuple[int, float]:
+def _run_in_worker(argv: list[str], log: str, threads: int = 1) -> tuple[int, float]:
     """What a submitit worker executes: the job's command, its exit code and CPU seconds."""
     import resource
 
     Path(log).parent.mkdir(parents=True, exist_ok=True)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     with open(log, "ab") as fh:
         rc = subprocess.call(cli_command(argv), stdout=fh, stderr=subprocess.STDOUT, env=env)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -171,7 +171,8 @@ class SubmititEngine:
         self.executor.update_parameters(**{"timeout_min": 24 * 60, "cpus_per_task": 1, **(parameters or {})})
 
     def start(self, job: Job, log: Path):
-        return self.executor.submit(_run_in_worker, job.argv, str(log))
+        self.executor.update_parameters(cpus_per_task=max(job.threads, _workers(job)))
+        return self.executor.submit(_run_in_worker, job.argv, str(log), job.threads)
 
     def poll(self, handle) -> tuple[int, float] | None:
         if not handle.done():
@@ -183,6 +184,89 @@ class SubmititEngine:
 
     def stop(self, handle) -> None:
         handle.cancel()
+
+
+def _workers(job: Job) -> int:
+    return int(job.argv[job.argv.index("--workers") + 1]) if "--workers" in job.argv else 1
+
+
+@dataclass
+class JobProgress:
+    done: int  # training steps or evaluation episodes finished
+    total: int
+    left_s: float  # wall seconds still to run, at the median time of the last steps or episodes
+    successes: int | None = None  # an evaluation's so far
+
+    def note(self, unit: str) -> str:
+        wins = f", {self.successes} successes" if self.successes is not None else ""
+        return f"{unit} {self.done:,}/{self.total:,}{wins}"
+
+
+def _median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[len(xs) // 2]
+
+
+def train_progress(out: str | os.PathLike, recent: int = 50) -> JobProgress | None:
+    """How far a training run in `out` is, from its config.json (the run's length) and the last lines of its
+    metrics.jsonl (one per logged step, with its step time); None before it has logged a step."""
+    out = Path(out)
+    config, metrics = out / "config.json", out / "metrics.jsonl"
+    if not (config.exists() and metrics.exists()):
+        return None
+    try:
+        steps = int(json.loads(config.read_text())["train"]["steps"])
+        if steps <= 0 and (out / "summary.json").exists():  # a run sized in epochs: its summary has the steps
+            steps = int(json.loads((out / "summary.json").read_text()).get("max_steps") or 0)
+        with open(metrics, "rb") as fh:
+            start = max(0, fh.seek(0, os.SEEK_END) - 200 * recent)
+            fh.seek(start)
+            tail = fh.read().decode(errors="replace").splitlines()[1 if start else 0 :]
+    except (OSError, ValueError, KeyError):
+        return None
+    lines = []
+    for t in tail[-recent:]:
+        try:
+            lines.append(json.loads(t))
+        except ValueError:
+            continue  # a line cut by a kill or still being written
+    lines = [x for x in lines if isinstance(x, dict) and "step" in x]
+    times = [float(x["step_time_s"]) for x in lines if "step_time_s" in x]
+    if not times or steps <= 0:
+        return None
+    step = int(lines[-1]["step"])
+    return JobProgress(step, steps, max(0, steps - step) * _median(times))
+
+
+def eval_progress(job: Job) -> JobProgress | None:
+    """How far an evaluation is, from the episodes its episodes.jsonl holds (one line per finished seed) over
+    the episodes it runs, its workers sharing what is left; None before its first episode."""
+    from gaudp.evaluate.eval import read_results
+
+    rows, _ = read_results(Path(job.out) / "episodes.jsonl")
+    times = [float(r["wall_s"]) for r in rows if "wall_s" in r]
+    total = int(job.protocol.get("episodes") or 0)
+    if not times or not total:
+        return None
+    left = max(0, total - len(rows)) * _median(times) / _workers(job)
+    return JobProgress(len(rows), total, left, successes=sum(bool(r.get("success")) for r in rows))
+
+
+def job_progress(job: Job) -> JobProgress | None:
+    """A running training's or evaluation's progress from its own files (None for other stages)."""
+    if job.stage == "train":
+        return train_progress(job.out)
+    if job.stage == "eval":
+        return eval_progress(job)
+    return None
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity: a SLURM allocation or taskset), not the host's."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:  # no affinity call on this platform
+        return os.cpu_count() or 1
 
 
 def make_engine(name: str, workdir: Path):
@@ -209,15 +293,22 @@ class Runner:
         engine: str = "local",
         commit: bool = False,
         only: Callable[[Job], bool] | None = None,
+        cores_per_job: int = 1,
     ) -> None:
         if jobs is not None and jobs < 1:
             raise BadInputError(f"expected >= 1, got {jobs}", field="jobs")
+        if cores_per_job < 1:
+            raise BadInputError(f"expected >= 1, got {cores_per_job}", field="cores-per-job")
         self.plan = plan
         self.workdir = Path(workdir)
         self.results = Path(results_root) / plan.name
-        self.slots = jobs or os.cpu_count() or 1
+        self.slots = jobs or max(1, usable_cores() // cores_per_job)
         self.commit = commit
-        self.all_jobs = build_jobs(plan, self.workdir)
+        self.all_jobs = {
+            jid: spread_over_cores(j, cores_per_job) for jid, j in build_jobs(plan, self.workdir).items()
+        }
+        # the committed ledgers' jobs, for estimates before this run has measured any
+        self.history = read_ledgers(results_root) if Path(results_root).is_dir() else []
         self.engine = make_engine(engine, self.workdir)
         wanted = {j.id for j in self.all_jobs.values() if only is None or only(j)}
         for jid in list(wanted):  # a selected job brings the jobs it waits for
@@ -231,8 +322,8 @@ class Runner:
         for st in states.values():
             m = marker_path(self.workdir, st.job.id)
             exported = st.job.stage not in ("export", "export-recon") or _export_in_place(st.job.out)
-            if m.exists() and exported and self._stale(st.job):
-                pass  # its output is of another recipe: not done, and the job's own check says why
+            if m.exists() and exported and (self._stale(st.job) or self._marker_of_other_protocol(st.job, m)):
+                pass  # its output is of another recipe or protocol: not done, and the job's own check says why
             elif m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
                 rec = _read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
@@ -274,6 +365,20 @@ class Runner:
         print(
             f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
             f"{want:,}; move {job.out} aside to redo it",
+            file=sys.stderr,
+        )
+        return True
+
+    @staticmethod
+    def _marker_of_other_protocol(job: Job, marker: Path) -> bool:
+        """A marker written under another protocol (the plan's episodes, seeds, steps or recipe changed since
+        the job ran): the job runs again, and its command resumes or refuses its old output. A marker that
+        records no protocol stands."""
+        recorded = _read_json(marker).get("protocol")
+        if recorded is None or recorded == job.protocol:
+            return False
+        print(
+            f"warning: {job.id}: done under {recorded}, the plan now asks {job.protocol}; it runs again",
             file=sys.stderr,
         )
         return True
@@ -352,31 +457,71 @@ class Runner:
         return out
 
     def estimate_s(self, st: JobState) -> float:
-        done = [
-            s.wall_s
-            for s in self.states.values()
-            if s.status == "done" and s.job.stage == st.job.stage and s.wall_s > 0
+        """A job's expected wall seconds: the median of the most alike measured jobs in the ledgers (every plan's
+        committed lines under results/ and this run's, each at its work over every attempt, which is what a
+        fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
+        (its episode lengths and failures set its time), for the other stages the same method; the same stage;
+        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count and divided by its workers."""
+        j = st.job
+        episodes = j.protocol.get("episodes")
+
+        def cost(line: dict) -> float:  # an eval's at this job's episode count
+            per = line.get("episodes") if j.stage == "eval" and episodes else None
+            return core_seconds(line) * (episodes / per if per else 1.0)
+
+        tiers = [
+            [cost(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
+            for keep in (
+                lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
+                (lambda line: line.get("task") == j.task)
+                if j.stage == "eval"
+                else (lambda line: line.get("method") == j.method),
+                lambda line: True,
+            )
         ]
-        return sorted(done)[len(done) // 2] if done else DEFAULT_ESTIMATE_S[st.job.stage]
+        for seconds in tiers:
+            seconds = sorted(x for x in seconds if x > 0)
+            if seconds:
+                return seconds[len(seconds) // 2] / _workers(j)  # an eval's workers share its episodes
+        return DEFAULT_ESTIMATE_S[j.stage] / _workers(j)
+
+    def left_s(self, st: JobState) -> float:
+        """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
+        it has logged some (it may have resumed), else the estimate less the time it has run."""
+        progress = job_progress(st.job)
+        if progress is not None:
+            return progress.left_s
+        return max(0.0, self.estimate_s(st) - (time.time() - st.started))
 
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
-        now = time.time()
         left = sum(self.estimate_s(s) for s in self.states.values() if s.status in ("queued", "elsewhere"))
-        left += sum(
-            max(0.0, self.estimate_s(s) - (now - s.started))
-            for s in self.states.values()
-            if s.status == "running"
-        )
+        left += sum(self.left_s(s) for s in self.states.values() if s.status == "running")
         return left / self.slots
 
     # -- running ----------------------------------------------------------------------------------
-    def run(self, on_change: Callable[[Runner], None] | None = None, poll_s: float = 1.0) -> RunReport:
+    def run(
+        self,
+        on_change: Callable[[Runner], None] | None = None,
+        poll_s: float = 1.0,
+        heartbeat_s: float | None = None,
+    ) -> RunReport:
+        """Run the selected jobs to the end. on_change is called after every change of a job's status, and
+        every heartbeat_s seconds without one (a log that shows a long training's progress)."""
         report = RunReport(skipped=[jid for jid, s in self.states.items() if s.status == "done"])
         ledger = self.results / "ledger.jsonl"
         outs = {jid: j.out for jid, j in self.all_jobs.items() if j.out}
         if ledger.exists() and backfill_ledger(ledger, outs) and self.commit:
             commit_results([ledger], f"results {self.plan.name}: ledger work over every attempt")
+        self._republish_unpublished()
+        self._last_change = time.time()
+        if on_change:
+            user_callback = on_change
+
+            def on_change(r: Runner) -> None:
+                r._last_change = time.time()
+                user_callback(r)
+
         running: list[JobState] = []
         try:
             while True:
@@ -412,6 +557,9 @@ class Runner:
                         report.skipped.append(st.job.id)
                     elif (lock := try_lock(lock_path(self.workdir, st.job.id))) is None:
                         st.status = "elsewhere"
+                    elif self._done_elsewhere(st):  # finished and unlocked between the check and the lock
+                        os.close(lock)
+                        report.skipped.append(st.job.id)
                     else:
                         st.lock, st.status, st.started = lock, "running", time.time()
                         st.handle = self.engine.start(st.job, log_path(self.workdir, st.job.id))
@@ -425,6 +573,8 @@ class Runner:
                     and not any(s.status == "elsewhere" for s in self.states.values())
                 ):
                     break
+                if on_change and heartbeat_s and time.time() - self._last_change >= heartbeat_s:
+                    on_change(self)
                 time.sleep(poll_s)
         finally:
             for st in running:
@@ -432,6 +582,24 @@ class Runner:
             for st in self.states.values():
                 self._unlock(st)
         return report
+
+    def _republish_unpublished(self) -> None:
+        """Evals done here (a marker) whose cell is missing under results/ (a commit that failed, a checkout
+        reset): their result files are published and committed again, so no finished cell is lost."""
+        changed = []
+        for st in self.states.values():
+            job = st.job
+            cell = self.results / job.task / Path(job.out).name / "results.json"
+            if (
+                job.stage == "eval"
+                and st.status == "done"
+                and not st.published
+                and not cell.exists()
+                and (Path(job.out) / "results.json").exists()
+            ):
+                changed += self._publish_cell(job)
+        if changed and self.commit:
+            commit_results(changed, f"results {self.plan.name}: cells finished here, published again")
 
     def _done_elsewhere(self, st: JobState) -> bool:
         """Another runner on this work directory finished the job since this one started: take its marker."""
@@ -467,23 +635,28 @@ class Runner:
             "cpu_s": round(st.cpu_s, 1),
             "finished": time.strftime("%Y-%m-%dT%H:%M:%S"),
             "engine": self.engine.name,
+            "protocol": job.protocol,
             **work_of(job.stage, job.out),  # compute over every attempt, from the job's own records
         }
         self.results.mkdir(parents=True, exist_ok=True)
         ledger = self.results / "ledger.jsonl"
         with open(ledger, "a") as fh:
-            fh.write(json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine")}) + "\n")
+            fh.write(
+                json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
+            )
+        self.history.append({**rec, "plan": self.plan.name})  # this run's measurements inform its estimates
         changed = [ledger]
         if job.stage == "eval":
-            changed += self._publish_cell(job)
+            changed += self._publish_cell(job, own=rec)
         if job.stage == "recon-compare":
             changed += self._publish_compare(job)
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")
 
-    def cell_compute(self, eval_id: str) -> dict:
-        """Wall and CPU seconds of every finished job a cell's eval needed, by stage (shared jobs included)."""
+    def cell_compute(self, eval_id: str, own: dict | None = None) -> dict:
+        """Wall and CPU seconds of every finished job a cell's eval needed, by stage (shared jobs included);
+        `own`: the eval's record when it has just finished (its marker is written after the cell)."""
         need, stack = set(), [eval_id]
         while stack:
             jid = stack.pop()
@@ -496,7 +669,10 @@ class Runner:
             st = self.states.get(jid)
             if st is not None and st.status == "done":
                 m = marker_path(self.workdir, jid)
-                work = _read_json(m).get("work_s") if m.exists() else None
+                if jid == eval_id and own is not None:
+                    work = own.get("work_s")
+                else:
+                    work = _read_json(m).get("work_s") if m.exists() else None
                 out[self.all_jobs[jid].stage] = {
                     "wall_s": round(st.wall_s, 1),
                     "cpu_s": round(st.cpu_s, 1),
@@ -518,7 +694,7 @@ class Runner:
         shutil.copyfile(src / "compare.md", dst / "compare.md")
         return [dst / "compare.json", dst / "compare.md"]
 
-    def _publish_cell(self, job: Job) -> list[Path]:
+    def _publish_cell(self, job: Job, own: dict | None = None) -> list[Path]:
         src = Path(job.out)
         dst = self.results / job.task / src.name  # the cell's folder: method[@protocol]
         dst.mkdir(parents=True, exist_ok=True)
@@ -529,7 +705,7 @@ class Runner:
         ):  # inside the checkout: relative, so the file reads the same on any clone
             if res.get(key):
                 res[key] = _repo_relative(res[key])
-        res["compute"] = self.cell_compute(job.id)
+        res["compute"] = self.cell_compute(job.id, own)
         protocol = job.id.partition("@")[2]
         res["plan"] = {
             "name": self.plan.name,

@@ -3,8 +3,10 @@ mid-plan finishes the same cells on a rerun without touching the finished ones (
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -312,6 +314,21 @@ def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
     # a third run has nothing left to do
     again = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "0 job(s) finished" in again.stdout
+    # a cell lost from results/ (a failed commit, a reset checkout) is published again from its eval, not rerun
+    episodes = (cell / "episodes.jsonl").read_bytes()
+    shutil.rmtree(cell)
+    again = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "0 job(s) finished" in again.stdout
+    assert (cell / "episodes.jsonl").read_bytes() == episodes
+    assert json.loads((cell / "results.json").read_text())["episodes"] == 2
+    # markers record their protocol: with more episodes asked, the evals run again here, the trainings stand
+    (tmp_path / "more").mkdir()
+    more = load_plan(_write_plan(tmp_path / "more", TINY_PLAN.replace("episodes = 2", "episodes = 3")))
+    here = Runner(more, workdir, tmp_path / "other-results")
+    assert {jid for jid, s in here.states.items() if s.status != "done"} == {
+        "eval/LiftBarrier-rf/dp",
+        "eval/LiftBarrier-rf/gaudp",
+    }
     # a fresh machine (no work directory) finds the committed cells done and rebuilds nothing for them
     fresh = Runner(load_plan(plan_path), tmp_path / "fresh", results)
     assert sorted(fresh.states) == ["eval/LiftBarrier-rf/dp", "eval/LiftBarrier-rf/gaudp"]
@@ -415,3 +432,145 @@ def test_two_runners_on_one_work_directory_run_a_job_once(tmp_path):
     assert "elsewhere" in seen_second and seen_second[-1] == "done"
     assert log.read_text().count("$ gaudp-workbench collect") == 1  # the job ran once
     assert (workdir / "data" / "LiftBarrier-rf" / "store.json").exists()
+
+
+def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
+    """Before this run has measured a job, a job's estimate is the median of the committed ledgers' most alike
+    jobs (same stage, task and method; then the task for an evaluation, the method for the rest; then the
+    stage), each at its work over every attempt."""
+    plan = load_plan(_write_plan(tmp_path))
+    ledger = tmp_path / "results" / plan.name / "ledger.jsonl"
+    ledger.parent.mkdir(parents=True)
+
+    def line(jid: str, wall_s: float, cpu_s: float, work_s: float | None = None) -> dict:
+        stage, task, *method = jid.split("/")
+        out = {"id": jid, "stage": stage, "task": task, "method": "/".join(method) or None}
+        return out | {"wall_s": wall_s, "cpu_s": cpu_s} | ({"work_s": work_s} if work_s else {})
+
+    lines = [
+        line("train/LiftBarrier-rf/dp", 900.0, 800.0, 3000.0),
+        line("train/PlaceFood-rf/gaudp", 500.0, 400.0, 7000.0),
+        line("train/TakePhoto-rf/gaudp", 5000.0, 5000.0),
+        line("collect/PlaceFood-rf", 700.0, 410.0),
+        line("eval/LiftBarrier-rf/gaudp", 2100.0, 900.0, 2000.0),
+        line("eval/PlaceFood-rf/dp", 600.0, 300.0, 600.0),
+    ]
+    for x in lines[-2:]:
+        x["episodes"] = 4  # the tiny plan's evals run 2: half of it
+    ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results")
+    est = {jid: runner.estimate_s(s) for jid, s in runner.states.items()}
+    assert est["train/LiftBarrier-rf/dp"] == 3000.0  # its own cell, at its work over every attempt
+    assert est["train/LiftBarrier-rf/gaudp"] == 7000.0  # the method's median elsewhere (5000 and 7000)
+    assert est["collect/LiftBarrier-rf"] == 410.0  # the stage elsewhere, at the larger of work and CPU
+    assert (
+        est["eval/LiftBarrier-rf/dp"] == 1000.0
+    )  # an evaluation: its task's (not its method's), per episode
+    # with two eval workers, half the time
+    two = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
+    assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 500.0
+
+
+def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
+    """--cores-per-job 2: trainings and reconstructor finetunes run two torch threads, evaluations two worker
+    processes, collections keep the plan's workers (they decide the store's demos), and the runner runs half
+    as many jobs at once."""
+    plan = load_plan(ROOT / "plans" / "cpu-main.toml")
+    one = Runner(plan, tmp_path / "w", tmp_path / "results").all_jobs
+    two_runner = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
+    two = two_runner.all_jobs
+    assert two_runner.slots == max(1, len(os.sched_getaffinity(0)) // 2)
+    train, recon = two["train/PlaceFood-rf/dp3/xyzrgb"], two["recon/PlaceFood-rf"]
+    assert (train.threads, one["train/PlaceFood-rf/dp3/xyzrgb"].threads) == (2, 1)
+    assert train.argv == one["train/PlaceFood-rf/dp3/xyzrgb"].argv
+    assert recon.threads == 2 and recon.argv[recon.argv.index("--threads") + 1] == "2"
+    ev = two["eval/PlaceFood-rf/dp"].argv
+    assert ev[ev.index("--workers") + 1] == "2"
+    assert two["collect/PlaceFood-rf"].argv == one["collect/PlaceFood-rf"].argv
+    assert two["eval/PlaceFood-rf/dp"].protocol == one["eval/PlaceFood-rf/dp"].protocol
+    with pytest.raises(BadInputError, match="cores-per-job"):
+        Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=0)
+
+
+def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
+    """The live view and the ETA read a training's progress from its own files: a real tiny run, then the same
+    run as a killed one leaves it (its metrics cut after step 2 of 6)."""
+    from gaudp.experiments.runner import train_progress
+    from tests.helpers.policy import tiny_dp
+    from tests.helpers.store import synthetic_store
+
+    out = tmp_path / "run"
+    assert train_progress(out) is None  # nothing logged yet
+    tiny_dp(synthetic_store(tmp_path / "store", T=12, episodes=2).path, out, steps=6)
+    done = train_progress(out)
+    assert (done.done, done.total, done.left_s) == (6, 6, 0.0)
+    metrics = out / "metrics.jsonl"
+    lines = metrics.read_text().splitlines()
+    assert [json.loads(x)["step"] for x in lines][-1] == 6
+    kept = [x for x in lines if json.loads(x)["step"] <= 2]
+    metrics.write_text("\n".join(kept) + "\n" + '{"step": 3, "lo')  # a torn last line, as a kill leaves it
+    mid = train_progress(out)
+    times = sorted(json.loads(x)["step_time_s"] for x in kept)
+    assert (mid.done, mid.total) == (2, 6) and mid.left_s == pytest.approx(4 * times[len(times) // 2])
+
+
+def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_path):
+    """An evaluation's progress is read from its episodes.jsonl: the committed TwoRobotsStackCube-rf DP cell
+    (15 of 100), whole and as a run cut after 40 episodes with a torn line, its workers sharing the rest."""
+    import statistics
+
+    from gaudp.experiments.jobs import Job
+    from gaudp.experiments.runner import job_progress
+
+    cell = ROOT / "results" / "cpu-main" / "TwoRobotsStackCube-rf" / "dp" / "episodes.jsonl"
+    out = tmp_path / "eval"
+    out.mkdir()
+    job = Job(
+        "eval/T/dp",
+        "eval",
+        "TwoRobotsStackCube-rf",
+        "dp",
+        ["eval", "--workers", "2"],
+        out=str(out),
+        protocol={"episodes": 100, "seed_start": 1000},
+    )
+    assert job_progress(job) is None
+    (out / "episodes.jsonl").write_text(cell.read_text())
+    whole = job_progress(job)
+    assert (whole.done, whole.total, whole.successes, whole.left_s) == (100, 100, 15, 0.0)
+    first = cell.read_text().splitlines()[:40]
+    (out / "episodes.jsonl").write_text("\n".join(first) + '\n{"seed": 10')
+    cut = job_progress(job)
+    median = statistics.median_high(json.loads(x)["wall_s"] for x in first)
+    assert (cut.done, cut.total) == (40, 100) and cut.left_s == pytest.approx(60 * median / 2)
+    assert cut.note("episode").startswith("episode 40/100, ")
+
+
+def test_a_runner_with_nothing_changing_still_reports_on_its_heartbeat(tmp_path):
+    """--no-live logs a line per change and one every heartbeat without: here the one ready job waits on a lock
+    this test holds (another runner's, as far as the runner can tell), so only the heartbeat calls back."""
+    from gaudp.experiments.runner import lock_path, try_lock
+
+    runner = Runner(load_plan(_write_plan(tmp_path)), tmp_path / "w", tmp_path / "results")
+    waiting = [s.job.id for s in runner.ready()]
+    assert waiting == ["collect/LiftBarrier-rf"]  # the others wait for it
+    held = [try_lock(lock_path(tmp_path / "w", jid)) for jid in waiting]
+    calls: list[float] = []
+
+    class Enough(Exception):
+        pass
+
+    def on_change(r):
+        calls.append(time.time())
+        if len(calls) >= len(waiting) + 3:
+            raise Enough
+
+    try:
+        with pytest.raises(Enough):
+            runner.run(on_change=on_change, poll_s=0.02, heartbeat_s=0.2)
+    finally:
+        for fd in held:
+            os.close(fd)
+    assert all(runner.states[jid].status == "elsewhere" for jid in waiting)
+    beats = calls[len(waiting) :]  # after one change per job going elsewhere, the heartbeats
+    assert all(b - a >= 0.19 for a, b in itertools.pairwise(beats))

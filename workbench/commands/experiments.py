@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fnmatch
+import time
 from pathlib import Path
 
 import typer
@@ -13,10 +14,23 @@ def _fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
+def _progress_note(job) -> str:
+    """'step 1,200/8,000, 41m10s left' for a running training, 'episode 37/100, 12 successes, ...' for an eval."""
+    from gaudp.experiments.runner import job_progress
+
+    pr = job_progress(job)
+    unit = "step" if job.stage == "train" else "episode"
+    return f"{pr.note(unit)}, {_fmt_s(pr.left_s)} left" if pr else ""
+
+
+def _running_notes(runner) -> list[tuple[str, str]]:
+    return [
+        (jid, n) for jid, s in runner.states.items() if s.status == "running" and (n := _progress_note(s.job))
+    ]
+
+
 def _table(runner):
     """The live view: one row per job, its status, wall time and the cell's result once evaluated."""
-    import time
-
     from rich.table import Table
 
     counts = {k: 0 for k in ("done", "running", "elsewhere", "queued", "failed", "blocked")}
@@ -48,6 +62,8 @@ def _table(runner):
             note = "in place"
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
+        elif s.status == "running":
+            note = _progress_note(s.job)
         elif s.status == "elsewhere":
             note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
@@ -62,7 +78,16 @@ def reproduce_cmd(
         help="stores, runs and evals (default runs/experiments/<plan>, or the plan's `shares`)",
     ),
     results: Path = typer.Option(Path("results"), "--results", help="where result files go (committed)"),
-    jobs: int = typer.Option(None, "--jobs", help="jobs at once (default: the machine's cores)"),
+    jobs: int = typer.Option(
+        None, "--jobs", help="jobs at once (default: the machine's cores over --cores-per-job)"
+    ),
+    cores_per_job: int = typer.Option(
+        1,
+        "--cores-per-job",
+        min=1,
+        help="cores each job uses: torch threads for trainings and reconstructor finetunes, worker processes "
+        "for evaluations (collections keep the plan's workers); for a job longer than the machine is held",
+    ),
     engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
     commit: bool = typer.Option(
         False, "--commit/--no-commit", help="git-commit each cell's results as it ends"
@@ -83,12 +108,19 @@ def reproduce_cmd(
     p = load_plan(plan)
     wd = workdir or Path("runs") / "experiments" / p.workdir_name
     keep = (lambda j: any(fnmatch.fnmatchcase(j.id, o) for o in only)) if only else None
-    runner = Runner(p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep)
+    runner = Runner(
+        p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep, cores_per_job=cores_per_job
+    )
     if dry_run:
         for s in runner.states.values():
             deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
             state = "committed" if s.published else s.status
-            typer.echo(f"[{state}] {s.job.id}{deps}\n    gaudp-workbench {' '.join(s.job.argv)}")
+            est = f"  ~{_fmt_s(runner.estimate_s(s))}" if s.status != "done" else ""
+            typer.echo(f"[{state}] {s.job.id}{deps}{est}\n    gaudp-workbench {' '.join(s.job.argv)}")
+        typer.echo(
+            f"ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s) "
+            "(estimates: the committed ledgers' most alike jobs, at one core each)"
+        )
         return
     if live:
         from rich.live import Live
@@ -104,12 +136,14 @@ def reproduce_cmd(
                 for k in ("done", "running", "elsewhere", "queued", "failed")
             }
             typer.echo(
-                f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
+                time.strftime("%H:%M:%S ")
+                + f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
                 + (f", {c['elsewhere']} in another runner" if c["elsewhere"] else "")
                 + f"; ETA {_fmt_s(r.eta_s())}"
+                + "".join(f"; {jid}: {note}" for jid, note in _running_notes(r))
             )
 
-        report = runner.run(on_change=line)
+        report = runner.run(on_change=line, heartbeat_s=600.0)
     typer.echo(
         f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, {len(report.failed)} failed"
     )
