@@ -430,7 +430,7 @@ class Runner:
     # -- queries ----------------------------------------------------------------------------------
     def ready(self) -> list[JobState]:
         """Queued jobs whose dependencies are done: the stages that finish a cell first (an eval, an export,
-        a comparison: its results are committed the sooner, and a stopped session loses no finished work),
+        a comparison: its results are committed the sooner, and a stopped run loses no finished work),
         then the rest in plan order."""
         ready = [
             s
