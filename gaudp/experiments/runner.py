@@ -480,9 +480,9 @@ class Runner:
             )
         ]
         for seconds in tiers:
-            seconds = sorted(x for x in seconds if x > 0)
+            seconds = [x for x in seconds if x > 0]
             if seconds:
-                return seconds[len(seconds) // 2] / _workers(j)  # an eval's workers share its episodes
+                return _median(seconds) / _workers(j)  # an eval's workers share its episodes
         return DEFAULT_ESTIMATE_S[j.stage] / _workers(j)
 
     def left_s(self, st: JobState) -> float:
