@@ -207,12 +207,18 @@ def _median(xs: list[float]) -> float:
     return xs[len(xs) // 2]
 
 
-def train_progress(out: str | os.PathLike, recent: int = 50) -> JobProgress | None:
+def train_progress(
+    out: str | os.PathLike, recent: int = 50, since: float | None = None
+) -> JobProgress | None:
     """How far a training run in `out` is, from its config.json (the run's length) and the last lines of its
-    metrics.jsonl (one per logged step, with its step time); None before it has logged a step."""
+    metrics.jsonl (one per logged step, with its step time); None before it has logged a step. With `since` (a
+    time.time()), a metrics file last written before then is an earlier attempt's, which a run restarted from
+    its start is about to overwrite, so it says nothing yet."""
     out = Path(out)
     config, metrics = out / "config.json", out / "metrics.jsonl"
     if not (config.exists() and metrics.exists()):
+        return None
+    if since is not None and metrics.stat().st_mtime < since:
         return None
     try:
         steps = int(json.loads(config.read_text())["train"]["steps"])
@@ -252,10 +258,11 @@ def eval_progress(job: Job) -> JobProgress | None:
     return JobProgress(len(rows), total, left, successes=sum(bool(r.get("success")) for r in rows))
 
 
-def job_progress(job: Job) -> JobProgress | None:
-    """A running training's or evaluation's progress from its own files (None for other stages)."""
+def job_progress(job: Job, since: float | None = None) -> JobProgress | None:
+    """A running training's or evaluation's progress from its own files (None for other stages); `since` is
+    when the job started (see train_progress; an evaluation's earlier episodes stay: it resumes them)."""
     if job.stage == "train":
-        return train_progress(job.out)
+        return train_progress(job.out, since=since)
     if job.stage == "eval":
         return eval_progress(job)
     return None
@@ -488,7 +495,7 @@ class Runner:
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
         it has logged some (it may have resumed), else the estimate less the time it has run."""
-        progress = job_progress(st.job)
+        progress = job_progress(st.job, since=st.started)
         if progress is not None:
             return progress.left_s
         return max(0.0, self.estimate_s(st) - (time.time() - st.started))

@@ -512,6 +512,10 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     mid = train_progress(out)
     times = sorted(json.loads(x)["step_time_s"] for x in kept)
     assert (mid.done, mid.total) == (2, 6) and mid.left_s == pytest.approx(4 * times[len(times) // 2])
+    # a job started after these metrics were written (a restart from step 0) has logged nothing of its own yet
+    written = metrics.stat().st_mtime
+    assert train_progress(out, since=written + 1.0) is None
+    assert train_progress(out, since=written - 1.0).done == 2
 
 
 def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_path):

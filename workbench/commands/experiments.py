@@ -14,18 +14,18 @@ def _fmt_s(s: float) -> str:
     return f"{s // 3600}h{s % 3600 // 60:02d}m" if s >= 3600 else f"{s // 60}m{s % 60:02d}s"
 
 
-def _progress_note(job) -> str:
+def _progress_note(state) -> str:
     """'step 1,200/8,000, 41m10s left' for a running training, 'episode 37/100, 12 successes, ...' for an eval."""
     from gaudp.experiments.runner import job_progress
 
-    pr = job_progress(job)
-    unit = "step" if job.stage == "train" else "episode"
+    pr = job_progress(state.job, since=state.started)
+    unit = "step" if state.job.stage == "train" else "episode"
     return f"{pr.note(unit)}, {_fmt_s(pr.left_s)} left" if pr else ""
 
 
 def _running_notes(runner) -> list[tuple[str, str]]:
     return [
-        (jid, n) for jid, s in runner.states.items() if s.status == "running" and (n := _progress_note(s.job))
+        (jid, n) for jid, s in runner.states.items() if s.status == "running" and (n := _progress_note(s))
     ]
 
 
@@ -63,7 +63,7 @@ def _table(runner):
         elif s.status == "failed":
             note = "see " + str(runner.workdir / "logs")
         elif s.status == "running":
-            note = _progress_note(s.job)
+            note = _progress_note(s)
         elif s.status == "elsewhere":
             note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
