@@ -23,9 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from policy_speed import make_batch  # noqa: E402
 
-from gaudp.experiments.plan import method_variant  # noqa: E402
 from gaudp.policy import build_policy, encoders, make_policy_config, point_pool  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
+from gaudp.variants import variant_named  # noqa: E402
 
 POOLS = {"every point": point_pool.max_over_points_reference, "winners only": point_pool.max_over_points}
 
@@ -41,7 +41,7 @@ def main() -> None:
     torch.set_num_threads(1)
     flush_denormals()
     for name in args.methods.split(","):
-        v = method_variant(name)
+        v = variant_named(name)
         torch.manual_seed(0)
         cfg = make_policy_config(v.kind, args.preset, args.arms, v.ablation)
         policy = build_policy(cfg, None)

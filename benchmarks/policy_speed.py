@@ -27,7 +27,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gaudp.config import preset  # noqa: E402
-from gaudp.experiments.plan import method_variant  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
 from gaudp.policy.cache import needs_cache  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
@@ -35,6 +34,7 @@ from gaudp.recon.config import TRUNK_DTYPE_CHOICES  # noqa: E402
 from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name  # noqa: E402
 from gaudp.training import resolve_device  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402
+from gaudp.variants import variant_named  # noqa: E402
 
 METHODS = ("dp", "dp/large", "gaudp", "dp3", "dense2d", "dense3d")  # variant names (gaudp.variants)
 # per action head: the timed calls, each (sampler, denoising steps), or None for the head's own single pass
@@ -126,7 +126,7 @@ def main() -> None:
     trunk_dtype = resolve_trunk_dtype(args.recon_dtype, dev)
     results, loaded, steps = {}, {}, {}
     methods = ["dp", *(m for m in dict.fromkeys(args.methods.split(",")) if m and m != "dp")]
-    variants = {m: method_variant(m) for m in methods}  # a bad name fails here, before any timing
+    variants = {m: variant_named(m) for m in methods}  # a bad name fails here, before any timing
     for kind, v in variants.items():  # keyed by variant name (dp/large); v.kind is the policy kind
         torch.manual_seed(0)
         cfg = make_policy_config(v.kind, args.preset, args.arms, v.ablation)

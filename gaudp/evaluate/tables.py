@@ -15,7 +15,6 @@ from typing import Any
 
 from gaudp.errors import BadInputError
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
-from gaudp.experiments.plan import method_variant
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
 from gaudp.variants import VARIANTS, variant_named
 
@@ -458,7 +457,7 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         r = res.get(key)
         if r is None:
             continue
-        label = method_variant(key).label
+        label = variant_named(key).label
         p = (
             PAPER_EFFICIENCY.get(label) if run.get("arms", 2) == 2 else None
         )  # the paper's: Lift Barrier, 2 arms

@@ -14,7 +14,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from gaudp.experiments.plan import Plan, method_variant
+from gaudp.experiments.plan import Plan
+from gaudp.variants import variant_named
 
 STAGES = ("collect", "recon", "train", "eval", "export-recon", "export")
 
@@ -64,7 +65,7 @@ def _parameters(method: str, preset: str, task: str) -> int:
     from gaudp.policy.params import policy_parameters
     from gaudp.sim import TASKS
 
-    v = method_variant(method)
+    v = variant_named(method)
     return policy_parameters(v.kind, preset, TASKS[task].num_arms, v.ablation)
 
 
@@ -100,7 +101,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         jobs[job.id] = job
 
     c, r, t, x = plan.collect, plan.recon, plan.train, plan.export
-    needs_recon = any(method_variant(m).uses_gaussians for m in plan.methods)
+    needs_recon = any(variant_named(m).uses_gaussians for m in plan.methods)
     for task in plan.tasks:
         store = w / "data" / task
         add(
@@ -187,7 +188,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 )
             )
         for method in plan.methods:
-            v = method_variant(method)
+            v = variant_named(method)
             fixed = plan.checkpoints.get(f"{task}/{method}")
             tdir = Path(fixed) if fixed else w / "train" / task / method_dirname(method)
             recipe = {} if fixed else {"parameters": _parameters(method, plan.preset, task)}
@@ -259,7 +260,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 add(Job(jid, "eval", task, method, argv, deps, out=str(edir), protocol=protocol))
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(r.checkpoints.get(task) or Path(x.out) / f"recon_{task}_{plan.preset}")
-        if task not in r.checkpoints and any(method_variant(m).uses_gaussians for m in exported):
+        if task not in r.checkpoints and any(variant_named(m).uses_gaussians for m in exported):
             add(
                 Job(
                     f"export-recon/{task}",
@@ -272,7 +273,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 )
             )
         for method in exported:
-            v = method_variant(method)
+            v = variant_named(method)
             out = Path(x.out) / export_name(method, task, plan.preset)
             argv = ["export", str(w / "train" / task / method_dirname(method)), "--out", str(out)]
             deps = [f"train/{task}/{method}"]

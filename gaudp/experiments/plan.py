@@ -160,11 +160,6 @@ def _build(cls, data: dict, where: str):
         raise BadInputError(f"{where}: {e}") from None
 
 
-def method_variant(method: str):
-    """'gaudp/unify_coords' -> its Variant (a clear error for a name that is none)."""
-    return variant_named(method)
-
-
 def load_plan(path: str | os.PathLike) -> Plan:
     """Read and validate a plan file; every problem is one line naming the file and the field."""
     from gaudp.evaluate.robustness import check_perturbations
@@ -195,7 +190,7 @@ def load_plan(path: str | os.PathLike) -> Plan:
         check_task(t)
     for m in [*plan.methods, *plan.export.methods]:
         try:
-            method_variant(m)
+            variant_named(m)
         except BadInputError as e:
             raise BadInputError(f"{path}: method {m!r}: {e}") from None
     missing = [m for m in plan.export.methods if m not in plan.methods]
