@@ -4,6 +4,11 @@ A training step directory holds weights, EMA weights and optimiser state (134 MB
 user needs to evaluate or serve is the EMA weights and meta (17 MB as float16). Small tensors (biases,
 norms, the action normaliser) stay float32: they are a rounding error in size and not in accuracy.
 Loading casts back to float32, so an exported checkpoint is used exactly like any other.
+
+"int8" halves float16 again for the weight matrices and kernels (ndim >= 2): each output row is stored as
+int8 with one float32 scale (symmetric, max |w| / 127), the layout of weight-only int8 quantisation. It is
+for reconstructors shipped beside a policy, where the repository's size is the constraint;
+benchmarks/export_int8.py measures what it changes in the Gaussians and rendered views.
 """
 
 from __future__ import annotations
@@ -16,18 +21,48 @@ import torch
 
 from gaudp.errors import BadInputError, MismatchError
 
-DTYPES = {"float16": torch.float16, "float32": torch.float32}
+DTYPES = {"float16": torch.float16, "float32": torch.float32, "int8": torch.int8}
 SMALL_TENSOR = 4096  # elements; tensors up to this size keep float32
+INT8_SCALE = ".int8_scale"  # key suffix of an int8 tensor's per-row scales
+
+
+def quantize_int8(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """w [out, ...] float -> (q [out, ...] int8, scale [out, 1, ...] float32) with w ~= q * scale."""
+    w = w.float()
+    rows = w.reshape(w.shape[0], -1)
+    scale = (rows.abs().amax(dim=1) / 127.0).clamp_min(torch.finfo(torch.float32).tiny)
+    scale = scale.reshape(-1, *([1] * (w.ndim - 1)))
+    return torch.round(w / scale).clamp(-127, 127).to(torch.int8), scale
 
 
 def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tensor]:
+    """The tensors to store: large float tensors as `dtype`; with int8, matrices and kernels as int8 rows plus
+    their scales (key + INT8_SCALE) and large vectors as float16."""
     if dtype not in DTYPES:
         raise BadInputError(f"expected one of {', '.join(DTYPES)}, got {dtype!r}", field="dtype")
-    to = DTYPES[dtype]
-    return {
-        k: (v.to(to) if v.is_floating_point() and v.numel() > SMALL_TENSOR else v).contiguous()
-        for k, v in state.items()
-    }
+    out: dict[str, torch.Tensor] = {}
+    for k, v in state.items():
+        if not (v.is_floating_point() and v.numel() > SMALL_TENSOR):
+            out[k] = v.contiguous()
+        elif dtype == "int8" and v.ndim >= 2:
+            out[k], out[k + INT8_SCALE] = (t.contiguous() for t in quantize_int8(v))
+        else:
+            out[k] = v.to(torch.float16 if dtype == "int8" else DTYPES[dtype]).contiguous()
+    return out
+
+
+def expand(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Stored tensors -> a state dict: int8 rows times their scales, as float32 (others as stored; loading
+    into a module casts them)."""
+    if not any(k.endswith(INT8_SCALE) for k in tensors):
+        return tensors
+    out = {}
+    for k, v in tensors.items():
+        if k.endswith(INT8_SCALE):
+            continue
+        scale = tensors.get(k + INT8_SCALE)
+        out[k] = v.float() * scale if scale is not None else v
+    return out
 
 
 def artifact_kind(path: str | os.PathLike) -> str:

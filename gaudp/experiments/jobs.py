@@ -267,7 +267,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     "export-recon",
                     task,
                     None,
-                    ["export", recon_ckpt, "--out", str(recon_export)],
+                    ["export", recon_ckpt, "--out", str(recon_export), "--dtype", x.recon_storage],
                     list(recon_deps),
                     out=str(recon_export),
                 )

@@ -100,10 +100,13 @@ class EvalStage:
 
 @dataclass
 class ExportStage:
-    """float16 exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor."""
+    """float16 exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor.
+    recon_storage: how the reconstructor's large tensors are stored, float16 or int8 (half the size; see
+    gaudp.export); the policy's are float16."""
 
     methods: list[str] = field(default_factory=list)
     out: str = "checkpoints"
+    recon_storage: str = "float16"
 
 
 @dataclass
@@ -193,6 +196,10 @@ def load_plan(path: str | os.PathLike) -> Plan:
             variant_named(m)
         except BadInputError as e:
             raise BadInputError(f"{path}: method {m!r}: {e}") from None
+    if plan.export.recon_storage not in ("float16", "int8"):
+        raise BadInputError(
+            f"{path} [export]: recon_storage {plan.export.recon_storage!r} is not one of float16, int8"
+        )
     missing = [m for m in plan.export.methods if m not in plan.methods]
     if missing:
         raise BadInputError(f"{path} [export]: methods {missing} are not in the plan's methods")

@@ -21,6 +21,7 @@ from safetensors.torch import load_file, save_file
 
 from gaudp.config import from_dict, to_dict
 from gaudp.errors import CorruptArtifactError, MismatchError
+from gaudp.export import expand
 from gaudp.io import atomic_path, atomic_write_json, package_versions
 from gaudp.policy.config import PolicyConfig
 from gaudp.policy.policy import PolicyBase, build_policy
@@ -187,7 +188,7 @@ def check_action_head(meta: dict, cfg: PolicyConfig, where: Path) -> None:
 
 def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
     try:
-        return load_file(str(path))
+        return expand(load_file(str(path)))  # an int8 export's rows times their scales
     except Exception as e:  # safetensors raises several types for truncated / garbled files
         raise CorruptArtifactError(f"{path}: cannot read safetensors ({e})") from e
 

@@ -23,6 +23,7 @@ from safetensors.torch import load_file, save_file
 
 from gaudp.config import from_dict, to_dict
 from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
+from gaudp.export import expand
 from gaudp.io import atomic_write_json, package_versions
 from gaudp.recon.config import ReconConfig
 from gaudp.recon.model import ReconModel
@@ -123,6 +124,7 @@ def load_checkpoint(
         tensors = load_file(str(wpath))
     except Exception as e:  # noqa: BLE001 - safetensors raises several types for damaged files
         raise CorruptArtifactError(f"{wpath}: unreadable ({e})") from None
+    tensors = expand(tensors)  # an int8 export's rows times their scales
     want = model.state_dict()
     missing, extra = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
     bad = [k for k in want if k in tensors and tensors[k].shape != want[k].shape]

@@ -226,6 +226,14 @@ def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
     states = Runner(plan, workdir, tmp_path / "results").states
     assert states["export-recon/LiftBarrier-rf"].status == "done"
     assert states["export/LiftBarrier-rf/gaudp"].status == "done"
+    assert states["export-recon/LiftBarrier-rf"].job.argv[-2:] == ["--dtype", "float16"]
+    int8 = load_plan(_write_plan(tmp_path, text + 'recon_storage = "int8"\n'))
+    assert (
+        Runner(int8, workdir, tmp_path / "results").states["export-recon/LiftBarrier-rf"].job.argv[-1]
+        == "int8"
+    )
+    with pytest.raises(BadInputError, match="recon_storage"):
+        load_plan(_write_plan(tmp_path, text + 'recon_storage = "int4"\n'))
 
 
 def test_bad_stage_field_and_overlapping_seeds(tmp_path):

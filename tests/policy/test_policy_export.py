@@ -85,6 +85,54 @@ def test_export_gaudp_pair_moves_together(tmp_path):
     assert (pa - pb).abs().max().item() <= 2e-2 * (pa.abs().max().item() + 1e-6)
 
 
+def test_int8_rows_round_to_within_half_a_step_of_their_own_scale():
+    """Each output row of a matrix or kernel is stored as int8 with its own scale, max |row| / 127: every weight
+    comes back within half a step, an all-zero row stays zero, and small tensors are left as they are."""
+    from gaudp.export import INT8_SCALE, compact, expand
+
+    g = torch.Generator().manual_seed(0)
+    w = torch.randn(64, 32, 3, 3, generator=g) * torch.logspace(-4, 1, 64)[:, None, None, None]
+    w[5] = 0.0
+    state = {"conv.weight": w, "conv.bias": torch.randn(64, generator=g), "proj": torch.randn(96, 96)}
+    stored = compact(state, "int8")
+    assert stored["conv.weight"].dtype == torch.int8 and stored["conv.bias"].dtype == torch.float32
+    assert stored["conv.weight" + INT8_SCALE].shape == (64, 1, 1, 1)
+    back = expand(stored)
+    assert sorted(back) == sorted(state)
+    step = w.abs().flatten(1).amax(1) / 127.0  # per row
+    err = (back["conv.weight"] - w).abs().flatten(1).amax(1)
+    assert bool((err <= step / 2 * (1 + 1e-5) + 1e-12).all())
+    assert torch.equal(back["conv.weight"][5], torch.zeros_like(w[5]))
+    assert torch.equal(back["conv.bias"], state["conv.bias"])
+    assert stored["proj"].dtype == torch.int8  # 9,216 elements: over the small-tensor limit
+
+
+def test_an_int8_reconstructor_export_is_half_the_size_and_reconstructs_alike(tmp_path):
+    from gaudp.config import preset
+    from gaudp.recon.checkpoint import load_checkpoint, save_checkpoint
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel
+
+    torch.manual_seed(0)
+    cfg = preset(ReconConfig, "tiny")
+    src = save_checkpoint(tmp_path / "recon_run" / "final.ckpt", ReconModel(cfg))
+    for dtype in ("float16", "int8"):
+        res = invoke(["export", str(src), "--out", str(tmp_path / dtype), "--dtype", dtype])
+        assert res.exit_code == 0 and dtype in res.output, res.output
+    size = {d: (tmp_path / d / "model.safetensors").stat().st_size for d in ("float16", "int8")}
+    assert size["int8"] < 0.7 * size["float16"]  # 0.52x at cpu size; the tiny model has more small tensors
+    g = torch.Generator().manual_seed(1)
+    h, w = cfg.image_height, cfg.image_width
+    images = torch.rand(1, 2, 3, h, w, generator=g)
+    K = torch.tensor([[0.8 * w, 0, w / 2], [0, 0.8 * w, h / 2], [0, 0, 1.0]]).expand(1, 2, 3, 3)
+    with torch.no_grad():
+        ref = load_checkpoint(src).model.eval()(images, K)
+        q = load_checkpoint(tmp_path / "int8").model.eval()(images, K)
+    scale = ref.means.abs().max().item()
+    assert (ref.means - q.means).abs().max().item() <= 2e-2 * scale
+    assert (ref.opacities - q.opacities).abs().max().item() <= 2e-2
+
+
 def test_export_bad_sources_are_one_line_errors(tmp_path):
     res = invoke(["export", str(tmp_path / "nothing"), "--out", str(tmp_path / "o")])
     assert "no such" in error_of(res)
@@ -92,7 +140,7 @@ def test_export_bad_sources_are_one_line_errors(tmp_path):
     res = invoke(["export", str(tmp_path / "junk"), "--out", str(tmp_path / "o")])
     assert "neither" in error_of(res)
     run = _train(tmp_path, "dp")
-    res = invoke(["export", str(run), "--out", str(tmp_path / "o"), "--dtype", "int8"])
+    res = invoke(["export", str(run), "--out", str(tmp_path / "o"), "--dtype", "int4"])
     assert "--dtype" in error_of(res)
     assert not (tmp_path / "o").exists()
 

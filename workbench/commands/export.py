@@ -1,4 +1,4 @@
-"""`gaudp-workbench export`: a compact copy of a trained policy or reconstructor (EMA weights, float16)."""
+"""`gaudp-workbench export`: a compact copy of a trained policy or reconstructor (EMA weights, float16 or int8)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,11 @@ def export_cmd(
         ..., help="policy run / checkpoint dir, or reconstructor run / checkpoint dir"
     ),
     out: Path = typer.Option(..., "--out", help="where the compact checkpoint directory goes"),
-    dtype: str = typer.Option("float16", "--dtype", help="float16 | float32 for the large weight tensors"),
+    dtype: str = typer.Option(
+        "float16",
+        "--dtype",
+        help="float16 | float32 | int8 (weight rows as int8 with a scale each) for the large weight tensors",
+    ),
     recon: Path = typer.Option(
         None, "--recon", help="GauDP: its exported reconstructor, recorded relative to --out"
     ),
