@@ -1,14 +1,15 @@
-"""What storing a GauDP policy's reconstructor as int8 (export --dtype int8) changes, against the float16 export.
+"""What storing a GauDP policy's reconstructor as int8 (export --dtype int8) changes, against how it is stored now.
 
 For held-out windows of an episode store: the dispatched Gaussian grids each reconstructor gives (means in
 millimetres, the store's depth quantum; opacity; colour), and the policy's action chunk from each with the
-same starting noise. The baseline, measured in the same run: the same policy and float16 reconstructor
+same starting noise. The baseline, measured in the same run: the same policy and reconstructor as stored
 sampled from two different noises, the spread a rollout already has from one call to the next. Goal: the
 int8 action change is a small fraction (< 0.1x) of that spread. With --other-recon, the action change from
 swapping in another reconstructor altogether is printed too: how much the policy reads its grids at all.
 
     .venv/bin/python benchmarks/export_int8.py --policy checkpoints/gaudp_PlaceFood-rf_cpu \\
-        --data HELDOUT_STORE [--windows 16] [--inference-steps 10] [--out results/export_int8_PlaceFood-rf.json]
+        --data HELDOUT_STORE [--windows 16] [--inference-steps 10] [--other-recon CKPT] \\
+        [--out results/efficiency/export_int8_PlaceFood-rf.json]
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from gaudp.data.sampler import WindowDataset  # noqa: E402
 from gaudp.export import export_recon  # noqa: E402
@@ -33,8 +35,7 @@ from gaudp.policy.checkpoint import (  # noqa: E402
     resolve_checkpoint,
 )
 from gaudp.policy.policy import compute_grids  # noqa: E402
-from gaudp.recon.checkpoint import load_checkpoint  # noqa: E402
-from gaudp.types import OBS_K  # noqa: E402
+from gaudp.recon import checkpoint as recon_ckpt  # noqa: E402
 
 
 def _quantiles(x: torch.Tensor) -> dict:
@@ -44,6 +45,12 @@ def _quantiles(x: torch.Tensor) -> dict:
         torch.tensor([0.5, 0.99], dtype=torch.float64),
     )
     return {"median": float(q[0]), "p99": float(q[1]), "max": float(x.max())}
+
+
+def _shown(path) -> str:
+    """A path as the JSON records it: relative to the repository where it lies inside it."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
 def main() -> None:
@@ -60,21 +67,33 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
 
+    if args.windows < 1:
+        raise SystemExit(f"--windows: expected >= 1, got {args.windows}")
     ckpt = resolve_checkpoint(args.policy)
+    if ckpt is None:
+        raise SystemExit(f"--policy {args.policy}: no policy checkpoint there")
     recon_path = recorded_recon_path(read_meta(ckpt), ckpt)
     if recon_path is None or not recon_path.exists():
-        raise SystemExit(f"{args.policy}: names no reconstructor on this machine")
+        raise SystemExit(f"--policy {args.policy}: names no reconstructor on this machine")
+    recon_path = recon_ckpt.resolve(recon_path)
+    stored_as = (recon_ckpt.read_meta(recon_path).get("exported") or {}).get("dtype", "float32")
+    if stored_as == "int8":
+        raise SystemExit(
+            f"--policy {args.policy}: its reconstructor {recon_path} is int8 already; nothing to compare"
+        )
     with tempfile.TemporaryDirectory() as tmp:
         int8_dir = export_recon(recon_path, Path(tmp) / "recon_int8", dtype="int8")
-        recon_a = load_checkpoint(recon_path).model.eval()
-        recon_b = load_checkpoint(int8_dir).model.eval()
+        recon_a = recon_ckpt.load_checkpoint(recon_path).model.eval()
+        recon_b = recon_ckpt.load_checkpoint(int8_dir).model.eval()
         size_a = (recon_path / "model.safetensors").stat().st_size
         size_b = (int8_dir / "model.safetensors").stat().st_size
     policy, _ = load_policy(ckpt, reconstructor=recon_a)
     cfg = policy.cfg
     ds = WindowDataset(
-        args.data, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=(OBS_K,)
+        args.data, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
     )
+    if args.windows > len(ds):
+        raise SystemExit(f"--windows: {args.data} has {len(ds)} windows, fewer than {args.windows}")
     pick = torch.linspace(0, len(ds) - 1, args.windows).round().long().tolist()
     batch = torch.utils.data.default_collate([ds[i] for i in pick])
     obs = {k: v[:, : cfg.n_obs_steps] for k, v in batch.items() if k != "action"}
@@ -94,35 +113,38 @@ def main() -> None:
             return policy.predict_chunk(obs, generator=g, num_inference_steps=args.inference_steps)
 
         a0, b0, a1 = chunk(recon_a, 0), chunk(recon_b, 0), chunk(recon_a, 1)
-        other = chunk(load_checkpoint(args.other_recon).model.eval(), 0) if args.other_recon else None
+        other = (
+            chunk(recon_ckpt.load_checkpoint(args.other_recon).model.eval(), 0) if args.other_recon else None
+        )
     per_window = lambda x: x.abs().flatten(1).amax(1)  # noqa: E731  (B,) largest joint change in the chunk
     int8_change, noise_spread = per_window(a0 - b0), per_window(a0 - a1)
     run = {
-        "policy": str(args.policy),
-        "recon": str(recon_path),
-        "data": str(args.data),
+        "policy": _shown(args.policy),
+        "recon": _shown(recon_path),
+        "recon_stored_as": stored_as,
+        "data": _shown(args.data),
         "windows": args.windows,
         "inference_steps": args.inference_steps,
-        "recon_mb": {"float16": size_a / 1e6, "int8": size_b / 1e6},
+        "recon_mb": {stored_as: size_a / 1e6, "int8": size_b / 1e6},
         "grid_abs_diff": grid,
         "action_max_abs": {
-            "int8_vs_float16_median": statistics.median(int8_change.tolist()),
+            "int8_change_median": statistics.median(int8_change.tolist()),
             "other_noise_median": statistics.median(noise_spread.tolist()),
         },
     }
     if other is not None:
-        run["action_max_abs"]["other_recon"] = str(args.other_recon)
+        run["action_max_abs"]["other_recon"] = _shown(args.other_recon)
         run["action_max_abs"]["other_recon_median"] = statistics.median(per_window(a0 - other).tolist())
-    ratio = run["action_max_abs"]["int8_vs_float16_median"] / max(
+    ratio = run["action_max_abs"]["int8_change_median"] / max(
         run["action_max_abs"]["other_noise_median"], 1e-12
     )
     run["action_ratio"] = ratio
-    print(f"reconstructor {size_a / 1e6:.1f} MB float16 -> {size_b / 1e6:.1f} MB int8")
+    print(f"reconstructor {size_a / 1e6:.1f} MB {stored_as} -> {size_b / 1e6:.1f} MB int8")
     for k, v in grid.items():
         print(f"grid |diff| {k:9s} median {v['median']:.4g}  p99 {v['p99']:.4g}  max {v['max']:.4g}")
     print(
-        f"action chunk, largest joint change per window (median of {args.windows}): int8 vs float16 "
-        f"{run['action_max_abs']['int8_vs_float16_median']:.4g}, another noise "
+        f"action chunk, largest joint change per window (median of {args.windows}): int8 vs {stored_as} "
+        f"{run['action_max_abs']['int8_change_median']:.4g}, another noise "
         f"{run['action_max_abs']['other_noise_median']:.4g}; ratio {ratio:.3f} (goal < 0.1)"
     )
     if other is not None:

@@ -1,4 +1,4 @@
-"""Compact, shippable copies of trained checkpoints: EMA weights only, large tensors stored as float16.
+"""Compact, shippable copies of trained checkpoints: EMA weights only, large tensors as float16 (or int8).
 
 A training step directory holds weights, EMA weights and optimiser state (134 MB for the cpu DP); what a
 user needs to evaluate or serve is the EMA weights and meta (17 MB as float16). Small tensors (biases,
@@ -8,7 +8,8 @@ Loading casts back to float32, so an exported checkpoint is used exactly like an
 "int8" halves float16 again for the weight matrices and kernels (ndim >= 2): each output row is stored as
 int8 with one float32 scale (symmetric, max |w| / 127), the layout of weight-only int8 quantisation. It is
 for reconstructors shipped beside a policy, where the repository's size is the constraint;
-benchmarks/export_int8.py measures what it changes in the Gaussians and rendered views.
+benchmarks/export_int8.py measures what it changes in the dispatched grids and the policy's actions, and
+`gaudp-workbench compare` in the rendered views.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 
 import torch
 
-from gaudp.errors import BadInputError, MismatchError
+from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
 
 DTYPES = {"float16": torch.float16, "float32": torch.float32, "int8": torch.int8}
 SMALL_TENSOR = 4096  # elements; tensors up to this size keep float32
@@ -44,7 +45,7 @@ def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tenso
     for k, v in state.items():
         if not (v.is_floating_point() and v.numel() > SMALL_TENSOR):
             out[k] = v.contiguous()
-        elif dtype == "int8" and v.ndim >= 2:
+        elif dtype == "int8" and v.ndim >= 2 and v.shape[0] > 1:  # rows to scale one by one
             out[k], out[k + INT8_SCALE] = (t.contiguous() for t in quantize_int8(v))
         else:
             out[k] = v.to(torch.float16 if dtype == "int8" else DTYPES[dtype]).contiguous()
@@ -53,15 +54,24 @@ def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tenso
 
 def expand(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Stored tensors -> a state dict: int8 rows times their scales, as float32 (others as stored; loading
-    into a module casts them)."""
-    if not any(k.endswith(INT8_SCALE) for k in tensors):
+    into a module casts them). An int8 tensor without its scale, or a scale of the wrong shape, is a damaged
+    file: raw integers must never load as weights."""
+    if not any(v.dtype == torch.int8 or k.endswith(INT8_SCALE) for k, v in tensors.items()):
         return tensors
     out = {}
     for k, v in tensors.items():
         if k.endswith(INT8_SCALE):
+            if k[: -len(INT8_SCALE)] not in tensors:
+                raise CorruptArtifactError(f"int8 scales {k!r} belong to no tensor")
+            continue
+        if v.dtype != torch.int8:
+            out[k] = v
             continue
         scale = tensors.get(k + INT8_SCALE)
-        out[k] = v.float() * scale if scale is not None else v
+        if scale is None or scale.shape != (v.shape[0], *([1] * (v.ndim - 1))):
+            got = "none" if scale is None else tuple(scale.shape)
+            raise CorruptArtifactError(f"int8 tensor {k!r} {tuple(v.shape)}: its row scales are {got}")
+        out[k] = v.float() * scale.float()
     return out
 
 

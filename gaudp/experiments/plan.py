@@ -102,7 +102,8 @@ class EvalStage:
 class ExportStage:
     """float16 exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor.
     recon_storage: how the reconstructor's large tensors are stored, float16 or int8 (half the size; see
-    gaudp.export); the policy's are float16."""
+    gaudp.export); the policy's are float16. An export folder already in `out` counts as done whatever its
+    storage: exports are committed, and writing one again would only grow the repository."""
 
     methods: list[str] = field(default_factory=list)
     out: str = "checkpoints"

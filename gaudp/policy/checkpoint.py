@@ -188,9 +188,13 @@ def check_action_head(meta: dict, cfg: PolicyConfig, where: Path) -> None:
 
 def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
     try:
-        return expand(load_file(str(path)))  # an int8 export's rows times their scales
+        tensors = load_file(str(path))
     except Exception as e:  # safetensors raises several types for truncated / garbled files
         raise CorruptArtifactError(f"{path}: cannot read safetensors ({e})") from e
+    try:
+        return expand(tensors)  # an int8 export's rows times their scales
+    except CorruptArtifactError as e:
+        raise CorruptArtifactError(f"{path}: {e}") from None
 
 
 def load_policy(

@@ -6,7 +6,9 @@ import shutil
 
 import pytest
 import torch
+from safetensors.torch import load_file, save_file
 
+from gaudp.errors import CorruptArtifactError
 from gaudp.policy.checkpoint import load_policy
 from gaudp.types import OBS_K, OBS_RGB, OBS_STATE
 from tests.helpers.cli import error_of, invoke, train
@@ -105,6 +107,8 @@ def test_int8_rows_round_to_within_half_a_step_of_their_own_scale():
     assert torch.equal(back["conv.weight"][5], torch.zeros_like(w[5]))
     assert torch.equal(back["conv.bias"], state["conv.bias"])
     assert stored["proj"].dtype == torch.int8  # 9,216 elements: over the small-tensor limit
+    big = compact({"table": torch.randn(8192), "one_row": torch.randn(1, 80, 64)}, "int8")
+    assert big["table"].dtype == big["one_row"].dtype == torch.float16  # no rows to scale one by one
 
 
 def test_an_int8_reconstructor_export_is_half_the_size_and_reconstructs_alike(tmp_path):
@@ -117,9 +121,11 @@ def test_an_int8_reconstructor_export_is_half_the_size_and_reconstructs_alike(tm
     cfg = preset(ReconConfig, "tiny")
     src = save_checkpoint(tmp_path / "recon_run" / "final.ckpt", ReconModel(cfg))
     for dtype in ("float16", "int8"):
-        res = invoke(["export", str(src), "--out", str(tmp_path / dtype), "--dtype", dtype])
-        assert res.exit_code == 0 and dtype in res.output, res.output
-    size = {d: (tmp_path / d / "model.safetensors").stat().st_size for d in ("float16", "int8")}
+        res = invoke(["export", str(src), "--out", str(tmp_path / f"as_{dtype}"), "--dtype", dtype])
+        assert res.exit_code == 0 and res.output.strip().endswith(f"MB, {dtype})"), res.output
+    size = {d: (tmp_path / f"as_{d}" / "model.safetensors").stat().st_size for d in ("float16", "int8")}
+    stored = load_file(str(tmp_path / "as_int8" / "model.safetensors"))
+    assert any(v.dtype == torch.int8 for v in stored.values())
     assert size["int8"] < 0.7 * size["float16"]  # 0.52x at cpu size; the tiny model has more small tensors
     g = torch.Generator().manual_seed(1)
     h, w = cfg.image_height, cfg.image_width
@@ -127,10 +133,24 @@ def test_an_int8_reconstructor_export_is_half_the_size_and_reconstructs_alike(tm
     K = torch.tensor([[0.8 * w, 0, w / 2], [0, 0.8 * w, h / 2], [0, 0, 1.0]]).expand(1, 2, 3, 3)
     with torch.no_grad():
         ref = load_checkpoint(src).model.eval()(images, K)
-        q = load_checkpoint(tmp_path / "int8").model.eval()(images, K)
+        q = load_checkpoint(tmp_path / "as_int8").model.eval()(images, K)
     scale = ref.means.abs().max().item()
     assert (ref.means - q.means).abs().max().item() <= 2e-2 * scale
     assert (ref.opacities - q.opacities).abs().max().item() <= 2e-2
+    # a file whose int8 rows lost their scales is refused in one line, never loaded as raw integers
+    save_file({k: v for k, v in stored.items() if not k.endswith(".int8_scale")}, str(tmp_path / "bad.st"))
+    shutil.copytree(tmp_path / "as_int8", tmp_path / "damaged")
+    shutil.move(str(tmp_path / "bad.st"), str(tmp_path / "damaged" / "model.safetensors"))
+    with pytest.raises(CorruptArtifactError, match="row scales are none"):
+        load_checkpoint(tmp_path / "damaged")
+
+
+def test_an_int8_policy_export_predicts_like_its_weights(tmp_path):
+    run = _train(tmp_path, "dp")
+    res = invoke(["export", str(run), "--out", str(tmp_path / "dp8"), "--dtype", "int8"])
+    assert res.exit_code == 0, res.output
+    pa, pb = _predict(load_policy(run)[0]), _predict(load_policy(tmp_path / "dp8")[0])
+    assert (pa - pb).abs().max().item() <= 5e-2 * (pa.abs().max().item() + 1e-6)
 
 
 def test_export_bad_sources_are_one_line_errors(tmp_path):
