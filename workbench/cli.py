@@ -67,6 +67,7 @@ COMMANDS = (
     ("params", train.params_cmd),
     ("eval", evaluate.eval_cmd),
     ("open-loop", evaluate.open_loop_cmd),
+    ("reliance", evaluate.reliance_cmd),
     ("results", evaluate.results_cmd),
     ("compare", compare.compare_cmd),
     ("reproduce", experiments.reproduce_cmd),

@@ -39,26 +39,12 @@ class OpenLoopError:
         return asdict(self)
 
 
-def open_loop_error(
-    policy,
-    store,
-    *,
-    episodes: list[int] | None = None,
-    every: int | None = None,
-    inference_steps: int | None = None,
-    seed: int = 0,
-) -> OpenLoopError:
-    """Every `every`-th window (default Ta: one per executed chunk) of the store's `episodes` (default all):
-    the policy's Ta executed actions against the stored ones (the slice of the window a rollout executes).
-    The policy is put in eval mode."""
+def demo_windows(policy, store, episodes: list[int] | None = None):
+    """(store, episode ids, WindowDataset) of a store's demos as the policy reads them; a store of another arm
+    count or an episode it lacks is a one-line error."""
     from gaudp.data import EpisodeStore, WindowDataset
 
     cfg = policy.cfg
-    every = cfg.n_action_steps if every is None else every
-    if every < 1:
-        raise BadInputError(f"expected >= 1, got {every}", field="every")
-    if inference_steps is not None:
-        inference_steps = check_inference_steps(cfg, inference_steps)
     store = store if isinstance(store, EpisodeStore) else EpisodeStore.open(store)
     if store.spec.num_arms != cfg.num_arms:
         raise MismatchError(
@@ -79,6 +65,35 @@ def open_loop_error(
         image_size=cfg.image_size,
         extra_keys=cfg.variant.extra_keys,
     )
+    return store, ids, ds
+
+
+def joint_change_rad(a: torch.Tensor, b: torch.Tensor, arms: int) -> torch.Tensor:
+    """Two action chunks (B, Ta, A*8) -> (B, A): the L2 norm over each arm's 7 joint targets (rad), averaged
+    over the Ta steps."""
+    d = (a.float() - b.float()).reshape(a.shape[0], a.shape[1], arms, ARM_ACTION_DIM)
+    return d[..., :7].norm(dim=-1).mean(1)
+
+
+def open_loop_error(
+    policy,
+    store,
+    *,
+    episodes: list[int] | None = None,
+    every: int | None = None,
+    inference_steps: int | None = None,
+    seed: int = 0,
+) -> OpenLoopError:
+    """Every `every`-th window (default Ta: one per executed chunk) of the store's `episodes` (default all):
+    the policy's Ta executed actions against the stored ones (the slice of the window a rollout executes).
+    The policy is put in eval mode."""
+    cfg = policy.cfg
+    every = cfg.n_action_steps if every is None else every
+    if every < 1:
+        raise BadInputError(f"expected >= 1, got {every}", field="every")
+    if inference_steps is not None:
+        inference_steps = check_inference_steps(cfg, inference_steps)
+    store, ids, ds = demo_windows(policy, store, episodes)
     dev = next(policy.parameters()).device
     start, ta, arms = cfg.action_start, cfg.n_action_steps, cfg.num_arms
     joint: list[torch.Tensor] = []  # (A,) per window
@@ -93,9 +108,8 @@ def open_loop_error(
             kwargs = {"num_inference_steps": inference_steps} if cfg.head == "diffusion" else {}
             pred = policy.predict_chunk(obs, g, **kwargs).float().cpu()  # (1, Ta, A*8)
             want = batch[ACTION][:, start : start + ta].float()
-            d = (pred - want).reshape(ta, arms, ARM_ACTION_DIM)
-            joint.append(d[..., :7].norm(dim=-1).mean(0))
-            grip.append(d[..., 7].abs().mean(0))
+            joint.append(joint_change_rad(pred, want, arms)[0])
+            grip.append((pred - want).reshape(ta, arms, ARM_ACTION_DIM)[..., 7].abs().mean(0))
     j, gr = torch.stack(joint), torch.stack(grip)  # (N, A)
     per_window = j.mean(1).tolist()
     return OpenLoopError(

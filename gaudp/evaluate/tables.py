@@ -536,6 +536,16 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out = Path(out) if out is not None else Path(root)
     out.mkdir(parents=True, exist_ok=True)
     md = build_tables(results, find_speed_runs(root))
+    reliance = [run for _, run in _json_files(root, "reliance_*.json", "input reliance run")]
+    if reliance:
+        from gaudp.evaluate.reliance import reliance_table_markdown
+
+        md += (
+            "\n### What each policy reads (`gaudp-workbench reliance`: mean joint change per arm, rad, when one input "
+            "comes from another window; in brackets, as a multiple of two noise seeds' change)\n\n"
+            + "\n".join(reliance_table_markdown(reliance))
+            + "\n"
+        )
     compares = find_recon_compares(root)
     if compares:
         md += "\n### Reconstruction per task\n\n" + "\n".join(recon_table_markdown(compares)) + "\n"

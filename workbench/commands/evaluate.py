@@ -157,3 +157,39 @@ def open_loop_cmd(
     )
     if out is not None:
         atomic_write_json(out, err.to_dict())
+
+
+def reliance_cmd(
+    ckpt: Path = typer.Option(..., "--ckpt", help="policy checkpoint dir or run dir"),
+    data: Path = typer.Option(..., "--data", help="an episode store of the policy's task (held-out demos)"),
+    windows: int = typer.Option(16, "--windows", help="evenly spaced windows, each swapped with the next"),
+    episodes: list[int] = typer.Option(None, "--episode", help="episode index to use (repeat; default all)"),
+    inference_steps: InferenceSteps = None,
+    recon: Recon = None,
+    recon_dtype: ReconDtype = "auto",
+    out: Path = typer.Option(None, "--out", help="also write the numbers as JSON here"),
+    device: Device = "auto",
+    threads: Threads = 1,
+) -> None:
+    """How far the actions move when one input (images, state, Gaussian grids, clouds) comes from another
+    window, against two noise seeds: which inputs the policy reads."""
+    import torch
+
+    from gaudp.data import EpisodeStore
+    from gaudp.evaluate.eval import load_eval_policy
+    from gaudp.evaluate.reliance import input_reliance
+    from gaudp.io import atomic_write_json
+
+    torch.set_num_threads(threads)
+    store = EpisodeStore.open(data)
+    policy, _, _ = load_eval_policy(ckpt, store.spec.task, device, recon, recon_dtype)
+    r = input_reliance(
+        policy, store, windows=windows, episodes=episodes or None, inference_steps=inference_steps
+    )
+    typer.echo(f"{data}: {r.windows} windows; mean joint change per arm (rad, median over windows)")
+    typer.echo(f"  {'two noise seeds':<16} {r.noise_rad:.4f}")
+    for name, rad in r.inputs_rad.items():
+        ratio = r.ratio[name]
+        typer.echo(f"  {name:<16} {rad:.4f}" + (f"  ({ratio:.2f}x the noise)" if ratio is not None else ""))
+    if out is not None:
+        atomic_write_json(out, r.to_dict())

@@ -1,0 +1,126 @@
+"""Input reliance: how far a trained policy's actions move when one of its inputs is taken from another moment.
+
+A policy given an extra input can learn to ignore it. GauDP is DP plus Gaussian grids fused into its
+images, so whether its grids are read at all decides whether a GauDP cell measures the method or a DP with
+noise on its pixels. For evenly spaced windows of a store, each input the policy reads (its images, its
+state, and what it derives from the observation: GauDP's dispatched grids, DP3's clouds) is replaced, alone,
+by the same input of another window (the batch rolled by one), and the chunk is predicted again from the same
+noise. Its change is set against the change between two noise seeds with every input kept: an input whose
+swap moves the actions less than a new noise draw does is one the policy barely reads. A dense head has no
+noise, so its inputs get no ratio.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+from torch.utils.data import default_collate
+
+from gaudp.errors import BadInputError
+from gaudp.evaluate.open_loop import demo_windows, joint_change_rad
+from gaudp.evaluate.sources import check_inference_steps
+from gaudp.policy.policy import GRIDS, POINTS
+from gaudp.types import ACTION, OBS_RGB, OBS_STATE
+
+INPUT_NAMES = {OBS_RGB: "images", OBS_STATE: "state", GRIDS: "Gaussian grids", POINTS: "point clouds"}
+
+
+@dataclass
+class InputReliance:
+    """Medians over the windows of the mean joint change per arm (rad, the L2 norm over an arm's 7 joint
+    targets averaged over the Ta executed steps). noise_rad: two noise seeds, every input kept (0 for a dense
+    head); inputs_rad: each input swapped alone; ratio: inputs_rad over noise_rad (None without noise)."""
+
+    store: str
+    method: str  # the policy's variant name (gaudp.variants)
+    task: str
+    seeds: list[int]  # the episodes' expert seeds
+    windows: int
+    noise_rad: float
+    inputs_rad: dict[str, float]
+    ratio: dict[str, float | None]
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _median(x: torch.Tensor) -> float:
+    return float(x.median())
+
+
+@torch.no_grad()
+def input_reliance(
+    policy,
+    store,
+    *,
+    windows: int = 16,
+    episodes: list[int] | None = None,
+    inference_steps: int | None = None,
+    seed: int = 0,
+) -> InputReliance:
+    """`windows` evenly spaced windows of the store's `episodes` (default all) -> InputReliance. The policy is
+    put in eval mode; its derived inputs are computed once, so swapping the images leaves the grids that came
+    from them in place (each input is measured apart)."""
+    cfg = policy.cfg
+    if windows < 2:
+        raise BadInputError(f"expected >= 2 (one is swapped with another), got {windows}", field="windows")
+    if inference_steps is not None:
+        inference_steps = check_inference_steps(cfg, inference_steps)
+    store, ids, ds = demo_windows(policy, store, episodes)
+    if windows > len(ds):
+        raise BadInputError(f"{store.path} has {len(ds)} windows, fewer than {windows}", field="windows")
+    picks = torch.linspace(0, len(ds) - 1, windows).round().long().tolist()
+    dev = next(policy.parameters()).device
+    batch = default_collate([ds[i] for i in picks])
+    policy.eval()
+    obs = {k: v.to(dev) for k, v in batch.items() if k != ACTION}
+    obs |= policy.derived_inputs(obs)
+    kwargs = {"num_inference_steps": inference_steps} if cfg.head == "diffusion" else {}
+
+    def chunk(o: dict, noise_seed: int) -> torch.Tensor:
+        # on the CPU whatever the policy's device: the same noise on CPU and GPU
+        return policy.predict_chunk(o, torch.Generator().manual_seed(noise_seed), **kwargs).float().cpu()
+
+    def change(a: torch.Tensor, b: torch.Tensor) -> float:
+        return _median(joint_change_rad(a, b, cfg.num_arms).mean(1))
+
+    kept = chunk(obs, seed)
+    noise = change(kept, chunk(obs, seed + 1)) if cfg.head == "diffusion" else 0.0
+    # the images only where the encoder reads them (DP3 reads colour through its clouds, "w/o Image" only
+    # through its grids)
+    read = [k for k in (OBS_RGB, OBS_STATE, GRIDS, POINTS) if k in obs and (k != OBS_RGB or cfg.uses_image)]
+    inputs = {INPUT_NAMES[k]: change(kept, chunk({**obs, k: obs[k].roll(1, 0)}, seed)) for k in read}
+    return InputReliance(
+        store=str(store.path),
+        method=cfg.variant.name,
+        task=store.spec.task,
+        seeds=[int(store.episodes[i]["seed"]) for i in ids],
+        windows=windows,
+        noise_rad=noise,
+        inputs_rad=inputs,
+        ratio={k: (v / noise if noise > 0 else None) for k, v in inputs.items()},
+    )
+
+
+def reliance_table_markdown(runs: list[dict]) -> list[str]:
+    """One row per committed reliance run (InputReliance.to_dict()): each input's change, and its multiple of
+    the noise's."""
+    from gaudp.variants import variant_named
+
+    names = [n for n in INPUT_NAMES.values() if any(n in r["inputs_rad"] for r in runs)]
+    lines = [
+        "| task | policy | two noise seeds | " + " | ".join(names) + " |",
+        "|---" * (3 + len(names)) + "|",
+    ]
+    for r in sorted(runs, key=lambda r: (r["task"], r["method"])):
+        cells = []
+        for n in names:
+            rad, ratio = r["inputs_rad"].get(n), r["ratio"].get(n)
+            cells.append("-" if rad is None else f"{rad:.4f}" + ("" if ratio is None else f" ({ratio:.2g}×)"))
+        lines.append(
+            f"| {r['task']} | {variant_named(r['method']).label} | {r['noise_rad']:.4f} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    return lines
