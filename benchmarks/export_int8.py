@@ -26,7 +26,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gaudp.data.sampler import WindowDataset  # noqa: E402
+from gaudp.errors import BadInputError  # noqa: E402
+from gaudp.evaluate.open_loop import spaced_windows  # noqa: E402
 from gaudp.export import export_recon  # noqa: E402
 from gaudp.policy.checkpoint import (  # noqa: E402
     load_policy,
@@ -89,14 +90,10 @@ def main() -> None:
         size_b = (int8_dir / "model.safetensors").stat().st_size
     policy, _ = load_policy(ckpt, reconstructor=recon_a)
     cfg = policy.cfg
-    ds = WindowDataset(
-        args.data, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
-    )
-    if args.windows > len(ds):
-        raise SystemExit(f"--windows: {args.data} has {len(ds)} windows, fewer than {args.windows}")
-    pick = torch.linspace(0, len(ds) - 1, args.windows).round().long().tolist()
-    batch = torch.utils.data.default_collate([ds[i] for i in pick])
-    obs = {k: v[:, : cfg.n_obs_steps] for k, v in batch.items() if k != "action"}
+    try:
+        _, _, obs = spaced_windows(policy, args.data, args.windows)
+    except BadInputError as e:
+        raise SystemExit(f"--windows: {e.detail}") from None
 
     with torch.no_grad():
         ga, gb = compute_grids(recon_a, obs, cfg), compute_grids(recon_b, obs, cfg)  # (B, To, V, 14, H, W)

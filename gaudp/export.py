@@ -52,17 +52,17 @@ def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tenso
     return out
 
 
-def expand(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Stored tensors -> a state dict: int8 rows times their scales, as float32 (others as stored; loading
-    into a module casts them). An int8 tensor without its scale, or a scale of the wrong shape, is a damaged
-    file: raw integers must never load as weights."""
+def expand(tensors: dict[str, torch.Tensor], where: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """Stored tensors (read from the file `where`) -> a state dict: int8 rows times their scales, as float32
+    (others as stored; loading into a module casts them). An int8 tensor without its scale, or a scale of the
+    wrong shape, is a damaged file: raw integers must never load as weights."""
     if not any(v.dtype == torch.int8 or k.endswith(INT8_SCALE) for k, v in tensors.items()):
         return tensors
     out = {}
     for k, v in tensors.items():
         if k.endswith(INT8_SCALE):
             if k[: -len(INT8_SCALE)] not in tensors:
-                raise CorruptArtifactError(f"int8 scales {k!r} belong to no tensor")
+                raise CorruptArtifactError(f"{where}: int8 scales {k!r} belong to no tensor")
             continue
         if v.dtype != torch.int8:
             out[k] = v
@@ -70,7 +70,9 @@ def expand(tensors: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         scale = tensors.get(k + INT8_SCALE)
         if scale is None or scale.shape != (v.shape[0], *([1] * (v.ndim - 1))):
             got = "none" if scale is None else tuple(scale.shape)
-            raise CorruptArtifactError(f"int8 tensor {k!r} {tuple(v.shape)}: its row scales are {got}")
+            raise CorruptArtifactError(
+                f"{where}: int8 tensor {k!r} {tuple(v.shape)}: its row scales are {got}"
+            )
         out[k] = v.float() * scale.float()
     return out
 

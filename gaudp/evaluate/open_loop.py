@@ -68,6 +68,20 @@ def demo_windows(policy, store, episodes: list[int] | None = None):
     return store, ids, ds
 
 
+def spaced_windows(policy, store, windows: int, episodes: list[int] | None = None):
+    """(store, episode ids, obs): `windows` evenly spaced windows of the store's demos as one observation batch
+    (B = windows, the To steps the policy reads) on the policy's device."""
+    if windows < 1:
+        raise BadInputError(f"expected >= 1, got {windows}", field="windows")
+    store, ids, ds = demo_windows(policy, store, episodes)
+    if windows > len(ds):
+        raise BadInputError(f"{store.path} has {len(ds)} windows, fewer than {windows}", field="windows")
+    picks = torch.linspace(0, len(ds) - 1, windows).round().long().tolist()
+    dev = next(policy.parameters()).device
+    batch = default_collate([ds[i] for i in picks])
+    return store, ids, {k: v.to(dev) for k, v in batch.items() if k != ACTION}
+
+
 def joint_change_rad(a: torch.Tensor, b: torch.Tensor, arms: int) -> torch.Tensor:
     """Two action chunks (B, Ta, A*8) -> (B, A): the L2 norm over each arm's 7 joint targets (rad), averaged
     over the Ta steps."""

@@ -15,13 +15,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
-from torch.utils.data import default_collate
 
 from gaudp.errors import BadInputError
-from gaudp.evaluate.open_loop import demo_windows, joint_change_rad
+from gaudp.evaluate.open_loop import joint_change_rad, spaced_windows
 from gaudp.evaluate.sources import check_inference_steps
 from gaudp.policy.policy import GRIDS, POINTS
-from gaudp.types import ACTION, OBS_RGB, OBS_STATE
+from gaudp.types import OBS_RGB, OBS_STATE
 
 INPUT_NAMES = {OBS_RGB: "images", OBS_STATE: "state", GRIDS: "Gaussian grids", POINTS: "point clouds"}
 
@@ -45,10 +44,6 @@ class InputReliance:
         return asdict(self)
 
 
-def _median(x: torch.Tensor) -> float:
-    return float(x.median())
-
-
 @torch.no_grad()
 def input_reliance(
     policy,
@@ -67,14 +62,8 @@ def input_reliance(
         raise BadInputError(f"expected >= 2 (one is swapped with another), got {windows}", field="windows")
     if inference_steps is not None:
         inference_steps = check_inference_steps(cfg, inference_steps)
-    store, ids, ds = demo_windows(policy, store, episodes)
-    if windows > len(ds):
-        raise BadInputError(f"{store.path} has {len(ds)} windows, fewer than {windows}", field="windows")
-    picks = torch.linspace(0, len(ds) - 1, windows).round().long().tolist()
-    dev = next(policy.parameters()).device
-    batch = default_collate([ds[i] for i in picks])
+    store, ids, obs = spaced_windows(policy, store, windows, episodes)
     policy.eval()
-    obs = {k: v.to(dev) for k, v in batch.items() if k != ACTION}
     obs |= policy.derived_inputs(obs)
     kwargs = {"num_inference_steps": inference_steps} if cfg.head == "diffusion" else {}
 
@@ -83,7 +72,7 @@ def input_reliance(
         return policy.predict_chunk(o, torch.Generator().manual_seed(noise_seed), **kwargs).float().cpu()
 
     def change(a: torch.Tensor, b: torch.Tensor) -> float:
-        return _median(joint_change_rad(a, b, cfg.num_arms).mean(1))
+        return float(joint_change_rad(a, b, cfg.num_arms).mean(1).median())
 
     kept = chunk(obs, seed)
     noise = change(kept, chunk(obs, seed + 1)) if cfg.head == "diffusion" else 0.0

@@ -191,10 +191,7 @@ def _load_tensors(path: Path) -> dict[str, torch.Tensor]:
         tensors = load_file(str(path))
     except Exception as e:  # safetensors raises several types for truncated / garbled files
         raise CorruptArtifactError(f"{path}: cannot read safetensors ({e})") from e
-    try:
-        return expand(tensors)  # an int8 export's rows times their scales
-    except CorruptArtifactError as e:
-        raise CorruptArtifactError(f"{path}: {e}") from None
+    return expand(tensors, path)  # an int8 export's rows times their scales
 
 
 def load_policy(

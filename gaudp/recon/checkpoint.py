@@ -124,10 +124,7 @@ def load_checkpoint(
         tensors = load_file(str(wpath))
     except Exception as e:  # noqa: BLE001 - safetensors raises several types for damaged files
         raise CorruptArtifactError(f"{wpath}: unreadable ({e})") from None
-    try:
-        tensors = expand(tensors)  # an int8 export's rows times their scales
-    except CorruptArtifactError as e:
-        raise CorruptArtifactError(f"{wpath}: {e}") from None
+    tensors = expand(tensors, wpath)  # an int8 export's rows times their scales
     want = model.state_dict()
     missing, extra = sorted(set(want) - set(tensors)), sorted(set(tensors) - set(want))
     bad = [k for k in want if k in tensors and tensors[k].shape != want[k].shape]

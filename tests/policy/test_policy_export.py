@@ -99,7 +99,7 @@ def test_int8_rows_round_to_within_half_a_step_of_their_own_scale():
     stored = compact(state, "int8")
     assert stored["conv.weight"].dtype == torch.int8 and stored["conv.bias"].dtype == torch.float32
     assert stored["conv.weight" + INT8_SCALE].shape == (64, 1, 1, 1)
-    back = expand(stored)
+    back = expand(stored, "in memory")
     assert sorted(back) == sorted(state)
     step = w.abs().flatten(1).amax(1) / 127.0  # per row
     err = (back["conv.weight"] - w).abs().flatten(1).amax(1)

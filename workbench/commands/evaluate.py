@@ -120,6 +120,20 @@ def results_cmd(
     typer.echo(f"{info['results']} result files; tables {info['markdown']}; plot {info['plot']}")
 
 
+def _policy_on_store(ckpt, data, device, recon, recon_dtype, threads):
+    """(store, policy) for the commands that run a policy on stored demos: the policy loaded the way eval
+    loads it, for the store's task."""
+    import torch
+
+    from gaudp.data import EpisodeStore
+    from gaudp.evaluate.eval import load_eval_policy
+
+    torch.set_num_threads(threads)
+    store = EpisodeStore.open(data)
+    policy, _, _ = load_eval_policy(ckpt, store.spec.task, device, recon, recon_dtype)
+    return store, policy
+
+
 def open_loop_cmd(
     ckpt: Path = typer.Option(..., "--ckpt", help="policy checkpoint dir or run dir"),
     data: Path = typer.Option(..., "--data", help="an episode store: the training store or held-out demos"),
@@ -135,18 +149,10 @@ def open_loop_cmd(
     threads: Threads = 1,
 ) -> None:
     """Open-loop action error on stored demos: fit (or generalisation) apart from closed-loop drift."""
-    import torch
-
-    from gaudp.data import EpisodeStore
-    from gaudp.evaluate.eval import load_eval_policy
     from gaudp.evaluate.open_loop import open_loop_error
     from gaudp.io import atomic_write_json
 
-    torch.set_num_threads(threads)
-    store = EpisodeStore.open(data)
-    policy, _, _ = load_eval_policy(
-        ckpt, store.spec.task, device, recon, recon_dtype
-    )  # the way eval loads it
+    store, policy = _policy_on_store(ckpt, data, device, recon, recon_dtype, threads)
     err = open_loop_error(
         policy, store, episodes=episodes or None, every=every, inference_steps=inference_steps
     )
@@ -173,16 +179,10 @@ def reliance_cmd(
 ) -> None:
     """How far the actions move when one input (images, state, Gaussian grids, clouds) comes from another
     window, against two noise seeds: which inputs the policy reads."""
-    import torch
-
-    from gaudp.data import EpisodeStore
-    from gaudp.evaluate.eval import load_eval_policy
     from gaudp.evaluate.reliance import input_reliance
     from gaudp.io import atomic_write_json
 
-    torch.set_num_threads(threads)
-    store = EpisodeStore.open(data)
-    policy, _, _ = load_eval_policy(ckpt, store.spec.task, device, recon, recon_dtype)
+    store, policy = _policy_on_store(ckpt, data, device, recon, recon_dtype, threads)
     r = input_reliance(
         policy, store, windows=windows, episodes=episodes or None, inference_steps=inference_steps
     )
