@@ -130,3 +130,82 @@ def _coerce(tp: Any, value: Any) -> Any:
 
 def to_json(cfg: Any) -> str:
     return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """'unet.down_dims=[96,128,256]' -> ('unet.down_dims', [96, 128, 256]). The value is read as JSON
+    (numbers, lists, true/false, null, quoted strings); anything JSON does not read stays a string, so
+    `diffusion.sampler=ddim` needs no quotes."""
+    key, sep, raw = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise BadInputError(f"{text!r}: expected KEY=VALUE, e.g. fusion_hidden=64", field="set")
+    try:
+        return key, json.loads(raw)
+    except json.JSONDecodeError:
+        return key, raw.strip()
+
+
+def with_overrides(cfg: C, overrides: dict[str, Any], *, frozen: tuple[str, ...] = ()) -> C:
+    """`cfg` with dotted-path fields replaced ({'unet.down_dims': [96, 128, 256], 'fusion_hidden': 64}),
+    every touched dataclass rebuilt so its own `__post_init__` validates the result.
+
+    A key names a field by its path from `cfg`; an unknown one is refused with the valid names at that
+    level, a value of the wrong type with the type the field holds. `frozen` lists top-level fields that
+    callers set some other way (a flag, the store) and may not be overridden here.
+    """
+    for key, value in overrides.items():
+        head = key.split(".", 1)[0]
+        if head in frozen:
+            raise BadInputError(
+                f"{key!r} is not settable here; it comes from its own flag or the data", field="set"
+            )
+        try:
+            cfg = _replace_path(cfg, key.split("."), value, key)
+        except BadInputError as e:
+            if e.field == "set":
+                raise
+            raise BadInputError(f"{key}={value!r} is refused: {e}", field="set") from e
+    return cfg
+
+
+def _replace_path(cfg: Any, path: list[str], value: Any, key: str) -> Any:
+    names = {f.name: f for f in dataclasses.fields(cfg)}
+    name = path[0]
+    if name not in names:
+        raise BadInputError(
+            f"{key!r}: {type(cfg).__name__} has no field {name!r}; valid: {', '.join(names)}", field="set"
+        )
+    current = getattr(cfg, name)
+    if len(path) > 1:
+        if not dataclasses.is_dataclass(current):
+            raise BadInputError(f"{key!r}: {name!r} is a value, not a group of fields", field="set")
+        return dataclasses.replace(cfg, **{name: _replace_path(current, path[1:], value, key)})
+    if dataclasses.is_dataclass(current):
+        inner = ", ".join(f"{name}.{f.name}" for f in dataclasses.fields(current))
+        raise BadInputError(f"{key!r} is a group of fields; set one of {inner}", field="set")
+    hint = typing.get_type_hints(type(cfg)).get(name, Any)
+    return dataclasses.replace(cfg, **{name: _typed(hint, _coerce(hint, value), current, key)})
+
+
+def _typed(hint: Any, value: Any, current: Any, key: str) -> Any:
+    """`value` if it has the kind of value the field holds (an int passes for a float); else a one-line
+    error. Fields typed loosely (Any, unions) take what they are given and leave the checking to
+    `__post_init__`."""
+    base = typing.get_origin(hint) or hint
+    if base is tuple:
+        ok = isinstance(value, tuple)
+    elif base is bool or base is str:
+        ok = isinstance(value, base)
+    elif base is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif base is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    else:
+        ok = True
+    if ok:
+        return value
+    raise BadInputError(
+        f"{key!r}: expected {getattr(base, '__name__', base)} (now {current!r}), got {value!r}", field="set"
+    )

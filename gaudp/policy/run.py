@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 from pathlib import Path
+from typing import Any
 
 import torch
 
-from gaudp.config import preset
+from gaudp.config import preset, with_overrides
 from gaudp.errors import BadInputError, MismatchError
 from gaudp.policy.config import make_policy_config
 from gaudp.policy.policy import build_policy
@@ -23,6 +24,12 @@ def weights_digest(model: torch.nn.Module) -> str:
         h.update(f"{name}|{t.dtype}|{tuple(t.shape)}".encode())
         h.update(t.view(torch.uint8).numpy().tobytes() if t.numel() else b"")
     return h.hexdigest()
+
+
+def split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """{'train.lr': .., 'fusion_hidden': ..} -> ({'fusion_hidden': ..}, {'lr': ..}): policy and training keys."""
+    train_set = {k.removeprefix("train."): v for k, v in overrides.items() if k.startswith("train.")}
+    return {k: v for k, v in overrides.items() if not k.startswith("train.")}, train_set
 
 
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
@@ -47,7 +54,15 @@ def train_from_store(
     warmup_steps: int | None = None,
     resume: bool = True,
     progress: bool = True,
+    overrides: dict[str, Any] | None = None,
 ) -> TrainResult:
+    """Build the `kind` policy for the store's task and train it.
+
+    overrides: dotted config paths and their values (`gaudp.config.parse_override`), for probes the flags do
+    not cover: 'fusion_hidden' or 'unet.down_dims' set the policy config, 'train.weight_decay' the training
+    config. They are recorded in the run's config, so a resume with other values is refused and an export
+    carries the architecture it was trained with.
+    """
     from gaudp.data import EpisodeStore, WindowDataset
 
     for name, v in (("steps", steps), ("batch_size", batch_size)):
@@ -60,7 +75,9 @@ def train_from_store(
     store = EpisodeStore.open(data)
     if store.spec.task != task:
         raise MismatchError(f"{data}: the store holds task {store.spec.task!r}, not {task!r}", field="data")
+    policy_set, train_set = split_overrides(overrides or {})
     cfg = make_policy_config(kind, preset_name, store.spec.num_arms, ablation)
+    cfg = with_overrides(cfg, policy_set, frozen=("kind", "ablation", "num_arms"))
     dataset = WindowDataset(
         store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
     )
@@ -84,7 +101,7 @@ def train_from_store(
     tcfg = preset(TrainConfig, preset_name)
     given = (("steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
     overrides = {k: v for k, v in given if v is not None}
-    tcfg = dataclasses.replace(tcfg, **overrides)
+    tcfg = with_overrides(dataclasses.replace(tcfg, **overrides), train_set)
     run_dir = Path(out) if out is not None else default_run_dir(task, kind, ablation, preset_name)
     return train(
         policy,

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import json
+
 import pytest
+import torch
 
 from gaudp.policy.checkpoint import load_policy
-from tests.helpers.cli import error_of, invoke, train
+from tests.helpers.cli import error_of, invoke, train, train_args
 from tests.helpers.store import synthetic_store
 
 
@@ -44,8 +47,6 @@ def test_cli_train_errors(tmp_path):
 
 
 def test_cli_train_lr_and_warmup_reach_the_run_config(tmp_path):
-    import json
-
     data = synthetic_store(tmp_path / "store").path
     out = tmp_path / "run"
     res = train("dp", data, out, "--lr", "3e-4", "--warmup-steps", "1", steps=2)
@@ -75,3 +76,41 @@ def test_cli_train_gaudp_with_real_reconstructor(tmp_path):
     policy, meta = load_policy(out, kind="gaudp")
     assert meta["recon"]["path"].endswith("recon")
     assert policy.reconstructor is not None  # reloaded from the path the checkpoint records
+
+
+def test_cli_train_set_builds_the_overridden_policy_and_reloads_it(tmp_path):
+    from gaudp.config import preset
+    from gaudp.recon.checkpoint import save_checkpoint
+    from gaudp.recon.config import ReconConfig
+    from gaudp.recon.model import ReconModel
+
+    data = synthetic_store(tmp_path / "store").path
+    recon = save_checkpoint(tmp_path / "recon", ReconModel(preset(ReconConfig, "tiny")))
+    out = tmp_path / "run"
+    sets = ["--set", "fusion_hidden=12", "--set", "fusion_kernel=3", "--set", "train.weight_decay=0"]
+    res = train("gaudp", data, out, "--recon", str(recon), *sets, steps=2)
+    assert res.exit_code == 0, res.output
+    policy, meta = load_policy(out, kind="gaudp")
+    assert (policy.cfg.fusion_hidden, policy.cfg.fusion_kernel) == (12, 3)
+    convs = [m for m in policy.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert any(m.out_channels == 12 and m.kernel_size == (3, 3) for m in convs)  # the fusion was built wide
+    assert json.loads((out / "config.json").read_text())["train"]["weight_decay"] == 0.0
+    # the same run dir with another architecture is not a resume of this one
+    other = train("gaudp", data, out, "--recon", str(recon), "--set", "fusion_hidden=8", steps=3)
+    assert "policy differs" in error_of(other)
+
+
+def test_cli_train_set_refuses_bad_keys_and_values(tmp_path):
+    data = synthetic_store(tmp_path / "store").path
+    for bad, named in (
+        ("fusion_width=3", "fusion_hidden"),  # the valid names are listed
+        ("fusion_kernel=2", "odd"),  # the config's own validation runs
+        ("fusion_hidden=wide", "expected int"),
+        ("num_arms=3", "not settable"),
+        ("train.lr", "KEY=VALUE"),
+        ("unet=3", "unet.down_dims"),
+    ):
+        res = invoke([*train_args("dp", data, tmp_path / "never"), "--set", bad])
+        line = error_of(res)
+        assert "--set" in line and named in line, (bad, line)
+    assert not (tmp_path / "never").exists()

@@ -32,9 +32,18 @@ def train_cmd(
     warmup_steps: int = typer.Option(None, "--warmup-steps", help="override the preset's warm-up steps"),
     resume: bool = typer.Option(True, "--resume/--no-resume", help="continue from the run dir's checkpoint"),
     progress: Progress = True,
+    set_: list[str] = typer.Option(
+        [],
+        "--set",
+        help="KEY=VALUE config override (repeat): policy fields such as fusion_hidden=64 or "
+        "unet.down_dims=[96,128,256], training fields as train.weight_decay=0; recorded in the run",
+    ),
 ) -> None:
     """Train a policy (diffusion or dense); multi-GPU: `torchrun --nproc-per-node N -m workbench.cli train ...`."""
+    from gaudp.config import parse_override
     from gaudp.policy.run import train_from_store
+
+    overrides = dict(parse_override(s) for s in set_)
 
     res = train_from_store(
         policy,
@@ -52,6 +61,7 @@ def train_cmd(
         warmup_steps=warmup_steps,
         resume=resume,
         progress=progress,
+        overrides=overrides,
     )
     if not res.metrics:  # nothing ran: the run had reached its last step
         typer.echo(f"{policy} is already trained to step {res.step}; checkpoint {res.checkpoint}")
