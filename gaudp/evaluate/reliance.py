@@ -94,22 +94,21 @@ def input_reliance(
 
 def reliance_table_markdown(runs: list[dict]) -> list[str]:
     """One row per committed reliance run (InputReliance.to_dict()): each input's change, and its multiple of
-    the noise's."""
+    the noise's; plan: the runner's plan that measured it ('-' for a `reliance --out` file)."""
     from gaudp.variants import variant_named
 
     names = [n for n in INPUT_NAMES.values() if any(n in r["inputs_rad"] for r in runs)]
     lines = [
-        "| task | policy | two noise seeds | " + " | ".join(names) + " |",
-        "|---" * (3 + len(names)) + "|",
+        "| task | policy | plan | two noise seeds | " + " | ".join(names) + " |",
+        "|---" * (4 + len(names)) + "|",
     ]
-    for r in sorted(runs, key=lambda r: (r["task"], r["method"])):
+    for r in sorted(runs, key=lambda r: (r["task"], r["method"], r.get("plan", {}).get("name", ""))):
         cells = []
         for n in names:
             rad, ratio = r["inputs_rad"].get(n), r["ratio"].get(n)
             cells.append("-" if rad is None else f"{rad:.4f}" + ("" if ratio is None else f" ({ratio:.2g}×)"))
         lines.append(
-            f"| {r['task']} | {variant_named(r['method']).label} | {r['noise_rad']:.4f} | "
-            + " | ".join(cells)
-            + " |"
+            f"| {r['task']} | {variant_named(r['method']).label} | {r.get('plan', {}).get('name', '-')} "
+            f"| {r['noise_rad']:.4f} | " + " | ".join(cells) + " |"
         )
     return lines

@@ -536,7 +536,8 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out = Path(out) if out is not None else Path(root)
     out.mkdir(parents=True, exist_ok=True)
     md = build_tables(results, find_speed_runs(root))
-    reliance = [run for _, run in _json_files(root, "reliance_*.json", "input reliance run")]
+    # the runner's (results/<plan>/<task>/<method>/reliance.json) and `reliance --out` files alike
+    reliance = [run for _, run in _json_files(root, "reliance*.json", "input reliance run")]
     if reliance:
         from gaudp.evaluate.reliance import reliance_table_markdown
 

@@ -6,6 +6,8 @@ Layout under the work directory W (large, never committed):
   W/recon/<task>            reconstructor finetune   recon/<task>        (GauDP variants only)
   W/train/<task>/<method>   policy run               train/<task>/<method>
   W/eval/<task>/<method>    closed-loop eval         eval/<task>/<method>
+  W/heldout/<task>          held-out expert store    collect-heldout/<task>  (recon comparison, reliance)
+  W/reliance/<task>/<method> input reliance          reliance/<task>/<method>
 and the exports go to the plan's export.out (checkpoints/): export-recon/<task>, export/<task>/<method>.
 """
 
@@ -17,7 +19,7 @@ from pathlib import Path
 from gaudp.experiments.plan import Plan
 from gaudp.variants import variant_named
 
-STAGES = ("collect", "recon", "train", "eval", "export-recon", "export")
+STAGES = ("collect", "recon", "train", "eval", "reliance", "export-recon", "export")
 
 
 @dataclass
@@ -92,6 +94,29 @@ def _collect_argv(
     return argv + ["--quiet"]
 
 
+def _reliance_job(
+    plan: Plan, task: str, method: str, tdir: Path, heldout: Path, w: Path, train_deps: list[str]
+) -> Job:
+    """`reliance` on the cell's policy over the held-out store, with the main protocol's denoising steps."""
+    out = w / "reliance" / task / method_dirname(method)
+    argv = ["reliance", "--ckpt", str(tdir), "--data", str(heldout), "--windows", str(plan.reliance.windows)]
+    main = next((e for e in plan.eval if not e.name), plan.eval[0])
+    steps = main.inference_steps.get(variant_named(method).kind)
+    argv += ["--inference-steps", str(steps)] if steps else []
+    argv += ["--out", str(out / "reliance.json")]
+    protocol = {"windows": plan.reliance.windows} | ({"inference_steps": steps} if steps else {})
+    return Job(
+        f"reliance/{task}/{method}",
+        "reliance",
+        task,
+        method,
+        argv,
+        [*train_deps, f"collect-heldout/{task}"],
+        out=str(out),
+        protocol=protocol,
+    )
+
+
 def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
     """Every job of the plan, in an order that respects the dependencies."""
     w = Path(workdir)
@@ -153,8 +178,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 )
             )
             recon_ckpt, recon_deps = str(rdir / "final.ckpt"), [f"recon/{task}"]
-        if needs_recon and r.compare_to:
-            heldout, cdir = w / "heldout" / task, w / "recon-compare" / task
+        heldout = w / "heldout" / task
+        if plan.uses_heldout:
             add(
                 Job(
                     f"collect-heldout/{task}",
@@ -165,6 +190,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     out=str(heldout),
                 )
             )
+        if needs_recon and r.compare_to:
+            cdir = w / "recon-compare" / task
             add(
                 Job(
                     f"recon-compare/{task}",
@@ -220,6 +247,8 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                     deps += recon_deps
                 add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, str(tdir), recipe))
                 train_deps = [f"train/{task}/{method}"]
+            if method in plan.reliance.methods:
+                add(_reliance_job(plan, task, method, tdir, heldout, w, train_deps))
             for e in (e for e in plan.eval if not e.methods or method in e.methods):
                 cell = cell_dirname(method, e.name)
                 edir = w / "eval" / task / cell

@@ -111,6 +111,19 @@ class ExportStage:
 
 
 @dataclass
+class RelianceStage:
+    """`gaudp-workbench reliance` on each listed method's trained policy: how far its actions move when one
+    input (images, state, Gaussian grids, clouds) is taken from another window, against two noise seeds, on
+    `windows` windows of the held-out store ([recon] heldout_episodes from heldout_seed_start) with the main
+    protocol's denoising steps. It tells whether a cell measured the method or a policy that ignores an
+    input (results/<plan>/<task>/<method>/reliance.json). It rides along with a training that is in the work
+    directory and never makes the runner train a cell whose result is committed."""
+
+    methods: list[str] = field(default_factory=list)
+    windows: int = 16
+
+
+@dataclass
 class Plan:
     """name: the results folder (results/<name>/<task>/<method>/); preset: tiny | cpu | paper; tasks and
     methods (variant names such as dp, dp3/xyzrgb, gaudp/unify_coords) span the cells. eval: one protocol
@@ -128,6 +141,7 @@ class Plan:
     train: TrainStage = field(default_factory=TrainStage)
     eval: list[EvalStage] = field(default_factory=lambda: [EvalStage()])
     export: ExportStage = field(default_factory=ExportStage)
+    reliance: RelianceStage = field(default_factory=RelianceStage)
     checkpoints: dict[str, str] = field(default_factory=dict)
     shares: str = ""
     path: str = ""
@@ -136,6 +150,15 @@ class Plan:
     def workdir_name(self) -> str:
         """The folder under runs/experiments/ this plan works in by default."""
         return self.shares or self.name
+
+    @property
+    def uses_heldout(self) -> bool:
+        """A held-out expert store per task is collected: for the reconstructor comparison or reliance."""
+        return (
+            bool(self.reliance.methods)
+            or bool(self.recon.compare_to)
+            and any(variant_named(m).uses_gaussians for m in self.methods)
+        )
 
     @property
     def cells(self) -> list[tuple[str, str]]:
@@ -148,6 +171,7 @@ _STAGES = {
     "train": TrainStage,
     "eval": EvalStage,
     "export": ExportStage,
+    "reliance": RelianceStage,
 }
 
 
@@ -201,9 +225,12 @@ def load_plan(path: str | os.PathLike) -> Plan:
         raise BadInputError(
             f"{path} [export]: recon_storage {plan.export.recon_storage!r} is not one of float16, int8"
         )
-    missing = [m for m in plan.export.methods if m not in plan.methods]
-    if missing:
-        raise BadInputError(f"{path} [export]: methods {missing} are not in the plan's methods")
+    for stage in ("export", "reliance"):
+        missing = [m for m in getattr(plan, stage).methods if m not in plan.methods]
+        if missing:
+            raise BadInputError(f"{path} [{stage}]: methods {missing} are not in the plan's methods")
+    if plan.reliance.windows < 2:
+        raise BadInputError(f"{path} [reliance] windows: need >= 2 (each is swapped with the next)")
     for e in plan.eval:
         stray = [m for m in e.methods if m not in plan.methods]
         if stray:
@@ -240,7 +267,7 @@ def load_plan(path: str | os.PathLike) -> Plan:
         if n < 1:
             raise BadInputError(f"{path}: {name} must be >= 1, got {n}")
     expert_end = plan.collect.seed_start + expert_seed_budget(plan.collect.episodes)
-    if plan.recon.compare_to:
+    if plan.recon.compare_to or plan.reliance.methods:
         lo = plan.recon.heldout_seed_start
         hi = lo + expert_seed_budget(plan.recon.heldout_episodes)
         taken = [(plan.collect.seed_start, expert_end)]

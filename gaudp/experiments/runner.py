@@ -31,12 +31,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
-from gaudp.experiments.jobs import Job, build_jobs, spread_over_cores
+from gaudp.experiments.jobs import Job, build_jobs, method_dirname, spread_over_cores
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
 
-CELL_FINISHING_STAGES = ("eval", "export", "export-recon", "recon-compare")  # scheduled before the others
+CELL_FINISHING_STAGES = (
+    "eval",
+    "reliance",
+    "export",
+    "export-recon",
+    "recon-compare",
+)  # scheduled before the others
 # rough single-core seconds per job, for the ETA where neither this run nor a committed ledger has measured one
 DEFAULT_ESTIMATE_S = {
     "collect": 900.0,
@@ -44,6 +50,7 @@ DEFAULT_ESTIMATE_S = {
     "train": 3600.0,
     "eval": 1800.0,
     "recon-compare": 300.0,
+    "reliance": 120.0,
     "export-recon": 10.0,
     "export": 10.0,
 }
@@ -348,13 +355,31 @@ class Runner:
             if st.status != "done"
             and (jid in explicit or st.job.stage in ("eval", "export", "recon-compare"))
         ]
-        while stack:
-            jid = stack.pop()
-            if jid in needed or states[jid].status == "done":
-                continue
-            needed.add(jid)
-            stack += states[jid].job.deps
+        for roots in (stack, None):  # None: then the reliance jobs that ride along with those
+            stack = roots if roots is not None else self._riders(states, needed)
+            while stack:
+                jid = stack.pop()
+                if jid in needed or states[jid].status == "done":
+                    continue
+                needed.add(jid)
+                stack += states[jid].job.deps
         self.states = {jid: st for jid, st in states.items() if st.status == "done" or jid in needed}
+
+    @staticmethod
+    def _riders(states: dict[str, JobState], needed: set[str]) -> list[str]:
+        """Unfinished reliance jobs whose trainings are done or needed: measured whenever their policy is
+        on this machine, and never the reason a committed cell's policy is trained again."""
+        return [
+            jid
+            for jid, st in states.items()
+            if st.job.stage == "reliance"
+            and st.status != "done"
+            and all(
+                states[d].status == "done" or d in needed
+                for d in st.job.deps
+                if d in states and states[d].job.stage == "train"
+            )
+        ]
 
     def _stale(self, job: Job) -> bool:
         """A finished training or evaluation whose output has another parameter count than the plan's
@@ -397,6 +422,9 @@ class Runner:
         checkpoint is in place."""
         if job.stage == "export":
             return _export_in_place(job.out)
+        if job.stage == "reliance":
+            path = self.results / job.task / method_dirname(job.method) / "reliance.json"
+            return path.exists() and all(_read_json(path).get(k) == v for k, v in job.protocol.items())
         if job.stage == "recon-compare":  # published by this version of compare
             from gaudp.recon.compare import COMPARE_FORMAT
 
@@ -657,6 +685,8 @@ class Runner:
             changed += self._publish_cell(job, own=rec)
         if job.stage == "recon-compare":
             changed += self._publish_compare(job)
+        if job.stage == "reliance":
+            changed += self._publish_reliance(job)
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")
@@ -700,6 +730,17 @@ class Runner:
         atomic_write_json(dst / "compare.json", res)
         shutil.copyfile(src / "compare.md", dst / "compare.md")
         return [dst / "compare.json", dst / "compare.md"]
+
+    def _publish_reliance(self, job: Job) -> list[Path]:
+        """A cell's input reliance into results/<plan>/<task>/<method>/reliance.json, with the protocol it
+        was measured under (windows, denoising steps) and the store's path made relative."""
+        dst = self.results / job.task / method_dirname(job.method) / "reliance.json"
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        res = _read_json(Path(job.out) / "reliance.json")
+        res["store"] = _repo_relative(res["store"])
+        res |= job.protocol | {"plan": {"name": self.plan.name, "preset": self.plan.preset}}
+        atomic_write_json(dst, res)
+        return [dst]
 
     def _publish_cell(self, job: Job, own: dict | None = None) -> list[Path]:
         src = Path(job.out)

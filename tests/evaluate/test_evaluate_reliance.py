@@ -73,7 +73,7 @@ def test_a_dense_head_has_no_noise_to_compare_with_and_the_cli_writes_the_number
     shutil.copyfile(out, tmp_path / "results" / "reliance_LiftBarrier-rf_dense2d.json")
     md = write_tables(tmp_path / "results")["text"]
     section = md[md.index("### What each policy reads") :]
-    assert "| LiftBarrier-rf | 2D Dense Policy | 0.0000 | " in section and "Gaussian grids" not in section
+    assert "| LiftBarrier-rf | 2D Dense Policy | - | 0.0000 | " in section and "Gaussian grids" not in section
     policy, _ = load_policy(run)
     with pytest.raises(BadInputError, match="windows"):
         input_reliance(policy, store, windows=1)
