@@ -128,6 +128,17 @@ class Cell:
         ]
         return sorted(eps, key=lambda e: (e.success, e.seed))
 
+    @cached_property
+    def reliance(self) -> dict | None:
+        """The cell's input reliance (the runner's reliance.json, in the folder of the plan's main protocol for
+        this method, since it is measured once per trained policy), None where none was measured."""
+        import json
+
+        method = (self.result.get("plan") or {}).get("method")
+        folder = self.folder.parent / method.replace("/", "-") if method else self.folder
+        path = folder / "reliance.json"
+        return json.loads(path.read_text()) if path.is_file() else None
+
     def episode(self, seed: int) -> Episode | None:
         return next((e for e in self.logged if e.seed == int(seed)), None)
 

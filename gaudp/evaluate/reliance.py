@@ -92,6 +92,16 @@ def input_reliance(
     )
 
 
+def reliance_line(run: dict) -> str:
+    """'images 0.0768 rad (17x the noise), state ..., Gaussian grids 0.0015 rad (0.33x)': one run in a line."""
+    parts = []
+    for name, rad in run["inputs_rad"].items():
+        ratio = run["ratio"].get(name)
+        parts.append(f"{name} {rad:.4f} rad" + ("" if ratio is None else f" ({ratio:.2g}× the noise)"))
+    noise = f"two noise seeds {run['noise_rad']:.4f} rad" if run["noise_rad"] else "no noise (a dense head)"
+    return f"{', '.join(parts)}; {noise}; {run['windows']} windows"
+
+
 def reliance_table_markdown(runs: list[dict]) -> list[str]:
     """One row per committed reliance run (InputReliance.to_dict()): each input's change, and its multiple of
     the noise's; plan: the runner's plan that measured it ('-' for a `reliance --out` file)."""

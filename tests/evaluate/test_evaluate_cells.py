@@ -156,3 +156,23 @@ def test_replay_key_follows_checkpoint_bytes_seed_and_protocol(tmp_path):
     (ckpt / "model.safetensors").write_bytes(b"weights v2")
     others.add(replay_key(ckpt, 1012, p))
     assert key not in others and len(others) == 4
+
+
+def test_every_protocol_of_a_cell_reads_the_reliance_measured_on_its_policy(tmp_path):
+    """The runner measures reliance once per trained policy, in the main protocol's folder; a second protocol's
+    cell (gaudp@ddpm100) shows the same numbers, and a cell with none measured shows none."""
+    from gaudp.evaluate.reliance import reliance_line
+
+    shutil.copytree(LB_FRAMES, tmp_path / "cpu-lb-frames")
+    measured = json.loads((ROOT / "results" / "reliance" / "reliance_LiftBarrier-rf_gaudp.json").read_text())
+    (tmp_path / "cpu-lb-frames" / "LiftBarrier-rf" / "gaudp" / "reliance.json").write_text(
+        json.dumps(measured)
+    )
+    cells = {c.name: c for c in find_cells(tmp_path / "cpu-lb-frames")}
+    assert cells["LiftBarrier-rf/gaudp"].reliance == measured
+    assert cells["LiftBarrier-rf/gaudp@ddpm100"].reliance == measured
+    assert cells["LiftBarrier-rf/dp"].reliance is None
+    line = reliance_line(measured)
+    grids, noise = measured["inputs_rad"]["Gaussian grids"], measured["noise_rad"]
+    assert f"Gaussian grids {grids:.4f} rad" in line and f"two noise seeds {noise:.4f} rad" in line
+    assert f"({measured['ratio']['Gaussian grids']:.2g}× the noise)" in line

@@ -131,9 +131,14 @@ class ResultsPanel(Panel):
         except Exception as e:  # noqa: BLE001 - the episodes are still worth listing
             ckpt = f"none found ({e})"
         fails = [e for e in cell.logged if not e.success]
+        reads = ""
+        if cell.reliance is not None:
+            from gaudp.evaluate.reliance import reliance_line
+
+            reads = f"What it reads (actions' change when one input comes from another window): {reliance_line(cell.reliance)}.\n\n"
         self.cell_md.content = (
             f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
-            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n"
+            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n{reads}"
             f"{len(fails)} failures, {len(cell.logged) - len(fails)} successes: click one to replay it."
         )
         for folder, episodes in (
