@@ -174,6 +174,11 @@ class PolicyConfig:
     unet and diffusion size the diffusion head, dense the Dense Policy head; the other is unused. resnet_width is the ResNet-18 base width (64 = torchvision's). fusion_hidden and
     fusion_kernel size the GauDP prefuse conv (64 / 3x3 gives ~10k parameters, the paper's figure; the
     cpu preset uses 16 / 1x1 because a full-resolution 3x3 conv costs more than its width-16 ResNet).
+    image_dropout: in training only, the share of (sample, camera) pairs whose image is blanked (the
+    normalised image set to 0, its mean colour) before it meets its Gaussian grid, so the grid alone must
+    carry that view. 0 is the paper's recipe. A trained GauDP may learn to leave its grids unread when the
+    image already tells it enough (`gaudp-workbench reliance` measures it); this is the knob for testing
+    whether the grids can steer the policy when they have to. Only for variants that fuse images with grids.
     """
 
     kind: str = "dp"
@@ -189,6 +194,7 @@ class PolicyConfig:
     imagenet_norm: bool = True
     fusion_hidden: int = 64
     fusion_kernel: int = 3
+    image_dropout: float = 0.0
     unet: UnetConfig = field(default_factory=UnetConfig)
     diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
     points: PointCloudConfig = field(default_factory=PointCloudConfig)
@@ -211,6 +217,16 @@ class PolicyConfig:
             raise BadInputError(
                 f"PolicyConfig.n_action_steps={self.n_action_steps}: need 1..horizon - n_obs_steps + 1 "
                 f"= {self.horizon - self.n_obs_steps + 1}"
+            )
+        if not 0.0 <= self.image_dropout < 1.0:
+            raise BadInputError(
+                f"PolicyConfig.image_dropout={self.image_dropout}: need 0 <= p < 1", field="image_dropout"
+            )
+        if self.image_dropout and not (self.uses_image and self.uses_gaussians):
+            raise BadInputError(
+                f"PolicyConfig.image_dropout={self.image_dropout}: {self.variant.name} does not fuse images "
+                "with Gaussian grids, so a blanked image would leave it nothing of that view",
+                field="image_dropout",
             )
         if self.fusion_kernel % 2 == 0:
             raise BadInputError(f"PolicyConfig.fusion_kernel={self.fusion_kernel}: must be odd")

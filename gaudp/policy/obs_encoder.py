@@ -17,7 +17,7 @@ class ImageObsEncoder(nn.Module):
     """DP (one ResNet per agent camera) and GauDP with its ablations.
 
     Inputs: rgb (B, To, V, 3, H, W) in [0, 1] or None, grids (B, To, V, C_g, H, W) normalised or None,
-    state (B, To, A*8) normalised. The mode is the variant's fusion (gaudp.variants): prefuse:
+    state (B, To, A*8) normalised; image_keep (B, V) or None (see forward). The mode is the variant's fusion (gaudp.variants): prefuse:
     fused = prefuse(image, grid) then the view's ResNet; separate: a second ResNet per view encodes the
     grid and the two features are concatenated; grid_only: a grid stem (C_g -> 3) replaces the image;
     image: DP.
@@ -47,8 +47,14 @@ class ImageObsEncoder(nn.Module):
         self.out_dim = cfg.n_obs_steps * (num_views * per_view + cfg.action_dim)
 
     def forward(
-        self, state: torch.Tensor, rgb: torch.Tensor | None, grids: torch.Tensor | None
+        self,
+        state: torch.Tensor,
+        rgb: torch.Tensor | None,
+        grids: torch.Tensor | None,
+        image_keep: torch.Tensor | None = None,
     ) -> torch.Tensor:
+        """image_keep: (B, V), 0 where a view's normalised image is blanked before it meets its grid
+        (PolicyConfig.image_dropout, in training), 1 where it stays; None keeps every image."""
         b, to = state.shape[:2]
         feats = []
         for v in range(self.num_views):
@@ -56,6 +62,8 @@ class ImageObsEncoder(nn.Module):
                 x = self.grid_stem(grids[:, :, v].flatten(0, 1))
             else:
                 x = self.image_norm(rgb[:, :, v].flatten(0, 1))
+                if image_keep is not None:  # (B, V) -> (B*To, 1, 1, 1): a blanked view stays blank over To
+                    x = x * image_keep[:, v].to(x.dtype).repeat_interleave(to, 0).view(-1, 1, 1, 1)
                 if self.mode == "prefuse":
                     x = self.prefuse(x, grids[:, :, v].flatten(0, 1))
             f = self.backbones[v](x)

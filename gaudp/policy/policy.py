@@ -220,9 +220,11 @@ class ObservationPolicy(PolicyBase):
             )
         return rgb
 
-    def encode(self, obs: dict, state: torch.Tensor | None = None) -> torch.Tensor:
+    def encode(
+        self, obs: dict, state: torch.Tensor | None = None, image_keep: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Observations (To steps) -> global conditioning (B, G). `state` (B, To, A*8), already normalised,
-        replaces obs's (the dense head masks it first)."""
+        replaces obs's (the dense head masks it first); image_keep (B, V): see `image_keep`."""
         self.check_fitted()
         state = self._state(obs) if state is None else state
         if self.cfg.uses_points:
@@ -238,7 +240,18 @@ class ObservationPolicy(PolicyBase):
             # per channel, in the grids' own (..., 14, H, W) layout; contiguous NCHW: the convs are ~1.5x
             # slower otherwise
             grids = self.normalizer.normalize("grid", raw, dim=-3).clamp_(-1.5, 1.5).contiguous()
-        return self.encoder(state, rgb, grids)
+        return self.encoder(state, rgb, grids, image_keep)
+
+    def image_keep(self, batch_size: int, generator: torch.Generator | None) -> torch.Tensor | None:
+        """In training with PolicyConfig.image_dropout > 0: (B, V), 0 for the (sample, camera) pairs whose
+        image is blanked, drawn from the step's generator so a resumed run repeats the uninterrupted one;
+        None otherwise (every image kept)."""
+        p = self.cfg.image_dropout
+        if not (self.training and p > 0):
+            return None
+        views = self.encoder.num_views
+        gdev = generator.device if generator is not None else "cpu"
+        return torch.rand(batch_size, views, generator=generator, device=gdev) >= p
 
     def check_fitted(self) -> None:
         if "action" not in self.normalizer:
@@ -300,9 +313,10 @@ class DiffusionPolicy(ObservationPolicy):
     # -- training -------------------------------------------------------------------------------
     def compute_loss(self, batch: dict, generator: torch.Generator | None = None):
         """Denoising loss over the whole H window (B, H, A*8) -> (scalar loss, metrics)."""
-        cond = self.encode(batch)
+        self.check_fitted()
         x0 = self.action_target(batch)
         b = x0.shape[0]
+        cond = self.encode(batch, image_keep=self.image_keep(b, generator))
         noise = randn(tuple(x0.shape), generator, x0.device, x0.dtype)
         gdev = generator.device if generator is not None else x0.device
         t = torch.randint(0, self.cfg.diffusion.num_train_timesteps, (b,), generator=generator, device=gdev)

@@ -88,10 +88,11 @@ def test_cli_train_set_builds_the_overridden_policy_and_reloads_it(tmp_path):
     recon = save_checkpoint(tmp_path / "recon", ReconModel(preset(ReconConfig, "tiny")))
     out = tmp_path / "run"
     sets = ["--set", "fusion_hidden=12", "--set", "fusion_kernel=3", "--set", "train.weight_decay=0"]
+    sets += ["--set", "image_dropout=0.5"]
     res = train("gaudp", data, out, "--recon", str(recon), *sets, steps=2)
     assert res.exit_code == 0, res.output
     policy, meta = load_policy(out, kind="gaudp")
-    assert (policy.cfg.fusion_hidden, policy.cfg.fusion_kernel) == (12, 3)
+    assert (policy.cfg.fusion_hidden, policy.cfg.fusion_kernel, policy.cfg.image_dropout) == (12, 3, 0.5)
     convs = [m for m in policy.modules() if isinstance(m, torch.nn.Conv2d)]
     assert any(m.out_channels == 12 and m.kernel_size == (3, 3) for m in convs)  # the fusion was built wide
     assert json.loads((out / "config.json").read_text())["train"]["weight_decay"] == 0.0

@@ -279,3 +279,52 @@ def test_every_variant_reads_its_row():
     assert get_variant("gaudp").frame == "agent" and get_variant("gaudp", "unify_coords").frame == "cam0"
     with pytest.raises(BadInputError, match="^ablation: "):
         get_variant("gaudp", "world")
+
+
+def test_image_dropout_blanks_whole_views_in_training_only():
+    """A blanked view reaches the encoder through its grid alone (its image can be anything), the mask comes
+    from the step's generator (a resume draws the same), and outside training every image is kept."""
+    import dataclasses
+
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(make_policy_config("gaudp", "tiny", 2), image_dropout=0.5)
+    policy = build_policy(cfg, ConvReconstructor())
+    batch = make_batch(cfg, 6)
+    policy.fit_normalizer([batch])
+    policy.train()
+    keep = policy.image_keep(6, torch.Generator().manual_seed(5))
+    assert keep.shape == (6, 2) and torch.equal(keep, policy.image_keep(6, torch.Generator().manual_seed(5)))
+    assert 0 < keep.sum() < keep.numel()  # some views blanked, some kept
+    with_grids = {**batch, GRIDS: policy.raw_grids(batch)}
+    other = {**with_grids, "rgb": torch.rand_like(batch["rgb"])}
+    blank = torch.zeros(6, 2, dtype=torch.bool)
+    with torch.no_grad():
+        a, b = (policy.encode(x, image_keep=blank) for x in (with_grids, other))
+        assert torch.equal(a, b)  # every image blanked: only grids and state are read
+        assert not torch.equal(*(policy.encode(x) for x in (with_grids, other)))
+    # the loss draws its mask from the step's generator, not the global RNG: the same generator, the same loss
+    losses = []
+    for global_seed in (1, 2):
+        torch.manual_seed(global_seed)
+        losses.append(policy.compute_loss(batch, torch.Generator().manual_seed(9))[0].item())
+    assert losses[0] == losses[1]
+    policy.eval()
+    assert policy.image_keep(6, torch.Generator().manual_seed(5)) is None
+
+
+@pytest.mark.parametrize(
+    "kind,abl,ok",
+    [("gaudp", "none", True), ("gaudp", "local", True), ("gaudp", "no_prefuse", True)]
+    + [("dp", "none", False), ("gaudp", "no_image", False), ("dp3", "none", False)],
+)
+def test_image_dropout_only_where_images_meet_grids(kind, abl, ok):
+    import dataclasses
+
+    cfg = make_policy_config(kind, "tiny", 2, abl)
+    if ok:
+        assert dataclasses.replace(cfg, image_dropout=0.3).image_dropout == 0.3
+    else:
+        with pytest.raises(BadInputError, match="image_dropout"):
+            dataclasses.replace(cfg, image_dropout=0.3)
+    with pytest.raises(BadInputError, match="image_dropout"):
+        dataclasses.replace(cfg, image_dropout=1.0)
