@@ -146,66 +146,100 @@ def parse_override(text: str) -> tuple[str, Any]:
         return key, raw.strip()
 
 
-def with_overrides(cfg: C, overrides: dict[str, Any], *, frozen: tuple[str, ...] = ()) -> C:
+def parse_overrides(texts: list[str]) -> dict[str, Any]:
+    """Several KEY=VALUE texts -> {key: value}; a key given twice is refused (which one was meant?)."""
+    out: dict[str, Any] = {}
+    for text in texts:
+        key, value = parse_override(text)
+        if key in out:
+            raise BadInputError(f"{key!r} is given twice ({out[key]!r} and {value!r})", field="set")
+        out[key] = value
+    return out
+
+
+def with_overrides(cfg: C, overrides: dict[str, Any], *, frozen: tuple[str, ...] = (), prefix: str = "") -> C:
     """`cfg` with dotted-path fields replaced ({'unet.down_dims': [96, 128, 256], 'fusion_hidden': 64}),
     every touched dataclass rebuilt so its own `__post_init__` validates the result.
 
     A key names a field by its path from `cfg`; an unknown one is refused with the valid names at that
-    level, a value of the wrong type with the type the field holds. `frozen` lists top-level fields that
-    callers set some other way (a flag, the store) and may not be overridden here.
+    level, a value of the wrong kind with the kind the field holds. `frozen` lists top-level fields that
+    callers set some other way (a flag, the store) and may not be overridden here. `prefix` is how the user
+    spells the path to `cfg` ('train.'), for the messages.
     """
     for key, value in overrides.items():
-        head = key.split(".", 1)[0]
-        if head in frozen:
+        shown = prefix + key
+        if key.split(".", 1)[0] in frozen:
             raise BadInputError(
-                f"{key!r} is not settable here; it comes from its own flag or the data", field="set"
+                f"{shown!r} is not settable here; it comes from its own flag or the data", field="set"
             )
         try:
-            cfg = _replace_path(cfg, key.split("."), value, key)
+            cfg = _replace_path(cfg, key.split("."), value, shown, prefix)
         except BadInputError as e:
             if e.field == "set":
                 raise
-            raise BadInputError(f"{key}={value!r} is refused: {e}", field="set") from e
+            raise BadInputError(f"{shown}={value!r} is refused: {e}", field="set") from e
+        except (TypeError, ValueError) as e:  # a __post_init__ that converts before it checks
+            raise BadInputError(f"{shown}={value!r} is refused: {e}", field="set") from e
     return cfg
 
 
-def _replace_path(cfg: Any, path: list[str], value: Any, key: str) -> Any:
-    names = {f.name: f for f in dataclasses.fields(cfg)}
+def _replace_path(cfg: Any, path: list[str], value: Any, key: str, at: str) -> Any:
+    """`cfg` with the field at `path` set to `value`; `key` is the whole path as typed, `at` the part of
+    it that leads to `cfg`."""
+    names = [f.name for f in dataclasses.fields(cfg)]
     name = path[0]
     if name not in names:
         raise BadInputError(
-            f"{key!r}: {type(cfg).__name__} has no field {name!r}; valid: {', '.join(names)}", field="set"
+            f"{key!r}: {type(cfg).__name__} has no field {name!r}; valid: {', '.join(at + n for n in names)}",
+            field="set",
         )
     current = getattr(cfg, name)
     if len(path) > 1:
         if not dataclasses.is_dataclass(current):
-            raise BadInputError(f"{key!r}: {name!r} is a value, not a group of fields", field="set")
-        return dataclasses.replace(cfg, **{name: _replace_path(current, path[1:], value, key)})
+            raise BadInputError(f"{key!r}: {at + name!r} is a value, not a group of fields", field="set")
+        inner = _replace_path(current, path[1:], value, key, f"{at}{name}.")
+        return dataclasses.replace(cfg, **{name: inner})
     if dataclasses.is_dataclass(current):
-        inner = ", ".join(f"{name}.{f.name}" for f in dataclasses.fields(current))
+        inner = ", ".join(f"{at}{name}.{f.name}" for f in dataclasses.fields(current))
         raise BadInputError(f"{key!r} is a group of fields; set one of {inner}", field="set")
     hint = typing.get_type_hints(type(cfg)).get(name, Any)
-    return dataclasses.replace(cfg, **{name: _typed(hint, _coerce(hint, value), current, key)})
+    return dataclasses.replace(cfg, **{name: _typed(hint, value, current, key)})
 
 
 def _typed(hint: Any, value: Any, current: Any, key: str) -> Any:
-    """`value` if it has the kind of value the field holds (an int passes for a float); else a one-line
-    error. Fields typed loosely (Any, unions) take what they are given and leave the checking to
-    `__post_init__`."""
+    """`value` (from JSON, where a list stands for a tuple) as the field's type hint says, if it is of that
+    kind: an int passes for a float; a tuple needs its length and each element's kind. Anything else is a
+    one-line error. Fields typed loosely (Any, unions, dicts) take what they are given and leave the
+    checking to `__post_init__`."""
     base = typing.get_origin(hint) or hint
-    if base is tuple:
-        ok = isinstance(value, tuple)
-    elif base is bool or base is str:
+    ok = False
+    if base is tuple and isinstance(value, (list, tuple)):
+        args = typing.get_args(hint)
+        each = [args[0]] * len(value) if len(args) == 2 and args[1] is Ellipsis else list(args)
+        if not args:
+            return tuple(value)
+        if len(each) == len(value):
+            return tuple(_typed(t, v, current, key) for t, v in zip(each, value, strict=True))
+    elif base in (bool, str):
         ok = isinstance(value, base)
     elif base is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif base is float:
         ok = isinstance(value, (int, float)) and not isinstance(value, bool)
         value = float(value) if ok else value
-    else:
-        ok = True
+    elif base is not tuple:
+        return _coerce(hint, value)
     if ok:
         return value
-    raise BadInputError(
-        f"{key!r}: expected {getattr(base, '__name__', base)} (now {current!r}), got {value!r}", field="set"
-    )
+    raise BadInputError(f"{key!r}: expected {_kind(hint)} (now {current!r}), got {value!r}", field="set")
+
+
+def _kind(hint: Any) -> str:
+    """'int', 'tuple of 2 float', 'tuple of int': how a type hint reads in a message."""
+    base = typing.get_origin(hint) or hint
+    if base is tuple:
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            return f"tuple of {_kind(args[0])}"
+        return f"tuple of {len(args)} {', '.join(sorted({_kind(a) for a in args}))}" if args else "tuple"
+    return getattr(base, "__name__", str(base))

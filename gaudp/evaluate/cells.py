@@ -134,10 +134,11 @@ class Cell:
         this method, since it is measured once per trained policy), None where none was measured."""
         import json
 
+        from gaudp.experiments.jobs import reliance_file
+
         method = (self.result.get("plan") or {}).get("method")
-        folder = self.folder.parent / method.replace("/", "-") if method else self.folder
-        path = folder / "reliance.json"
-        return json.loads(path.read_text()) if path.is_file() else None
+        path = reliance_file(self.folder.parent.parent, self.task, method) if method else None
+        return json.loads(path.read_text()) if path is not None and path.is_file() else None
 
     def episode(self, seed: int) -> Episode | None:
         return next((e for e in self.logged if e.seed == int(seed)), None)

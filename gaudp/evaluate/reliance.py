@@ -19,7 +19,7 @@ import torch
 from gaudp.errors import BadInputError
 from gaudp.evaluate.open_loop import joint_change_rad, spaced_windows
 from gaudp.evaluate.sources import check_inference_steps
-from gaudp.policy.policy import GRIDS, POINTS
+from gaudp.policy.policy import GRIDS, POINTS, count_parameters
 from gaudp.types import OBS_RGB, OBS_STATE
 
 INPUT_NAMES = {OBS_RGB: "images", OBS_STATE: "state", GRIDS: "Gaussian grids", POINTS: "point clouds"}
@@ -29,7 +29,9 @@ INPUT_NAMES = {OBS_RGB: "images", OBS_STATE: "state", GRIDS: "Gaussian grids", P
 class InputReliance:
     """Medians over the windows of the mean joint change per arm (rad, the L2 norm over an arm's 7 joint
     targets averaged over the Ta executed steps). noise_rad: two noise seeds, every input kept (0 for a dense
-    head); inputs_rad: each input swapped alone; ratio: inputs_rad over noise_rad (None without noise)."""
+    head); inputs_rad: each input swapped alone; ratio: inputs_rad over noise_rad (None without noise).
+    inference_steps: the denoising steps asked for (None: the policy's own); parameters: the policy's own
+    parameter count, so a result of another architecture is not taken for this policy's."""
 
     store: str
     method: str  # the policy's variant name (gaudp.variants)
@@ -39,6 +41,8 @@ class InputReliance:
     noise_rad: float
     inputs_rad: dict[str, float]
     ratio: dict[str, float | None]
+    inference_steps: int | None = None
+    parameters: int = 0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,17 +93,23 @@ def input_reliance(
         noise_rad=noise,
         inputs_rad=inputs,
         ratio={k: (v / noise if noise > 0 else None) for k, v in inputs.items()},
+        inference_steps=inference_steps,
+        parameters=count_parameters(policy),
     )
 
 
 def reliance_line(run: dict) -> str:
-    """'images 0.0768 rad (17x the noise), state ..., Gaussian grids 0.0015 rad (0.33x)': one run in a line."""
+    """'images 0.0768 rad (17× the noise), ..., Gaussian grids 0.0015 rad (0.33× the noise); two noise seeds
+    0.0045 rad; 16 windows, 10 denoising steps': one run in a line."""
     parts = []
     for name, rad in run["inputs_rad"].items():
         ratio = run["ratio"].get(name)
         parts.append(f"{name} {rad:.4f} rad" + ("" if ratio is None else f" ({ratio:.2g}× the noise)"))
-    noise = f"two noise seeds {run['noise_rad']:.4f} rad" if run["noise_rad"] else "no noise (a dense head)"
-    return f"{', '.join(parts)}; {noise}; {run['windows']} windows"
+    dense = all(r is None for r in run["ratio"].values()) and not run["noise_rad"]
+    noise = "no noise (a dense head)" if dense else f"two noise seeds {run['noise_rad']:.4f} rad"
+    steps = run.get("inference_steps")
+    how = f"{run['windows']} windows" + ("" if dense or steps is None else f", {steps} denoising steps")
+    return f"{', '.join(parts)}; {noise}; {how}"
 
 
 def reliance_table_markdown(runs: list[dict]) -> list[str]:

@@ -76,6 +76,11 @@ def method_dirname(method: str) -> str:
     return method.replace("/", "-")
 
 
+def reliance_file(results: Path, task: str, method: str) -> Path:
+    """Where a cell's input reliance is published: beside its main protocol's result."""
+    return results / task / method_dirname(method) / "reliance.json"
+
+
 def cell_dirname(method: str, protocol: str = "") -> str:
     """The results / eval folder of one cell under one eval protocol: 'gaudp-unify_coords@ddpm100'."""
     return method_dirname(method) + (f"@{protocol}" if protocol else "")
@@ -95,16 +100,26 @@ def _collect_argv(
 
 
 def _reliance_job(
-    plan: Plan, task: str, method: str, tdir: Path, heldout: Path, w: Path, train_deps: list[str]
+    plan: Plan,
+    task: str,
+    method: str,
+    tdir: Path,
+    heldout: Path,
+    w: Path,
+    train_deps: list[str],
+    recipe: dict,
 ) -> Job:
-    """`reliance` on the cell's policy over the held-out store, with the main protocol's denoising steps."""
+    """`reliance` on the cell's policy over the held-out store, with the denoising steps of the plan's main
+    protocol for this method (else of the first protocol that evaluates it). `recipe`: the trained cell's
+    parameter count, so a cell trained again under a changed recipe is measured again."""
     out = w / "reliance" / task / method_dirname(method)
     argv = ["reliance", "--ckpt", str(tdir), "--data", str(heldout), "--windows", str(plan.reliance.windows)]
-    main = next((e for e in plan.eval if not e.name), plan.eval[0])
+    evaluating = [e for e in plan.eval if not e.methods or method in e.methods] or plan.eval
+    main = next((e for e in evaluating if not e.name), evaluating[0])
     steps = main.inference_steps.get(variant_named(method).kind)
     argv += ["--inference-steps", str(steps)] if steps else []
     argv += ["--out", str(out / "reliance.json")]
-    protocol = {"windows": plan.reliance.windows} | ({"inference_steps": steps} if steps else {})
+    protocol = {"windows": plan.reliance.windows} | ({"inference_steps": steps} if steps else {}) | recipe
     return Job(
         f"reliance/{task}/{method}",
         "reliance",
@@ -248,7 +263,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, str(tdir), recipe))
                 train_deps = [f"train/{task}/{method}"]
             if method in plan.reliance.methods:
-                add(_reliance_job(plan, task, method, tdir, heldout, w, train_deps))
+                add(_reliance_job(plan, task, method, tdir, heldout, w, train_deps, recipe))
             for e in (e for e in plan.eval if not e.methods or method in e.methods):
                 cell = cell_dirname(method, e.name)
                 edir = w / "eval" / task / cell

@@ -229,7 +229,7 @@ def load_plan(path: str | os.PathLike) -> Plan:
         missing = [m for m in getattr(plan, stage).methods if m not in plan.methods]
         if missing:
             raise BadInputError(f"{path} [{stage}]: methods {missing} are not in the plan's methods")
-    if plan.reliance.windows < 2:
+    if not isinstance(plan.reliance.windows, int) or plan.reliance.windows < 2:
         raise BadInputError(f"{path} [reliance] windows: need >= 2 (each is swapped with the next)")
     for e in plan.eval:
         stray = [m for m in e.methods if m not in plan.methods]

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
-from gaudp.experiments.jobs import Job, build_jobs, method_dirname, spread_over_cores
+from gaudp.experiments.jobs import Job, build_jobs, reliance_file, spread_over_cores
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_write_json, die_with_parent
@@ -54,6 +54,17 @@ DEFAULT_ESTIMATE_S = {
     "export-recon": 10.0,
     "export": 10.0,
 }
+
+
+def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[str]) -> None:
+    """Add the unfinished `roots` and every unfinished job they wait for to `needed`."""
+    stack = list(roots)
+    while stack:
+        jid = stack.pop()
+        if jid in needed or states[jid].status == "done":
+            continue
+        needed.add(jid)
+        stack += states[jid].job.deps
 
 
 class JobFailed(GaudpError):
@@ -355,20 +366,16 @@ class Runner:
             if st.status != "done"
             and (jid in explicit or st.job.stage in ("eval", "export", "recon-compare"))
         ]
-        for roots in (stack, None):  # None: then the reliance jobs that ride along with those
-            stack = roots if roots is not None else self._riders(states, needed)
-            while stack:
-                jid = stack.pop()
-                if jid in needed or states[jid].status == "done":
-                    continue
-                needed.add(jid)
-                stack += states[jid].job.deps
+        _add_with_deps(stack, states, needed)
+        _add_with_deps(self._riders(states, needed), states, needed)  # reliance rides along with those
         self.states = {jid: st for jid, st in states.items() if st.status == "done" or jid in needed}
 
     @staticmethod
     def _riders(states: dict[str, JobState], needed: set[str]) -> list[str]:
-        """Unfinished reliance jobs whose trainings are done or needed: measured whenever their policy is
-        on this machine, and never the reason a committed cell's policy is trained again."""
+        """Unfinished reliance jobs whose trainings are done or needed (or that have none: a fixed
+        checkpoint): measured whenever their policy is on this machine, and never the reason a committed
+        cell's policy is trained again. A reliance job named by --only is a root instead, and brings its
+        training."""
         return [
             jid
             for jid, st in states.items()
@@ -423,7 +430,7 @@ class Runner:
         if job.stage == "export":
             return _export_in_place(job.out)
         if job.stage == "reliance":
-            path = self.results / job.task / method_dirname(job.method) / "reliance.json"
+            path = reliance_file(self.results, job.task, job.method)
             return path.exists() and all(_read_json(path).get(k) == v for k, v in job.protocol.items())
         if job.stage == "recon-compare":  # published by this version of compare
             from gaudp.recon.compare import COMPARE_FORMAT
@@ -732,13 +739,17 @@ class Runner:
         return [dst / "compare.json", dst / "compare.md"]
 
     def _publish_reliance(self, job: Job) -> list[Path]:
-        """A cell's input reliance into results/<plan>/<task>/<method>/reliance.json, with the protocol it
-        was measured under (windows, denoising steps) and the store's path made relative."""
-        dst = self.results / job.task / method_dirname(job.method) / "reliance.json"
-        dst.parent.mkdir(parents=True, exist_ok=True)
+        """A cell's input reliance into results/<plan>/<task>/<method>/reliance.json, the store's path made
+        relative. The file records what was measured (windows, denoising steps, parameters); one that does
+        not match the job's protocol is refused rather than published under it."""
         res = _read_json(Path(job.out) / "reliance.json")
+        off = {k: (v, res.get(k)) for k, v in job.protocol.items() if res.get(k) != v}
+        if off:
+            raise JobFailed(f"{job.id}: {job.out}/reliance.json was measured under other settings: {off}")
+        dst = reliance_file(self.results, job.task, job.method)
+        dst.parent.mkdir(parents=True, exist_ok=True)
         res["store"] = _repo_relative(res["store"])
-        res |= job.protocol | {"plan": {"name": self.plan.name, "preset": self.plan.preset}}
+        res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
         atomic_write_json(dst, res)
         return [dst]
 

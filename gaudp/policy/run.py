@@ -27,7 +27,16 @@ def weights_digest(model: torch.nn.Module) -> str:
 
 
 def split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """{'train.lr': .., 'fusion_hidden': ..} -> ({'fusion_hidden': ..}, {'lr': ..}): policy and training keys."""
+    """{'train.lr': .., 'fusion_hidden': ..} -> ({'fusion_hidden': ..}, {'lr': ..}): policy and training keys.
+    A training field given without its prefix is refused with the spelling that works."""
+    from gaudp.policy.config import PolicyConfig
+
+    policy_fields = {f.name for f in dataclasses.fields(PolicyConfig)}
+    train_fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    for k in overrides:
+        head = k.split(".", 1)[0]
+        if head not in policy_fields and head in train_fields:
+            raise BadInputError(f"{k!r} is a training field: write train.{k}", field="set")
     train_set = {k.removeprefix("train."): v for k, v in overrides.items() if k.startswith("train.")}
     return {k: v for k, v in overrides.items() if not k.startswith("train.")}, train_set
 
@@ -58,10 +67,11 @@ def train_from_store(
 ) -> TrainResult:
     """Build the `kind` policy for the store's task and train it.
 
-    overrides: dotted config paths and their values (`gaudp.config.parse_override`), for probes the flags do
+    overrides: dotted config paths and their values (`gaudp.config.parse_overrides`), for probes the flags do
     not cover: 'fusion_hidden' or 'unet.down_dims' set the policy config, 'train.weight_decay' the training
-    config. They are recorded in the run's config, so a resume with other values is refused and an export
-    carries the architecture it was trained with.
+    config. Both are recorded in the run's config.json; a resume whose policy differs is refused (so an
+    export carries the architecture it was trained with), while training settings may change on a resume,
+    as with --lr.
     """
     from gaudp.data import EpisodeStore, WindowDataset
 
@@ -77,7 +87,7 @@ def train_from_store(
         raise MismatchError(f"{data}: the store holds task {store.spec.task!r}, not {task!r}", field="data")
     policy_set, train_set = split_overrides(overrides or {})
     cfg = make_policy_config(kind, preset_name, store.spec.num_arms, ablation)
-    cfg = with_overrides(cfg, policy_set, frozen=("kind", "ablation", "num_arms"))
+    cfg = with_overrides(cfg, policy_set, frozen=("kind", "ablation", "num_arms", "arm_dim"))
     dataset = WindowDataset(
         store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
     )
@@ -100,8 +110,13 @@ def train_from_store(
     policy = build_policy(cfg, reconstructor)
     tcfg = preset(TrainConfig, preset_name)
     given = (("steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
-    overrides = {k: v for k, v in given if v is not None}
-    tcfg = with_overrides(dataclasses.replace(tcfg, **overrides), train_set)
+    flags = {k: v for k, v in given if v is not None}
+    both = sorted(flags.keys() & train_set.keys())
+    if both:
+        raise BadInputError(
+            f"train.{both[0]} is given by its own flag and by --set; give it once", field="set"
+        )
+    tcfg = with_overrides(dataclasses.replace(tcfg, **flags), train_set, prefix="train.")
     run_dir = Path(out) if out is not None else default_run_dir(task, kind, ablation, preset_name)
     return train(
         policy,

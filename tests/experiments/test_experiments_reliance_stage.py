@@ -50,10 +50,44 @@ def test_reliance_jobs_measure_the_trained_policy_on_the_heldout_store(tmp_path)
     assert argv[argv.index("--ckpt") + 1] == "/w/train/LiftBarrier-rf/dp"
     assert argv[argv.index("--data") + 1] == "/w/heldout/LiftBarrier-rf"
     assert argv[argv.index("--inference-steps") + 1] == "2"  # the main protocol's denoising steps
-    assert rel.protocol == {"windows": 4, "inference_steps": 2}
+    assert rel.protocol["windows"] == 4 and rel.protocol["inference_steps"] == 2
+    # the trained cell's recipe is part of it, as for its eval: a retrained cell is measured again
+    assert rel.protocol["parameters"] == jobs["eval/LiftBarrier-rf/dp"].protocol["parameters"] > 0
     # a plan without a reliance section (and no reconstructor to compare) collects no held-out store
     bare = build_jobs(load_plan(_plan(tmp_path, PLAN.split("[reliance]")[0])), "/w")
     assert not any(j.startswith(("reliance/", "collect-heldout/")) for j in bare)
+
+
+def test_reliance_of_a_fixed_checkpoint_and_under_named_protocols_only(tmp_path):
+    """A shipped checkpoint's reliance waits for the held-out store alone; with only named protocols the
+    denoising steps come from the first protocol that evaluates the method."""
+    text = PLAN.replace(
+        "[reliance]", '[checkpoints]\n"LiftBarrier-rf/dp" = "checkpoints/dp_LiftBarrier-rf_cpu"\n[reliance]'
+    )
+    rel = build_jobs(load_plan(_plan(tmp_path, text)), "/w")["reliance/LiftBarrier-rf/dp"]
+    assert rel.deps == ["collect-heldout/LiftBarrier-rf"] and "parameters" not in rel.protocol
+    assert rel.argv[rel.argv.index("--ckpt") + 1] == "checkpoints/dp_LiftBarrier-rf_cpu"
+    named = """
+name = "tiny-named"
+preset = "tiny"
+tasks = ["LiftBarrier-rf"]
+methods = ["dp", "dp3"]
+[collect]
+episodes = 1
+[recon]
+heldout_episodes = 1
+[reliance]
+methods = ["dp"]
+[[eval]]
+name = "other"
+methods = ["dp3"]
+inference_steps = { dp = 7 }
+[[eval]]
+name = "mine"
+inference_steps = { dp = 3 }
+"""
+    argv = build_jobs(load_plan(_plan(tmp_path, named)), "/w")["reliance/LiftBarrier-rf/dp"].argv
+    assert argv[argv.index("--inference-steps") + 1] == "3"  # "mine" evaluates dp; "other" does not
 
 
 @pytest.mark.parametrize(
@@ -79,7 +113,14 @@ def test_the_runner_measures_publishes_and_renders_reliance_without_retraining(t
     assert run.returncode == 0, run.stderr[-2000:]
     published = results / "tiny-reliance" / "LiftBarrier-rf" / "dp" / "reliance.json"
     rel = json.loads(published.read_text())
+    # what the command measured under, not what the plan asked: the runner checks them before publishing
     assert rel["method"] == "dp" and rel["windows"] == 4 and rel["inference_steps"] == 2
+    assert (
+        rel["parameters"]
+        == json.loads((results / "tiny-reliance" / "LiftBarrier-rf" / "dp" / "results.json").read_text())[
+            "parameters"
+        ]
+    )
     assert set(rel["inputs_rad"]) == {"images", "state"} and rel["noise_rad"] > 0
     assert rel["store"] == str(workdir / "heldout" / "LiftBarrier-rf")  # outside the checkout: kept whole
     assert rel["plan"]["name"] == "tiny-reliance"

@@ -108,10 +108,24 @@ def test_cli_train_set_refuses_bad_keys_and_values(tmp_path):
         ("fusion_kernel=2", "odd"),  # the config's own validation runs
         ("fusion_hidden=wide", "expected int"),
         ("num_arms=3", "not settable"),
+        ("arm_dim=7", "not settable"),
         ("train.lr", "KEY=VALUE"),
         ("unet=3", "unet.down_dims"),
+        ("unet.down_dims=[64.5,128,256]", "expected int"),  # each element's kind
+        ('unet.down_dims=["a",128]', "expected int"),
+        ("train.betas=[0.9]", "tuple of 2 float"),  # a fixed-length tuple's length
+        ("train.nope=1", "train.weight_decay"),  # the valid names as they are typed
+        ("weight_decay=0", "write train.weight_decay"),
     ):
         res = invoke([*train_args("dp", data, tmp_path / "never"), "--set", bad])
         line = error_of(res)
         assert "--set" in line and named in line, (bad, line)
+    twice = invoke(
+        [*train_args("dp", data, tmp_path / "never"), "--set", "fusion_hidden=8", "--set", "fusion_hidden=9"]
+    )
+    assert "given twice" in error_of(twice)
+    both = invoke(
+        [*train_args("dp", data, tmp_path / "never"), "--set", "train.steps=5"]
+    )  # train_args has --steps
+    assert "own flag" in error_of(both)
     assert not (tmp_path / "never").exists()

@@ -36,14 +36,15 @@ def train_cmd(
         [],
         "--set",
         help="KEY=VALUE config override (repeat): policy fields such as fusion_hidden=64 or "
-        "unet.down_dims=[96,128,256], training fields as train.weight_decay=0; recorded in the run",
+        "unet.down_dims=[96,128,256] (the preset still widens level 0 for 3 and 4 arms), training fields as "
+        "train.weight_decay=0; recorded in the run",
     ),
 ) -> None:
     """Train a policy (diffusion or dense); multi-GPU: `torchrun --nproc-per-node N -m workbench.cli train ...`."""
-    from gaudp.config import parse_override
+    from gaudp.config import parse_overrides
     from gaudp.policy.run import train_from_store
 
-    overrides = dict(parse_override(s) for s in set_)
+    overrides = parse_overrides(set_)
 
     res = train_from_store(
         policy,

@@ -55,6 +55,15 @@ def replay_markdown(record: EpisodeRecord) -> str:
     )
 
 
+def _reads_markdown(reliance: dict) -> str:
+    from gaudp.evaluate.reliance import reliance_line
+
+    return (
+        "What it reads (how far its actions move when one input comes from another window): "
+        f"{reliance_line(reliance)}.\n\n"
+    )
+
+
 class ResultsPanel(Panel):
     label = "Results"
 
@@ -131,11 +140,10 @@ class ResultsPanel(Panel):
         except Exception as e:  # noqa: BLE001 - the episodes are still worth listing
             ckpt = f"none found ({e})"
         fails = [e for e in cell.logged if not e.success]
-        reads = ""
-        if cell.reliance is not None:
-            from gaudp.evaluate.reliance import reliance_line
-
-            reads = f"What it reads (actions' change when one input comes from another window): {reliance_line(cell.reliance)}.\n\n"
+        try:
+            reads = "" if cell.reliance is None else _reads_markdown(cell.reliance)
+        except Exception as e:  # noqa: BLE001 - the rest of the cell is still worth showing
+            reads = f"What it reads: could not read its reliance.json (`{type(e).__name__}: {e}`).\n\n"
         self.cell_md.content = (
             f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
             f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n{reads}"
