@@ -172,7 +172,8 @@ def test_every_protocol_of_a_cell_reads_the_reliance_measured_on_its_policy(tmp_
     assert cells["LiftBarrier-rf/gaudp"].reliance == measured
     assert cells["LiftBarrier-rf/gaudp@ddpm100"].reliance == measured
     assert cells["LiftBarrier-rf/dp"].reliance is None
-    line = reliance_line(measured)
-    grids, noise = measured["inputs_rad"]["Gaussian grids"], measured["noise_rad"]
-    assert f"Gaussian grids {grids:.4f} rad" in line and f"two noise seeds {noise:.4f} rad" in line
-    assert f"({measured['ratio']['Gaussian grids']:.2g}× the noise)" in line
+    line = reliance_line(measured)  # the committed LiftBarrier-rf GauDP numbers, as the README quotes them
+    assert (
+        "Gaussian grids 0.0015 rad (0.33× the noise)" in line and "images 0.0768 rad (17× the noise)" in line
+    )
+    assert "two noise seeds 0.0045 rad; 16 windows" in line
