@@ -13,6 +13,7 @@ and the exports go to the plan's export.out (checkpoints/): export-recon/<task>,
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -61,14 +62,30 @@ def spread_over_cores(job: Job, cores: int) -> Job:
     return replace(job, argv=argv, threads=threads)
 
 
-def _parameters(method: str, preset: str, task: str) -> int:
-    """The policy's parameter count under this plan's recipe: a trained run or a result of another
-    architecture (another preset's widths, a recipe changed since) is not this cell's."""
+def _parameters(method: str, preset: str, task: str, overrides: dict | None = None, where: str = "") -> int:
+    """The policy's parameter count under this plan's recipe (with its [train] set overrides): a trained
+    run or a result of another architecture (another preset's widths, a recipe changed since) is not this
+    cell's. An override the policy config refuses is a one-line error naming the plan's field."""
     from gaudp.policy.params import policy_parameters
     from gaudp.sim import TASKS
 
     v = variant_named(method)
-    return policy_parameters(v.kind, preset, TASKS[task].num_arms, v.ablation)
+    arms = TASKS[task].num_arms
+    if not overrides:
+        return policy_parameters(v.kind, preset, arms, v.ablation)
+    from gaudp.config import with_overrides
+    from gaudp.errors import BadInputError
+    from gaudp.policy.config import make_policy_config
+    from gaudp.policy.params import _policy_parameters
+    from gaudp.policy.run import split_overrides
+
+    try:
+        policy_set, _ = split_overrides(overrides)
+        frozen = ("kind", "ablation", "num_arms", "arm_dim")
+        cfg = with_overrides(make_policy_config(v.kind, preset, arms, v.ablation), policy_set, frozen=frozen)
+    except BadInputError as e:
+        raise BadInputError(f"{where} [train] set, for {method}: {e.detail}".strip()) from None
+    return _policy_parameters(cfg)
 
 
 def method_dirname(method: str) -> str:
@@ -233,7 +250,11 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             v = variant_named(method)
             fixed = plan.checkpoints.get(f"{task}/{method}")
             tdir = Path(fixed) if fixed else w / "train" / task / method_dirname(method)
-            recipe = {} if fixed else {"parameters": _parameters(method, plan.preset, task)}
+            recipe = (
+                {}
+                if fixed
+                else {"parameters": _parameters(method, plan.preset, task, t.overrides, plan.path)}
+            )
             train_deps = []
             if not fixed:
                 argv = [
@@ -256,6 +277,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 ]
                 argv += ["--steps", str(t.steps)] if t.steps else []
                 argv += ["--batch-size", str(t.batch_size)] if t.batch_size else []
+                argv += [a for k, val in t.overrides.items() for a in ("--set", f"{k}={json.dumps(val)}")]
                 deps = [f"collect/{task}"]
                 if v.uses_gaussians:
                     argv += ["--recon", recon_ckpt]

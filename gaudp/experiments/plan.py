@@ -12,6 +12,7 @@ import dataclasses
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import tomllib
 
@@ -69,11 +70,27 @@ class ReconStage:
 
 @dataclass
 class TrainStage:
-    """Policy training: one recipe for every method (the paper's protocol). steps 0: the preset's."""
+    """Policy training: one recipe for every method (the paper's protocol). steps 0: the preset's.
+    set: config overrides given to every training as `train --set KEY=VALUE` (policy fields such as
+    image_dropout or "unet.down_dims", training fields as "train.weight_decay"; a nested TOML table is read
+    as dotted keys), for a probe's recipe; the paper's tables leave it empty."""
 
     steps: int = 0
     seed: int = 0
     batch_size: int = 0  # 0: the preset's
+    set: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def overrides(self) -> dict[str, Any]:
+        """`set` as dotted keys: {"unet": {"down_dims": [..]}} -> {"unet.down_dims": [..]}."""
+
+        def flat(d: dict, at: str) -> dict[str, Any]:
+            out: dict[str, Any] = {}
+            for k, v in d.items():
+                out |= flat(v, f"{at}{k}.") if isinstance(v, dict) else {f"{at}{k}": v}
+            return out
+
+        return flat(self.set, "")
 
 
 @dataclass

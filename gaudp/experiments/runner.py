@@ -503,11 +503,22 @@ class Runner:
         committed lines under results/ and this run's, each at its work over every attempt, which is what a
         fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
         (its episode lengths and failures set its time), for the other stages the same method; the same stage;
-        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count and divided by its workers."""
+        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count and divided by its workers; a
+        training's or finetune's given --steps is scaled to them."""
         j = st.job
         episodes = j.protocol.get("episodes")
+        steps = int(j.argv[j.argv.index("--steps") + 1]) if "--steps" in j.argv else None
+        per_step = j.stage in ("train", "recon")
 
-        def cost(line: dict) -> float:  # an eval's at this job's episode count
+        def cost(line: dict) -> float:
+            """An eval's at this job's episode count; a training's or finetune's at its --steps where the line
+            logged its steps. A line of neither steps nor a minute's work (a run resumed at its last step)
+            says nothing of a training's cost and counts 0."""
+            if per_step:
+                done = line.get("steps")
+                if done and steps:
+                    return core_seconds(line) * steps / done
+                return core_seconds(line) if done or core_seconds(line) >= 60 else 0.0
             per = line.get("episodes") if j.stage == "eval" and episodes else None
             return core_seconds(line) * (episodes / per if per else 1.0)
 

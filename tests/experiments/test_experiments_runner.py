@@ -457,6 +457,7 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
 
     lines = [
         line("train/LiftBarrier-rf/dp", 900.0, 800.0, 3000.0),
+        line("train/LiftBarrier-rf/gaudp", 11.0, 8.0),  # resumed at its last step: no cost to learn from
         line("train/PlaceFood-rf/gaudp", 500.0, 400.0, 7000.0),
         line("train/TakePhoto-rf/gaudp", 5000.0, 5000.0),
         line("collect/PlaceFood-rf", 700.0, 410.0),
@@ -477,6 +478,12 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     # with two eval workers, half the time
     two = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
     assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 500.0
+    # a training given --steps: the alike lines' cost per logged step, times its steps
+    lines[1] = line("train/LiftBarrier-rf/gaudp", 900.0, 800.0, 2000.0) | {"steps": 500}
+    ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    short = load_plan(_write_plan(tmp_path, TINY_PLAN.replace("steps = 0", "steps = 0\n[train]\nsteps = 50")))
+    runner = Runner(short, tmp_path / "w", tmp_path / "results")
+    assert runner.estimate_s(runner.states["train/LiftBarrier-rf/gaudp"]) == 200.0  # 2000 s / 500 x 50
 
 
 def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
@@ -586,3 +593,30 @@ def test_a_runner_with_nothing_changing_still_reports_on_its_heartbeat(tmp_path)
     assert all(runner.states[jid].status == "elsewhere" for jid in waiting)
     beats = calls[len(waiting) :]  # after one change per job going elsewhere, the heartbeats
     assert all(b - a >= 0.19 for a, b in itertools.pairwise(beats))
+
+
+def test_a_probe_plan_gives_every_training_its_config_overrides(tmp_path):
+    """[train] set reaches each training as --set KEY=VALUE (a nested TOML table as dotted keys), its cells
+    count the parameters of the overridden architecture, and an override the policy refuses names the plan."""
+    probe = load_plan(ROOT / "plans" / "probe-image-dropout.toml")
+    jobs = build_jobs(probe, "/w")
+    argv = jobs["train/LiftBarrier-rf/gaudp"].argv
+    assert argv[argv.index("--set") + 1] == "image_dropout=0.3" and "reliance/LiftBarrier-rf/gaudp" in jobs
+    wide = TINY_PLAN.replace(
+        "steps = 0",
+        'steps = 0\n[train]\nset = { fusion_hidden = 12, unet.kernel_size = 3, "train.lr" = 5e-4 }',
+    )
+    jobs = build_jobs(load_plan(_write_plan(tmp_path, wide)), "/w")
+    argv = jobs["train/LiftBarrier-rf/gaudp"].argv
+    sets = [argv[i + 1] for i, a in enumerate(argv) if a == "--set"]
+    assert sets == ["fusion_hidden=12", "unet.kernel_size=3", "train.lr=0.0005"]
+    # the prefuse conv at hidden 12 instead of tiny's 8: (3 + 14) x 3 x 3 x 4 + 4 + 3 x 4 = 628 more
+    hidden = TINY_PLAN.replace("steps = 0", "steps = 0\n[train]\nset = { fusion_hidden = 12 }")
+    plain, wider = (build_jobs(load_plan(_write_plan(tmp_path, t)), "/w") for t in (TINY_PLAN, hidden))
+    counts = [j["eval/LiftBarrier-rf/gaudp"].protocol["parameters"] for j in (plain, wider)]
+    assert counts[1] - counts[0] == 628
+    bad = TINY_PLAN.replace(
+        "steps = 0", "steps = 0\n[train]\nset = { image_dropout = 0.3 }"
+    )  # DP has no grids
+    with pytest.raises(BadInputError, match=r"plan.toml \[train\] set, for dp: .*image_dropout"):
+        build_jobs(load_plan(_write_plan(tmp_path, bad)), "/w")
