@@ -134,7 +134,8 @@ class RelianceStage:
     `windows` windows of the held-out store ([recon] heldout_episodes from heldout_seed_start) with the main
     protocol's denoising steps. It tells whether a cell measured the method or a policy that ignores an
     input (results/<plan>/<task>/<method>/reliance.json). It rides along with a training that is in the work
-    directory and never makes the runner train a cell whose result is committed."""
+    directory (or, for a fixed checkpoint, whenever the held-out store can be collected) and never makes the
+    runner train a policy, even when `--only` names it."""
 
     methods: list[str] = field(default_factory=list)
     windows: int = 16

@@ -364,6 +364,7 @@ class Runner:
             jid
             for jid, st in states.items()
             if st.status != "done"
+            and st.job.stage != "reliance"  # a reliance never brings a training: it rides (below)
             and (jid in explicit or st.job.stage in ("eval", "export", "recon-compare"))
         ]
         _add_with_deps(stack, states, needed)
@@ -373,9 +374,8 @@ class Runner:
     @staticmethod
     def _riders(states: dict[str, JobState], needed: set[str]) -> list[str]:
         """Unfinished reliance jobs whose trainings are done or needed (or that have none: a fixed
-        checkpoint): measured whenever their policy is on this machine, and never the reason a committed
-        cell's policy is trained again. A reliance job named by --only is a root instead, and brings its
-        training."""
+        checkpoint): measured whenever their policy is on this machine, and never the reason a policy is
+        trained, even when --only names them (`--only 'reliance/T/*'` measures the cells of T trained here)."""
         return [
             jid
             for jid, st in states.items()

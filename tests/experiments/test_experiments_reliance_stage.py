@@ -153,3 +153,6 @@ def test_the_runner_measures_publishes_and_renders_reliance_without_retraining(t
     here = Runner(load_plan(plan_path), workdir, results)
     assert here.states["reliance/LiftBarrier-rf/dp"].status == "queued"
     assert here.states["train/LiftBarrier-rf/dp"].status == "done"
+    # named by --only on a machine without the training: still never a reason to train
+    named = Runner(load_plan(plan_path), tmp_path / "fresh", results, only=lambda j: j.stage == "reliance")
+    assert set(named.states) <= {"eval/LiftBarrier-rf/dp"}
