@@ -164,7 +164,9 @@ def test_every_protocol_of_a_cell_reads_the_reliance_measured_on_its_policy(tmp_
     from gaudp.evaluate.reliance import reliance_line
 
     shutil.copytree(LB_FRAMES, tmp_path / "cpu-lb-frames")
-    measured = json.loads((ROOT / "results" / "reliance" / "reliance_LiftBarrier-rf_gaudp.json").read_text())
+    measured = json.loads(
+        (ROOT / "results" / "cpu-main" / "LiftBarrier-rf" / "gaudp" / "reliance.json").read_text()
+    )
     (tmp_path / "cpu-lb-frames" / "LiftBarrier-rf" / "gaudp" / "reliance.json").write_text(
         json.dumps(measured)
     )
