@@ -73,16 +73,12 @@ def _parameters(method: str, preset: str, task: str, overrides: dict | None = No
     arms = TASKS[task].num_arms
     if not overrides:
         return policy_parameters(v.kind, preset, arms, v.ablation)
-    from gaudp.config import with_overrides
     from gaudp.errors import BadInputError
-    from gaudp.policy.config import make_policy_config
     from gaudp.policy.params import _policy_parameters
-    from gaudp.policy.run import split_overrides
+    from gaudp.policy.run import overridden_policy_config
 
     try:
-        policy_set, _ = split_overrides(overrides)
-        frozen = ("kind", "ablation", "num_arms", "arm_dim")
-        cfg = with_overrides(make_policy_config(v.kind, preset, arms, v.ablation), policy_set, frozen=frozen)
+        cfg = overridden_policy_config(v.kind, preset, arms, v.ablation, overrides)
     except BadInputError as e:
         raise BadInputError(f"{where} [train] set, for {method}: {e.detail}".strip()) from None
     return _policy_parameters(cfg)

@@ -41,6 +41,16 @@ def split_overrides(overrides: dict[str, Any]) -> tuple[dict[str, Any], dict[str
     return {k: v for k, v in overrides.items() if not k.startswith("train.")}, train_set
 
 
+def overridden_policy_config(
+    kind: str, preset_name: str, num_arms: int, ablation: str, overrides: dict[str, Any]
+):
+    """`make_policy_config` with the policy keys of `overrides` applied (the training keys are left out);
+    the fields a flag or the store decides (kind, ablation, arm count and width) cannot be overridden."""
+    policy_set, _ = split_overrides(overrides)
+    cfg = make_policy_config(kind, preset_name, num_arms, ablation)
+    return with_overrides(cfg, policy_set, frozen=("kind", "ablation", "num_arms", "arm_dim"))
+
+
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
     suffix = "" if ablation == "none" else f"_{ablation}"
     return Path("runs") / "policy" / f"{task}_{kind}{suffix}_{preset_name}"
@@ -85,9 +95,8 @@ def train_from_store(
     store = EpisodeStore.open(data)
     if store.spec.task != task:
         raise MismatchError(f"{data}: the store holds task {store.spec.task!r}, not {task!r}", field="data")
-    policy_set, train_set = split_overrides(overrides or {})
-    cfg = make_policy_config(kind, preset_name, store.spec.num_arms, ablation)
-    cfg = with_overrides(cfg, policy_set, frozen=("kind", "ablation", "num_arms", "arm_dim"))
+    train_set = split_overrides(overrides or {})[1]
+    cfg = overridden_policy_config(kind, preset_name, store.spec.num_arms, ablation, overrides or {})
     dataset = WindowDataset(
         store, cfg.n_obs_steps, cfg.horizon, image_size=cfg.image_size, extra_keys=cfg.variant.extra_keys
     )
