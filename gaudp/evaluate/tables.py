@@ -182,8 +182,9 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
         "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated.",
         "",
     ]
-    for proto in sorted({protocol_of(r) for r in results}) or [""]:
-        rs = [r for r in results if protocol_of(r) == proto]
+    clean = [r for r in results if not r.get("robustness")]  # perturbed cells have a table of their own
+    for proto in sorted({protocol_of(r) for r in clean}) or [""]:
+        rs = [r for r in clean if protocol_of(r) == proto]
         tag = f" [protocol {proto}: {_describe(rs)}]" if proto else (f" [{_describe(rs)}]" if rs else "")
         ours_methods = sorted({method_name(r) for r in rs})
         main_extra = [m for m in ours_methods if m not in PAPER_ABLATION or m == "GauDP"]
@@ -196,9 +197,10 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
         )
         parts += [""]
         parts += step_cap_lines(rs)
+    robust = [r for r in results if r.get("robustness")]
     results = [
-        r for r in results if protocol_of(r) == ""
-    ] or results  # efficiency and plot: the main protocol
+        r for r in clean if protocol_of(r) == ""
+    ] or clean  # efficiency and clean cells: the main protocol
     parts += [
         "### Efficiency (Lift Barrier)",
         "",
@@ -229,17 +231,17 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
         f"DP3 {PAPER_ROBUSTNESS['DP3(XYZ)']}%, GauDP {PAPER_ROBUSTNESS['GauDP']}%. Grab Roller is not one of "
         "the six simulated tasks, so ours are on the tasks we have.",
         "",
+        "Ours (clean): the method's clean cell of the task on the perturbed cell's seeds.",
+        "",
         "| Method | task | perturbations | paper | ours (clean) | ours (perturbed) |",
         "|---|---|---|---|---|---|",
     ]
-    robust = [r for r in results if r.get("robustness")]
     for r in sorted(robust, key=lambda r: (method_name(r), r["task"], ",".join(r["robustness"]))):
         m = method_name(r)
-        clean = _best(results, m, r["task"], robust=False)
         paper = PAPER_ROBUSTNESS.get(m)
         parts.append(
             f"| {m} | {r['task']} | {', '.join(r['robustness'])} | "
-            f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_ours(clean)} | {_ours(r)} |"
+            f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_clean_count(results, [r])} | {_ours(r)} |"
         )
     if not robust:
         parts.append("| - | - | - | - | - | - |")
@@ -321,6 +323,8 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
     robust = [r for r in results if r.get("robustness")]
     if not robust:
         return None
+    clean = [r for r in results if not r.get("robustness")]
+    clean = [r for r in clean if protocol_of(r) == ""] or clean
     import matplotlib
 
     matplotlib.use("Agg")
@@ -339,12 +343,9 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
     for gi, (m, task) in enumerate(groups):
         bars = []
         mine = [r for r in robust if method_name(r) == m and r["task"] == task]
-        clean = _best(results, m, task, robust=False)
-        if clean is not None and mine and (Path(clean["path"]) / "episodes.jsonl").exists():
-            seeds = {int(e["seed"]) for r in mine for e in _episodes(r)}
-            eps = [e for e in _episodes(clean) if int(e["seed"]) in seeds] or _episodes(clean)
-            k, n = sum(bool(e["success"]) for e in eps), len(eps)
-            bars.append(("clean (ours)", k, n, 0))
+        counted = _clean_on_seeds(clean, mine)
+        if counted is not None:
+            bars.append(("clean (ours)", *counted, 0))
         for ki, kind in enumerate(kinds):
             r = next((r for r in mine if ", ".join(r["robustness"]) == kind), None)
             if r is not None:
@@ -406,6 +407,36 @@ def _save_figure(fig, path: str | os.PathLike) -> Path:
         fig.savefig(tmp, format="png")
     plt.close(fig)
     return path
+
+
+def _clean_on_seeds(clean: list[dict], perturbed: list[dict]) -> tuple[int, int] | None:
+    """(successes, episodes) of the perturbed cells' method's best clean cell of their task, on the seeds the
+    perturbed cells ran: the clean and perturbed numbers then differ only by the perturbation. Without that
+    cell's episodes, its whole count; None without a clean cell."""
+    r0 = perturbed[0]
+    best = _best(clean, method_name(r0), r0["task"], robust=False)
+    if best is None:
+        return None
+    if not all(_has_episodes(r) for r in [best, *perturbed]):
+        return int(best["successes"]), int(best["episodes"])
+    seeds = {int(e["seed"]) for r in perturbed for e in _episodes(r)}
+    eps = [e for e in _episodes(best) if int(e["seed"]) in seeds] or _episodes(best)
+    return sum(bool(e["success"]) for e in eps), len(eps)
+
+
+def _clean_count(clean: list[dict], perturbed: list[dict]) -> str:
+    counted = _clean_on_seeds(clean, perturbed)
+    if counted is None:
+        return "-"
+    from gaudp.evaluate.stats import wilson_interval
+
+    k, n = counted
+    lo, hi = wilson_interval(k, n)
+    return f"{100 * k / n:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] n={n}"
+
+
+def _has_episodes(result: dict) -> bool:
+    return "path" in result and (Path(result["path"]) / "episodes.jsonl").exists()
 
 
 def _episodes(result: dict) -> list[dict]:

@@ -1,5 +1,7 @@
 """The paper's tables: numbers gathered from the task specs in the task list's order, one table per protocol."""
 
+import json
+
 from gaudp.evaluate.tables import PAPER_ABLATION, PAPER_MAIN, TASK_ORDER, build_tables, method_name
 from gaudp.sim import TASKS
 from gaudp.variants import VARIANTS
@@ -154,6 +156,41 @@ def test_recon_comparisons_render_per_task_beside_the_paper(tmp_path):
         in md
     )
     assert "unavailable" in md
+
+
+def _cell_dir(root, name, outcomes):
+    """A results dir with one episodes.jsonl line per (seed, success)."""
+    d = root / name
+    d.mkdir()
+    lines = [
+        json.dumps({"seed": seed, "success": ok, "first_success_step": 9 if ok else None})
+        for seed, ok in outcomes
+    ]
+    (d / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    return str(d)
+
+
+def test_perturbed_cells_of_another_plan_fill_the_robustness_table_with_the_clean_cell_on_their_seeds(
+    tmp_path,
+):
+    """Read together with the main plan's cells, a perturbed protocol gets no success table of dashes: its
+    cells are rows of the robustness table, beside the clean cell counted on the perturbed cell's seeds."""
+    clean = {
+        **_result("dp", "none", 3, 4),
+        "path": _cell_dir(tmp_path, "clean", [(1000, True), (1001, True), (1002, False), (1003, True)]),
+    }
+    perturbed = {
+        **_result("dp", "none", 1, 2, "perturbed"),
+        "robustness": ["lighting", "distractors"],
+        "path": _cell_dir(tmp_path, "perturbed", [(1000, False), (1002, True)]),
+    }
+    md = build_tables([clean, perturbed])
+    assert "protocol perturbed" not in md
+    row = next(
+        line for line in md.splitlines() if line.startswith("| DP | LiftBarrier-rf | lighting, distractors")
+    )
+    # clean on seeds 1000 and 1002: one of two; perturbed: one of two, its own interval
+    assert row.split(" | ")[4] == "50% [9-91] n=2" and row.endswith("| 50% [0-100] n=2 |")
 
 
 def test_robustness_plot_needs_perturbed_results(tmp_path):
