@@ -74,14 +74,14 @@ def _parameters(method: str, preset: str, task: str, overrides: dict | None = No
     if not overrides:
         return policy_parameters(v.kind, preset, arms, v.ablation)
     from gaudp.errors import BadInputError
-    from gaudp.policy.params import _policy_parameters
+    from gaudp.policy.params import config_parameters
     from gaudp.policy.run import overridden_policy_config
 
     try:
         cfg = overridden_policy_config(v.kind, preset, arms, v.ablation, overrides)
     except BadInputError as e:
         raise BadInputError(f"{where} [train] set, for {method}: {e.detail}".strip()) from None
-    return _policy_parameters(cfg)
+    return config_parameters(cfg)
 
 
 def method_dirname(method: str) -> str:

@@ -22,7 +22,9 @@ from gaudp.config import preset
 LARGE_MATCH_ARMS = 2  # LargeDP's width is matched to GauDP-full at this arm count
 
 
-def _policy_parameters(cfg) -> int:
+def config_parameters(cfg) -> int:
+    """The parameters of the policy a PolicyConfig builds, counted on the meta device (nothing allocated): a
+    config with `--set` overrides counts as the architecture it really is."""
     from gaudp.policy.policy import build_policy, count_parameters
 
     with torch.device("meta"):
@@ -34,7 +36,7 @@ def policy_parameters(kind: str, preset_name: str, num_arms: int, ablation: str 
     """The policy's own parameters (no reconstructor), as `make_policy_config` builds it."""
     from gaudp.policy.config import make_policy_config
 
-    return _policy_parameters(make_policy_config(kind, preset_name, num_arms, ablation))
+    return config_parameters(make_policy_config(kind, preset_name, num_arms, ablation))
 
 
 @cache
