@@ -105,9 +105,15 @@ def test_robustness_plan_perturbs_its_own_cells():
     plan = load_plan(ROOT / "plans" / "cpu-robustness.toml")
     jobs = build_jobs(plan, "/w")
     evals = {jid for jid, j in jobs.items() if j.stage == "eval"}
-    perturbed = {f"eval/LiftBarrier-rf/{m}@perturbed" for m in ("gaudp", "dp", "dp3")}
-    assert evals == perturbed | {"eval/LiftBarrier-rf/dp3@lighting"}
+    assert evals == {
+        f"eval/LiftBarrier-rf/{m}@{p}" for m in ("gaudp", "dp", "dp3") for p in ("perturbed", "lighting")
+    }
     assert jobs["eval/LiftBarrier-rf/dp3@lighting"].protocol["robustness"] == ["lighting"]
+    # DP's and GauDP's lighting cells sample as their perturbed ones do (DDPM-10); DP3 keeps its own DDIM-10
+    assert jobs["eval/LiftBarrier-rf/gaudp@lighting"].protocol == {
+        **jobs["eval/LiftBarrier-rf/gaudp@perturbed"].protocol,
+        "robustness": ["lighting"],
+    }
     j = jobs["eval/LiftBarrier-rf/dp3@perturbed"]
     i = j.argv.index("--robustness")
     assert j.argv[i : i + 4] == ["--robustness", "lighting", "--robustness", "distractors"]
