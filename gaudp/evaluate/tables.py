@@ -98,8 +98,19 @@ def _best(results: list[dict], method: str, task: str, robust: bool) -> dict | N
 def _ours(r: dict | None) -> str:
     if r is None:
         return "-"
-    lo, hi = r["wilson95"]
-    return f"{100 * r['success_rate']:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] n={r['episodes']}"
+    return _rate_cell(r["success_rate"], *r["wilson95"], r["episodes"])
+
+
+def _rate_cell(rate: float, lo: float, hi: float, n: int) -> str:
+    """'92% [85-96] n=100': a success rate with its 95 % Wilson interval and episode count."""
+    return f"{100 * rate:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] n={n}"
+
+
+def _clean_main(results: list[dict]) -> list[dict]:
+    """The unperturbed cells of the main protocol (all unperturbed cells where no result has it): what the
+    efficiency table and a perturbed cell's clean counterpart are read from."""
+    clean = [r for r in results if not r.get("robustness")]
+    return [r for r in clean if protocol_of(r) == ""] or clean
 
 
 def _success_table(
@@ -198,9 +209,7 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
         parts += [""]
         parts += step_cap_lines(rs)
     robust = [r for r in results if r.get("robustness")]
-    results = [
-        r for r in clean if protocol_of(r) == ""
-    ] or clean  # efficiency and clean cells: the main protocol
+    results = _clean_main(results)
     parts += [
         "### Efficiency (Lift Barrier)",
         "",
@@ -323,8 +332,7 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
     robust = [r for r in results if r.get("robustness")]
     if not robust:
         return None
-    clean = [r for r in results if not r.get("robustness")]
-    clean = [r for r in clean if protocol_of(r) == ""] or clean
+    clean = _clean_main(results)
     import matplotlib
 
     matplotlib.use("Agg")
@@ -431,8 +439,7 @@ def _clean_count(clean: list[dict], perturbed: list[dict]) -> str:
     from gaudp.evaluate.stats import wilson_interval
 
     k, n = counted
-    lo, hi = wilson_interval(k, n)
-    return f"{100 * k / n:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] n={n}"
+    return _rate_cell(k / n, *wilson_interval(k, n), n)
 
 
 def _has_episodes(result: dict) -> bool:
