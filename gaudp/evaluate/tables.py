@@ -592,7 +592,7 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     if ledgers:
         md += "\n### Compute ledger\n\n" + ledger_markdown(ledgers)
     atomic_write_text(out / "RESULTS.md", md)
-    png = bar_plot([r for r in results if protocol_of(r) == ""] or results, out / "results.png")
+    png = bar_plot(_clean_main(results), out / "results.png")  # perturbed cells have a plot of their own
     robust_png = robustness_plot(results, out / "robustness.png")
     return {
         "results": len(results),

@@ -189,7 +189,7 @@ class SubmititEngine:
         self.executor.update_parameters(**{"timeout_min": 24 * 60, "cpus_per_task": 1, **(parameters or {})})
 
     def start(self, job: Job, log: Path):
-        self.executor.update_parameters(cpus_per_task=max(job.threads, _workers(job)))
+        self.executor.update_parameters(cpus_per_task=_cores(job))
         return self.executor.submit(_run_in_worker, job.argv, str(log), job.threads)
 
     def poll(self, handle) -> tuple[int, float] | None:
@@ -206,6 +206,12 @@ class SubmititEngine:
 
 def _workers(job: Job) -> int:
     return int(job.argv[job.argv.index("--workers") + 1]) if "--workers" in job.argv else 1
+
+
+def _cores(job: Job) -> int:
+    """The cores a job holds: an evaluation's worker processes share its episodes, a training's threads its
+    steps."""
+    return max(job.threads, _workers(job))
 
 
 @dataclass
@@ -503,8 +509,10 @@ class Runner:
         committed lines under results/ and this run's, each at its work over every attempt, which is what a
         fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
         (its episode lengths and failures set its time), for the other stages the same method; the same stage;
-        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count and divided by its workers; a
-        training's or finetune's given --steps is scaled to them."""
+        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count, a training's or finetune's given
+        --steps to them. The lines are core-seconds, so the estimate is divided by the cores the job holds (an
+        evaluation's workers, a training's threads): ideal scaling, which a training on two threads misses by
+        about a quarter when its alike lines ran on one."""
         j = st.job
         episodes = j.protocol.get("episodes")
         steps = int(j.argv[j.argv.index("--steps") + 1]) if "--steps" in j.argv else None
@@ -535,8 +543,8 @@ class Runner:
         for seconds in tiers:
             seconds = [x for x in seconds if x > 0]
             if seconds:
-                return _median(seconds) / _workers(j)  # an eval's workers share its episodes
-        return DEFAULT_ESTIMATE_S[j.stage] / _workers(j)
+                return _median(seconds) / _cores(j)
+        return DEFAULT_ESTIMATE_S[j.stage] / _cores(j)
 
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where

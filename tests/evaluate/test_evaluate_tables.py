@@ -193,6 +193,26 @@ def test_perturbed_cells_of_another_plan_fill_the_robustness_table_with_the_clea
     assert row.split(" | ")[4] == "50% [9-91] n=2" and row.endswith("| 50% [0-100] n=2 |")
 
 
+def test_a_plan_of_perturbed_cells_alone_leaves_the_main_plot_to_the_papers_bars(tmp_path):
+    """The main plot draws clean cells only: a root holding nothing but a perturbed cell (the robustness plan
+    read alone) gets the paper's bars and no empty bar of ours; its cell has the robustness plot."""
+    from gaudp.evaluate.tables import bar_plot, write_tables
+
+    robust = {**_result("dense2d", "none", 35, 50, "perturbed"), "robustness": ["lighting"]}
+    d = tmp_path / "plan" / "LiftBarrier-rf" / "dense2d@perturbed"
+    d.mkdir(parents=True)
+    (d / "results.json").write_text(json.dumps(robust))
+    out = write_tables(tmp_path / "plan")
+    assert out["robustness_plot"] is not None
+    paper_only = bar_plot([], tmp_path / "paper.png").read_bytes()
+    assert (tmp_path / "plan" / "results.png").read_bytes() == paper_only
+    clean = tmp_path / "plan" / "LiftBarrier-rf" / "dense2d"
+    clean.mkdir()
+    (clean / "results.json").write_text(json.dumps(_result("dense2d", "none", 40, 50)))
+    write_tables(tmp_path / "plan")
+    assert (tmp_path / "plan" / "results.png").read_bytes() != paper_only
+
+
 def test_robustness_plot_needs_perturbed_results(tmp_path):
     from gaudp.evaluate.tables import robustness_plot
 

@@ -481,9 +481,11 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     assert (
         est["eval/LiftBarrier-rf/dp"] == 1000.0
     )  # an evaluation: its task's (not its method's), per episode
-    # with two eval workers, half the time
+    # on two cores (two eval workers, two training threads), half the time
     two = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
     assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 500.0
+    assert two.estimate_s(two.states["train/LiftBarrier-rf/dp"]) == 1500.0
+    assert two.estimate_s(two.states["collect/LiftBarrier-rf"]) == 410.0  # a collection keeps its workers
     # a training given --steps: the alike lines' cost per logged step, times its steps
     lines[1] = line("train/LiftBarrier-rf/gaudp", 900.0, 800.0, 2000.0) | {"steps": 500}
     ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))

@@ -119,7 +119,7 @@ def reproduce_cmd(
             typer.echo(f"[{state}] {s.job.id}{deps}{est}\n    gaudp-workbench {' '.join(s.job.argv)}")
         typer.echo(
             f"ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s) "
-            "(estimates: the committed ledgers' most alike jobs, at one core each)"
+            "(estimates: the committed ledgers' most alike jobs, their core-hours over the cores each job holds)"
         )
         return
     if live:
