@@ -130,9 +130,8 @@ def main() -> None:
     for kind, v in variants.items():  # keyed by variant name (dp/large); v.kind is the policy kind
         torch.manual_seed(0)
         cfg = make_policy_config(v.kind, args.preset, args.arms, v.ablation)
-        policy = build_policy(cfg, make_recon(args.preset, dev, args.recon) if kind == "gaudp" else None).to(
-            dev
-        )
+        recon = make_recon(args.preset, dev, args.recon) if v.uses_gaussians else None
+        policy = build_policy(cfg, recon).to(dev)
         batch = make_batch(cfg, args.batch_size, dev)
         one = {k: v[:1] for k, v in batch.items()}
         policy.fit_normalizer([batch])
@@ -218,7 +217,7 @@ def main() -> None:
             "gaudp_over_dp_calls_per_s_ddpm10": dp["chunk_ddpm10_s"] / g["chunk_ddpm10_s"],
             "gaudp_over_dp_calls_per_s_ddim10": dp["chunk_ddim10_s"] / g["chunk_ddim10_s"],
         }
-    for kind in (k for k in ("dense2d", "dense3d") if k in results):
+    for kind in (k for k, v in variants.items() if v.head == "dense"):
         d = results[kind]
         ratios[f"{kind}_over_dp_train_step_time"] = d["train_step_s"] / dp["train_step_s"]
         for c in ("ddpm100", "ddpm10", "ddim10"):

@@ -6,7 +6,7 @@ toggle pretrained / finetuned, show each agent's dispatched grid, and compare bo
 reference step the way `gaudp.recon.compare` does (render at the reference views and the novel global
 camera with ground-truth relative poses; PSNR / SSIM, LPIPS only where its weights are on disk).
 
-Writes into the record (the UI's layout, gaudp.types / workbench.app.views):
+Writes into the record (in gaudp.types' layout, the keys the viewer reads):
   step.info["gaussians_by_model"] = {name: Gaussians.to_numpy() with leading (V, H, W)}, frame cam0
   step.gaussians_frame_world_from = world_from_cam of agent view 0
   step.dispatched["agent{i}/<colour|depth|opacity|scale|position>"] from the dispatch model

@@ -472,11 +472,6 @@ def find_speed_runs(root: str | os.PathLike) -> list[dict]:
     ]
 
 
-# the efficiency table's rows: (variant name in a policy_speed run, paper row); the paper's ratio column is
-# against its DP row
-_SPEED_ROWS = ("dp", "dp/large", "gaudp", "dp3", "dense2d", "dense3d")  # policy_speed's keys (variant names)
-
-
 def efficiency_table_markdown(run: dict) -> list[str]:
     """One policy_speed run as the paper's efficiency table: train step time and policy calls/s per method,
     each as a ratio to DP measured in the same run, beside the paper's hours and FPS and their ratio to DP."""
@@ -491,11 +486,8 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         "paper train GPU h (x DP) | paper FPS (x DP) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for key in _SPEED_ROWS:
-        r = res.get(key)
-        if r is None:
-            continue
-        label = variant_named(key).label
+    for v in (v for v in VARIANTS if v.name in res):  # a run's results are keyed by variant name
+        r, label = res[v.name], v.label
         p = (
             PAPER_EFFICIENCY.get(label) if run.get("arms", 2) == 2 else None
         )  # the paper's: Lift Barrier, 2 arms

@@ -20,7 +20,31 @@ from pathlib import Path
 from gaudp.experiments.plan import Plan
 from gaudp.variants import variant_named
 
-STAGES = ("collect", "recon", "train", "eval", "reliance", "export-recon", "export")
+
+@dataclass(frozen=True)
+class Stage:
+    """What the runner knows of a kind of job before it has measured one. estimate_s: rough seconds of one
+    core, for the ETA where no ledger has a line alike; finishes_cell: it turns finished work into a cell's
+    committed files, so when it is ready it runs before the jobs that start new work."""
+
+    name: str
+    estimate_s: float
+    finishes_cell: bool = False
+
+
+STAGES: dict[str, Stage] = {
+    s.name: s
+    for s in (
+        Stage("collect", 900.0),  # an expert store, or a held-out one (job id collect-heldout/<task>)
+        Stage("recon", 600.0),
+        Stage("train", 3600.0),
+        Stage("eval", 1800.0, finishes_cell=True),
+        Stage("recon-compare", 300.0, finishes_cell=True),
+        Stage("reliance", 120.0, finishes_cell=True),
+        Stage("export-recon", 10.0, finishes_cell=True),
+        Stage("export", 10.0, finishes_cell=True),
+    )
+}
 
 
 @dataclass
@@ -40,6 +64,10 @@ class Job:
     out: str = ""
     protocol: dict = field(default_factory=dict)
     threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.stage not in STAGES:
+            raise ValueError(f"job {self.id}: stage {self.stage!r} is not one of {', '.join(STAGES)}")
 
 
 def spread_over_cores(job: Job, cores: int) -> Job:

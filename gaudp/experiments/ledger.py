@@ -4,9 +4,11 @@ A job's wall and CPU seconds count only its last attempt: a training killed at a
 on the next one restarts those clocks. Its own records do not: a training's metrics.jsonl holds one line
 per optimisation step with that step's time (cut back to the checkpoint on resume, so a redone step counts
 once), an evaluation's episodes.jsonl one line per episode with its wall time. `work_of` sums those, so
-the ledger's `work_s` is the job's time over every attempt. Every job runs on one core with one torch thread,
-so work seconds are the seconds one core was held; they are wall time, so a machine shared with more
-processes than cores inflates them (a single attempt's `cpu_s` beside its `wall_s` shows by how much).
+the ledger's `work_s` is the job's time over every attempt. An evaluation's is the sum of its episodes'
+times, whichever worker ran them: seconds one core was held. A training's or finetune's is the wall time of
+its steps, each holding the job's `threads` cores (`reproduce --cores-per-job`), so its core-seconds are
+work_s x threads. They are wall time, so a machine shared with more processes than cores inflates them (a
+single attempt's `cpu_s` beside its `wall_s` shows by how much).
 """
 
 from __future__ import annotations
@@ -105,10 +107,23 @@ def read_ledgers(root: str | os.PathLike) -> list[dict]:
     return list(best.values())
 
 
+def threads_of(line: dict) -> int:
+    """The cores a training or finetune line held: its recorded `threads`, else (a line written before they
+    were recorded) its last attempt's CPU over wall seconds, rounded: 1.5-1.9 on two threads, at most 1 on
+    one, from every such line in results/ (a longer wait for a core only lowers it)."""
+    if line.get("threads"):
+        return int(line["threads"])
+    wall, cpu = float(line.get("wall_s") or 0.0), float(line.get("cpu_s") or 0.0)
+    return max(1, round(cpu / wall)) if wall >= 60 else 1
+
+
 def core_seconds(line: dict) -> float:
-    """A ledger line's compute: its work over every attempt where the job records one, else the CPU time of
-    its last attempt (collect, export), never less than that CPU time."""
-    return max(float(line.get("work_s") or 0.0), float(line.get("cpu_s") or 0.0))
+    """A ledger line's compute: its work over every attempt where the job records one (a training's times the
+    cores it held), else the CPU time of its last attempt (collect, export), never less than that CPU time."""
+    work = float(line.get("work_s") or 0.0)
+    if line.get("stage") in ("train", "recon"):
+        work *= threads_of(line)
+    return max(work, float(line.get("cpu_s") or 0.0))
 
 
 def _h(seconds: float) -> str:

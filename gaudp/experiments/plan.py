@@ -18,7 +18,7 @@ import tomllib
 
 from gaudp.config import PRESET_NAMES
 from gaudp.errors import BadInputError
-from gaudp.variants import variant_named
+from gaudp.variants import POLICY_KINDS, variant_named
 
 
 @dataclass
@@ -32,6 +32,9 @@ class CollectStage:
     workers: int = 1
 
 
+# gaudp.export's dtypes a reconstructor may ship in, restated so reading a plan stays free of torch (a test
+# keeps them within gaudp.export.DTYPES)
+RECON_STORAGES = ("float16", "int8")
 # gaudp.recon.train.RECIPES, restated so reading a plan stays free of torch (a test keeps the two equal)
 RECON_RECIPES = ("paper", "supervised")
 
@@ -239,9 +242,10 @@ def load_plan(path: str | os.PathLike) -> Plan:
             variant_named(m)
         except BadInputError as e:
             raise BadInputError(f"{path}: method {m!r}: {e}") from None
-    if plan.export.recon_storage not in ("float16", "int8"):
+    if plan.export.recon_storage not in RECON_STORAGES:
         raise BadInputError(
-            f"{path} [export]: recon_storage {plan.export.recon_storage!r} is not one of float16, int8"
+            f"{path} [export]: recon_storage {plan.export.recon_storage!r} is not one of "
+            + ", ".join(RECON_STORAGES)
         )
     for stage in ("export", "reliance"):
         missing = [m for m in getattr(plan, stage).methods if m not in plan.methods]
@@ -256,6 +260,15 @@ def load_plan(path: str | os.PathLike) -> Plan:
                 f"{path} [eval {e.name or 'main'}]: methods {stray} are not in the plan's methods"
             )
     for e in plan.eval:
+        where = f"{path} [eval {e.name or 'main'}]"
+        stray = sorted(set(e.inference_steps) - set(POLICY_KINDS))
+        if stray:  # a misspelt kind would quietly run that policy's own (often 10x costlier) sampler
+            raise BadInputError(
+                f"{where} inference_steps: {stray} are not policy kinds; valid: {', '.join(POLICY_KINDS)}"
+            )
+        bad = {k: n for k, n in e.inference_steps.items() if not isinstance(n, int) or n < 1}
+        if bad:
+            raise BadInputError(f"{where} inference_steps: need whole numbers >= 1, got {bad}")
         try:
             e.robustness = list(check_perturbations(e.robustness))
         except BadInputError as err:

@@ -31,29 +31,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
-from gaudp.experiments.jobs import Job, build_jobs, reliance_file, spread_over_cores
+from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, spread_over_cores
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
-from gaudp.io import atomic_write_json, die_with_parent
-
-CELL_FINISHING_STAGES = (
-    "eval",
-    "reliance",
-    "export",
-    "export-recon",
-    "recon-compare",
-)  # scheduled before the others
-# rough single-core seconds per job, for the ETA where neither this run nor a committed ledger has measured one
-DEFAULT_ESTIMATE_S = {
-    "collect": 900.0,
-    "recon": 600.0,
-    "train": 3600.0,
-    "eval": 1800.0,
-    "recon-compare": 300.0,
-    "reliance": 120.0,
-    "export-recon": 10.0,
-    "export": 10.0,
-}
+from gaudp.io import atomic_copy, atomic_write_json, die_with_parent
 
 
 def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[str]) -> None:
@@ -75,6 +56,7 @@ class JobFailed(GaudpError):
 class JobState:
     job: Job
     status: str = "queued"  # queued | running | elsewhere (another runner holds its lock) | done | failed
+    # | blocked (it waits for a failed job)
     started: float = 0.0
     wall_s: float = 0.0
     cpu_s: float = 0.0
@@ -116,16 +98,27 @@ def log_path(workdir: Path, job_id: str) -> Path:
     return workdir / "logs" / (job_id.replace("/", "__") + ".log")
 
 
+COMMAND = "gaudp-workbench"  # the project's console script (pyproject.toml [project.scripts])
+
+
 def cli_command(argv: list[str]) -> list[str]:
-    """The subprocess command for gaudp-workbench arguments (this interpreter, so the same install runs it)."""
-    return [sys.executable, "-m", "workbench.cli", *argv]
+    """The subprocess command for gaudp-workbench arguments: the console script beside this interpreter (so
+    the same install runs it), else the one on PATH. A job is that public command, never an import of the
+    UI package."""
+    beside = Path(sys.executable).with_name(COMMAND)
+    exe = str(beside) if beside.exists() else shutil.which(COMMAND)
+    if exe is None:
+        raise BadInputError(
+            f"{COMMAND}: not installed beside {sys.executable} nor on PATH (run `make setup`)"
+        )
+    return [exe, *argv]
 
 
 # ---------------------------------------------------------------------------------------------- engines
 
 
 class LocalEngine:
-    """The embedded default: one child process per job on this machine, one torch thread each."""
+    """The embedded default: one child process per job on this machine, with the job's torch threads."""
 
     name = "local"
 
@@ -300,13 +293,16 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+# engine name -> submitit's cluster (None: the local engine; "": submitit picks SLURM when sbatch is there)
+ENGINES: dict[str, str | None] = {"local": None, "submitit": "", "submitit-local": "local", "slurm": "slurm"}
+
+
 def make_engine(name: str, workdir: Path):
-    if name == "local":
+    if name not in ENGINES:
+        raise BadInputError(f"{name!r} is not one of {', '.join(ENGINES)}", field="engine")
+    if ENGINES[name] is None:
         return LocalEngine()
-    if name in ("submitit", "submitit-local", "slurm"):
-        cluster = {"submitit-local": "local", "slurm": "slurm"}.get(name)
-        return SubmititEngine(workdir / "submitit", cluster)
-    raise BadInputError(f"{name!r} is not one of local, submitit, submitit-local, slurm", field="engine")
+    return SubmititEngine(workdir / "submitit", ENGINES[name] or None)
 
 
 # ---------------------------------------------------------------------------------------------- runner
@@ -485,7 +481,7 @@ class Runner:
             for s in self.states.values()
             if s.status == "queued" and all(self._dep_done(d) for d in s.job.deps)
         ]
-        return sorted(ready, key=lambda s: s.job.stage not in CELL_FINISHING_STAGES)  # stable: plan order
+        return sorted(ready, key=lambda s: not STAGES[s.job.stage].finishes_cell)  # stable: plan order
 
     def _dep_done(self, jid: str) -> bool:
         st = self.states.get(jid)
@@ -509,7 +505,7 @@ class Runner:
         committed lines under results/ and this run's, each at its work over every attempt, which is what a
         fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
         (its episode lengths and failures set its time), for the other stages the same method; the same stage;
-        else DEFAULT_ESTIMATE_S. An evaluation's is scaled to its episode count, a training's or finetune's given
+        else the stage's own rough estimate (jobs.STAGES). An evaluation's is scaled to its episode count, a training's or finetune's given
         --steps to them. The lines are core-seconds, so the estimate is divided by the cores the job holds (an
         evaluation's workers, a training's threads): ideal scaling, which a training on two threads misses by
         about a quarter when its alike lines ran on one."""
@@ -544,7 +540,7 @@ class Runner:
             seconds = [x for x in seconds if x > 0]
             if seconds:
                 return _median(seconds) / _cores(j)
-        return DEFAULT_ESTIMATE_S[j.stage] / _cores(j)
+        return STAGES[j.stage].estimate_s / _cores(j)
 
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
@@ -593,8 +589,7 @@ class Runner:
                     running.remove(st)
                     rc, cpu = res
                     st.wall_s, st.cpu_s = time.time() - st.started, cpu
-                    if rc == 0:
-                        self._finish(st)
+                    if rc == 0 and self._finished(st):
                         report.done.append(st.job.id)
                     else:
                         st.status = "failed"
@@ -683,6 +678,16 @@ class Runner:
             os.close(st.lock)
             st.lock = None
 
+    def _finished(self, st: JobState) -> bool:
+        """Finish a job whose command exited 0; False (the job failed, the others run on) where its results
+        cannot be published, with the reason on stderr."""
+        try:
+            self._finish(st)
+        except (GaudpError, OSError) as e:
+            print(f"error: {st.job.id}: its results were not published: {e}", file=sys.stderr)
+            return False
+        return True
+
     def _finish(self, st: JobState) -> None:
         job = st.job
         st.status = "done"
@@ -698,7 +703,17 @@ class Runner:
             "engine": self.engine.name,
             "protocol": job.protocol,
             **work_of(job.stage, job.out),  # compute over every attempt, from the job's own records
+            **({"threads": job.threads} if job.stage in ("train", "recon") else {}),
         }
+        # its result files first: one that cannot be published (unreadable, measured under other settings)
+        # fails this job alone, before it has a ledger line or a marker
+        changed = []
+        if job.stage == "eval":
+            changed += self._publish_cell(job, own=rec)
+        if job.stage == "recon-compare":
+            changed += self._publish_compare(job)
+        if job.stage == "reliance":
+            changed += self._publish_reliance(job)
         self.results.mkdir(parents=True, exist_ok=True)
         ledger = self.results / "ledger.jsonl"
         with open(ledger, "a") as fh:
@@ -706,13 +721,7 @@ class Runner:
                 json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
             )
         self.history.append({**rec, "plan": self.plan.name})  # this run's measurements inform its estimates
-        changed = [ledger]
-        if job.stage == "eval":
-            changed += self._publish_cell(job, own=rec)
-        if job.stage == "recon-compare":
-            changed += self._publish_compare(job)
-        if job.stage == "reliance":
-            changed += self._publish_reliance(job)
+        changed.insert(0, ledger)
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")
@@ -753,8 +762,8 @@ class Runner:
             if res.get(key):
                 res[key] = _repo_relative(res[key])
         res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
-        atomic_write_json(dst / "compare.json", res)
-        shutil.copyfile(src / "compare.md", dst / "compare.md")
+        atomic_copy(src / "compare.md", dst / "compare.md")
+        atomic_write_json(dst / "compare.json", res)  # last: the comparison counts as published from here
         return [dst / "compare.json", dst / "compare.md"]
 
     def _publish_reliance(self, job: Job) -> list[Path]:
@@ -791,8 +800,8 @@ class Runner:
             "method": job.method,
             "protocol": protocol,
         }
-        atomic_write_json(dst / "results.json", res)
-        shutil.copyfile(src / "episodes.jsonl", dst / "episodes.jsonl")
+        atomic_copy(src / "episodes.jsonl", dst / "episodes.jsonl")
+        atomic_write_json(dst / "results.json", res)  # last: the cell counts as published from here
         return [dst / "results.json", dst / "episodes.jsonl"]
 
 

@@ -76,6 +76,18 @@ def test_ledger_table_counts_core_hours_per_stage_and_cell():
     assert "| p | A | dp | 2.00 | 8000 | 1.00 | 100 |" in md and "A 0.50 core-hours" in md
 
 
+def test_a_training_on_two_threads_counts_both_cores_for_its_steps():
+    """A training's work is its steps' wall time with `threads` cores held; a line without `threads` (written
+    before they were recorded) takes them from its CPU over wall seconds."""
+    from gaudp.experiments.ledger import core_seconds
+
+    train = {"stage": "train", "work_s": 5000.0, "wall_s": 5200.0}
+    assert core_seconds({**train, "threads": 2, "cpu_s": 9000.0}) == 10000.0
+    assert core_seconds({**train, "cpu_s": 9000.0}) == 10000.0  # 1.73 CPU seconds a second: two threads
+    assert core_seconds({**train, "cpu_s": 4000.0}) == 5000.0  # one thread, waiting for its core at times
+    assert core_seconds({**train, "stage": "eval", "cpu_s": 9000.0}) == 9000.0  # episodes: summed already
+
+
 def test_episode_throughput_separates_successes_and_failures(tmp_path):
     cell = tmp_path / "A" / "dp"
     eps = [{"seed": 1000 + i, "success": i < 3, "wall_s": 10.0 if i < 3 else 90.0} for i in range(4)]

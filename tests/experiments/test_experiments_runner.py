@@ -92,6 +92,8 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ("max_steps = 12", "max_steps = 12\nstep_cap = 4", "not both"),
         ("max_steps = 12", "step_cap = 0.5", "step_cap"),
         ("steps = 0", 'steps = 0\ncompare_to = "x"\nheldout_seed_start = 995', "heldout_seed_start"),
+        ("max_steps = 12", "max_steps = 12\ninference_steps = { gauDP = 10 }", r"\['gauDP'\] are not policy"),
+        ("max_steps = 12", "max_steps = 12\ninference_steps = { dp = 0 }", "whole numbers >= 1"),
     ],
 )
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
@@ -240,6 +242,25 @@ def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
     )
     with pytest.raises(BadInputError, match="recon_storage"):
         load_plan(_write_plan(tmp_path, text + 'recon_storage = "int4"\n'))
+    from gaudp.experiments.plan import RECON_STORAGES
+    from gaudp.export import DTYPES
+
+    assert set(RECON_STORAGES) <= set(DTYPES)  # the plan's restated list, within what export writes
+
+
+def test_an_only_selection_that_matches_no_job_is_refused(tmp_path):
+    """A misspelt --only would select nothing and report "0 failed": it is a one-line error naming it."""
+    from tests.helpers.cli import error_of, invoke
+
+    plan = _write_plan(tmp_path)
+    args = ["reproduce", str(plan), "--workdir", str(tmp_path / "w"), "--results", str(tmp_path / "r")]
+    r = invoke([*args, "--dry-run", "--only", "eval/*/dp", "--only", "eval/LiftBarier-rf/*"])
+    assert (
+        "--only" in error_of(r) and "'eval/LiftBarier-rf/*'" in error_of(r) and "eval/*/dp'" not in r.output
+    )
+    ok = invoke([*args, "--dry-run", "--only", "eval/*/dp"])
+    assert ok.exit_code == 0 and "eval/LiftBarrier-rf/dp" in ok.output
+    assert not (tmp_path / "w").exists()
 
 
 def test_bad_stage_field_and_overlapping_seeds(tmp_path):
@@ -384,6 +405,30 @@ def test_submitit_engine_runs_a_job_through_its_local_mode(tmp_path):
         Runner(plan, tmp_path / "w", tmp_path / "results", only=lambda j: j.stage == "collect").run().done
         == []
     )
+
+
+def test_a_cell_that_cannot_be_published_fails_alone_and_leaves_no_trace(tmp_path, capsys):
+    """An evaluation whose files cannot be published (here its episodes.jsonl is gone) fails that job, with
+    the reason on stderr, instead of stopping the runner and its other jobs; it leaves no ledger line, no
+    marker and no half-published cell, so the rerun publishes it whole."""
+    plan = load_plan(_write_plan(tmp_path))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results")
+    st = runner.states["eval/LiftBarrier-rf/dp"]
+    out = Path(st.job.out)
+    out.mkdir(parents=True)
+    (out / "results.json").write_text(json.dumps({"task": "LiftBarrier-rf", "successes": 1, "episodes": 2}))
+    cell, ledger = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp", runner.results / "ledger.jsonl"
+    assert runner._finished(st) is False
+    assert "eval/LiftBarrier-rf/dp: its results were not published" in capsys.readouterr().err
+    assert not marker_path(tmp_path / "w", st.job.id).exists() and not ledger.exists()
+    assert not (cell / "results.json").exists()
+    episode = {"seed": 1000, "success": True, "wall_s": 1.5, "steps": 9}
+    (out / "episodes.jsonl").write_text(json.dumps(episode) + "\n")
+    assert runner._finished(st) is True
+    assert marker_path(tmp_path / "w", st.job.id).exists() and len(ledger.read_text().splitlines()) == 1
+    assert json.loads((cell / "results.json").read_text())["successes"] == 1
+    assert (cell / "episodes.jsonl").read_text() == (out / "episodes.jsonl").read_text()
+    assert not list(cell.glob(".*.tmp"))  # the atomic copies left no temp files
 
 
 def test_published_paths_inside_the_checkout_are_relative(tmp_path, monkeypatch):

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import typer
 
+from gaudp.experiments.runner import ENGINES
+
 
 def _fmt_s(s: float) -> str:
     s = int(s)
@@ -56,8 +58,12 @@ def _table(runner):
             if res.exists():
                 import json
 
-                r = json.loads(res.read_text())
-                note = f"{r['successes']}/{r['episodes']}" + (" (committed)" if s.published else "")
+                try:
+                    r = json.loads(res.read_text())
+                    note = f"{r['successes']}/{r['episodes']}" + (" (committed)" if s.published else "")
+                except (OSError, ValueError, KeyError, TypeError):  # the view never stops the runner
+                    note = f"{res} unreadable"
+
         elif s.status == "done" and s.published:
             note = "in place"
         elif s.status == "failed":
@@ -88,7 +94,7 @@ def reproduce_cmd(
         help="cores each job uses: torch threads for trainings and reconstructor finetunes, worker processes "
         "for evaluations (collections keep the plan's workers); for a job longer than the machine is held",
     ),
-    engine: str = typer.Option("local", "--engine", help="local | submitit | submitit-local | slurm"),
+    engine: str = typer.Option("local", "--engine", help=" | ".join(ENGINES)),
     commit: bool = typer.Option(
         False, "--commit/--no-commit", help="git-commit each cell's results as it ends"
     ),
@@ -111,6 +117,13 @@ def reproduce_cmd(
     runner = Runner(
         p, wd, results, jobs=jobs, engine=engine, commit=commit, only=keep, cores_per_job=cores_per_job
     )
+    stray = [o for o in only if not any(fnmatch.fnmatchcase(jid, o) for jid in runner.all_jobs)]
+    if stray:  # a misspelt selection would run nothing and report success
+        from gaudp.errors import BadInputError
+
+        raise BadInputError(
+            f"{', '.join(map(repr, stray))} match no job of {p.path} (`--dry-run` lists them)", field="only"
+        )
     if dry_run:
         for s in runner.states.values():
             deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
