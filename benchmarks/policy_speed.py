@@ -26,11 +26,11 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from gaudp.choices import TRUNK_DTYPE_CHOICES  # noqa: E402
 from gaudp.config import preset  # noqa: E402
 from gaudp.policy import build_policy, count_parameters, make_policy_config  # noqa: E402
 from gaudp.policy.cache import needs_cache  # noqa: E402
 from gaudp.policy.diffusion import flush_denormals  # noqa: E402
-from gaudp.recon.config import TRUNK_DTYPE_CHOICES  # noqa: E402
 from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name  # noqa: E402
 from gaudp.training import resolve_device  # noqa: E402
 from gaudp.types import ACTION, OBS_DEPTH, OBS_K, OBS_RGB, OBS_STATE, OBS_WORLD_FROM_CAM  # noqa: E402

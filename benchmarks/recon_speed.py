@@ -19,9 +19,9 @@ import time
 
 import torch
 
+from gaudp.choices import TRUNK_DTYPE_CHOICES
 from gaudp.config import preset
 from gaudp.recon import ReconConfig, ReconModel, reconstruct
-from gaudp.recon.config import TRUNK_DTYPE_CHOICES
 from gaudp.recon.model import resolve_trunk_dtype, trunk_dtype_name
 
 

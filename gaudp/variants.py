@@ -1,5 +1,5 @@
 """What every policy variant is: the one table the encoder, the policy, evaluation, the result tables and
-the CLI read, instead of comparing ablation strings in each of them.
+the CLI read, so none of them compares ablation strings of its own.
 
 A variant is a (kind, ablation) pair. Its row says which observation keys it needs besides rgb/state,
 whether it encodes the RGB image, whether it calls the reconstructor, which frame each agent's

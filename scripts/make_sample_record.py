@@ -7,8 +7,8 @@ agent, and the recon panel (input views, renders at the reference views and the 
 ground truth, PSNR / SSIM / LPIPS status). Files are kept under --max-mb each by reconstructing less often
 (.npz) and logging fewer fields (.rrd); depth is kept only at the panel's reference step.
 
-    .venv/bin/python scripts/make_sample_record.py --ckpt /tmp/policy_runs/dp_real \\
-        --recon-a /tmp/rr_cpu3/final.ckpt --recon-b /tmp/rr_ft3/final.ckpt
+    .venv/bin/python scripts/make_sample_record.py --ckpt checkpoints/gaudp_LiftBarrier-rf_cpu \\
+        --recon-a checkpoints/recon_pretrain_cpu --recon-b checkpoints/recon_slim_cpu
 """
 
 from __future__ import annotations

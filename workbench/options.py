@@ -14,6 +14,7 @@ from typing import Annotated, Literal
 
 import typer
 
+from gaudp.choices import TRUNK_DTYPE_CHOICES, listed
 from gaudp.config import PRESET_NAMES
 from gaudp.variants import POLICY_KINDS
 
@@ -47,9 +48,7 @@ Recon = Annotated[
 ]
 ReconDtype = Annotated[
     str,
-    typer.Option(
-        "--recon-dtype", help="GauDP reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16"
-    ),
+    typer.Option("--recon-dtype", help=f"GauDP reconstructor blocks: {listed(TRUNK_DTYPE_CHOICES)}"),
 ]
 InferenceSteps = Annotated[
     int | None, typer.Option("--inference-steps", help="diffusion denoising steps override")

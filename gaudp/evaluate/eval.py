@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from gaudp.choices import EVAL_SOURCES, RECORD_MODES, TRUNK_DTYPE_CHOICES
 from gaudp.config import register_presets, to_dict
 from gaudp.errors import BadInputError, GaudpError, MismatchError
 from gaudp.evaluate.robustness import check_perturbations, make_perturbation
@@ -41,8 +42,7 @@ from gaudp.io import (
 )
 from gaudp.types import EpisodeRecord
 
-SOURCES = ("policy", "expert", "hold")
-RECORD_MODES = ("failures", "all", "none")
+SOURCES = tuple(EVAL_SOURCES)
 DEVICES = ("auto", "cpu", "cuda")
 EVAL_FILE, EPISODES_FILE, RESULTS_FILE, RESULTS_MD = (
     "eval.json",
@@ -86,12 +86,9 @@ class EvalConfig:
     success_check: str = "step"
     inference_steps: int | None = None
     threads: int = 1  # torch threads per worker: 1 s vs 4.5 s per cpu-preset DP call on the shared 2-core box
-    recon_dtype: str = (
-        "auto"  # GauDP's reconstructor blocks: auto (bfloat16 where native) | float32 | bfloat16
-    )
+    recon_dtype: str = "auto"  # GauDP's reconstructor blocks (gaudp.choices.TRUNK_DTYPE_CHOICES)
 
     def __post_init__(self) -> None:
-        from gaudp.recon.config import TRUNK_DTYPE_CHOICES
         from gaudp.sim import check_task, get_profile
 
         check_task(self.task)

@@ -13,9 +13,9 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from gaudp.choices import PERTURBATIONS
 from gaudp.errors import BadInputError
 
-PERTURBATIONS = ("lighting", "distractors", "camera-jitter")
 LIGHT_INTENSITY = (0.35, 1.6)  # multiplies every light's colour
 LIGHT_TINT = 0.35  # per-channel colour change up to this fraction
 LIGHT_TILT_DEG = 35.0  # direction change of each directional light

@@ -1,7 +1,8 @@
 """The paper's result tables (section 4 and the appendix) with our measured numbers beside them.
 
-PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each), gathered
-from the task specs. Our
+PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each): the main
+and ablation tables' per-task rates are read from the task specs (each task's file carries its row of
+the paper), the efficiency, parameter, robustness and reconstruction numbers are written here. Our
 numbers come from `results.json` files (gaudp.evaluate.eval) found under a directory; a method/task we
 have not evaluated shows "-". A result's method is named from its policy kind and ablation.
 """
@@ -77,9 +78,11 @@ def find_results(root: str | os.PathLike) -> list[dict]:
     for p in sorted(root.rglob("results.json")):
         try:
             r = json.loads(p.read_text())
-        except ValueError:
-            continue
+        except (OSError, ValueError) as e:  # results.json is written atomically: this one was damaged
+            raise BadInputError(f"{p}: not a readable eval result ({e})") from None
         if "success_rate" in r and "task" in r:
+            if r["task"] not in TASKS:
+                raise BadInputError(f"{p}: task {r['task']!r} is not one of {', '.join(TASKS)}")
             r["path"] = str(p.parent)
             out.append(r)
     return out

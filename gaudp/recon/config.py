@@ -8,15 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from gaudp.choices import OTHER_VIEW_MODES, SCALE_CAPS
 from gaudp.config import register_presets
 from gaudp.errors import BadInputError
-
-OTHER_VIEW_MODES = ("pose_depth", "xyz")
-
-
-SCALE_CAPS = ("soft", "clamp")
-# --recon-dtype: the inference dtype of the transformer blocks (gaudp.recon.model.resolve_trunk_dtype)
-TRUNK_DTYPE_CHOICES = ("auto", "float32", "bfloat16")
 
 
 @dataclass
@@ -81,7 +75,7 @@ class ReconConfig:
                 )
         if self.other_views not in OTHER_VIEW_MODES:
             raise BadInputError(
-                f"ReconConfig.other_views={self.other_views!r}: expected one of {OTHER_VIEW_MODES}"
+                f"ReconConfig.other_views={self.other_views!r}: expected one of {tuple(OTHER_VIEW_MODES)}"
             )
         if not 0 < self.near < self.init_depth < self.far:
             raise BadInputError("ReconConfig: need 0 < near < init_depth < far")

@@ -19,8 +19,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from gaudp.choices import TRUNK_DTYPE_CHOICES
 from gaudp.errors import BadInputError
-from gaudp.recon.config import TRUNK_DTYPE_CHOICES, ReconConfig
+from gaudp.recon.config import ReconConfig
 from gaudp.types import Gaussians, rotmat_to_quat
 
 # raw channels of the Gaussian head after the position channels

@@ -14,6 +14,7 @@ from __future__ import annotations
 import gymnasium as gym
 import torch
 
+from gaudp.choices import SIM_BACKENDS
 from gaudp.errors import BadInputError
 from gaudp.sim.base import RoboFactoryEnv
 from gaudp.sim.observe import get_cameras, get_observation, get_qpos
@@ -25,7 +26,6 @@ TASKS: dict[str, TaskSpec] = {m.SPEC.id: m.SPEC for m in TASK_MODULES}
 # the file name of each task, which its expert solution shares (gaudp.experts.solutions)
 TASK_FILES: dict[str, str] = {m.SPEC.id: m.__name__.rsplit(".", 1)[-1] for m in TASK_MODULES}
 
-SIM_BACKENDS = ("cpu", "gpu", "auto")
 
 __all__ = [
     "PROFILES",

@@ -242,3 +242,22 @@ def test_capped_cells_are_listed_with_their_latest_success(tmp_path):
     md = build_tables([capped, _result("gaudp", "none", 97, 100)])
     assert "| CameraAlignment-rf | DP | 4 | 129 | 516 (1500) | 387 (75% of the cap) |" in md
     assert md.count("| LiftBarrier-rf |") == 0
+
+
+def test_a_damaged_or_foreign_results_file_is_an_error_naming_it(tmp_path):
+    """A damaged results.json would otherwise drop its cell from the tables without a word."""
+    import pytest
+
+    from gaudp.errors import BadInputError
+    from gaudp.evaluate.tables import find_results
+
+    cell = tmp_path / "LiftBarrier-rf" / "dp"
+    cell.mkdir(parents=True)
+    (cell / "results.json").write_text('{"task": "LiftBarrier-rf", "success_rate": 0.')
+    with pytest.raises(BadInputError, match=r"dp/results.json: not a readable eval result"):
+        find_results(tmp_path)
+    (cell / "results.json").write_text(json.dumps(_result("dp", "none", 1, 2) | {"task": "Lift-rf"}))
+    with pytest.raises(BadInputError, match=r"dp/results.json: task 'Lift-rf' is not one of LiftBarrier-rf"):
+        find_results(tmp_path)
+    (cell / "results.json").write_text(json.dumps(_result("dp", "none", 1, 2)))
+    assert [r["successes"] for r in find_results(tmp_path)] == [1]

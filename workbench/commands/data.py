@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from gaudp.choices import RENDER_PROFILES, listed
 from workbench.errors import fail
 from workbench.options import Task
 
@@ -16,7 +17,7 @@ def collect(
     task: Task,
     episodes: int = typer.Option(..., "--episodes", help="successful episodes the store should hold"),
     out: Path = typer.Option(..., "--out", help="episode store directory (created, or resumed if it exists)"),
-    profile: str = typer.Option("fast", "--profile", help="render profile: fast | paper"),
+    profile: str = typer.Option("fast", "--profile", help=f"render profile: {listed(RENDER_PROFILES)}"),
     workers: int = typer.Option(1, "--workers", help="worker processes on disjoint seed shards"),
     seed_start: int = typer.Option(
         0, "--seed-start", help="first seed; seeds run seed_start, seed_start+1, ..."

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import typer
 
+from gaudp.choices import EVAL_SOURCES, PERTURBATIONS, RECORD_MODES, listed
 from workbench.options import Device, InferenceSteps, Progress, Recon, ReconDtype, Task, Threads
 
 
@@ -35,15 +36,11 @@ def eval_cmd(
     out: Path = typer.Option(..., "--out", help="eval output directory (resumed if it exists)"),
     workers: int = typer.Option(1, "--workers", help="separate processes over disjoint seeds"),
     record: str = typer.Option(
-        "failures", "--record", help="failures | all | none: which episodes get .npz + .rrd"
+        "failures", "--record", help=f"{listed(RECORD_MODES)}: which episodes get .npz + .rrd"
     ),
-    robustness: list[str] = typer.Option(
-        None, "--robustness", help="lighting | distractors | camera-jitter (repeat)"
-    ),
+    robustness: list[str] = typer.Option(None, "--robustness", help=f"{listed(PERTURBATIONS)} (repeat)"),
     device: Device = "auto",
-    source: str = typer.Option(
-        "policy", "--source", help="policy (needs --ckpt) | expert (scripted) | hold (do nothing)"
-    ),
+    source: str = typer.Option("policy", "--source", help=listed(EVAL_SOURCES)),
     recon: Recon = None,
     max_steps: int = typer.Option(None, "--max-steps", help="step limit (default: the task's own)"),
     step_cap: float = typer.Option(

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from gaudp.choices import EXPORT_DTYPES, listed
+
 
 def export_cmd(
     src: Path = typer.Argument(
@@ -15,7 +17,7 @@ def export_cmd(
     dtype: str = typer.Option(
         "float16",
         "--dtype",
-        help="float16 | float32 | int8 (weight rows as int8 with a scale each) for the large weight tensors",
+        help=f"how the large weight tensors are stored: {listed(EXPORT_DTYPES)}",
     ),
     recon: Path = typer.Option(
         None, "--recon", help="GauDP: its exported reconstructor, recorded relative to --out"

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import typer
 
+from gaudp.choices import OTHER_VIEW_MODES, SCALE_CAPS, listed
 from gaudp.errors import BadInputError
 from workbench.options import Device, Preset, Progress, Seed, Threads
 
@@ -99,8 +100,7 @@ def pretrain(
     other_views: str = typer.Option(
         None,
         "--other-views",
-        help="pose_depth (default: depth + a predicted pose per view) | xyz (NoPoSplat's "
-        "point map in view 0's frame; GauDP's per-agent frames need the pose, so xyz serves unify_coords only)",
+        help=f"{listed(OTHER_VIEW_MODES)}; default pose_depth",
     ),
     lpips_weights: Path = typer.Option(None, "--lpips-weights", help=LPIPS_HELP),
     device: Device = "auto",
@@ -110,7 +110,7 @@ def pretrain(
 ) -> None:
     """Pretrain on procedural scenes (photometric MSE on context + held-out views; supervised: + depth, + pose)."""
     from gaudp.config import preset as get_preset
-    from gaudp.recon.config import OTHER_VIEW_MODES, ReconConfig
+    from gaudp.recon.config import ReconConfig
     from gaudp.recon.data import SceneBatches
     from gaudp.recon.scenes import SceneDataset, generate_scenes
     from gaudp.recon.train import train
@@ -183,7 +183,9 @@ def finetune(
     frame_stride: int = typer.Option(None, "--frame-stride", help="use every k-th step of each episode"),
     ckpt_every: int = typer.Option(None, "--ckpt-every"),
     scale_cap: str = typer.Option(
-        None, "--scale-cap", help="soft | clamp: how max_scale bounds Gaussian scales (default: the init's)"
+        None,
+        "--scale-cap",
+        help=f"{listed(SCALE_CAPS)}: how max_scale bounds Gaussian scales (default: the init's)",
     ),
     recipe: str = typer.Option(None, "--recipe", help=RECIPE_HELP),
     lpips_weights: Path = typer.Option(None, "--lpips-weights", help=LPIPS_HELP),
@@ -197,7 +199,6 @@ def finetune(
     from gaudp.data.sampler import split_episodes
     from gaudp.data.store import EpisodeStore
     from gaudp.recon.checkpoint import load_checkpoint
-    from gaudp.recon.config import SCALE_CAPS
     from gaudp.recon.data import EpisodeBatches, TaskMixture
     from gaudp.recon.heldout import run_lineage
     from gaudp.recon.train import train

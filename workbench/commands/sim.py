@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 
+from gaudp.choices import PERTURBATIONS, RENDER_PROFILES, SIM_BACKENDS, listed
 from workbench.options import Seed, Task
 
 
@@ -26,15 +27,15 @@ def tasks() -> None:
 def render(
     task: Task,
     seed: Seed = 0,
-    profile: str = typer.Option("fast", "--profile", help="render profile: fast | paper"),
+    profile: str = typer.Option("fast", "--profile", help=f"render profile: {listed(RENDER_PROFILES)}"),
     out: Path = typer.Option(Path("renders"), "--out", help="output directory"),
     width: int = typer.Option(None, "--width", help="override the profile's image width"),
     height: int = typer.Option(None, "--height", help="override the profile's image height"),
-    sim_backend: str = typer.Option("cpu", "--sim-backend", help="cpu | gpu | auto"),
+    sim_backend: str = typer.Option("cpu", "--sim-backend", help=listed(SIM_BACKENDS)),
     robustness: list[str] = typer.Option(
         None,
         "--robustness",
-        help="lighting | distractors | camera-jitter (repeat): the scene as eval perturbs it",
+        help=f"{listed(PERTURBATIONS)} (repeat): the scene as eval perturbs it",
     ),
 ) -> None:
     """Reset --task with --seed and write every camera's RGB, depth (16-bit mm) and a depth preview as PNGs."""
