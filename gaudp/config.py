@@ -38,10 +38,6 @@ def preset(cls: type[C], name: str) -> C:
     return dataclasses.replace(value)
 
 
-def preset_names(cls: type) -> list[str]:
-    return list(_PRESETS.get(cls, {}))
-
-
 def renamed_fields(**old_to_new: str):
     """Class decorator: `old=new` pairs of field spellings that saved run configs and checkpoint metadata use
     (and callers may pass). The old names are accepted as constructor keywords (so in `dataclasses.replace`

@@ -8,7 +8,7 @@ Shapes use one vocabulary: B batch, T time, V views, A agents, N Gaussians, H/W 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -328,11 +328,6 @@ class EpisodeRecord:
             if s.success:
                 return s.step
         return None
-
-
-def dataclass_to_dict(obj) -> dict:
-    """Shallow dataclass -> dict (for JSON configs)."""
-    return {f.name: getattr(obj, f.name) for f in fields(obj)}
 
 
 # --------------------------------------------------------------------------------------------------

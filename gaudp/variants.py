@@ -76,8 +76,20 @@ class Variant:
 
     @property
     def name(self) -> str:
-        """kind or kind/ablation, as run directories and logs spell it."""
-        return self.kind if self.ablation == "none" else f"{self.kind}/{self.ablation}"
+        """kind or kind/ablation, as plans, run directories and logs spell it."""
+        return variant_name(self.kind, self.ablation)
+
+
+def variant_name(kind: str, ablation: str = "none") -> str:
+    """'gaudp', 'gaudp/unify_coords': how plans, logs and the results tables name (kind, ablation), also for
+    a kind this table does not hold (the expert's evaluations)."""
+    return kind if ablation in ("none", "") else f"{kind}/{ablation}"
+
+
+def path_component(name: str) -> str:
+    """'gaudp/unify_coords' -> 'gaudp-unify_coords': a variant name as one path component (run, result and
+    export folders)."""
+    return name.replace("/", "-")
 
 
 _GAUDP = dict(kind="gaudp", extra_keys=(OBS_K,), uses_gaussians=True)

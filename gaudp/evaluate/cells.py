@@ -12,9 +12,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-from gaudp.evaluate.tables import ABLATION_ROWS, MAIN_ROWS, TASK_ORDER, find_results, method_name, protocol_of
-
-_METHOD_ORDER = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
+from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER, find_results, method_name, protocol_of
 
 
 @dataclass(frozen=True)
@@ -146,7 +144,7 @@ class Cell:
 
 def _order(cell: Cell) -> tuple:
     task = TASK_ORDER.index(cell.task) if cell.task in TASK_ORDER else len(TASK_ORDER)
-    return cell.plan, task, _METHOD_ORDER.get(cell.method, len(_METHOD_ORDER)), cell.method, cell.protocol
+    return cell.plan, task, METHOD_ORDER.get(cell.method, len(METHOD_ORDER)), cell.method, cell.protocol
 
 
 def find_cells(root: str | os.PathLike) -> list[Cell]:

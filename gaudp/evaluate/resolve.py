@@ -27,6 +27,7 @@ import tomllib
 
 from gaudp.errors import BadInputError
 from gaudp.io import checkout_relative
+from gaudp.variants import variant_name
 
 RULES = ("recorded", "recorded, under this repository", "plan", "shipped")
 
@@ -133,10 +134,10 @@ def _plan_entry(result: dict, root: Path) -> Path | None:
 
 def export_dirname(result: dict) -> str:
     """'gaudp-unify_coords_LiftBarrier-rf_cpu': where `export` (and a plan's [export]) puts a cell's policy."""
-    ablation = str(result.get("ablation", "none"))
-    kind = str(result.get("policy_kind")) + ("" if ablation == "none" else f"-{ablation}")
-    preset = (result.get("plan") or {}).get("preset") or "cpu"
-    return f"{kind}_{result.get('task')}_{preset}"
+    from gaudp.experiments.jobs import export_name
+
+    name = variant_name(str(result.get("policy_kind")), str(result.get("ablation", "none")))
+    return export_name(name, str(result.get("task")), (result.get("plan") or {}).get("preset") or "cpu")
 
 
 def candidates(result: dict, root: Path) -> list[tuple[str, Path]]:

@@ -17,7 +17,7 @@ from typing import Any
 from gaudp.errors import BadInputError
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
-from gaudp.variants import VARIANTS, variant_named
+from gaudp.variants import VARIANTS, variant_name, variant_named
 
 TASK_ORDER = tuple(TASKS)
 TASK_LABELS = {t: spec.label for t, spec in TASKS.items()}
@@ -26,6 +26,8 @@ TASK_LABELS = {t: spec.label for t, spec in TASKS.items()}
 # global vs local table; each task's spec holds its column of these numbers (TaskSpec.paper_success).
 MAIN_ROWS = ("DP3(XYZ)", "DP3(XYZ+RGB)", "3D Dense Policy", "DP", "2D Dense Policy", "GauDP")
 ABLATION_ROWS = ("w/ unify coor.", "w/o prefuse", "w/o Image", "w/o Gaussian", "Local GauDP", "GauDP")
+# where a method's bars, plots and lists go: the paper's rows in its order, then any other method
+METHOD_ORDER = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
 
 
 def _paper_rows(rows: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
@@ -66,7 +68,7 @@ STANDS_IN = {v.label: variant_named(v.same_as).label for v in VARIANTS if v.same
 
 def method_name(result: dict) -> str:
     key = (str(result.get("policy_kind")), str(result.get("ablation", "none")))
-    return METHOD_NAMES.get(key, f"{key[0]}/{key[1]}")
+    return METHOD_NAMES.get(key, variant_name(*key))
 
 
 def find_results(root: str | os.PathLike) -> list[dict]:
@@ -271,7 +273,7 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
     import numpy as np
 
     paper = {**PAPER_MAIN, **PAPER_ABLATION}
-    order = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
+    order = METHOD_ORDER
     methods = sorted({method_name(r) for r in results}, key=lambda m: (order.get(m, len(order)), m))
     # (label, rates per task or None, Wilson (lo, hi) per task or None, ours, colour index)
     series: list[tuple[str, list, list, bool, int]] = []

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from gaudp.experiments.plan import Plan
-from gaudp.variants import variant_named
+from gaudp.variants import path_component, variant_named
 
 
 @dataclass(frozen=True)
@@ -112,23 +112,18 @@ def _parameters(method: str, preset: str, task: str, overrides: dict | None = No
     return config_parameters(cfg)
 
 
-def method_dirname(method: str) -> str:
-    """'gaudp/unify_coords' -> 'gaudp-unify_coords' (one path component)."""
-    return method.replace("/", "-")
-
-
 def reliance_file(results: Path, task: str, method: str) -> Path:
     """Where a cell's input reliance is published: beside its main protocol's result."""
-    return results / task / method_dirname(method) / "reliance.json"
+    return results / task / path_component(method) / "reliance.json"
 
 
 def cell_dirname(method: str, protocol: str = "") -> str:
     """The results / eval folder of one cell under one eval protocol: 'gaudp-unify_coords@ddpm100'."""
-    return method_dirname(method) + (f"@{protocol}" if protocol else "")
+    return path_component(method) + (f"@{protocol}" if protocol else "")
 
 
 def export_name(method: str, task: str, preset: str) -> str:
-    return f"{method_dirname(method)}_{task}_{preset}"
+    return f"{path_component(method)}_{task}_{preset}"
 
 
 def _collect_argv(
@@ -153,7 +148,7 @@ def _reliance_job(
     """`reliance` on the cell's policy over the held-out store, with the denoising steps of the plan's main
     protocol for this method (else of the first protocol that evaluates it). `recipe`: the trained cell's
     parameter count, so a cell trained again under a changed recipe is measured again."""
-    out = w / "reliance" / task / method_dirname(method)
+    out = w / "reliance" / task / path_component(method)
     argv = ["reliance", "--ckpt", str(tdir), "--data", str(heldout), "--windows", str(plan.reliance.windows)]
     evaluating = [e for e in plan.eval if not e.methods or method in e.methods] or plan.eval
     main = next((e for e in evaluating if not e.name), evaluating[0])
@@ -273,7 +268,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         for method in plan.methods:
             v = variant_named(method)
             fixed = plan.checkpoints.get(f"{task}/{method}")
-            tdir = Path(fixed) if fixed else w / "train" / task / method_dirname(method)
+            tdir = Path(fixed) if fixed else w / "train" / task / path_component(method)
             recipe = (
                 {}
                 if fixed
@@ -365,7 +360,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         for method in exported:
             v = variant_named(method)
             out = Path(x.out) / export_name(method, task, plan.preset)
-            argv = ["export", str(w / "train" / task / method_dirname(method)), "--out", str(out)]
+            argv = ["export", str(w / "train" / task / path_component(method)), "--out", str(out)]
             deps = [f"train/{task}/{method}"]
             if v.uses_gaussians:
                 argv += ["--recon", str(recon_export)]

@@ -14,6 +14,7 @@ from gaudp.errors import BadInputError, MismatchError
 from gaudp.policy.config import make_policy_config
 from gaudp.policy.policy import build_policy
 from gaudp.policy.trainer import TrainConfig, TrainResult, train
+from gaudp.variants import path_component, variant_name
 
 
 def weights_digest(model: torch.nn.Module) -> str:
@@ -52,8 +53,7 @@ def overridden_policy_config(
 
 
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
-    suffix = "" if ablation == "none" else f"_{ablation}"
-    return Path("runs") / "policy" / f"{task}_{kind}{suffix}_{preset_name}"
+    return Path("runs") / "policy" / f"{task}_{path_component(variant_name(kind, ablation))}_{preset_name}"
 
 
 def train_from_store(

@@ -23,7 +23,6 @@ Tensor = torch.Tensor
 
 # Columns of the packed per-Gaussian parameter tensor (G, 10).
 MX, MY, CA, CB, CC, OP, R, G, B_, Z = range(10)
-NPARAM = 10
 LOG_T_MIN = math.log(T_MIN)
 
 

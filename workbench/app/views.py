@@ -167,8 +167,6 @@ def splat_arrays(
 
 # ------------------------------------------------------------------------------------------ grid images
 
-_COLORMAP_CACHE: dict[str, np.ndarray] = {}
-
 
 def colormap(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """Scalars (H, W) -> (H, W, 3) uint8 with a fixed range so frames compare across steps (turbo)."""

@@ -17,6 +17,7 @@ import numpy as np
 import typer
 
 from gaudp.errors import BadInputError
+from gaudp.variants import variant_name
 from workbench.options import Device, Preset, Seed, Task
 
 DEFAULT_RECORDS_DIR = Path("recordings")
@@ -430,7 +431,7 @@ def _compare_choice(path: Path, who: str, task: str, protocol):
             f"{who} {str(path)!r} is a policy of {meta.get('task')}, not of --task {task}", field="compare"
         )
     ablation = meta.get("ablation", "none")
-    kind = f"{meta.get('policy_kind')}" + ("" if ablation == "none" else f"/{ablation}")
+    kind = variant_name(str(meta.get("policy_kind")), ablation)
     return PolicyChoice(f"{kind} · {p.name}", task, p.resolve(), protocol, f"`{p}`")
 
 
