@@ -6,9 +6,11 @@ per optimisation step with that step's time (cut back to the checkpoint on resum
 once), an evaluation's episodes.jsonl one line per episode with its wall time. `work_of` sums those, so
 the ledger's `work_s` is the job's time over every attempt. An evaluation's is the sum of its episodes'
 times, whichever worker ran them: seconds one core was held. A training's or finetune's is the wall time of
-its steps, each holding the job's `threads` cores (`reproduce --cores-per-job`), so its core-seconds are
-work_s x threads. They are wall time, so a machine shared with more processes than cores inflates them (a
-single attempt's `cpu_s` beside its `wall_s` shows by how much).
+its steps, each holding the job's threads (`reproduce --cores-per-job`): its core-seconds (`core_s`) sum each
+step's time times the threads that step ran with, which its metrics record (a training resumed on another
+number of cores counts each part at its own); a line from before steps recorded their threads takes the
+job's. They are wall time, so a machine shared with more processes than cores inflates them (a single
+attempt's `cpu_s` beside its `wall_s` shows by how much).
 """
 
 from __future__ import annotations
@@ -37,7 +39,8 @@ def _jsonl(path: Path) -> list[dict]:
 
 def work_of(stage: str, out: str | os.PathLike) -> dict:
     """A finished job's work over all its attempts, read from its own records in `out`: train and recon
-    (steps, work_s = summed step times), eval (episodes, work_s, and the seconds spent in successful and in
+    (steps, work_s = summed step times, core_s = each step's time x its threads where every step recorded
+    them), eval (episodes, work_s, and the seconds spent in successful and in
     failed episodes). {} where the stage keeps no per-step records (collect, export)."""
     from gaudp.training.metrics import MetricsLog
 
@@ -45,7 +48,12 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
     if stage in ("train", "recon"):
         rows = [r for r in MetricsLog(out / "metrics.jsonl").records() if "step_time_s" in r]
         if rows:
-            return {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
+            work = {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
+            if all(
+                "threads" in r for r in rows
+            ):  # each step at the threads it ran with (a resume may differ)
+                work["core_s"] = round(sum(r["step_time_s"] * r["threads"] for r in rows), 1)
+            return work
     if stage == "eval":
         eps = _episodes(out)
         if eps:
@@ -118,10 +126,13 @@ def threads_of(line: dict) -> int:
 
 
 def core_seconds(line: dict) -> float:
-    """A ledger line's compute: its work over every attempt where the job records one (a training's times the
-    cores it held), else the CPU time of its last attempt (collect, export), never less than that CPU time."""
+    """A ledger line's compute: its work over every attempt where the job records one (a training's steps, each
+    times the threads it ran with, else times the line's threads), else the CPU time of its last attempt
+    (collect, export), never less than that CPU time."""
     work = float(line.get("work_s") or 0.0)
-    if line.get("stage") in ("train", "recon"):
+    if line.get("core_s") is not None:
+        work = float(line["core_s"])
+    elif line.get("stage") in ("train", "recon"):
         work *= threads_of(line)
     return max(work, float(line.get("cpu_s") or 0.0))
 

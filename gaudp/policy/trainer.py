@@ -287,6 +287,7 @@ def train(
                     "lr": sched.get_last_lr()[0],
                     "ema_decay": decay,
                     "step_time_s": time.perf_counter() - t0,
+                    "threads": torch.get_num_threads(),  # the cores the step held (the ledger's core-hours)
                 }
                 history.append(rec)
                 if rank == 0:

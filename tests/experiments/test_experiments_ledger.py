@@ -88,6 +88,20 @@ def test_a_training_on_two_threads_counts_both_cores_for_its_steps():
     assert core_seconds({**train, "stage": "eval", "cpu_s": 9000.0}) == 9000.0  # episodes: summed already
 
 
+def test_a_training_resumed_on_more_threads_counts_each_step_at_its_own(tmp_path):
+    """1,500 steps on one thread, then the rest on two (a resume with --cores-per-job 2): each step's time
+    counts at the threads it recorded, not the last attempt's."""
+    from gaudp.experiments.ledger import core_seconds
+
+    rows = [{"step": i, "step_time_s": 1.0, "threads": 1} for i in range(3)]
+    rows += [{"step": i, "step_time_s": 0.5, "threads": 2} for i in range(3, 7)]
+    _write_jsonl(tmp_path / "t" / "metrics.jsonl", rows)
+    work = work_of("train", tmp_path / "t")
+    assert work == {"steps": 7, "work_s": 5.0, "core_s": 7.0}
+    # the last attempt alone (one CPU second a wall second) would say one thread: 5.0
+    assert core_seconds({"stage": "train", "wall_s": 100.0, "cpu_s": 4.0, **work}) == 7.0
+
+
 def test_episode_throughput_separates_successes_and_failures(tmp_path):
     cell = tmp_path / "A" / "dp"
     eps = [{"seed": 1000 + i, "success": i < 3, "wall_s": 10.0 if i < 3 else 90.0} for i in range(4)]
