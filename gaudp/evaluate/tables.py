@@ -262,20 +262,14 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
     return "\n".join(parts) + "\n"
 
 
-def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
-    """Per task, every method we evaluated: the paper's number (plain bar) beside ours (hatched, same colour,
-    95 % Wilson interval as the error bar), so a reader sees the gap and how sure we are of it at a glance.
-    With no results of ours it shows the paper's DP, DP3(XYZ) and GauDP."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
+def bar_series(results: list[dict]) -> list[tuple[str, list, list, bool, int]]:
+    """The main plot's bars: per method we evaluated, the paper's (where it has the row) and ours; the paper's
+    DP, DP3(XYZ) and GauDP alone without results. Each (label, rate per task or None, Wilson (lo, hi) per task
+    or None, ours, colour index)."""
     paper = {**PAPER_MAIN, **PAPER_ABLATION}
-    order = METHOD_ORDER
-    methods = sorted({method_name(r) for r in results}, key=lambda m: (order.get(m, len(order)), m))
-    # (label, rates per task or None, Wilson (lo, hi) per task or None, ours, colour index)
+    methods = sorted(
+        {method_name(r) for r in results}, key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m)
+    )
     series: list[tuple[str, list, list, bool, int]] = []
     for ci, m in enumerate(methods or ["DP", "DP3(XYZ)", "GauDP"]):
         if m in paper:
@@ -291,6 +285,20 @@ def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
                     ci,
                 )
             )
+    return series
+
+
+def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
+    """Per task, every method we evaluated: the paper's number (plain bar) beside ours (hatched, same colour,
+    95 % Wilson interval as the error bar), so a reader sees the gap and how sure we are of it at a glance.
+    With no results of ours it shows the paper's DP, DP3(XYZ) and GauDP."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    series = bar_series(results)
     colours = plt.get_cmap("tab10").colors
     x = np.arange(len(TASK_ORDER))
     w = 0.8 / max(1, len(series))
@@ -589,12 +597,14 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     if ledgers:
         md += "\n### Compute ledger\n\n" + ledger_markdown(ledgers)
     atomic_write_text(out / "RESULTS.md", md)
-    png = bar_plot(_clean_main(results), out / "results.png")  # perturbed cells have a plot of their own
+    plotted = _clean_main(results)  # perturbed cells have a plot of their own
+    png = bar_plot(plotted, out / "results.png")
     robust_png = robustness_plot(results, out / "robustness.png")
     return {
         "results": len(results),
         "markdown": str(out / "RESULTS.md"),
         "plot": str(png),
+        "plot_bars": [label for label, *_ in bar_series(plotted)],
         "robustness_plot": None if robust_png is None else str(robust_png),
         "text": md,
     }

@@ -28,6 +28,16 @@ MAX_CANDIDATES = 1 << 22  # (Gaussian, window pixel) evaluations per batch in bu
 TILE = 8  # screen tile (pixels) for the spatial order of Gaussians within a box-size class
 
 
+def split_flat_index(flat: Tensor, cells: int) -> tuple[Tensor, Tensor]:
+    """Flat window indices (N,) -> (row, cell) = (flat // cells, flat % cells), by float32 division (faster
+    than integer division on CPU). Exact, because every flat index is < MAX_CANDIDATES = 2^22 and lies
+    >= 0.5 / cells away from a multiple of cells."""
+    ff = flat.to(torch.float32)
+    row_f = torch.floor((ff + 0.5) / float(cells))
+    cell = torch.addcmul(ff, row_f, torch.full_like(ff[:1], -float(cells))).long()
+    return row_f.long(), cell
+
+
 def _box_sizes(limit: int) -> list[int]:
     """Window sizes a box is padded to: exact up to 8 px, then ~25% steps."""
     sizes = list(range(1, 9))
@@ -175,12 +185,7 @@ def build_pairs(
         sigma = torch.addcmul(c[2] * dx * dx + c[4] * dy * dy, c[3] * dx, dy)  # (g, s, s)
         keep = (sigma <= c[5]) & (sigma >= 0)
         flat = flat_nonzero(keep)
-        # Row (Gaussian in chunk) and cell of each survivor by float32 division: exact, because every
-        # flat index is < MAX_CANDIDATES = 2^22 and lies >= 0.5 / cells away from a multiple of cells.
-        ff = flat.to(torch.float32)
-        row_f = torch.floor((ff + 0.5) / float(s * s))
-        cell = torch.addcmul(ff, row_f, torch.full_like(ff[:1], -float(s * s))).long()
-        rows = row_f.long()
+        rows, cell = split_flat_index(flat, s * s)
         sig = sigma.reshape(-1).index_select(0, flat)
         cc = cols[first : first + cnt]
         out_alpha.append(torch.exp(-sig).mul_(cc[:, 6].index_select(0, rows)))

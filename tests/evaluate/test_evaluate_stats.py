@@ -45,7 +45,7 @@ def test_summary_numbers() -> None:
     assert s["successes"] == 2 and s["success_rate"] == pytest.approx(2 / 3)
     assert s["mean_steps_to_success"] == pytest.approx(20.0)
     assert s["policy_calls_per_s"] == pytest.approx(15 / 7.0)
-    assert s["wilson95"] == pytest.approx(list(wilson_interval(2, 3)))
+    assert s["wilson95"] == pytest.approx([0.2077, 0.9385], abs=1e-4)  # Wilson's 95 % for 2 of 3, by hand
 
 
 @pytest.mark.parametrize("n", [1, 7, 100])

@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from gaudp.evaluate.tables import PAPER_ABLATION, PAPER_MAIN, TASK_ORDER, build_tables, method_name
 from gaudp.sim import TASKS
 from gaudp.variants import VARIANTS
@@ -67,10 +69,21 @@ def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
 def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
     """Ours beside the paper's bar for every method, including one the paper has no row for (the expert),
     and the paper's own bars alone when nothing was evaluated."""
-    from gaudp.evaluate.tables import bar_plot
+    from gaudp.evaluate.tables import bar_plot, bar_series
 
     ours = [_result("gaudp", "none", 97, 100), _result("expert", "none", 100, 100)]
     ours.append(_result("dp", "none", 0, 100) | {"wilson95": [3.5e-18, 0.037]})  # an old file's rounding
+    bars = {label: (rates, cis) for label, rates, cis, *_ in bar_series(ours)}
+    assert list(bars) == [
+        "DP (paper)",
+        "DP (ours)",
+        "GauDP (paper)",
+        "GauDP (ours)",
+        "Expert (scripted replay) (ours)",
+    ]
+    assert bars["GauDP (paper)"][0] == [72.0, 15.0, 2.0, 26.0, 0.0, 3.0]
+    lb_rate, lb_ci = bars["DP (ours)"][0][0], bars["DP (ours)"][1][0]  # LiftBarrier-rf, in percent
+    assert lb_rate == 0.0 and lb_ci == pytest.approx((0.0, 3.7)) and bars["DP (ours)"][0][1:] == [None] * 5
     a = bar_plot(ours, tmp_path / "a.png").read_bytes()
     b = bar_plot([], tmp_path / "b.png").read_bytes()
     assert a[:8] == b[:8] == b"\x89PNG\r\n\x1a\n" and a != b
@@ -196,7 +209,7 @@ def test_perturbed_cells_of_another_plan_fill_the_robustness_table_with_the_clea
 def test_a_plan_of_perturbed_cells_alone_leaves_the_main_plot_to_the_papers_bars(tmp_path):
     """The main plot draws clean cells only: a root holding nothing but a perturbed cell (the robustness plan
     read alone) gets the paper's bars and no empty bar of ours; its cell has the robustness plot."""
-    from gaudp.evaluate.tables import bar_plot, write_tables
+    from gaudp.evaluate.tables import write_tables
 
     robust = {**_result("dense2d", "none", 35, 50, "perturbed"), "robustness": ["lighting"]}
     d = tmp_path / "plan" / "LiftBarrier-rf" / "dense2d@perturbed"
@@ -204,13 +217,14 @@ def test_a_plan_of_perturbed_cells_alone_leaves_the_main_plot_to_the_papers_bars
     (d / "results.json").write_text(json.dumps(robust))
     out = write_tables(tmp_path / "plan")
     assert out["robustness_plot"] is not None
-    paper_only = bar_plot([], tmp_path / "paper.png").read_bytes()
-    assert (tmp_path / "plan" / "results.png").read_bytes() == paper_only
+    assert out["plot_bars"] == ["DP (paper)", "DP3(XYZ) (paper)", "GauDP (paper)"]
     clean = tmp_path / "plan" / "LiftBarrier-rf" / "dense2d"
     clean.mkdir()
     (clean / "results.json").write_text(json.dumps(_result("dense2d", "none", 40, 50)))
-    write_tables(tmp_path / "plan")
-    assert (tmp_path / "plan" / "results.png").read_bytes() != paper_only
+    assert write_tables(tmp_path / "plan")["plot_bars"] == [
+        "2D Dense Policy (paper)",
+        "2D Dense Policy (ours)",
+    ]
 
 
 def test_robustness_plot_needs_perturbed_results(tmp_path):

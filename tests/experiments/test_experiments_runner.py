@@ -575,11 +575,13 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     metrics = out / "metrics.jsonl"
     lines = metrics.read_text().splitlines()
     assert [json.loads(x)["step"] for x in lines][-1] == 6
-    kept = [x for x in lines if json.loads(x)["step"] <= 2]
-    metrics.write_text("\n".join(kept) + "\n" + '{"step": 3, "lo')  # a torn last line, as a kill leaves it
+    kept = [json.loads(x) for x in lines if json.loads(x)["step"] <= 2]
+    for row, seconds in zip(kept, (1.0, 3.0), strict=True):  # step times chosen, so the estimate is known
+        row["step_time_s"] = seconds
+    torn = '{"step": 3, "lo'  # a torn last line, as a kill leaves it
+    metrics.write_text("".join(json.dumps(r) + "\n" for r in kept) + torn)
     mid = train_progress(out)
-    times = sorted(json.loads(x)["step_time_s"] for x in kept)
-    assert (mid.done, mid.total) == (2, 6) and mid.left_s == pytest.approx(4 * times[len(times) // 2])
+    assert (mid.done, mid.total) == (2, 6) and mid.left_s == pytest.approx(12.0)  # 4 steps at the median 3 s
     # a job started after these metrics were written (a restart from step 0) has logged nothing of its own yet
     written = metrics.stat().st_mtime
     assert train_progress(out, since=written + 1.0) is None
@@ -589,8 +591,6 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
 def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_path):
     """An evaluation's progress is read from its episodes.jsonl: the committed TwoRobotsStackCube-rf DP cell
     (15 of 100), whole and as a run cut after 40 episodes with a torn line, its workers sharing the rest."""
-    import statistics
-
     from gaudp.experiments.jobs import Job
     from gaudp.experiments.runner import job_progress
 
@@ -610,11 +610,13 @@ def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_pat
     (out / "episodes.jsonl").write_text(cell.read_text())
     whole = job_progress(job)
     assert (whole.done, whole.total, whole.successes, whole.left_s) == (100, 100, 15, 0.0)
-    first = cell.read_text().splitlines()[:40]
-    (out / "episodes.jsonl").write_text("\n".join(first) + '\n{"seed": 10')
+    first = [json.loads(x) for x in cell.read_text().splitlines()[:40]]
+    for i, row in enumerate(first):  # episode times chosen: 20 of 10 s and 20 of 30 s
+        row["wall_s"] = 10.0 if i % 2 else 30.0
+    (out / "episodes.jsonl").write_text("".join(json.dumps(r) + "\n" for r in first) + '{"seed": 10')
     cut = job_progress(job)
-    median = statistics.median_high(json.loads(x)["wall_s"] for x in first)
-    assert (cut.done, cut.total) == (40, 100) and cut.left_s == pytest.approx(60 * median / 2)
+    # 60 episodes left at the median 30 s (the higher middle of an even count), shared by two workers
+    assert (cut.done, cut.total) == (40, 100) and cut.left_s == pytest.approx(900.0)
     assert cut.note("episode").startswith("episode 40/100, ")
 
 

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from gaudp.errors import BadInputError
-from gaudp.policy import dispatch, gaussian_grid, make_policy_config, reconstruct_grids
+from gaudp.policy import dispatch, make_policy_config, reconstruct_grids
 from gaudp.policy.dispatch import GRID_CHANNEL_NAMES
 from gaudp.types import OBS_K, OBS_RGB, Gaussians
 from tests.helpers.policy import ConvReconstructor, make_batch, relative_poses
@@ -43,11 +43,6 @@ def test_dispatch_returns_own_view_in_grid_order():
         assert (grids[:, i, 0] == i + 10 * torch.arange(2).view(2, 1, 1)).all()  # view tag
         assert torch.equal(grids[0, i, 1], torch.arange(4).float().view(4, 1).expand(4, 5))  # row order
         assert torch.equal(grids[0, i, 2], torch.arange(5).float().view(1, 5).expand(4, 5))  # column order
-
-
-def test_gaussian_grid_matches_dispatch():
-    g = _tagged()
-    assert torch.equal(gaussian_grid(g.view_grid(1)), dispatch(g, "cam0")[:, 1])
 
 
 def _pixel_error(grids: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
@@ -117,7 +112,7 @@ def test_real_reconstructor_dispatch_reprojects_per_agent():
     imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
     agent = reconstruct_grids(model, imgs, K, (h, w), "agent")
     unified = reconstruct_grids(model, imgs, K, (h, w), "cam0")
-    assert _pixel_error(agent, K).flatten(2).median(-1).values.max() <= 1.0
+    assert _pixel_error(agent, K).max() <= 1e-3  # every cell on its own pixel's ray, to float32 rounding
     assert _pixel_error(unified, K)[:, 1].median() > 1.0
 
 

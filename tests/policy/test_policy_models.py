@@ -267,15 +267,38 @@ def test_no_prefuse_encodes_the_grid_with_its_own_backbone():
     assert seen == [GAUSSIAN_CHANNELS] and hooks == [3]  # grid -> its own ResNet; image -> DP's ResNet
 
 
-def test_every_variant_reads_its_row():
-    for kind, abl in VARIANTS:
+# what each variant builds, as the paper and the baselines' papers describe them: (how its encoder meets
+# image and grid, or "points" for a point-cloud encoder; it calls the reconstructor; it reads the images;
+# its clouds carry colour; one policy per arm)
+BUILT = {
+    ("dp", "none"): ("image", False, True, False, False),
+    ("dp", "local"): ("image", False, True, False, True),
+    ("dp", "large"): ("image", False, True, False, False),
+    ("gaudp", "none"): ("prefuse", True, True, False, False),
+    ("gaudp", "unify_coords"): ("prefuse", True, True, False, False),
+    ("gaudp", "no_prefuse"): ("separate", True, True, False, False),
+    ("gaudp", "no_image"): ("grid_only", True, False, False, False),
+    ("gaudp", "no_gaussian"): ("image", False, True, False, False),
+    ("gaudp", "local"): ("prefuse", True, True, False, True),
+    ("dp3", "none"): ("points", False, False, False, False),
+    ("dp3", "xyzrgb"): ("points", False, False, True, False),
+    ("dense2d", "none"): ("image", False, True, False, False),
+    ("dense3d", "none"): ("points", False, False, True, False),
+}
+
+
+def test_every_variant_builds_what_its_method_is():
+    assert sorted(BUILT) == sorted(VARIANTS)  # a new variant gets its row here
+    for (kind, abl), (mode, gaussians, image, colour, local) in BUILT.items():
         cfg = make_policy_config(kind, "tiny", 2, abl)
-        v = cfg.variant
-        policy = build_policy(cfg, ConvReconstructor() if v.uses_gaussians else None)
-        enc = policy.arms[0].encoder if v.local else policy.encoder
-        assert getattr(enc, "mode", "points") == v.fusion
-        assert cfg.uses_gaussians == v.uses_gaussians and cfg.uses_image == v.uses_image
-        assert cfg.points.use_color == v.point_color
+        policy = build_policy(cfg, ConvReconstructor() if gaussians else None)
+        assert hasattr(policy, "arms") == local, (kind, abl)
+        enc = policy.arms[0].encoder if local else policy.encoder
+        assert getattr(enc, "mode", "points") == mode, (kind, abl)
+        assert (cfg.uses_gaussians, cfg.uses_image, cfg.points.use_color) == (gaussians, image, colour), (
+            kind,
+            abl,
+        )
     assert get_variant("gaudp").frame == "agent" and get_variant("gaudp", "unify_coords").frame == "cam0"
     with pytest.raises(BadInputError, match="^ablation: "):
         get_variant("gaudp", "world")

@@ -73,12 +73,17 @@ def test_backproject_inverts_projection():
     assert torch.allclose(uv[0, 0, 3, 5], torch.tensor([5.5, 3.5]), atol=1e-4)
 
 
-def test_fps_crop_and_determinism():
+def test_fps_picks_far_points_and_skips_invalid_ones():
+    # by hand, on a line: start at the first valid point (x 3), then 10 (7 away), 0 (3 from its nearest
+    # pick), 8 (2); the invalid point at x 100, farthest of all, is never picked
+    line = torch.tensor([3.0, 0.0, 10.0, 4.0, 8.0, 100.0])
+    xyz = torch.stack([line, torch.zeros(6), torch.zeros(6)], -1)[None]
+    valid = torch.tensor([[True] * 5 + [False]])
+    assert farthest_point_sample(xyz, valid, 4).tolist() == [[0, 2, 1, 4]]
     g = torch.Generator().manual_seed(0)
     xyz = torch.rand(2, 500, 3, generator=g)
     valid = xyz[..., 0] < 0.5
     idx = farthest_point_sample(xyz, valid, 32)
-    assert torch.equal(idx, farthest_point_sample(xyz, valid, 32))
     for b in range(2):
         assert valid[b, idx[b]].all() and len(set(idx[b].tolist())) == 32
     # every unpicked valid point is closer to the picks than the picks' own minimum spacing (FPS property)

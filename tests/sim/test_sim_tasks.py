@@ -7,6 +7,7 @@ import pytest
 
 import gaudp.sim as S
 from gaudp.errors import BadInputError
+from gaudp.sim.observe import DEPTH_QUANTUM_M
 
 TASK_IDS = list(S.TASKS)
 _ENVS: dict = {}
@@ -153,9 +154,10 @@ def test_depth_matches_known_geometry(envs, task_id):
         depth, cam = o["depth"], cams[name]
         assert o["rgb"].dtype == np.uint8 and o["rgb"].shape == (cam.height, cam.width, 3)
         assert depth.dtype == np.float32 and depth.shape == (cam.height, cam.width)
-        # the table top (z = 0) fills much of every view: where it is visible, depth matches within 1 cm
+        # the table top (z = 0) fills much of every view: where it is visible, depth matches to its own
+        # quantum (the renderer's depth is integer millimetres)
         table = _ray_plane_depth(cam, 0.0)
-        close = np.abs(depth - table) < 0.01
+        close = np.abs(depth - table) <= DEPTH_QUANTUM_M
         assert close.mean() > 0.2, f"{name}: only {close.mean():.0%} of pixels match the table plane"
         # the known object's top face: project its centre, compare with the exact ray/plane depth
         uv, z = cam.project(center[None])
@@ -167,6 +169,6 @@ def test_depth_matches_known_geometry(envs, task_id):
         hit = hit + cam.world_from_cam[:3, 3]
         if np.linalg.norm(hit[:2] - center[:2]) > half:
             continue  # pixel centre misses the face at this grazing angle / resolution
-        if abs(depth[py, px] - expect) < 0.01:
+        if abs(depth[py, px] - expect) <= DEPTH_QUANTUM_M:
             hits += 1
     assert hits >= 1, f"no camera saw {obj}'s top face at its known depth"

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from gaudp.splat import fuse, rasterize
-from gaudp.splat.pairs import MAX_CANDIDATES, _box_sizes
+from gaudp.splat.pairs import MAX_CANDIDATES, _box_sizes, split_flat_index
 from gaudp.splat.scenes import pixel_aligned_gaussians, ring_cameras
 from gaudp.types import Gaussians
 
@@ -37,10 +37,8 @@ def test_float_row_cell_decode_is_exact():
         cells = s * s
         top = (MAX_CANDIDATES // cells) * cells
         flat = torch.cat([torch.arange(min(top, 1 << 12)), torch.arange(max(0, top - (1 << 16)), top)])
-        ff = flat.to(torch.float32)
-        row_f = torch.floor((ff + 0.5) / float(cells))
-        cell = torch.addcmul(ff, row_f, torch.full_like(ff[:1], -float(cells))).long()
-        assert torch.equal(row_f.long(), flat // cells), s
+        rows, cell = split_flat_index(flat, cells)
+        assert torch.equal(rows, flat // cells), s
         assert torch.equal(cell, flat % cells), s
 
 

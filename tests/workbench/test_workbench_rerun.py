@@ -70,8 +70,14 @@ def test_rrd_round_trip_entities_and_counts(tmp_path):
     # success/failure events in the text log
     _, texts = _rows(store, "/log", "TextLog:text")
     assert any("failure at step 9: timeout" in t for t in texts)
-    assert set(store.schema().index_columns()) >= set() and "step" in str(store.summary())
-    assert "sim_time" in str(store.summary())
+    # two timelines: the step index and simulated time, one control period (0.05 s) a step
+    names = {str(c) for c in store.schema().index_columns()}
+    assert {"Index(timeline:step)", "Index(timeline:sim_time)"} <= names
+    times = []
+    for chunk in store.stream().collect().stream():
+        if chunk.entity_path == "/world/pred":
+            times += [t.total_seconds() for t in chunk.to_record_batch().column("sim_time").to_pylist()]
+    assert times == pytest.approx([0.0, 0.2, 0.4])  # the chunks of steps 0, 4 and 8
 
 
 def test_rrd_gaussian_budget_and_bad_input(tmp_path):

@@ -21,14 +21,12 @@ def test_dispatched_positions_reproject_onto_their_own_pixels(path):
         grids = views.dispatched_grids(s, agents)
         for a in range(agents):
             pos = grids[a]["position"].astype(np.float64)
-            opaque = grids[a]["opacity"] > 0.5
             h, w = pos.shape[:2]
             cam = rec.cameras[f"head_camera_agent{a}"]
             K = np.diag([w / cam.width, h / cam.height, 1.0]) @ np.asarray(cam.K)
             uv = pos @ K.T
             uv = uv[..., :2] / uv[..., 2:]
             ys, xs = np.mgrid[0:h, 0:w]
-            err = np.linalg.norm(uv - np.stack([xs + 0.5, ys + 0.5], -1), axis=-1)[opaque]
-            assert np.median(err) <= 1.0, (
-                f"{path.name} agent {a}: median {np.median(err):.1f} px off its own pixels"
-            )
+            err = np.linalg.norm(uv - np.stack([xs + 0.5, ys + 0.5], -1), axis=-1)
+            # every cell, to the record's float16 positions: a relative 2^-11 in x and in z, carried to u
+            assert err.max() <= w * 2.0**-10, f"{path.name} agent {a}: {err.max():.3f} px off its own pixel"
