@@ -171,9 +171,10 @@ def main() -> None:
         r = results[kind]
         r["train_step_s"] = min(train_times[kind])
         policy.eval()
-        if kind == "gaudp" and trunk_dtype != torch.float32:
-            loaded["gaudp_fp32"] = (copy.deepcopy(policy), one)
-            results["gaudp_fp32"] = dict(r)
+        if variants[kind].uses_gaussians and trunk_dtype != torch.float32:  # every GauDP as rollouts run it
+            if kind == "gaudp":  # and GauDP itself in float32 beside it
+                loaded["gaudp_fp32"] = (copy.deepcopy(policy), one)
+                results["gaudp_fp32"] = dict(r)
             policy.reconstructor.set_trunk_dtype(trunk_dtype)
         unc = f" (uncached {r['train_step_uncached_s']:.2f} s)" if "train_step_uncached_s" in r else ""
         print(

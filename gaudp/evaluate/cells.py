@@ -149,11 +149,12 @@ def _order(cell: Cell) -> tuple:
 
 def find_cells(root: str | os.PathLike) -> list[Cell]:
     """Every finished evaluation under `root` (a plan's results folder or a folder of plans), in table order:
-    plan, then the paper's task order, then the paper's method order, then protocol."""
+    plan, then the paper's task order, then the paper's method order, then protocol. A damaged results.json
+    is skipped with a warning, so it hides no other cell."""
     root = Path(root).resolve()
     cells = [
         Cell(Path(r.pop("path")), r, root)
-        for r in find_results(root)
+        for r in find_results(root, strict=False)
         if r.get("source", "policy") == "policy"
     ]
     return sorted(cells, key=_order)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -71,8 +72,10 @@ def method_name(result: dict) -> str:
     return METHOD_NAMES.get(key, variant_name(*key))
 
 
-def find_results(root: str | os.PathLike) -> list[dict]:
-    """Every results.json under `root` (the eval output dirs), each with its path added."""
+def find_results(root: str | os.PathLike, strict: bool = True) -> list[dict]:
+    """Every results.json under `root` (the eval output dirs), each with its path added. A damaged file or one
+    of a task we do not have is an error naming it; with strict=False (a browser of cells, where one bad file
+    must not hide the others) it is skipped with a warning on stderr."""
     root = Path(root)
     if not root.is_dir():
         raise BadInputError(f"DIR: {root} is not a directory of eval results")
@@ -80,11 +83,21 @@ def find_results(root: str | os.PathLike) -> list[dict]:
     for p in sorted(root.rglob("results.json")):
         try:
             r = json.loads(p.read_text())
+            if not isinstance(r, dict):
+                raise ValueError("not a JSON object")
         except (OSError, ValueError) as e:  # results.json is written atomically: this one was damaged
-            raise BadInputError(f"{p}: not a readable eval result ({e})") from None
-        if "success_rate" in r and "task" in r:
-            if r["task"] not in TASKS:
-                raise BadInputError(f"{p}: task {r['task']!r} is not one of {', '.join(TASKS)}")
+            problem = f"{p}: not a readable eval result ({e})"
+        else:
+            if "success_rate" not in r or "task" not in r:
+                continue  # another tool's results.json
+            problem = (
+                "" if r["task"] in TASKS else f"{p}: task {r['task']!r} is not one of {', '.join(TASKS)}"
+            )
+        if problem and strict:
+            raise BadInputError(problem)
+        if problem:
+            print(f"warning: {problem}; skipped", file=sys.stderr)
+        else:
             r["path"] = str(p.parent)
             out.append(r)
     return out

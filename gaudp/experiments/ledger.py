@@ -24,7 +24,7 @@ from pathlib import Path
 from gaudp.errors import BadInputError
 
 
-def _jsonl(path: Path) -> list[dict]:
+def read_ledger_lines(path: Path) -> list[dict]:
     """The complete lines of a JSONL file (a torn last line, from a kill mid-write, is skipped)."""
     if not path.exists():
         return []
@@ -75,7 +75,7 @@ def backfill_ledger(ledger: str | os.PathLike, outs: dict[str, str]) -> int:
     from gaudp.io import atomic_write_text
 
     path = Path(ledger)
-    lines, changed = _jsonl(path), 0
+    lines, changed = read_ledger_lines(path), 0
     for r in lines:
         if "work_s" in r or r.get("id") not in outs:
             continue
@@ -105,7 +105,7 @@ def read_ledgers(root: str | os.PathLike) -> list[dict]:
         raise BadInputError(f"DIR: {root} is not a directory of results")
     best: dict[tuple[str, str], dict] = {}
     for p in sorted(root.rglob("ledger.jsonl")):
-        for r in _jsonl(p):
+        for r in read_ledger_lines(p):
             line = {**r, "plan": p.parent.name}
             key = (line["plan"], str(line.get("id")))
             rank = ("work_s" in line, str(line.get("finished") or ""))
@@ -117,12 +117,13 @@ def read_ledgers(root: str | os.PathLike) -> list[dict]:
 
 def threads_of(line: dict) -> int:
     """The cores a training or finetune line held: its recorded `threads`, else (a line written before they
-    were recorded) its last attempt's CPU over wall seconds, rounded: 1.5-1.9 on two threads, at most 1 on
-    one, from every such line in results/ (a longer wait for a core only lowers it)."""
+    were recorded) its last attempt's CPU over wall seconds: 1.45-1.92 on two threads, at most 0.98 on one, in
+    every such line in results/ (a longer wait for a core only lowers it). A training whose steps recorded
+    their threads only in part (resumed across the change) counts all its steps at these."""
     if line.get("threads"):
         return int(line["threads"])
     wall, cpu = float(line.get("wall_s") or 0.0), float(line.get("cpu_s") or 0.0)
-    return max(1, round(cpu / wall)) if wall >= 60 else 1
+    return max(1, int(cpu / wall + 0.6)) if wall >= 60 else 1  # 1.4 and up: two threads
 
 
 def core_seconds(line: dict) -> float:

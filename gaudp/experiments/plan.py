@@ -261,12 +261,16 @@ def load_plan(path: str | os.PathLike) -> Plan:
             )
     for e in plan.eval:
         where = f"{path} [eval {e.name or 'main'}]"
+        if not isinstance(e.inference_steps, dict):
+            raise BadInputError(
+                f"{where} inference_steps: a table of policy kind = steps, e.g. {{ dp = 10 }}"
+            )
         stray = sorted(set(e.inference_steps) - set(POLICY_KINDS))
         if stray:  # a misspelt kind would quietly run that policy's own (often 10x costlier) sampler
             raise BadInputError(
                 f"{where} inference_steps: {stray} are not policy kinds; valid: {', '.join(POLICY_KINDS)}"
             )
-        bad = {k: n for k, n in e.inference_steps.items() if not isinstance(n, int) or n < 1}
+        bad = {k: n for k, n in e.inference_steps.items() if type(n) is not int or n < 1}  # true is an int
         if bad:
             raise BadInputError(f"{where} inference_steps: need whole numbers >= 1, got {bad}")
         try:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import fcntl
 import json
 import os
-import shutil
 import subprocess
 import sys
 import time
@@ -32,7 +31,7 @@ from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
 from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, spread_over_cores
-from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledgers, work_of
+from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledger_lines, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.io import atomic_copy, atomic_write_json, die_with_parent
 
@@ -98,20 +97,15 @@ def log_path(workdir: Path, job_id: str) -> Path:
     return workdir / "logs" / (job_id.replace("/", "__") + ".log")
 
 
-COMMAND = "gaudp-workbench"  # the project's console script (pyproject.toml [project.scripts])
+CLI_MODULE = "workbench.cli"  # the gaudp-workbench command's module (pyproject.toml [project.scripts])
 
 
 def cli_command(argv: list[str]) -> list[str]:
-    """The subprocess command for gaudp-workbench arguments: the console script beside this interpreter (so
-    the same install runs it), else the one on PATH. A job is that public command, never an import of the
-    UI package."""
-    beside = Path(sys.executable).with_name(COMMAND)
-    exe = str(beside) if beside.exists() else shutil.which(COMMAND)
-    if exe is None:
-        raise BadInputError(
-            f"{COMMAND}: not installed beside {sys.executable} nor on PATH (run `make setup`)"
-        )
-    return [exe, *argv]
+    """The subprocess command for gaudp-workbench arguments: this interpreter running the CLI's module, so the
+    same install runs it and a checkout on sys.path (a worktree run from its own folder) runs its own code,
+    where the installed console script would run the install's. The library starts the command as a process;
+    it never imports the UI."""
+    return [sys.executable, "-m", CLI_MODULE, *argv]
 
 
 # ---------------------------------------------------------------------------------------------- engines
@@ -571,6 +565,9 @@ class Runner:
         if ledger.exists() and backfill_ledger(ledger, outs) and self.commit:
             commit_results([ledger], f"results {self.plan.name}: ledger work over every attempt")
         self._republish_unpublished()
+        self._record_published_here()
+        if self.commit:
+            self._commit_leftovers()
         self._last_change = time.time()
         if on_change:
             user_callback = on_change
@@ -657,6 +654,45 @@ class Runner:
         if changed and self.commit:
             commit_results(changed, f"results {self.plan.name}: cells finished here, published again")
 
+    def _record_published_here(self) -> None:
+        """Evals run here whose cell is published but that have no ledger line and no marker: a runner stopped
+        between publishing a cell and recording it. Their ledger line (the work their episodes record; the
+        stopped process's wall and CPU seconds are gone) and marker are written now."""
+        ledger = self.results / "ledger.jsonl"
+        recorded = {str(r.get("id")) for r in read_ledger_lines(ledger)}
+        for st in self.states.values():
+            job = st.job
+            if (
+                job.stage == "eval"
+                and st.published
+                and job.id not in recorded
+                and not marker_path(self.workdir, job.id).exists()
+                and (Path(job.out) / "results.json").exists()
+            ):
+                rec = {"id": job.id, "stage": job.stage, "task": job.task, "method": job.method}
+                rec |= {"finished": time.strftime("%Y-%m-%dT%H:%M:%S"), **work_of(job.stage, job.out)}
+                with open(ledger, "a") as fh:
+                    fh.write(json.dumps(rec) + "\n")
+                atomic_write_json(marker_path(self.workdir, job.id), {**rec, "protocol": job.protocol})
+
+    def _commit_leftovers(self) -> None:
+        """Commit what a stopped runner published but did not commit (results/<plan>/ is the runner's own)."""
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=all", "--", "."],
+            cwd=self.results if self.results.is_dir() else Path.cwd(),
+            capture_output=True,
+            text=True,
+        )
+        if status.returncode != 0 or not self.results.is_dir():
+            return
+        top = subprocess.run(
+            ["git", "rev-parse", "--show-toplevel"], cwd=self.results, capture_output=True, text=True
+        ).stdout.strip()
+        paths = [Path(top) / line[3:] for line in status.stdout.splitlines() if line[3:]]
+        paths = [p for p in paths if p.is_file()]
+        if paths:
+            commit_results(paths, f"results {self.plan.name}: files a stopped runner left uncommitted")
+
     def _done_elsewhere(self, st: JobState) -> bool:
         """Another runner on this work directory finished the job since this one started: take its marker."""
         m = marker_path(self.workdir, st.job.id)
@@ -683,8 +719,9 @@ class Runner:
         cannot be published, with the reason on stderr."""
         try:
             self._finish(st)
-        except (GaudpError, OSError) as e:
-            print(f"error: {st.job.id}: its results were not published: {e}", file=sys.stderr)
+        except (GaudpError, OSError, KeyError, TypeError, ValueError) as e:  # a result file not as written
+            print(f"error: {st.job.id}: its results were not published: {e!r}", file=sys.stderr)
+            st.status = "failed"
             return False
         return True
 

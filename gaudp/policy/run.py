@@ -14,7 +14,6 @@ from gaudp.errors import BadInputError, MismatchError
 from gaudp.policy.config import make_policy_config
 from gaudp.policy.policy import build_policy
 from gaudp.policy.trainer import TrainConfig, TrainResult, train
-from gaudp.variants import path_component, variant_name
 
 
 def weights_digest(model: torch.nn.Module) -> str:
@@ -53,7 +52,9 @@ def overridden_policy_config(
 
 
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
-    return Path("runs") / "policy" / f"{task}_{path_component(variant_name(kind, ablation))}_{preset_name}"
+    # kind_ablation, not the variant's path component (kind-ablation): existing default runs resume
+    suffix = "" if ablation == "none" else f"_{ablation}"
+    return Path("runs") / "policy" / f"{task}_{kind}{suffix}_{preset_name}"
 
 
 def train_from_store(

@@ -258,8 +258,9 @@ def test_capped_cells_are_listed_with_their_latest_success(tmp_path):
     assert md.count("| LiftBarrier-rf |") == 0
 
 
-def test_a_damaged_or_foreign_results_file_is_an_error_naming_it(tmp_path):
-    """A damaged results.json would otherwise drop its cell from the tables without a word."""
+def test_a_damaged_or_foreign_results_file_is_an_error_naming_it(tmp_path, capsys):
+    """A damaged results.json would otherwise drop its cell from the tables without a word; the cell browser
+    (the web app's Results tab) skips it with a warning, so it hides no other cell."""
     import pytest
 
     from gaudp.errors import BadInputError
@@ -270,6 +271,12 @@ def test_a_damaged_or_foreign_results_file_is_an_error_naming_it(tmp_path):
     (cell / "results.json").write_text('{"task": "LiftBarrier-rf", "success_rate": 0.')
     with pytest.raises(BadInputError, match=r"dp/results.json: not a readable eval result"):
         find_results(tmp_path)
+    good = tmp_path / "LiftBarrier-rf" / "dp3"
+    good.mkdir()
+    (good / "results.json").write_text(json.dumps(_result("dp3", "none", 3, 4)))
+    assert [r["policy_kind"] for r in find_results(tmp_path, strict=False)] == ["dp3"]
+    assert "dp/results.json: not a readable eval result" in capsys.readouterr().err
+    (good / "results.json").unlink()
     (cell / "results.json").write_text(json.dumps(_result("dp", "none", 1, 2) | {"task": "Lift-rf"}))
     with pytest.raises(BadInputError, match=r"dp/results.json: task 'Lift-rf' is not one of LiftBarrier-rf"):
         find_results(tmp_path)

@@ -94,6 +94,8 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ("steps = 0", 'steps = 0\ncompare_to = "x"\nheldout_seed_start = 995', "heldout_seed_start"),
         ("max_steps = 12", "max_steps = 12\ninference_steps = { gauDP = 10 }", r"\['gauDP'\] are not policy"),
         ("max_steps = 12", "max_steps = 12\ninference_steps = { dp = 0 }", "whole numbers >= 1"),
+        ("max_steps = 12", "max_steps = 12\ninference_steps = { dp = true }", "whole numbers >= 1"),
+        ("max_steps = 12", "max_steps = 12\ninference_steps = 10", "a table of policy kind"),
     ],
 )
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
@@ -675,3 +677,41 @@ def test_a_probe_plan_gives_every_training_its_config_overrides(tmp_path):
     )  # DP has no grids
     with pytest.raises(BadInputError, match=r"plan.toml \[train\] set, for dp: .*image_dropout"):
         build_jobs(load_plan(_write_plan(tmp_path, bad)), "/w")
+
+
+def test_a_cell_published_by_a_stopped_runner_is_recorded_and_committed_at_the_next_start(
+    tmp_path, monkeypatch
+):
+    """A runner stopped between publishing a cell and writing its ledger line, marker and commit: the next one
+    writes the line and the marker from the cell's own episodes and commits what was left uncommitted."""
+    for who in ("AUTHOR", "COMMITTER"):  # the runner commits as whoever runs it; here, a test identity
+        monkeypatch.setenv(f"GIT_{who}_NAME", "t")
+        monkeypatch.setenv(f"GIT_{who}_EMAIL", "t@t")
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    git = ["git", "-C", str(repo)]
+    subprocess.run([*git, "init", "-q"], check=True)
+    (repo / "README").write_text("x\n")
+    subprocess.run([*git, "add", "README"], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "init"], check=True)
+    plan, workdir = load_plan(_write_plan(tmp_path)), tmp_path / "w"
+    pick = lambda j: j.id == "eval/LiftBarrier-rf/dp"  # noqa: E731
+    job = Runner(plan, workdir, repo / "results", only=pick).all_jobs["eval/LiftBarrier-rf/dp"]
+    episodes = "".join(
+        json.dumps({"seed": s, "success": s == 1000, "steps": 9, "wall_s": 2.0}) + "\n" for s in (1000, 1001)
+    )
+    result = {**job.protocol, "task": "LiftBarrier-rf", "successes": 1, "episodes": 2, "success_rate": 0.5}
+    for folder in (Path(job.out), repo / "results" / plan.name / "LiftBarrier-rf" / "dp"):
+        folder.mkdir(parents=True)
+        (folder / "episodes.jsonl").write_text(episodes)
+        (folder / "results.json").write_text(json.dumps(result))
+    runner = Runner(plan, workdir, repo / "results", only=pick, commit=True)
+    assert runner.states[job.id].published and runner.run().done == []
+    ledger = repo / "results" / plan.name / "ledger.jsonl"
+    (line,) = [json.loads(x) for x in ledger.read_text().splitlines()]
+    assert line["id"] == job.id and line["episodes"] == 2 and line["work_s"] == 4.0
+    assert marker_path(workdir, job.id).exists()
+    status = subprocess.run([*git, "status", "--porcelain"], capture_output=True, text=True, check=True)
+    assert status.stdout == ""  # the cell and its ledger line are committed
+    log = subprocess.run([*git, "log", "--name-only", "-1"], capture_output=True, text=True, check=True)
+    assert "results/tiny-two-cells/LiftBarrier-rf/dp/results.json" in log.stdout
