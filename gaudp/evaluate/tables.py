@@ -191,8 +191,13 @@ def _fmt_params(n: float | None) -> str:
 
 
 def protocol_of(result: dict) -> str:
-    """The eval protocol a result belongs to: the plan's [[eval]] name ('' for a plan's main protocol)."""
-    return str((result.get("plan") or {}).get("protocol") or "")
+    """The eval protocol a result belongs to: the plan's [[eval]] name ('' for a plan's main protocol). A cell
+    trained with a plan's [train] set overrides (a probe's recipe, not the paper's) is a protocol of its own,
+    named by them, so it never stands in a table for the plain recipe's cell."""
+    plan = result.get("plan") or {}
+    name = str(plan.get("protocol") or "")
+    recipe = ", ".join(f"{k}={v}" for k, v in sorted((plan.get("train_set") or {}).items()))
+    return f"{name} {recipe}".strip() if recipe else name
 
 
 def _describe(results: list[dict]) -> str:

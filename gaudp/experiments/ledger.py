@@ -151,12 +151,12 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
         by_stage[r["stage"]].append(core_seconds(r))
     total = sum(map(sum, by_stage.values()))
     out = [
-        "| stage | jobs | core-hours (wall, one job per core) |",
+        "| stage | jobs | core-hours (wall time x the cores each job held) |",
         "|---|---|---|",
         *(f"| {s} | {len(v)} | {_h(sum(v))} |" for s, v in sorted(by_stage.items())),
         f"| all | {len(lines)} | {_h(total)} |",
         "",
-        f"On {cores} cores, one job per core, that is at least {_h(total / cores)} h of wall time "
+        f"On {cores} cores kept busy, that is at least {_h(total / cores)} h of wall time "
         "(the jobs wait for each other, so the real span is longer).",
         "",
         "| plan | task | method | train core-h | train steps | eval core-h | episodes |",
@@ -188,7 +188,8 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
     out += [
         "",
         "Core-hours are the jobs' own step and episode times summed over every attempt (a training resumed on "
-        "another day counts whole); with more processes than cores they include the wait for a core.",
+        "another day counts whole), each training step at the threads it held; with more processes than cores "
+        "they include the wait for a core.",
     ]
     return "\n".join(out) + "\n"
 

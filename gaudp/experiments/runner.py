@@ -836,6 +836,7 @@ class Runner:
             "preset": self.plan.preset,
             "method": job.method,
             "protocol": protocol,
+            **({"train_set": self.plan.train.overrides} if self.plan.train.overrides else {}),
         }
         atomic_copy(src / "episodes.jsonl", dst / "episodes.jsonl")
         atomic_write_json(dst / "results.json", res)  # last: the cell counts as published from here

@@ -49,6 +49,12 @@ def test_protocols_get_their_own_tables():
     main, _, rest = md.partition("protocol ddpm100")
     assert "97% [0-100] n=100" in main and "n=50" not in main and "40% [0-100] n=100" in main
     assert "24% [0-100] n=50" in rest and "n=100" not in rest.split("### Efficiency")[0]
+    # a probe's recipe ([train] set) is a protocol of its own, even with more episodes than the plain cell
+    probe = _result("gaudp", "none", 0, 200)
+    probe["plan"]["train_set"] = {"image_dropout": 0.3}
+    md = build_tables([_result("gaudp", "none", 97, 100), probe])
+    main, _, rest = md.partition("protocol image_dropout=0.3")
+    assert "97% [0-100] n=100" in main and "n=200" not in main and "0% [0-100] n=200" in rest
 
 
 def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
