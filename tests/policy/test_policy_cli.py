@@ -57,9 +57,12 @@ def test_cli_train_lr_and_warmup_reach_the_run_config(tmp_path):
 
 @pytest.mark.parametrize("arms", [2])
 def test_cli_train_dp3_tiny(tmp_path, arms):
+    """DP3 trains from the CLI for every arm count and reloads as a point-cloud policy of those arms."""
     data = synthetic_store(tmp_path / "store", arms=arms).path
     res = train("dp3", data, tmp_path / "run", steps=2)
     assert res.exit_code == 0, res.output
+    policy, _ = load_policy(tmp_path / "run", kind="dp3")
+    assert policy.cfg.num_arms == arms and policy.cfg.variant.fusion == "points"
 
 
 def test_cli_train_gaudp_with_real_reconstructor(tmp_path):
