@@ -49,9 +49,8 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
         rows = [r for r in MetricsLog(out / "metrics.jsonl").records() if "step_time_s" in r]
         if rows:
             work = {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
-            if all(
-                "threads" in r for r in rows
-            ):  # each step at the threads it ran with (a resume may differ)
+            # each step at the threads it ran with (a resume may differ)
+            if all("threads" in r for r in rows):
                 work["core_s"] = round(sum(r["step_time_s"] * r["threads"] for r in rows), 1)
             return work
     if stage == "eval":

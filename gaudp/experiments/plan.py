@@ -16,6 +16,7 @@ from typing import Any
 
 import tomllib
 
+from gaudp.choices import EXPORT_DTYPES
 from gaudp.config import PRESET_NAMES
 from gaudp.errors import BadInputError
 from gaudp.variants import POLICY_KINDS, variant_named
@@ -32,9 +33,8 @@ class CollectStage:
     workers: int = 1
 
 
-# gaudp.export's dtypes a reconstructor may ship in, restated so reading a plan stays free of torch (a test
-# keeps them within gaudp.export.DTYPES)
-RECON_STORAGES = ("float16", "int8")
+# the export dtypes a reconstructor may ship in: every one but float32 (no smaller than the training's own)
+RECON_STORAGES = tuple(d for d in EXPORT_DTYPES if d != "float32")
 # gaudp.recon.train.RECIPES, restated so reading a plan stays free of torch (a test keeps the two equal)
 RECON_RECIPES = ("paper", "supervised")
 

@@ -499,8 +499,8 @@ class Runner:
         committed lines under results/ and this run's, each at its work over every attempt, which is what a
         fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
         (its episode lengths and failures set its time), for the other stages the same method; the same stage;
-        else the stage's own rough estimate (jobs.STAGES). An evaluation's is scaled to its episode count, a training's or finetune's given
-        --steps to them. The lines are core-seconds, so the estimate is divided by the cores the job holds (an
+        else the stage's own rough estimate (jobs.STAGES). An evaluation's is scaled to its episode count, a
+        training's or finetune's given --steps to them. The lines are core-seconds, so the estimate is divided by the cores the job holds (an
         evaluation's workers, a training's threads): ideal scaling, which a training on two threads misses by
         about a quarter when its alike lines ran on one."""
         j = st.job
@@ -671,19 +671,30 @@ class Runner:
             ):
                 rec = {"id": job.id, "stage": job.stage, "task": job.task, "method": job.method}
                 rec |= {"finished": time.strftime("%Y-%m-%dT%H:%M:%S"), **work_of(job.stage, job.out)}
-                with open(ledger, "a") as fh:
-                    fh.write(json.dumps(rec) + "\n")
+                self._append_ledger(rec)
                 atomic_write_json(marker_path(self.workdir, job.id), {**rec, "protocol": job.protocol})
+
+    def _append_ledger(self, rec: dict) -> Path:
+        """One finished job's line in results/<plan>/ledger.jsonl (its command and protocol stay in its marker)."""
+        self.results.mkdir(parents=True, exist_ok=True)
+        ledger = self.results / "ledger.jsonl"
+        with open(ledger, "a") as fh:
+            fh.write(
+                json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
+            )
+        return ledger
 
     def _commit_leftovers(self) -> None:
         """Commit what a stopped runner published but did not commit (results/<plan>/ is the runner's own)."""
+        if not self.results.is_dir():
+            return
         status = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=all", "--", "."],
-            cwd=self.results if self.results.is_dir() else Path.cwd(),
+            cwd=self.results,
             capture_output=True,
             text=True,
         )
-        if status.returncode != 0 or not self.results.is_dir():
+        if status.returncode != 0:
             return
         top = subprocess.run(
             ["git", "rev-parse", "--show-toplevel"], cwd=self.results, capture_output=True, text=True
@@ -751,14 +762,8 @@ class Runner:
             changed += self._publish_compare(job)
         if job.stage == "reliance":
             changed += self._publish_reliance(job)
-        self.results.mkdir(parents=True, exist_ok=True)
-        ledger = self.results / "ledger.jsonl"
-        with open(ledger, "a") as fh:
-            fh.write(
-                json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
-            )
+        changed.insert(0, self._append_ledger(rec))
         self.history.append({**rec, "plan": self.plan.name})  # this run's measurements inform its estimates
-        changed.insert(0, ledger)
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")

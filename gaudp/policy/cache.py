@@ -7,9 +7,9 @@ determine the feature, so the cache works on any Dataset of window dicts and is 
 
 With `cache_file` the features live on disk beside the run: written there as they are derived and read
 back through a memory map, so they are page cache the kernel can drop and re-read, not process memory
-(ThreeRobotsStackCube-rf's grids are 6.7 GB at float16; two such trainings would not fit a
-23 GB machine's RAM), and a resumed training skips the derivation (minutes for GauDP on the cpu preset). `cache_file`
-(.pt) holds the frame keys, the feature name, shape and dtype; the raw features are in the .bin beside it.
+(ThreeRobotsStackCube-rf's grids are 6.7 GB at float16; two such trainings would not fit a 23 GB machine's
+RAM), and a resumed training skips the derivation (minutes for GauDP on the cpu preset). `cache_file` (.pt)
+holds the frame keys, the feature name, shape and dtype; the raw features are in the .bin beside it.
 The pair is used only when every frame's key is in it, the .bin has exactly the recorded size, and the
 policy, run on a few of the frames now, gives back the stored features (a changed reconstructor or
 dispatch setting fails that check and both files are rebuilt). Under DDP only rank 0 keeps the files; the
