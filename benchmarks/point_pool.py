@@ -4,7 +4,7 @@ plain autograd over every point (gaudp.policy.point_pool), in one run.
 The two take turns for every timed step, so load on a shared machine hits them alike; prints the median step
 of each and their ratio, and the mean number of distinct winning points per cloud. Random clouds (the
 trainer's cached ones are the same shape) at the preset's sizes, batch 32, one thread.
-Goal: DP3 (XYZ+RGB) and 3D Dense Policy steps >= 1.3x faster, DP3 (XYZ) >= 1.8x.
+Goal: DP3 (XYZ+RGB) and 3D Dense Policy steps >= 1.6x faster, DP3 (XYZ) >= 1.8x.
 Usage: .venv/bin/python benchmarks/point_pool.py [--preset cpu] [--methods dp3,dp3/xyzrgb,dense3d] [--repeats 5]
 """
 

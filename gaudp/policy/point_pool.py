@@ -9,6 +9,14 @@ one forward pass without autograd, then runs the network again with autograd on 
 the same values and the same gradients (the winners are `torch.max`'s own, so ties resolve as it resolves
 them). `max_over_points_reference` is the plain form it is tested against.
 
+When the network ends in a bare Linear (DP3's XYZ+RGB encoder: 256 -> 512, no activation after it), half the
+points of a cloud win some channel (241 of 512 at the cpu preset), and that layer is three quarters of the
+network's multiply-adds, so running all of it again on the winners costs much of what the plain form does.
+The last layer is then applied per channel instead: channel c's output is its own weight row dotted with the
+trunk features of its own winning point, so the wide layer runs again on one point per cloud and channel, and
+only the trunk runs again on the winners (benchmarks/point_pool.py: the XYZ+RGB step 1.9x the plain form's,
+against 1.56x when the whole network ran again).
+
 The network must act on each point alone (Linear, LayerNorm, pointwise activations): nothing that mixes
 points, such as BatchNorm, for then a point's features would depend on the others in its batch.
 """
@@ -34,7 +42,8 @@ def _needs_grad(net: nn.Module, points: torch.Tensor) -> bool:
 
 
 def max_over_points(net: nn.Module, points: torch.Tensor) -> torch.Tensor:
-    """points (N, P, D) -> (N, C): `max_over_points_reference`'s values and gradients, autograd on winners only."""
+    """points (N, P, D) -> (N, C): `max_over_points_reference`'s values and gradients (to float rounding),
+    autograd on winners only."""
     if not _needs_grad(net, points):
         return max_over_points_reference(net, points)
     n, p, d = points.shape
@@ -44,5 +53,18 @@ def max_over_points(net: nn.Module, points: torch.Tensor) -> torch.Tensor:
         )  # (N, C): the winning point of each cloud and channel
     flat = winner + torch.arange(n, device=points.device).unsqueeze(1) * p  # (N, C) rows of (N*P, D)
     rows, which = torch.unique(flat, return_inverse=True)  # (M,) winning rows, (N, C) their places in rows
-    feats = net(points.reshape(n * p, d)[rows])  # (M, C), autograd on the M winners only
-    return feats.gather(0, which)  # (N, C): out[i, c] = feats[which[i, c], c]
+    winners = points.reshape(n * p, d)[rows]  # (M, D)
+    trunk, head = _split_linear_head(net)
+    if head is None:
+        feats = net(winners)  # (M, C), autograd on the M winners only
+        return feats.gather(0, which)  # (N, C): out[i, c] = feats[which[i, c], c]
+    h = trunk(winners)[which]  # (N, C, D_h): the trunk features of channel c's winning point
+    return torch.einsum("ncd,cd->nc", h, head.weight) + head.bias  # (N, C): head row c on its own winner
+
+
+def _split_linear_head(net: nn.Module) -> tuple[nn.Module, nn.Linear | None]:
+    """(trunk, last Linear) when `net` is a Sequential ending in a bare Linear with a bias, else (net, None)."""
+    if isinstance(net, nn.Sequential) and len(net) > 1 and isinstance(net[-1], nn.Linear):
+        if net[-1].bias is not None:
+            return net[:-1], net[-1]
+    return net, None

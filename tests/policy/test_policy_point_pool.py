@@ -65,3 +65,22 @@ def test_without_autograd_the_pool_is_the_plain_max_and_leading_dims_pass_throug
         assert torch.equal(max_over_points(net.mlp, points[0]), max_over_points_reference(net.mlp, points[0]))
         assert torch.allclose(out[1, 2], net(points[1, 2:3])[0], atol=1e-6)  # one cloud alone: same features
     assert out.shape == (2, 3, 16)
+
+
+def test_a_bare_linear_head_never_runs_under_autograd():
+    """XYZ+RGB's 512-wide last Linear is applied per channel to its winner: the layer itself runs only in the
+    winner search (no autograd), while the trunk before it runs under autograd on the winners alone."""
+    torch.manual_seed(3)
+    net = PointMLP(6, 16)
+    head, trunk_first = net.mlp[-1], net.mlp[0]
+    assert isinstance(head, torch.nn.Linear)
+    seen: dict[str, list[tuple[bool, int]]] = {"head": [], "trunk": []}
+    head.register_forward_hook(lambda m, i, o: seen["head"].append((torch.is_grad_enabled(), i[0].shape[0])))
+    trunk_first.register_forward_hook(
+        lambda m, i, o: seen["trunk"].append((torch.is_grad_enabled(), i[0].numel() // i[0].shape[-1]))
+    )
+    points = _clouds(4, 300, 6)
+    max_over_points(net.mlp, points)
+    assert seen["head"] and not any(grad for grad, _ in seen["head"])
+    grad_rows = [rows for grad, rows in seen["trunk"] if grad]
+    assert len(grad_rows) == 1 and grad_rows[0] < 4 * 300  # the winners, fewer than every point
