@@ -41,7 +41,13 @@ def test_every_shipped_gaudp_loads_for_its_task():
     from workbench.commands.serve import shipped_policy
 
     shipped = {t: p for t in TASKS if (p := shipped_policy(t)) is not None}
-    assert {"LiftBarrier-rf", "PlaceFood-rf", "TwoRobotsStackCube-rf", "CameraAlignment-rf"} <= set(shipped)
+    assert {
+        "LiftBarrier-rf",
+        "PlaceFood-rf",
+        "TwoRobotsStackCube-rf",
+        "CameraAlignment-rf",
+        "ThreeRobotsStackCube-rf",
+    } <= set(shipped)
     for task, ckpt in shipped.items():
         policy, meta = load_policy(ckpt, task=task, num_arms=TASKS[task].num_arms)
         assert meta["task"] == task and policy.reconstructor is not None
