@@ -15,7 +15,7 @@ network's multiply-adds, so running all of it again on the winners costs much of
 The last layer is then applied per channel instead: channel c's output is its own weight row dotted with the
 trunk features of its own winning point, so the wide layer runs again on one point per cloud and channel, and
 only the trunk runs again on the winners (benchmarks/point_pool.py: the XYZ+RGB step 1.9x the plain form's,
-against 1.56x when the whole network ran again).
+against 1.56x for running the whole network again on the winners).
 
 The network must act on each point alone (Linear, LayerNorm, pointwise activations): nothing that mixes
 points, such as BatchNorm, for then a point's features would depend on the others in its batch.
