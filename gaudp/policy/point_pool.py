@@ -64,7 +64,7 @@ def max_over_points(net: nn.Module, points: torch.Tensor) -> torch.Tensor:
 
 def _split_linear_head(net: nn.Module) -> tuple[nn.Module, nn.Linear | None]:
     """(trunk, last Linear) when `net` is a Sequential ending in a bare Linear with a bias, else (net, None)."""
-    if isinstance(net, nn.Sequential) and len(net) > 1 and isinstance(net[-1], nn.Linear):
-        if net[-1].bias is not None:
-            return net[:-1], net[-1]
+    last = net[-1] if isinstance(net, nn.Sequential) and len(net) > 1 else None
+    if isinstance(last, nn.Linear) and last.bias is not None:
+        return net[:-1], last
     return net, None
