@@ -1,15 +1,18 @@
-"""What storing a GauDP policy's reconstructor as int8 (export --dtype int8) changes, against how it is stored now.
+"""What storing a GauDP policy's reconstructor, or the policy itself, as int8 (export --dtype int8) changes,
+against how it is stored now.
 
-For held-out windows of an episode store: the dispatched Gaussian grids each reconstructor gives (means in
-millimetres, the store's depth quantum; opacity; colour), and the policy's action chunk from each with the
-same starting noise. The baseline, measured in the same run: the same policy and reconstructor as stored
-sampled from two different noises, the spread a rollout already has from one call to the next. Goal: the
-int8 action change is a small fraction (< 0.1x) of that spread. With --other-recon, the action change from
-swapping in another reconstructor altogether is printed too: how much the policy reads its grids at all.
+For held-out windows of an episode store: with --part recon (the default), the dispatched Gaussian grids each
+reconstructor gives (means in millimetres, the store's depth quantum; opacity; colour), and the policy's
+action chunk from each with the same starting noise; with --part policy, the action chunk of the stored
+policy and of its int8 copy, both reading the same reconstructor, from the same noise. The baseline,
+measured in the same run: the policy and reconstructor as stored sampled from two different noises, the
+spread a rollout already has from one call to the next. Goal: the int8 action change is a small fraction
+(< 0.1x) of that spread. With --other-recon, the action change from swapping in another reconstructor
+altogether is printed too: how much the policy reads its grids at all.
 
     .venv/bin/python benchmarks/export_int8.py --policy checkpoints/gaudp_PlaceFood-rf_cpu \\
-        --data HELDOUT_STORE [--windows 16] [--inference-steps 10] [--other-recon CKPT] \\
-        [--out results/efficiency/export_int8_PlaceFood-rf.json]
+        --data HELDOUT_STORE [--part recon|policy] [--windows 16] [--inference-steps 10] \\
+        [--other-recon CKPT] [--out results/efficiency/export_int8_PlaceFood-rf.json]
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 
 from gaudp.errors import BadInputError  # noqa: E402
 from gaudp.evaluate.open_loop import spaced_windows  # noqa: E402
-from gaudp.export import export_recon  # noqa: E402
+from gaudp.export import export_policy, export_recon  # noqa: E402
 from gaudp.policy.checkpoint import (  # noqa: E402
     load_policy,
     read_meta,  # noqa: E402
@@ -54,12 +57,19 @@ def _shown(path) -> str:
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
+def _stored_as(meta: dict) -> str:
+    return (meta.get("exported") or {}).get("dtype", "float32")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument(
         "--policy", required=True, help="a GauDP checkpoint or export (its reconstructor is the A side)"
     )
     ap.add_argument("--data", required=True, help="an episode store of the policy's task (held-out seeds)")
+    ap.add_argument(
+        "--part", choices=("recon", "policy"), default="recon", help="which weights to store as int8"
+    )
     ap.add_argument("--windows", type=int, default=16)
     ap.add_argument("--inference-steps", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
@@ -77,18 +87,23 @@ def main() -> None:
     if recon_path is None or not recon_path.exists():
         raise SystemExit(f"--policy {args.policy}: names no reconstructor on this machine")
     recon_path = recon_ckpt.resolve(recon_path)
-    stored_as = (recon_ckpt.read_meta(recon_path).get("exported") or {}).get("dtype", "float32")
+    part_path = recon_path if args.part == "recon" else ckpt
+    stored_as = _stored_as(recon_ckpt.read_meta(recon_path) if args.part == "recon" else read_meta(ckpt))
     if stored_as == "int8":
-        raise SystemExit(
-            f"--policy {args.policy}: its reconstructor {recon_path} is int8 already; nothing to compare"
-        )
-    with tempfile.TemporaryDirectory() as tmp:
-        int8_dir = export_recon(recon_path, Path(tmp) / "recon_int8", dtype="int8")
-        recon_a = recon_ckpt.load_checkpoint(recon_path).model.eval()
-        recon_b = recon_ckpt.load_checkpoint(int8_dir).model.eval()
-        size_a = (recon_path / "model.safetensors").stat().st_size
-        size_b = (int8_dir / "model.safetensors").stat().st_size
+        raise SystemExit(f"--part {args.part}: {part_path} is int8 already; nothing to compare")
+    recon_a = recon_ckpt.load_checkpoint(recon_path).model.eval()
     policy, _ = load_policy(ckpt, reconstructor=recon_a)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.part == "recon":
+            int8_dir = export_recon(recon_path, Path(tmp) / "recon_int8", dtype="int8")
+            recon_b = recon_ckpt.load_checkpoint(int8_dir).model.eval()
+            policy_b = None
+        else:
+            int8_dir = export_policy(ckpt, Path(tmp) / "policy_int8", dtype="int8", recon=recon_path)
+            recon_b = recon_a
+            policy_b, _ = load_policy(int8_dir, reconstructor=recon_a)
+        size_a = (part_path / "model.safetensors").stat().st_size
+        size_b = (int8_dir / "model.safetensors").stat().st_size
     cfg = policy.cfg
     try:
         _, _, obs = spaced_windows(policy, args.data, args.windows)
@@ -96,34 +111,41 @@ def main() -> None:
         raise SystemExit(f"--windows: {e.detail}") from None
 
     with torch.no_grad():
-        ga, gb = compute_grids(recon_a, obs, cfg), compute_grids(recon_b, obs, cfg)  # (B, To, V, 14, H, W)
-        d = (ga - gb).abs()
-        grid = {
-            "means_mm": _quantiles(d[:, :, :, 0:3].norm(dim=3) * 1000.0),
-            "opacity": _quantiles(d[:, :, :, 3]),
-            "color": _quantiles(d[:, :, :, 11:14]),
-        }
+        grid = None
+        if args.part == "recon":
+            ga, gb = (
+                compute_grids(recon_a, obs, cfg),
+                compute_grids(recon_b, obs, cfg),
+            )  # (B, To, V, 14, H, W)
+            d = (ga - gb).abs()
+            grid = {
+                "means_mm": _quantiles(d[:, :, :, 0:3].norm(dim=3) * 1000.0),
+                "opacity": _quantiles(d[:, :, :, 3]),
+                "color": _quantiles(d[:, :, :, 11:14]),
+            }
 
-        def chunk(recon, seed: int) -> torch.Tensor:
-            policy.set_reconstructor(recon)
+        def chunk(recon, seed: int, pol=policy) -> torch.Tensor:
+            pol.set_reconstructor(recon)
             g = torch.Generator().manual_seed(seed)
-            return policy.predict_chunk(obs, generator=g, num_inference_steps=args.inference_steps)
+            return pol.predict_chunk(obs, generator=g, num_inference_steps=args.inference_steps)
 
-        a0, b0, a1 = chunk(recon_a, 0), chunk(recon_b, 0), chunk(recon_a, 1)
+        a0, a1 = chunk(recon_a, 0), chunk(recon_a, 1)
+        b0 = chunk(recon_b, 0, policy_b or policy)
         other = (
             chunk(recon_ckpt.load_checkpoint(args.other_recon).model.eval(), 0) if args.other_recon else None
         )
     per_window = lambda x: x.abs().flatten(1).amax(1)  # noqa: E731  (B,) largest joint change in the chunk
     int8_change, noise_spread = per_window(a0 - b0), per_window(a0 - a1)
     run = {
+        "part": args.part,
         "policy": _shown(args.policy),
         "recon": _shown(recon_path),
-        "recon_stored_as": stored_as,
+        f"{args.part}_stored_as": stored_as,
         "data": _shown(args.data),
         "windows": args.windows,
         "inference_steps": args.inference_steps,
-        "recon_mb": {stored_as: size_a / 1e6, "int8": size_b / 1e6},
-        "grid_abs_diff": grid,
+        f"{args.part}_mb": {stored_as: size_a / 1e6, "int8": size_b / 1e6},
+        **({"grid_abs_diff": grid} if grid else {}),
         "action_max_abs": {
             "int8_change_median": statistics.median(int8_change.tolist()),
             "other_noise_median": statistics.median(noise_spread.tolist()),
@@ -136,12 +158,13 @@ def main() -> None:
         run["action_max_abs"]["other_noise_median"], 1e-12
     )
     run["action_ratio"] = ratio
-    print(f"reconstructor {size_a / 1e6:.1f} MB {stored_as} -> {size_b / 1e6:.1f} MB int8")
-    for k, v in grid.items():
+    name = "reconstructor" if args.part == "recon" else "policy"
+    print(f"{name} {size_a / 1e6:.1f} MB {stored_as} -> {size_b / 1e6:.1f} MB int8")
+    for k, v in (grid or {}).items():
         print(f"grid |diff| {k:9s} median {v['median']:.4g}  p99 {v['p99']:.4g}  max {v['max']:.4g}")
     print(
-        f"action chunk, largest joint change per window (median of {args.windows}): int8 vs {stored_as} "
-        f"{run['action_max_abs']['int8_change_median']:.4g}, another noise "
+        f"action chunk, largest joint change per window (median of {args.windows}): int8 {name} vs "
+        f"{stored_as} {run['action_max_abs']['int8_change_median']:.4g}, another noise "
         f"{run['action_max_abs']['other_noise_median']:.4g}; ratio {ratio:.3f} (goal < 0.1)"
     )
     if other is not None:
