@@ -1,15 +1,13 @@
-"""Policy test helpers: batches of the right shapes, a tiny real reconstructor and a tiny real DP run."""
+"""Policy test helpers: batches of the right shapes, the real reconstructor at the tiny preset and a tiny real
+DP run."""
 
 from __future__ import annotations
 
-import dataclasses
-import math
-
 import torch
-from torch import nn
 
 from gaudp.policy.config import PolicyConfig
-from gaudp.recon.model import quat_mul
+from gaudp.recon.config import ReconConfig
+from gaudp.recon.model import ReconModel
 from gaudp.types import (
     ACTION,
     OBS_DEPTH,
@@ -17,71 +15,21 @@ from gaudp.types import (
     OBS_RGB,
     OBS_STATE,
     OBS_WORLD_FROM_CAM,
-    Gaussians,
-    rotmat_to_quat,
 )
 
 
-class ConvReconstructor(nn.Module):
-    """A few convs per view plus a cross-view mean: RGB (B, V, 3, H, W), K -> pixel-aligned Gaussians.
-
-    Means lie on each pixel's ray (K^-1 [u, v, 1]) at a predicted depth in the view's own camera frame,
-    then move into view 0's frame by a fixed relative pose per view (a stand-in for the real model's
-    pose head: view v is turned 15 v degrees about y and shifted 0.2 v m), which meta["cam0_from_cam"]
-    reports as the real model does. Real and differentiable, not constant.
-    """
-
-    def __init__(self, hidden: int = 8) -> None:
-        super().__init__()
-        self.enc = nn.Sequential(
-            nn.Conv2d(3, hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(hidden, hidden, 3, padding=1)
-        )
-        self.head = nn.Conv2d(2 * hidden, 1 + 1 + 3 + 4 + 3, 1)
-
-    def forward(self, images: torch.Tensor, K: torch.Tensor) -> Gaussians:
-        b, v, _, h, w = images.shape
-        f = self.enc(images.flatten(0, 1)).unflatten(0, (b, v))
-        f = torch.cat([f, f.mean(dim=1, keepdim=True).expand_as(f)], dim=2)
-        out = self.head(f.flatten(0, 1)).unflatten(0, (b, v)).permute(0, 1, 3, 4, 2)  # (B, V, H, W, 12)
-        depth = 0.5 + torch.nn.functional.softplus(out[..., 0])
-        ys, xs = torch.meshgrid(torch.arange(h) + 0.5, torch.arange(w) + 0.5, indexing="ij")
-        pix = torch.stack([xs, ys, torch.ones_like(xs)], -1).to(images)
-        rays = torch.einsum("bvij,hwj->bvhwi", torch.linalg.inv(K), pix)
-        quats = torch.nn.functional.normalize(out[..., 5:9] + torch.tensor([1.0, 0, 0, 0]), dim=-1)
-        poses = relative_poses(v).to(images).expand(b, v, 4, 4)
-        g = Gaussians(
-            means=rays * depth[..., None],
-            quats=quats,
-            scales=torch.exp(out[..., 2:5] - 5.0),
-            opacities=torch.sigmoid(out[..., 1]),
-            colors=torch.sigmoid(out[..., 9:12]),
-            frame="cam0",
-        )
-        # each view's own-frame Gaussians moved into view 0's frame
-        R, t = poses[..., :3, :3], poses[..., :3, 3]
-        means = torch.einsum("bvij,bvhwj->bvhwi", R, g.means) + t[:, :, None, None]
-        qR = rotmat_to_quat(R)[:, :, None, None].expand_as(g.quats)
-        return dataclasses.replace(
-            g,
-            means=means,
-            quats=quat_mul(qR, g.quats),
-            meta={"cam0_from_cam": poses, "poses_estimated": True},
-        )
-
-
-def relative_poses(v: int) -> torch.Tensor:
-    """(V, 4, 4) cam0_from_cam_v: view v turned 15 v degrees about y and shifted 0.2 v m along x."""
-    out = torch.eye(4).repeat(v, 1, 1)
-    for i in range(v):
-        a = math.radians(15.0 * i)
-        out[i, 0, 0], out[i, 0, 2], out[i, 2, 0], out[i, 2, 2] = (
-            math.cos(a),
-            math.sin(a),
-            -math.sin(a),
-            math.cos(a),
-        )
-        out[i, 0, 3] = 0.2 * i
-    return out
+def tiny_reconstructor(seed: int = 0, image_size: tuple[int, int] | None = None) -> ReconModel:
+    """The real reconstructor at the tiny preset (its input is the tiny policy's 32 x 40 image unless
+    `image_size` says otherwise), randomly initialised from `seed`, in eval mode. Its pose head's last layer starts at zero, so every other view's
+    pose is that layer's bias: set here to a turn of about 17 degrees about the optical axis and a 30 cm shift,
+    so view 0's frame and each agent's own frame differ by a pose the model reports in meta["cam0_from_cam"]."""
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        size = {} if image_size is None else {"image_height": image_size[0], "image_width": image_size[1]}
+        model = ReconModel(ReconConfig(**size)).eval()
+    with torch.no_grad():
+        model.pose_head.mlp[-1].bias.copy_(torch.tensor([0.0, 0.3, 0, 0, 1, 0, 0.3, 0, 0.05]))
+    return model
 
 
 def make_batch(

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 
@@ -11,7 +9,7 @@ from gaudp.errors import BadInputError
 from gaudp.policy import dispatch, make_policy_config, reconstruct_grids
 from gaudp.policy.dispatch import GRID_CHANNEL_NAMES
 from gaudp.types import OBS_K, OBS_RGB, Gaussians
-from tests.helpers.policy import ConvReconstructor, make_batch, relative_poses
+from tests.helpers.policy import make_batch, tiny_reconstructor
 
 
 def _tagged(b=2, v=3, h=4, w=5) -> Gaussians:
@@ -60,11 +58,10 @@ def test_agent_frame_cells_reproject_onto_their_own_pixels():
     cfg = make_policy_config("gaudp", "tiny", 3)
     batch = make_batch(cfg, 2)
     imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
-    grids = reconstruct_grids(ConvReconstructor(), imgs, K, cfg.image_size)  # the default: agent frame
+    grids = reconstruct_grids(tiny_reconstructor(), imgs, K, cfg.image_size)  # the default: agent frame
     err = _pixel_error(grids, K)
     for i in range(3):
-        assert err[:, i].median() <= 1.0, (i, err[:, i].median())
-        assert err[:, i].max() < 1e-2  # on the ray by construction, up to float32 rounding
+        assert err[:, i].max() <= 1e-3, (i, err[:, i].max())  # on its own pixel's ray, to float32 rounding
 
 
 def test_unify_coords_keeps_agent0_and_puts_every_other_agent_in_frame0():
@@ -72,7 +69,7 @@ def test_unify_coords_keeps_agent0_and_puts_every_other_agent_in_frame0():
     assert cfg.variant.frame == "cam0"
     batch = make_batch(cfg, 2)
     imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
-    recon = ConvReconstructor()
+    recon = tiny_reconstructor()
     unified = reconstruct_grids(recon, imgs, K, cfg.image_size, cfg.variant.frame)
     agent = reconstruct_grids(recon, imgs, K, cfg.image_size, "agent")
     with torch.no_grad():
@@ -80,10 +77,12 @@ def test_unify_coords_keeps_agent0_and_puts_every_other_agent_in_frame0():
     assert torch.equal(unified[:, 0], agent[:, 0])
     for i in (1, 2):
         assert torch.allclose(unified[:, i, 0:3].permute(0, 2, 3, 1), field.means[:, i])
-        # the same Gaussians in frame i: cam0 = R_i x + t_i, shapes and colours untouched
-        T = relative_poses(3)[i]
+        # the same Gaussians in frame i: cam0 = R_i x + t_i with the pose the model reports, shapes and
+        # colours untouched
+        T = field.meta["cam0_from_cam"][:, i]  # (B, 4, 4)
         x = agent[:, i, 0:3].permute(0, 2, 3, 1)
-        assert torch.allclose(x @ T[:3, :3].T + T[:3, 3], field.means[:, i], atol=1e-5)
+        moved = torch.einsum("bij,bhwj->bhwi", T[:, :3, :3], x) + T[:, None, None, :3, 3]
+        assert torch.allclose(moved, field.means[:, i], atol=1e-5)
         assert torch.equal(unified[:, i, 3:7], agent[:, i, 3:7])
         assert torch.equal(unified[:, i, 11:14], agent[:, i, 11:14])
         assert _pixel_error(unified, K)[:, i].median() > 1.0  # frame 0 is not agent i's own
@@ -98,29 +97,9 @@ def test_agent_frame_needs_a_pose_estimate():
         dispatch(g, "world")
 
 
-def test_real_reconstructor_dispatch_reprojects_per_agent():
-    from gaudp.recon.config import ReconConfig
-    from gaudp.recon.model import ReconModel
-
-    torch.manual_seed(0)
-    model = ReconModel(ReconConfig()).eval()  # the tiny preset
-    with torch.no_grad():  # a pose head far from the identity, so frame 0 and frame i differ
-        model.pose_head.mlp[-1].bias.copy_(torch.tensor([0.0, 0.3, 0, 0, 1, 0, 0.3, 0, 0.05]))
-    cfg = make_policy_config("gaudp", "tiny", 2)
-    h, w = model.cfg.image_height, model.cfg.image_width
-    batch = make_batch(dataclasses.replace(cfg, image_height=h, image_width=w), 1)
-    imgs, K = batch[OBS_RGB][:, 0], batch[OBS_K][:, 0]
-    agent = reconstruct_grids(model, imgs, K, (h, w), "agent")
-    unified = reconstruct_grids(model, imgs, K, (h, w), "cam0")
-    assert _pixel_error(agent, K).max() <= 1e-3  # every cell on its own pixel's ray, to float32 rounding
-    assert _pixel_error(unified, K)[:, 1].median() > 1.0
-
-
 def test_reconstruct_grids_resizes_to_recon_input():
-    class Sized(ConvReconstructor):
-        input_size = (16, 20)
-
+    recon = tiny_reconstructor(image_size=(16, 24))  # fed at its own size, its grids back at the policy's
     cfg = make_policy_config("gaudp", "tiny", 2)
     batch = make_batch(cfg, 1)
-    grids = reconstruct_grids(Sized(), batch[OBS_RGB][:, 0], batch[OBS_K][:, 0], cfg.image_size)
+    grids = reconstruct_grids(recon, batch[OBS_RGB][:, 0], batch[OBS_K][:, 0], cfg.image_size)
     assert grids.shape == (1, 2, 14, *cfg.image_size)

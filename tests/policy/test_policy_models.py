@@ -9,7 +9,7 @@ from gaudp.errors import BadInputError
 from gaudp.policy import ABLATIONS, GRIDS, build_policy, count_parameters, get_variant, make_policy_config
 from gaudp.policy.config import GAUSSIAN_CHANNELS
 from gaudp.policy.unet1d import ConditionalUnet1D
-from tests.helpers.policy import ConvReconstructor, make_batch
+from tests.helpers.policy import make_batch, tiny_reconstructor
 
 VARIANTS = [(kind, abl) for kind, abls in ABLATIONS.items() for abl in abls]
 # over 5 s each to overfit on the 2-core CPU machine (the slow tier runs them): every GauDP variant, DP local
@@ -18,7 +18,7 @@ SLOW_TO_OVERFIT = {(k, a) for k, a in VARIANTS if k == "gaudp"} | {("dp", "local
 
 def _policy(kind: str, abl: str, arms: int = 2, preset: str = "tiny"):
     cfg = make_policy_config(kind, preset, arms, abl)
-    return build_policy(cfg, ConvReconstructor() if kind == "gaudp" else None), cfg
+    return build_policy(cfg, tiny_reconstructor() if kind == "gaudp" else None), cfg
 
 
 @pytest.mark.parametrize("arms,expected", [(2, 130_087_440), (3, 163_642_456), (4, 197_197_472)])
@@ -242,7 +242,7 @@ def test_no_image_ignores_rgb_when_the_grids_are_fixed():
 
 def test_no_gaussian_never_calls_the_reconstructor():
     policy, cfg, batch = _fitted("gaudp", "no_gaussian")
-    recon = ConvReconstructor()
+    recon = tiny_reconstructor()
     calls = []
     recon.register_forward_hook(lambda *_: calls.append(1))
     policy.set_reconstructor(recon)
@@ -291,7 +291,7 @@ def test_every_variant_builds_what_its_method_is():
     assert sorted(BUILT) == sorted(VARIANTS)  # a new variant gets its row here
     for (kind, abl), (mode, gaussians, image, colour, local) in BUILT.items():
         cfg = make_policy_config(kind, "tiny", 2, abl)
-        policy = build_policy(cfg, ConvReconstructor() if gaussians else None)
+        policy = build_policy(cfg, tiny_reconstructor() if gaussians else None)
         assert hasattr(policy, "arms") == local, (kind, abl)
         enc = policy.arms[0].encoder if local else policy.encoder
         assert getattr(enc, "mode", "points") == mode, (kind, abl)
@@ -311,7 +311,7 @@ def test_image_dropout_blanks_whole_views_in_training_only():
 
     torch.manual_seed(0)
     cfg = dataclasses.replace(make_policy_config("gaudp", "tiny", 2), image_dropout=0.5)
-    policy = build_policy(cfg, ConvReconstructor())
+    policy = build_policy(cfg, tiny_reconstructor())
     batch = make_batch(cfg, 6)
     policy.fit_normalizer([batch])
     policy.train()

@@ -19,7 +19,7 @@ from gaudp.policy import build_policy, make_policy_config
 from gaudp.policy.checkpoint import load_policy, resolve_checkpoint
 from gaudp.policy.trainer import TrainConfig, TrainingDivergedError, train
 from gaudp.types import OBS_STATE
-from tests.helpers.policy import ConvReconstructor, make_batch
+from tests.helpers.policy import make_batch, tiny_reconstructor
 
 
 class ListDataset(torch.utils.data.Dataset):
@@ -37,7 +37,7 @@ class ListDataset(torch.utils.data.Dataset):
 def _setup(kind="dp", seed=0):
     torch.manual_seed(seed)
     cfg = make_policy_config(kind, "tiny", 2)
-    policy = build_policy(cfg, ConvReconstructor() if kind == "gaudp" else None)
+    policy = build_policy(cfg, tiny_reconstructor() if kind == "gaudp" else None)
     tcfg = dataclasses.replace(
         preset(TrainConfig, "tiny"), max_steps=8, checkpoint_every=4, keep_checkpoints=3
     )
@@ -90,7 +90,7 @@ def test_train_writes_run_dir_and_loads_back(tmp_path):
         assert key in meta
     assert not any(k.startswith("reconstructor.") for k in load_file(res.checkpoint / "model.safetensors"))
     loaded, _ = load_policy(
-        run, reconstructor=ConvReconstructor(), task="LiftBarrier-rf", num_arms=2, kind="gaudp"
+        run, reconstructor=tiny_reconstructor(), task="LiftBarrier-rf", num_arms=2, kind="gaudp"
     )
     ema = load_file(res.checkpoint / "ema.safetensors")
     params = dict(loaded.named_parameters())
@@ -251,8 +251,7 @@ def test_derived_input_cache_file_is_reused_and_rebuilt_when_stale(tmp_path):
     again.features[-1].add_(1.0)
     assert bin_file.read_bytes() == on_disk
 
-    with torch.no_grad():  # another reconstructor: the stored grids no longer match it
-        next(policy.reconstructor.parameters()).add_(0.5)
+    policy.set_reconstructor(tiny_reconstructor(seed=1))  # another one: the stored grids no longer match it
     calls.clear()
     stale = DerivedInputCache(data, policy, dtype=torch.float32, cache_file=path)
     assert sum(calls) == 2 + num_frames
