@@ -69,6 +69,17 @@ class Job:
         if self.stage not in STAGES:
             raise ValueError(f"job {self.id}: stage {self.stage!r} is not one of {', '.join(STAGES)}")
 
+    @property
+    def workers(self) -> int:
+        """The worker processes its command starts (--workers; 1 without)."""
+        return int(self.argv[self.argv.index("--workers") + 1]) if "--workers" in self.argv else 1
+
+    @property
+    def cores(self) -> int:
+        """The cores it holds: an evaluation's worker processes share its episodes, a training's threads its
+        steps."""
+        return max(self.threads, self.workers)
+
 
 def spread_over_cores(job: Job, cores: int) -> Job:
     """The job with `cores` cores to use: torch threads for a training or a reconstructor finetune, worker

@@ -22,6 +22,7 @@ from __future__ import annotations
 import fcntl
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -30,10 +31,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
+from gaudp.experiments.engines import make_engine, usable_cores
 from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, spread_over_cores
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledger_lines, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
-from gaudp.io import atomic_copy, atomic_write_json, die_with_parent
+from gaudp.experiments.progress import job_progress
+from gaudp.io import atomic_copy, atomic_write_json
 
 
 def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[str]) -> None:
@@ -95,211 +98,6 @@ def try_lock(path: Path) -> int | None:
 
 def log_path(workdir: Path, job_id: str) -> Path:
     return workdir / "logs" / (job_id.replace("/", "__") + ".log")
-
-
-CLI_MODULE = "workbench.cli"  # the gaudp-workbench command's module (pyproject.toml [project.scripts])
-
-
-def cli_command(argv: list[str]) -> list[str]:
-    """The subprocess command for gaudp-workbench arguments: this interpreter running the CLI's module, so the
-    same install runs it and a checkout on sys.path (a worktree run from its own folder) runs its own code,
-    where the installed console script would run the install's. The library starts the command as a process;
-    it never imports the UI."""
-    return [sys.executable, "-m", CLI_MODULE, *argv]
-
-
-# ---------------------------------------------------------------------------------------------- engines
-
-
-class LocalEngine:
-    """The embedded default: one child process per job on this machine, with the job's torch threads."""
-
-    name = "local"
-
-    def start(self, job: Job, log: Path):
-        log.parent.mkdir(parents=True, exist_ok=True)
-        env = {**os.environ, "OMP_NUM_THREADS": str(job.threads), "MKL_NUM_THREADS": str(job.threads)}
-        fh = open(log, "ab")
-        fh.write(f"\n$ gaudp-workbench {' '.join(job.argv)}\n".encode())
-        fh.flush()
-        proc = subprocess.Popen(
-            cli_command(job.argv),
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            env=env,
-            preexec_fn=die_with_parent,
-            start_new_session=False,
-        )
-        fh.close()
-        return proc
-
-    def poll(self, handle) -> tuple[int, float] | None:
-        """None while running, else (exit code, CPU seconds of the child)."""
-        pid, status, usage = os.wait4(handle.pid, os.WNOHANG)
-        if pid == 0:
-            return None
-        handle.returncode = os.waitstatus_to_exitcode(status)
-        return handle.returncode, usage.ru_utime + usage.ru_stime
-
-    def stop(self, handle) -> None:
-        if handle.returncode is None:
-            handle.kill()
-            handle.wait()
-
-
-def _run_in_worker(argv: list[str], log: str, threads: int = 1) -> tuple[int, float]:
-    """What a submitit worker executes: the job's command, its exit code and CPU seconds."""
-    import resource
-
-    Path(log).parent.mkdir(parents=True, exist_ok=True)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    with open(log, "ab") as fh:
-        rc = subprocess.call(cli_command(argv), stdout=fh, stderr=subprocess.STDOUT, env=env)
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return rc, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-
-
-class SubmititEngine:
-    """Cells on a cluster through submitit (SLURM when `sbatch` is present, else its local executor): the
-    same plan and markers, another engine's scheduler. `parameters` go to update_parameters (partition,
-    timeout_min, cpus_per_task, ...)."""
-
-    name = "submitit"
-
-    def __init__(self, folder: Path, cluster: str | None = None, parameters: dict | None = None) -> None:
-        try:
-            import submitit
-        except ImportError as e:
-            raise BadInputError("submitit: the submitit package is not installed", field="engine") from e
-        self.executor = submitit.AutoExecutor(folder=str(folder), cluster=cluster)
-        self.executor.update_parameters(**{"timeout_min": 24 * 60, "cpus_per_task": 1, **(parameters or {})})
-
-    def start(self, job: Job, log: Path):
-        self.executor.update_parameters(cpus_per_task=_cores(job))
-        return self.executor.submit(_run_in_worker, job.argv, str(log), job.threads)
-
-    def poll(self, handle) -> tuple[int, float] | None:
-        if not handle.done():
-            return None
-        try:
-            return handle.result()
-        except Exception:  # the worker itself died: count it as a failed job, its log says why
-            return 1, 0.0
-
-    def stop(self, handle) -> None:
-        handle.cancel()
-
-
-def _workers(job: Job) -> int:
-    return int(job.argv[job.argv.index("--workers") + 1]) if "--workers" in job.argv else 1
-
-
-def _cores(job: Job) -> int:
-    """The cores a job holds: an evaluation's worker processes share its episodes, a training's threads its
-    steps."""
-    return max(job.threads, _workers(job))
-
-
-@dataclass
-class JobProgress:
-    done: int  # training steps or evaluation episodes finished
-    total: int
-    left_s: float  # wall seconds still to run, at the median time of the last steps or episodes
-    successes: int | None = None  # an evaluation's so far
-
-    def note(self, unit: str) -> str:
-        wins = f", {self.successes} successes" if self.successes is not None else ""
-        return f"{unit} {self.done:,}/{self.total:,}{wins}"
-
-
-def _median(xs: list[float]) -> float:
-    xs = sorted(xs)
-    return xs[len(xs) // 2]
-
-
-def train_progress(
-    out: str | os.PathLike, recent: int = 50, since: float | None = None
-) -> JobProgress | None:
-    """How far a training run in `out` is, from its config.json (the run's length) and the last lines of its
-    metrics.jsonl (one per logged step, with its step time); None before it has logged a step. With `since` (a
-    time.time()), a metrics file last written before then is an earlier attempt's, which a run restarted from
-    its start is about to overwrite, so it says nothing yet."""
-    out = Path(out)
-    config, metrics = out / "config.json", out / "metrics.jsonl"
-    if not (config.exists() and metrics.exists()):
-        return None
-    if since is not None and metrics.stat().st_mtime < since:
-        return None
-    try:
-        steps = int(json.loads(config.read_text())["train"]["steps"])
-        if steps <= 0 and (out / "summary.json").exists():  # a run sized in epochs: its summary has the steps
-            steps = int(json.loads((out / "summary.json").read_text()).get("max_steps") or 0)
-        with open(metrics, "rb") as fh:
-            start = max(0, fh.seek(0, os.SEEK_END) - 200 * recent)
-            fh.seek(start)
-            tail = fh.read().decode(errors="replace").splitlines()[1 if start else 0 :]
-    except (OSError, ValueError, KeyError):
-        return None
-    lines = []
-    for t in tail[-recent:]:
-        try:
-            lines.append(json.loads(t))
-        except ValueError:
-            continue  # a line cut by a kill or still being written
-    lines = [x for x in lines if isinstance(x, dict) and "step" in x]
-    times = [float(x["step_time_s"]) for x in lines if "step_time_s" in x]
-    if not times or steps <= 0:
-        return None
-    step = int(lines[-1]["step"])
-    return JobProgress(step, steps, max(0, steps - step) * _median(times))
-
-
-def eval_progress(job: Job) -> JobProgress | None:
-    """How far an evaluation is, from the episodes its episodes.jsonl holds (one line per finished seed) over
-    the episodes it runs, its workers sharing what is left; None before its first episode."""
-    from gaudp.evaluate.eval import read_results
-
-    rows, _ = read_results(Path(job.out) / "episodes.jsonl")
-    times = [float(r["wall_s"]) for r in rows if "wall_s" in r]
-    total = int(job.protocol.get("episodes") or 0)
-    if not times or not total:
-        return None
-    left = max(0, total - len(rows)) * _median(times) / _workers(job)
-    return JobProgress(len(rows), total, left, successes=sum(bool(r.get("success")) for r in rows))
-
-
-def job_progress(job: Job, since: float | None = None) -> JobProgress | None:
-    """A running training's or evaluation's progress from its own files (None for other stages); `since` is
-    when the job started (see train_progress; an evaluation's earlier episodes stay: it resumes them)."""
-    if job.stage == "train":
-        return train_progress(job.out, since=since)
-    if job.stage == "eval":
-        return eval_progress(job)
-    return None
-
-
-def usable_cores() -> int:
-    """The cores this process may run on (its CPU affinity: a SLURM allocation or taskset), not the host's."""
-    try:
-        return len(os.sched_getaffinity(0)) or 1
-    except AttributeError:  # no affinity call on this platform
-        return os.cpu_count() or 1
-
-
-# engine name -> submitit's cluster (None: the local engine; "": submitit picks SLURM when sbatch is there)
-ENGINES: dict[str, str | None] = {"local": None, "submitit": "", "submitit-local": "local", "slurm": "slurm"}
-
-
-def make_engine(name: str, workdir: Path):
-    if name not in ENGINES:
-        raise BadInputError(f"{name!r} is not one of {', '.join(ENGINES)}", field="engine")
-    if ENGINES[name] is None:
-        return LocalEngine()
-    return SubmititEngine(workdir / "submitit", ENGINES[name] or None)
-
-
-# ---------------------------------------------------------------------------------------------- runner
 
 
 class Runner:
@@ -533,8 +331,8 @@ class Runner:
         for seconds in tiers:
             seconds = [x for x in seconds if x > 0]
             if seconds:
-                return _median(seconds) / _cores(j)
-        return STAGES[j.stage].estimate_s / _cores(j)
+                return statistics.median_high(seconds) / j.cores
+        return STAGES[j.stage].estimate_s / j.cores
 
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where

@@ -565,7 +565,7 @@ def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
 def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     """The live view and the ETA read a training's progress from its own files: a real tiny run, then the same
     run as a killed one leaves it (its metrics cut after step 2 of 6)."""
-    from gaudp.experiments.runner import train_progress
+    from gaudp.experiments.progress import train_progress
     from tests.helpers.policy import tiny_dp
     from tests.helpers.store import synthetic_store
 
@@ -594,7 +594,7 @@ def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_pat
     """An evaluation's progress is read from its episodes.jsonl: the committed TwoRobotsStackCube-rf DP cell
     (15 of 100), whole and as a run cut after 40 episodes with a torn line, its workers sharing the rest."""
     from gaudp.experiments.jobs import Job
-    from gaudp.experiments.runner import job_progress
+    from gaudp.experiments.progress import job_progress
 
     cell = ROOT / "results" / "cpu-main" / "TwoRobotsStackCube-rf" / "dp" / "episodes.jsonl"
     out = tmp_path / "eval"

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from gaudp.experiments.runner import ENGINES
+from gaudp.experiments.engines import ENGINES
 
 
 def _fmt_s(s: float) -> str:
@@ -18,7 +18,7 @@ def _fmt_s(s: float) -> str:
 
 def _progress_note(state) -> str:
     """'step 1,200/8,000, 41m10s left' for a running training, 'episode 37/100, 12 successes, ...' for an eval."""
-    from gaudp.experiments.runner import job_progress
+    from gaudp.experiments.progress import job_progress
 
     pr = job_progress(state.job, since=state.started)
     unit = "step" if state.job.stage == "train" else "episode"
