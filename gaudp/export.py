@@ -141,6 +141,8 @@ def export_policy(
         meta["recon"] = {
             **(meta.get("recon") or {}),
             "path": rel,
-            "trained_with": (meta.get("recon") or {}).get("path"),
+            # a training's recon path, or an export's own record of it when an export is exported again
+            "trained_with": (meta.get("recon") or {}).get("trained_with")
+            or (meta.get("recon") or {}).get("path"),
         }
     return save_checkpoint(out, policy, meta, tensors=compact(policy_state(policy), dtype))

@@ -81,6 +81,13 @@ def test_export_gaudp_pair_moves_together(tmp_path):
     shutil.rmtree(tmp_path / "recon_run")  # the original reconstructor is gone; the shipped one is used
     policy, meta = load_policy(moved / "gaudp")
     assert meta["recon"]["path"] == "../recon" and policy.reconstructor is not None
+    assert meta["recon"]["trained_with"] == str(recon)
+    # an export exported again (say as int8) still names the reconstructor the policy was trained with
+    again = invoke(
+        ["export", str(moved / "gaudp"), "--out", str(moved / "gaudp8"), "--recon", str(moved / "recon")]
+    )
+    assert again.exit_code == 0, again.output
+    assert load_policy(moved / "gaudp8")[1]["recon"]["trained_with"] == str(recon)
     torch.manual_seed(0)
     pa = _predict(load_policy(run, reconstructor=ReconModel(preset(ReconConfig, "tiny")))[0])
     pb = _predict(policy)
