@@ -18,7 +18,6 @@ altogether is printed too: how much the policy reads its grids at all.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -29,6 +28,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks._report import repo_path, write_report  # noqa: E402
 from gaudp.errors import BadInputError  # noqa: E402
 from gaudp.evaluate.open_loop import spaced_windows  # noqa: E402
 from gaudp.export import export_policy, export_recon  # noqa: E402
@@ -49,12 +49,6 @@ def _quantiles(x: torch.Tensor) -> dict:
         torch.tensor([0.5, 0.99], dtype=torch.float64),
     )
     return {"median": float(q[0]), "p99": float(q[1]), "max": float(x.max())}
-
-
-def _shown(path) -> str:
-    """A path as the JSON records it: relative to the repository where it lies inside it."""
-    p = Path(path).resolve()
-    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
 def _stored_as(meta: dict) -> str:
@@ -138,10 +132,10 @@ def main() -> None:
     int8_change, noise_spread = per_window(a0 - b0), per_window(a0 - a1)
     run = {
         "part": args.part,
-        "policy": _shown(args.policy),
-        "recon": _shown(recon_path),
+        "policy": repo_path(args.policy),
+        "recon": repo_path(recon_path),
         f"{args.part}_stored_as": stored_as,
-        "data": _shown(args.data),
+        "data": repo_path(args.data),
         "windows": args.windows,
         "inference_steps": args.inference_steps,
         f"{args.part}_mb": {stored_as: size_a / 1e6, "int8": size_b / 1e6},
@@ -152,7 +146,7 @@ def main() -> None:
         },
     }
     if other is not None:
-        run["action_max_abs"]["other_recon"] = _shown(args.other_recon)
+        run["action_max_abs"]["other_recon"] = repo_path(args.other_recon)
         run["action_max_abs"]["other_recon_median"] = statistics.median(per_window(a0 - other).tolist())
     ratio = run["action_max_abs"]["int8_change_median"] / max(
         run["action_max_abs"]["other_noise_median"], 1e-12
@@ -171,9 +165,7 @@ def main() -> None:
         print(
             f"  another reconstructor ({args.other_recon}): {run['action_max_abs']['other_recon_median']:.4g}"
         )
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(run, indent=2) + "\n")
+    write_report(args.out, run)
 
 
 if __name__ == "__main__":

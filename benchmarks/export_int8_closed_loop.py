@@ -16,7 +16,6 @@ runs of one policy part ways in a few episodes). Both evaluations resume in --wo
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks._report import repo_path, write_report  # noqa: E402
 from gaudp.evaluate.eval import EvalConfig, evaluate, read_results  # noqa: E402
 from gaudp.evaluate.stats import wilson_interval  # noqa: E402
 from gaudp.export import export_policy  # noqa: E402
@@ -53,11 +53,6 @@ def _summary(eps: dict[int, dict]) -> dict:
     k, n = sum(bool(r["success"]) for r in eps.values()), len(eps)
     lo, hi = wilson_interval(k, n)
     return {"successes": k, "episodes": n, "wilson95": [round(lo, 4), round(hi, 4)]}
-
-
-def _shown(path) -> str:
-    p = Path(path).resolve()
-    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
 def main() -> None:
@@ -102,7 +97,7 @@ def main() -> None:
         evaluate(cfg, work / f"eval_{name}", ckpt=policy, recon=recon, train_data=args.train_data)
         runs[name] = _episodes(work / f"eval_{name}" / "episodes.jsonl")
     run = {
-        "policy": _shown(args.policy),
+        "policy": repo_path(args.policy),
         "task": args.task,
         "protocol": {
             "episodes": args.episodes,
@@ -120,7 +115,7 @@ def main() -> None:
     }
     if args.reference:
         ref = _episodes(Path(args.reference))
-        run["reference"] = {"episodes": _shown(args.reference), **_summary(ref)}
+        run["reference"] = {"episodes": repo_path(args.reference), **_summary(ref)}
         run[f"reference_vs_{stored_as}_rerun"] = _paired(ref, runs[stored_as])
     for key in [k for k in run if k.endswith(("_vs_int8", "_rerun"))]:
         p = run[key]
@@ -134,9 +129,7 @@ def main() -> None:
         print(
             f"{name}: {s['successes']}/{s['episodes']} [{100 * s['wilson95'][0]:.1f}, {100 * s['wilson95'][1]:.1f}]"
         )
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(run, indent=2) + "\n")
+    write_report(args.out, run)
 
 
 if __name__ == "__main__":

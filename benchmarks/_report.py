@@ -1,0 +1,23 @@
+"""What the benchmarks that write a JSON report share: paths as the report records them, and the write."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from gaudp.io import atomic_write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_path(path: str | os.PathLike) -> str:
+    """A path as a report records it: relative to the repository where it lies inside it."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
+
+
+def write_report(path: str | os.PathLike | None, report: dict) -> None:
+    """The report as JSON at `path` (its folder made), written atomically; nothing without a path."""
+    if path:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(path, report)
