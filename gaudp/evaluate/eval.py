@@ -335,7 +335,9 @@ def _append(path: Path, row: dict) -> None:
 # ---------------------------------------------------------------------------------------------- workers
 
 
-def episode_row(record: EpisodeRecord, wall_s: float, files: list[str]) -> dict:
+def episode_row(record: EpisodeRecord, wall_s: float, files: list[str], cpu_s: float | None = None) -> dict:
+    """One episodes.jsonl line. cpu_s: CPU seconds the episode's process used (simulation, rendering, policy),
+    the compute ledger's measure; wall_s also counts any wait for a busy core."""
     m = record.meta
     fail = record.steps[-1].info.get("failure") if record.steps and not record.success else None
     return {
@@ -346,6 +348,7 @@ def episode_row(record: EpisodeRecord, wall_s: float, files: list[str]) -> dict:
         "policy_calls": int(m.get("policy_calls", 0)),
         "policy_time_s": float(sum(m.get("policy_latency_s") or [])),
         "wall_s": float(wall_s),
+        **({"cpu_s": round(float(cpu_s), 3)} if cpu_s is not None else {}),
         "timings": {k: round(float(v), 4) for k, v in m.get("timings", {}).items()},
         "failure": fail,
         "records": files,
@@ -387,13 +390,13 @@ def _run_seeds_inner(cfg, out, source_spec, seeds, record_writer, profile, bar) 
     path = out / EPISODES_FILE
     n = 0
     for seed in seeds:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rec = rollout(env, source, seed, rcfg, perturb)
         files: list[str] = []
         want = cfg.record == "all" or (cfg.record == "failures" and not rec.success)
         if want and record_writer is not None:
             files = [str(p) for p in record_writer(rec, out / "records" / f"{cfg.task}_seed{seed}")]
-        _append(path, episode_row(rec, time.perf_counter() - t0, files))
+        _append(path, episode_row(rec, time.perf_counter() - t0, files, time.process_time() - c0))
         n += 1
         if bar is not None:
             bar.update(1)

@@ -2,15 +2,15 @@
 
 A job's wall and CPU seconds count only its last attempt: a training killed at a machine's end and resumed
 on the next one restarts those clocks. Its own records do not: a training's metrics.jsonl holds one line
-per optimisation step with that step's time (cut back to the checkpoint on resume, so a redone step counts
-once), an evaluation's episodes.jsonl one line per episode with its wall time. `work_of` sums those, so
-the ledger's `work_s` is the job's time over every attempt. An evaluation's is the sum of its episodes'
-times, whichever worker ran them: seconds one core was held. A training's or finetune's is the wall time of
-its steps, each holding the job's threads (`reproduce --cores-per-job`): its core-seconds (`core_s`) sum each
-step's time times the threads that step ran with, which its metrics record (a training resumed on another
-number of cores counts each part at its own); a line from before steps recorded their threads takes the
-job's. They are wall time, so a machine shared with more processes than cores inflates them (a single
-attempt's `cpu_s` beside its `wall_s` shows by how much).
+per optimisation step with that step's wall and CPU time (cut back to the checkpoint on resume, so a redone
+step counts once), an evaluation's episodes.jsonl one line per episode with its wall and CPU time. `work_of`
+sums those, so the ledger's `work_s` is the job's wall time over every attempt and its `core_s` the CPU
+seconds its steps or episodes used (`core_measure` "cpu"): the core-hours, which a wait for a busy core does
+not inflate. Records from before steps and episodes kept their CPU time count wall time instead: a
+training's steps each times the threads it ran with (`reproduce --cores-per-job`; a line from before steps
+recorded their threads takes the job's), an evaluation's episodes once (seconds one core was held); on a
+machine shared with more processes than cores those overstate the compute (a single attempt's `cpu_s`
+beside its `wall_s` shows by how much).
 """
 
 from __future__ import annotations
@@ -49,8 +49,10 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
         rows = [r for r in MetricsLog(out / "metrics.jsonl").records() if "step_time_s" in r]
         if rows:
             work = {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
-            # each step at the threads it ran with (a resume may differ)
-            if all("threads" in r for r in rows):
+            if all("step_cpu_s" in r for r in rows):  # the CPU each step used
+                work["core_s"] = round(sum(r["step_cpu_s"] for r in rows), 1)
+                work["core_measure"] = "cpu"
+            elif all("threads" in r for r in rows):  # each step's wall time at the threads it ran with
                 work["core_s"] = round(sum(r["step_time_s"] * r["threads"] for r in rows), 1)
             return work
     if stage == "eval":
@@ -58,12 +60,16 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
         if eps:
             ok = [e["wall_s"] for e in eps if e.get("success")]
             bad = [e["wall_s"] for e in eps if not e.get("success")]
-            return {
+            work = {
                 "episodes": len(eps),
                 "work_s": round(sum(ok) + sum(bad), 1),
                 "success_s": round(sum(ok), 1),
                 "failure_s": round(sum(bad), 1),
             }
+            if all("cpu_s" in e for e in eps):  # the CPU each episode used
+                work["core_s"] = round(sum(float(e["cpu_s"]) for e in eps), 1)
+                work["core_measure"] = "cpu"
+            return work
     return {}
 
 
@@ -126,9 +132,13 @@ def threads_of(line: dict) -> int:
 
 
 def core_seconds(line: dict) -> float:
-    """A ledger line's compute: its work over every attempt where the job records one (a training's steps, each
-    times the threads it ran with, else times the line's threads), else the CPU time of its last attempt
-    (collect, export), never less than that CPU time."""
+    """A ledger line's compute: its work over every attempt where the job records one (the CPU seconds its steps
+    or episodes used where they recorded them; else a training's steps' wall time, each times the threads it
+    ran with, else times the line's threads; else an evaluation's episodes' wall time), else the CPU time of its
+    last attempt (collect, export), never less than that CPU time (which also holds what runs between steps:
+    a GauDP training's grid cache, checkpoints)."""
+    if line.get("core_measure") == "cpu":
+        return max(float(line["core_s"]), float(line.get("cpu_s") or 0.0))
     work = float(line.get("work_s") or 0.0)
     if line.get("core_s") is not None:
         work = float(line["core_s"])
@@ -187,8 +197,9 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
     out += [
         "",
         "Core-hours are the jobs' own step and episode times summed over every attempt (a training resumed on "
-        "another day counts whole), each training step at the threads it held; with more processes than cores "
-        "they include the wait for a core.",
+        "another day counts whole): the CPU seconds they used where they recorded it, else their wall time, each "
+        "training step at the threads it held, which with more processes than cores includes the wait for a "
+        "core.",
     ]
     return "\n".join(out) + "\n"
 

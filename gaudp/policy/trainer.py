@@ -263,7 +263,7 @@ def train(
                 dataset, batch_sampler=batches, num_workers=cfg.num_workers, collate_fn=default_collate
             )
             for batch in loader:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 loss, _ = model(_to(batch, dev), _step_generator(seed, step, rank))
                 check = loss.detach().clone()
                 if world > 1:
@@ -287,7 +287,10 @@ def train(
                     "lr": sched.get_last_lr()[0],
                     "ema_decay": decay,
                     "step_time_s": time.perf_counter() - t0,
-                    "threads": torch.get_num_threads(),  # the cores the step held (the ledger's core-hours)
+                    # CPU seconds of every thread of this process in the step: the ledger's core-hours, which a
+                    # wait for a busy core does not inflate as it does the step's wall time
+                    "step_cpu_s": time.process_time() - c0,
+                    "threads": torch.get_num_threads(),  # the cores the step held
                 }
                 history.append(rec)
                 if rank == 0:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -194,6 +195,8 @@ def test_cli_policy_eval_records_and_overlap_warning(tmp_path: Path) -> None:
     assert s["episodes"] == 1 and s["policy_calls"] == 2 and s["policy_calls_per_s"] > 0
     assert s["parameters"] > 1000 and s["policy_kind"] == "dp"
     row = json.loads((tmp_path / "ev" / "episodes.jsonl").read_text().splitlines()[0])
+    # the episode's CPU seconds (the compute ledger's measure): at most every core this process may use
+    assert 0 < row["cpu_s"] <= len(os.sched_getaffinity(0)) * row["wall_s"] + 0.05
     npz, rrd = (Path(p) for p in row["records"])
     assert rrd.suffix == ".rrd" and rrd.stat().st_size > 1000
     rec = load_record(npz)

@@ -102,6 +102,29 @@ def test_a_training_resumed_on_more_threads_counts_each_step_at_its_own(tmp_path
     assert core_seconds({"stage": "train", "wall_s": 100.0, "cpu_s": 4.0, **work}) == 7.0
 
 
+def test_steps_and_episodes_that_recorded_their_cpu_count_it_not_the_wait_for_a_core(tmp_path):
+    """A one-thread training beside two other processes: its steps took 3 s of wall time and 1 CPU second
+    each. Its core-hours are the CPU seconds (never less than its last attempt's process CPU, which also holds
+    its grid cache); a training resumed across the change, some steps without CPU times, counts wall time."""
+    from gaudp.experiments.ledger import core_seconds
+
+    rows = [{"step": i, "step_time_s": 3.0, "step_cpu_s": 1.0, "threads": 1} for i in range(4)]
+    _write_jsonl(tmp_path / "t" / "metrics.jsonl", rows)
+    work = work_of("train", tmp_path / "t")
+    assert work == {"steps": 4, "work_s": 12.0, "core_s": 4.0, "core_measure": "cpu"}
+    line = {"stage": "train", "wall_s": 12.0, **work}
+    assert core_seconds({**line, "cpu_s": 3.0}) == 4.0 and core_seconds({**line, "cpu_s": 6.5}) == 6.5
+    _write_jsonl(tmp_path / "r" / "metrics.jsonl", [{"step": 0, "step_time_s": 3.0, "threads": 1}, *rows])
+    assert work_of("train", tmp_path / "r") == {"steps": 5, "work_s": 15.0, "core_s": 15.0}
+
+    eps = [{"seed": 1, "success": True, "wall_s": 5.0, "cpu_s": 2.0}]
+    eps.append({"seed": 2, "success": False, "wall_s": 40.0, "cpu_s": 20.0})
+    _write_jsonl(tmp_path / "e" / "episodes.jsonl", eps)
+    work = work_of("eval", tmp_path / "e")
+    assert work["work_s"] == 45.0 and (work["core_s"], work["core_measure"]) == (22.0, "cpu")
+    assert core_seconds({"stage": "eval", "wall_s": 50.0, "cpu_s": 21.0, **work}) == 22.0
+
+
 def test_episode_throughput_separates_successes_and_failures(tmp_path):
     cell = tmp_path / "A" / "dp"
     eps = [{"seed": 1000 + i, "success": i < 3, "wall_s": 10.0 if i < 3 else 90.0} for i in range(4)]

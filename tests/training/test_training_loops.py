@@ -101,8 +101,9 @@ def test_policy_run_in_the_saved_layout_resumes_exactly(tmp_path):
         (r["step"], r["loss"], r["lr"]) for r in _metrics(b)
     ]
     assert json.loads((b / "config.json").read_text())["train"]["steps"] == 8  # rewritten in the one spelling
-    # each step records the threads it held, which the compute ledger multiplies its time by
+    # each step records the threads it held and the CPU seconds it used: the compute ledger's core-hours
     assert {r["threads"] for r in _metrics(a)} == {torch.get_num_threads()}
+    assert all(0 < r["step_cpu_s"] <= 2 * torch.get_num_threads() * r["step_time_s"] for r in _metrics(a))
 
 
 # ----------------------------------------------------------------------------------------- reconstructor
