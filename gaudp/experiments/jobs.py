@@ -372,6 +372,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
             v = variant_named(method)
             out = Path(x.out) / export_name(method, task, plan.preset)
             argv = ["export", str(w / "train" / task / path_component(method)), "--out", str(out)]
+            argv += ["--dtype", x.policy_storage]
             deps = [f"train/{task}/{method}"]
             if v.uses_gaussians:
                 argv += ["--recon", str(recon_export)]

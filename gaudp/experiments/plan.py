@@ -33,8 +33,9 @@ class CollectStage:
     workers: int = 1
 
 
-# the export dtypes a reconstructor may ship in: every one but float32 (no smaller than the training's own)
-RECON_STORAGES = tuple(d for d in EXPORT_DTYPES if d != "float32")
+# the export dtypes a reconstructor or policy may ship in: every one but float32 (no smaller than the
+# training's own)
+STORAGES = tuple(d for d in EXPORT_DTYPES if d != "float32")
 # gaudp.recon.train.RECIPES, restated so reading a plan stays free of torch (a test keeps the two equal)
 RECON_RECIPES = ("paper", "supervised")
 
@@ -120,14 +121,16 @@ class EvalStage:
 
 @dataclass
 class ExportStage:
-    """float16 exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor.
-    recon_storage: how the reconstructor's large tensors are stored, float16 or int8 (half the size; see
-    gaudp.export); the policy's are float16. An export folder already in `out` counts as done whatever its
-    storage: exports are committed, and writing one again would only grow the repository."""
+    """Exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor.
+    recon_storage, policy_storage: how the reconstructor's and the policy's large tensors are stored, float16
+    or int8 (half the size; see gaudp.export). The table's cells evaluate the training's own float32 weights
+    whatever an export stores. An export folder already in `out` counts as done whatever its storage: exports
+    are committed, and writing one again would only grow the repository."""
 
     methods: list[str] = field(default_factory=list)
     out: str = "checkpoints"
     recon_storage: str = "float16"
+    policy_storage: str = "float16"
 
 
 @dataclass
@@ -242,11 +245,11 @@ def load_plan(path: str | os.PathLike) -> Plan:
             variant_named(m)
         except BadInputError as e:
             raise BadInputError(f"{path}: method {m!r}: {e}") from None
-    if plan.export.recon_storage not in RECON_STORAGES:
-        raise BadInputError(
-            f"{path} [export]: recon_storage {plan.export.recon_storage!r} is not one of "
-            + ", ".join(RECON_STORAGES)
-        )
+    for key in ("recon_storage", "policy_storage"):
+        if getattr(plan.export, key) not in STORAGES:
+            raise BadInputError(
+                f"{path} [export]: {key} {getattr(plan.export, key)!r} is not one of " + ", ".join(STORAGES)
+            )
     for stage in ("export", "reliance"):
         missing = [m for m in getattr(plan, stage).methods if m not in plan.methods]
         if missing:

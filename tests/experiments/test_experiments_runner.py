@@ -237,17 +237,18 @@ def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
     assert states["export-recon/LiftBarrier-rf"].status == "done"
     assert states["export/LiftBarrier-rf/gaudp"].status == "done"
     assert states["export-recon/LiftBarrier-rf"].job.argv[-2:] == ["--dtype", "float16"]
-    int8 = load_plan(_write_plan(tmp_path, text + 'recon_storage = "int8"\n'))
-    assert (
-        Runner(int8, workdir, tmp_path / "results").states["export-recon/LiftBarrier-rf"].job.argv[-1]
-        == "int8"
-    )
-    with pytest.raises(BadInputError, match="recon_storage"):
-        load_plan(_write_plan(tmp_path, text + 'recon_storage = "int4"\n'))
-    from gaudp.experiments.plan import RECON_STORAGES
+    assert states["export/LiftBarrier-rf/gaudp"].job.argv[-4:-2] == ["--dtype", "float16"]
+    int8 = load_plan(_write_plan(tmp_path, text + 'recon_storage = "int8"\npolicy_storage = "int8"\n'))
+    int8_states = Runner(int8, workdir, tmp_path / "results").states
+    assert int8_states["export-recon/LiftBarrier-rf"].job.argv[-1] == "int8"
+    assert int8_states["export/LiftBarrier-rf/gaudp"].job.argv[-4:-2] == ["--dtype", "int8"]
+    for key in ("recon_storage", "policy_storage"):
+        with pytest.raises(BadInputError, match=key):
+            load_plan(_write_plan(tmp_path, text + f'{key} = "int4"\n'))
+    from gaudp.experiments.plan import STORAGES
     from gaudp.export import DTYPES
 
-    assert set(RECON_STORAGES) <= set(DTYPES)  # the plan's restated list, within what export writes
+    assert set(STORAGES) <= set(DTYPES)  # the plan's restated list, within what export writes
 
 
 def test_an_only_selection_that_matches_no_job_is_refused(tmp_path):
