@@ -5,15 +5,14 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from gaudp.io import atomic_write_json
+from gaudp.io import atomic_write_json, relative_to_root
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def repo_path(path: str | os.PathLike) -> str:
     """A path as a report records it: relative to the repository where it lies inside it."""
-    p = Path(path).resolve()
-    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
+    return relative_to_root(path, ROOT)
 
 
 def write_report(path: str | os.PathLike | None, report: dict) -> None:

@@ -124,7 +124,7 @@ def main() -> None:
             return pol.predict_chunk(obs, generator=g, num_inference_steps=args.inference_steps)
 
         a0, a1 = chunk(recon_a, 0), chunk(recon_a, 1)
-        b0 = chunk(recon_b, 0, policy_b or policy)
+        b0 = chunk(recon_b, 0, policy if policy_b is None else policy_b)
         other = (
             chunk(recon_ckpt.load_checkpoint(args.other_recon).model.eval(), 0) if args.other_recon else None
         )

@@ -82,7 +82,11 @@ def main() -> None:
     work = Path(args.workdir)
     recon = recorded_recon_path(meta, ckpt)
     int8_dir = work / "policy_int8"
-    if not (int8_dir / "model.safetensors").exists():
+    if (int8_dir / "model.safetensors").exists():  # a rerun resumes: the copy must be this policy's
+        made_from = (read_meta(int8_dir).get("exported") or {}).get("from")
+        if made_from != str(ckpt.resolve()):
+            raise SystemExit(f"--workdir {work}: its int8 copy was made from {made_from}, not {ckpt}")
+    else:
         export_policy(ckpt, int8_dir, dtype="int8", recon=recon)
     cfg = EvalConfig(
         task=args.task,
@@ -115,7 +119,7 @@ def main() -> None:
     }
     if args.reference:
         ref = _episodes(Path(args.reference))
-        run["reference"] = {"episodes": repo_path(args.reference), **_summary(ref)}
+        run["reference"] = {"path": repo_path(args.reference), **_summary(ref)}
         run[f"reference_vs_{stored_as}_rerun"] = _paired(ref, runs[stored_as])
     for key in [k for k in run if k.endswith(("_vs_int8", "_rerun"))]:
         p = run[key]

@@ -116,3 +116,12 @@ def checkout_relative(path: str | os.PathLike) -> str:
         if (parent / ".git").exists():
             return p.relative_to(parent).as_posix()
     return str(p)
+
+
+def relative_to_root(path: str | os.PathLike, root: str | os.PathLike | None) -> str:
+    """`path` relative to `root` where it lies inside it (both resolved), else `path` as given: how records and
+    tables name a file of the repository they belong to, and leave any other as it was written."""
+    if root is None:
+        return str(path)
+    p, r = Path(path).resolve(), Path(root).resolve()
+    return p.relative_to(r).as_posix() if p.is_relative_to(r) else str(path)

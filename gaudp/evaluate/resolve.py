@@ -26,7 +26,7 @@ from pathlib import Path
 import tomllib
 
 from gaudp.errors import BadInputError
-from gaudp.io import checkout_relative
+from gaudp.io import checkout_relative, relative_to_root
 from gaudp.variants import variant_name
 
 RULES = ("recorded", "recorded, under this repository", "plan", "shipped")
@@ -58,7 +58,7 @@ class ResolvedCheckpoint:
 
     def describe(self, root: Path | None = None) -> str:
         """One line for the UI: which checkpoint, why, and whether it is the evaluated one."""
-        shown = f"`{_shown(self.path, root)}`"
+        shown = f"`{relative_to_root(self.path, root)}`"
         if self.rule == RULES[0]:
             what = "the evaluated checkpoint (results.json `ckpt`)"
             return f"{shown}: {what}" + (", a float16 export" if self.exported_from else "")
@@ -78,10 +78,6 @@ class ResolvedCheckpoint:
 
 def _same_path(a: str, b: str) -> bool:
     return os.path.normpath(a) == os.path.normpath(b)
-
-
-def _shown(p: Path, root: Path | None) -> str:
-    return str(p.relative_to(root)) if root is not None and p.is_relative_to(root) else str(p)
 
 
 def repository_of(path: str | os.PathLike) -> Path:

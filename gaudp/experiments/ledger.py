@@ -10,7 +10,8 @@ not inflate. Records from before steps and episodes kept their CPU time count wa
 training's steps each times the threads it ran with (`reproduce --cores-per-job`; a line from before steps
 recorded their threads takes the job's), an evaluation's episodes once (seconds one core was held); on a
 machine shared with more processes than cores those overstate the compute (a single attempt's `cpu_s`
-beside its `wall_s` shows by how much).
+beside its `wall_s` shows by how much). The CPU seconds are the job's own process's, every thread of it:
+DataLoader worker processes, other DDP ranks and GPU time are not in them.
 """
 
 from __future__ import annotations
@@ -39,9 +40,11 @@ def read_ledger_lines(path: Path) -> list[dict]:
 
 def work_of(stage: str, out: str | os.PathLike) -> dict:
     """A finished job's work over all its attempts, read from its own records in `out`: train and recon
-    (steps, work_s = summed step times, core_s = each step's time x its threads where every step recorded
-    them), eval (episodes, work_s, and the seconds spent in successful and in
-    failed episodes). {} where the stage keeps no per-step records (collect, export)."""
+    (steps, work_s = summed step times, core_s = summed step CPU seconds with core_measure "cpu" where every
+    step recorded them, else each step's time x its threads where every step recorded those), eval
+    (episodes, work_s, the seconds spent in successful and in failed episodes, and core_s = summed episode CPU
+    seconds with core_measure "cpu" where every episode recorded them). {} where the stage keeps no per-step
+    records (collect, export)."""
     from gaudp.training.metrics import MetricsLog
 
     out = Path(out)
@@ -160,7 +163,7 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
         by_stage[r["stage"]].append(core_seconds(r))
     total = sum(map(sum, by_stage.values()))
     out = [
-        "| stage | jobs | core-hours (wall time x the cores each job held) |",
+        "| stage | jobs | core-hours |",
         "|---|---|---|",
         *(f"| {s} | {len(v)} | {_h(sum(v))} |" for s, v in sorted(by_stage.items())),
         f"| all | {len(lines)} | {_h(total)} |",
@@ -199,7 +202,8 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
         "Core-hours are the jobs' own step and episode times summed over every attempt (a training resumed on "
         "another day counts whole): the CPU seconds they used where they recorded it, else their wall time, each "
         "training step at the threads it held, which with more processes than cores includes the wait for a "
-        "core.",
+        f"core. {sum(r.get('core_measure') == 'cpu' for r in lines)} of these {len(lines)} jobs recorded their "
+        "CPU seconds.",
     ]
     return "\n".join(out) + "\n"
 

@@ -36,7 +36,7 @@ from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, sprea
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledger_lines, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.experiments.progress import job_progress
-from gaudp.io import atomic_copy, atomic_write_json
+from gaudp.io import atomic_copy, atomic_write_json, relative_to_root
 
 
 def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[str]) -> None:
@@ -600,7 +600,7 @@ class Runner:
         res = _read_json(src / "compare.json")
         for key in ("a", "b", "data"):
             if res.get(key):
-                res[key] = _repo_relative(res[key])
+                res[key] = relative_to_root(res[key], Path.cwd())
         res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
         atomic_copy(src / "compare.md", dst / "compare.md")
         atomic_write_json(dst / "compare.json", res)  # last: the comparison counts as published from here
@@ -616,7 +616,7 @@ class Runner:
             raise JobFailed(f"{job.id}: {job.out}/reliance.json was measured under other settings: {off}")
         dst = reliance_file(self.results, job.task, job.method)
         dst.parent.mkdir(parents=True, exist_ok=True)
-        res["store"] = _repo_relative(res["store"])
+        res["store"] = relative_to_root(res["store"], Path.cwd())
         res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
         atomic_write_json(dst, res)
         return [dst]
@@ -631,7 +631,7 @@ class Runner:
             "run_dir",
         ):  # inside the checkout: relative, so the file reads the same on any clone
             if res.get(key):
-                res[key] = _repo_relative(res[key])
+                res[key] = relative_to_root(res[key], Path.cwd())
         res["compute"] = self.cell_compute(job.id, own)
         protocol = job.id.partition("@")[2]
         res["plan"] = {
@@ -680,12 +680,6 @@ def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
         time.sleep(0.5)
     print(f"warning: could not commit {', '.join(rel)}; they are on disk", file=sys.stderr)
     return False
-
-
-def _repo_relative(path: str) -> str:
-    p = Path(path).resolve()
-    root = Path.cwd().resolve()
-    return str(p.relative_to(root)) if p.is_relative_to(root) else path
 
 
 def _read_json(path: Path) -> dict:

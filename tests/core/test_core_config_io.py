@@ -65,3 +65,14 @@ def test_checkout_relative_names_a_file_alike_in_two_checkouts(tmp_path):
     (tmp_path / "loose").mkdir()
     outside = checkout_relative(tmp_path / "loose")
     assert outside.startswith("/") and outside.endswith("loose")  # no checkout above it: absolute
+
+
+def test_relative_to_root_names_files_inside_the_root_relative_and_leaves_others_as_given(tmp_path):
+    from gaudp.io import relative_to_root
+
+    (tmp_path / "repo" / "checkpoints" / "dp").mkdir(parents=True)
+    repo = tmp_path / "repo"
+    assert relative_to_root(repo / "checkpoints" / "dp", repo) == "checkpoints/dp"
+    assert relative_to_root(repo / "checkpoints" / ".." / "checkpoints" / "dp", repo) == "checkpoints/dp"
+    assert relative_to_root(str(tmp_path / "elsewhere"), repo) == str(tmp_path / "elsewhere")
+    assert relative_to_root("plans/x.toml", None) == "plans/x.toml"

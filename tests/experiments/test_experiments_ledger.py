@@ -105,7 +105,7 @@ def test_a_training_resumed_on_more_threads_counts_each_step_at_its_own(tmp_path
 def test_steps_and_episodes_that_recorded_their_cpu_count_it_not_the_wait_for_a_core(tmp_path):
     """A one-thread training beside two other processes: its steps took 3 s of wall time and 1 CPU second
     each. Its core-hours are the CPU seconds (never less than its last attempt's process CPU, which also holds
-    its grid cache); a training resumed across the change, some steps without CPU times, counts wall time."""
+    its grid cache); a training whose earlier steps lack `step_cpu_s` counts wall time."""
     from gaudp.experiments.ledger import core_seconds
 
     rows = [{"step": i, "step_time_s": 3.0, "step_cpu_s": 1.0, "threads": 1} for i in range(4)]

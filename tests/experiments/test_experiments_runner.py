@@ -434,15 +434,6 @@ def test_a_cell_that_cannot_be_published_fails_alone_and_leaves_no_trace(tmp_pat
     assert not list(cell.glob(".*.tmp"))  # the atomic copies left no temp files
 
 
-def test_published_paths_inside_the_checkout_are_relative(tmp_path, monkeypatch):
-    from gaudp.experiments.runner import _repo_relative
-
-    (tmp_path / "repo" / "checkpoints" / "dp").mkdir(parents=True)
-    monkeypatch.chdir(tmp_path / "repo")
-    assert _repo_relative(str(tmp_path / "repo" / "checkpoints" / "dp")) == "checkpoints/dp"
-    assert _repo_relative(str(tmp_path / "elsewhere")) == str(tmp_path / "elsewhere")
-
-
 def _in_thread(runner: Runner, seen: list[str]):
     """Run `runner` in a thread, noting every status its collect job passes through."""
     import threading

@@ -20,15 +20,18 @@ from gaudp.types import (
 
 def tiny_reconstructor(seed: int = 0, image_size: tuple[int, int] | None = None) -> ReconModel:
     """The real reconstructor at the tiny preset (its input is the tiny policy's 32 x 40 image unless
-    `image_size` says otherwise), randomly initialised from `seed`, in eval mode. Its pose head's last layer starts at zero, so every other view's
-    pose is that layer's bias: set here to a turn of about 17 degrees about the optical axis and a 30 cm shift,
-    so view 0's frame and each agent's own frame differ by a pose the model reports in meta["cam0_from_cam"]."""
+    `image_size` says otherwise), randomly initialised from `seed`, in eval mode. Its pose head's last layer,
+    which training starts at zero (every pose the identity), is set to a bias of a turn of about 17 degrees
+    about the optical axis and a 30 cm shift, plus small random weights, so each view reports a pose of its
+    own (from its own tokens) in meta["cam0_from_cam"], far from view 0's frame."""
     with torch.random.fork_rng():
         torch.manual_seed(seed)
         size = {} if image_size is None else {"image_height": image_size[0], "image_width": image_size[1]}
         model = ReconModel(ReconConfig(**size)).eval()
-    with torch.no_grad():
-        model.pose_head.mlp[-1].bias.copy_(torch.tensor([0.0, 0.3, 0, 0, 1, 0, 0.3, 0, 0.05]))
+        with torch.no_grad():
+            last = model.pose_head.mlp[-1]
+            last.bias.copy_(torch.tensor([0.0, 0.3, 0, 0, 1, 0, 0.3, 0, 0.05]))
+            last.weight.normal_(0.0, 0.05)
     return model
 
 

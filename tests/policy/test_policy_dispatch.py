@@ -75,11 +75,14 @@ def test_unify_coords_keeps_agent0_and_puts_every_other_agent_in_frame0():
     with torch.no_grad():
         field = recon(imgs, K)  # view 0's frame
     assert torch.equal(unified[:, 0], agent[:, 0])
+    poses = field.meta["cam0_from_cam"]  # (B, V, 4, 4): every view its own, so a view mixed up would show
+    assert (poses[:, 1] - poses[:, 2]).abs().amax() > 1e-2
+    assert (poses[:, 1:, :3, 3] - torch.tensor([0.3, 0.0, 0.05])).norm(dim=-1).amax() < 0.3  # near the bias's
     for i in (1, 2):
         assert torch.allclose(unified[:, i, 0:3].permute(0, 2, 3, 1), field.means[:, i])
         # the same Gaussians in frame i: cam0 = R_i x + t_i with the pose the model reports, shapes and
         # colours untouched
-        T = field.meta["cam0_from_cam"][:, i]  # (B, 4, 4)
+        T = poses[:, i]  # (B, 4, 4)
         x = agent[:, i, 0:3].permute(0, 2, 3, 1)
         moved = torch.einsum("bij,bhwj->bhwi", T[:, :3, :3], x) + T[:, None, None, :3, 3]
         assert torch.allclose(moved, field.means[:, i], atol=1e-5)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gaudp.errors import BadInputError
+from gaudp.io import relative_to_root
 from gaudp.types import EpisodeRecord
 
 DEPTH_STRIDE = 2  # every 2nd pixel of each agent camera: ~3k Gaussians a view at the fast profile
@@ -31,10 +32,6 @@ class PolicyChoice:
     protocol: object | None  # gaudp.evaluate.replay.Protocol
     note: str
     cell: object | None = None  # gaudp.evaluate.cells.Cell
-
-
-def _shown(p: Path, root: Path) -> str:
-    return str(p.relative_to(root)) if p.is_relative_to(root) else str(p)
 
 
 def add_depth_field(record: EpisodeRecord, stride: int = DEPTH_STRIDE) -> None:
@@ -106,7 +103,7 @@ class ResultsSource:
         return self._root
 
     def shown(self, p: Path) -> str:
-        return _shown(Path(p), self.root)
+        return relative_to_root(p, self.root)
 
     # ---------------------------------------------------------------------------------------- cells
     def cells(self) -> list:
