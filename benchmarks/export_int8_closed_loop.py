@@ -25,14 +25,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks._report import repo_path, write_report  # noqa: E402
-from gaudp.evaluate.eval import EvalConfig, evaluate, read_results  # noqa: E402
+from gaudp.evaluate.episode_log import read_episodes  # noqa: E402
+from gaudp.evaluate.eval import EvalConfig, evaluate  # noqa: E402
 from gaudp.evaluate.stats import wilson_interval  # noqa: E402
 from gaudp.export import export_policy  # noqa: E402
 from gaudp.policy.checkpoint import read_meta, recorded_recon_path, resolve_checkpoint  # noqa: E402
 
 
 def _episodes(path: Path) -> dict[int, dict]:
-    return {int(r["seed"]): r for r in read_results(path)[0]}
+    return {int(r["seed"]): r for r in read_episodes(path)[0]}
 
 
 def _paired(a: dict[int, dict], b: dict[int, dict]) -> dict:

@@ -112,9 +112,9 @@ class Cell:
     @cached_property
     def logged(self) -> list[Episode]:
         """The cell's episodes, failures first, each group by seed."""
-        from gaudp.evaluate.eval import EPISODES_FILE, read_results
+        from gaudp.evaluate.episode_log import EPISODES_FILE, read_episodes
 
-        rows, _ = read_results(self.folder / EPISODES_FILE)
+        rows, _ = read_episodes(self.folder / EPISODES_FILE)
         eps = [
             Episode(
                 int(r["seed"]),

@@ -3,7 +3,8 @@
 Output directory::
 
     OUT/eval.json        what is being evaluated (checked on resume: another source/task is refused)
-    OUT/episodes.jsonl   one line per finished episode, appended under a file lock (the resume truth)
+    OUT/episodes.jsonl   one line per finished episode, appended under a file lock (the resume truth;
+                         gaudp.evaluate.episode_log)
     OUT/results.json     summary: success rate, Wilson 95 %, mean steps to success, policy calls/s, params
     OUT/results.md       the same as a markdown table
     OUT/records/         EpisodeRecords of failures (or all), written by the caller's `record_writer`
@@ -29,6 +30,7 @@ from typing import Any
 from gaudp.choices import EVAL_SOURCES, RECORD_MODES, TRUNK_DTYPE_CHOICES
 from gaudp.config import register_presets, to_dict
 from gaudp.errors import BadInputError, GaudpError, MismatchError
+from gaudp.evaluate.episode_log import EPISODES_FILE, append_episode, episode_row, read_episodes
 from gaudp.evaluate.robustness import check_perturbations, make_perturbation
 from gaudp.evaluate.rollout import SUCCESS_CHECKS, RolloutConfig, rollout
 from gaudp.evaluate.stats import summarize_episodes
@@ -44,12 +46,7 @@ from gaudp.types import EpisodeRecord
 
 SOURCES = tuple(EVAL_SOURCES)
 DEVICES = ("auto", "cpu", "cuda")
-EVAL_FILE, EPISODES_FILE, RESULTS_FILE, RESULTS_MD = (
-    "eval.json",
-    "episodes.jsonl",
-    "results.json",
-    "results.md",
-)
+EVAL_FILE, RESULTS_FILE, RESULTS_MD = "eval.json", "results.json", "results.md"
 RESUME_KEYS = (
     "task",
     "source",
@@ -296,64 +293,7 @@ def training_seeds(
 # ---------------------------------------------------------------------------------------------- JSONL
 
 
-def read_results(path: Path) -> tuple[list[dict], bool]:
-    """Unique (by seed, first wins) valid episode lines, and whether the file needs rewriting."""
-    if not path.exists():
-        return [], False
-    rows, seen, dirty = [], set(), False
-    for line in path.read_text().splitlines():
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-            seed = int(row["seed"])
-        except (ValueError, KeyError, TypeError):
-            dirty = True  # a line torn by a kill
-            continue
-        if seed in seen:
-            dirty = True
-            continue
-        seen.add(seed)
-        rows.append(row)
-    return rows, dirty
-
-
-def _append(path: Path, row: dict) -> None:
-    from filelock import FileLock
-
-    line = json.dumps(row, sort_keys=True) + "\n"
-    with FileLock(str(path) + ".lock"):
-        done, _ = read_results(path)
-        if any(int(r["seed"]) == int(row["seed"]) for r in done):
-            return
-        with open(path, "a") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
-
-
 # ---------------------------------------------------------------------------------------------- workers
-
-
-def episode_row(record: EpisodeRecord, wall_s: float, files: list[str], cpu_s: float | None = None) -> dict:
-    """One episodes.jsonl line. cpu_s: CPU seconds the episode's process used (simulation, rendering, policy),
-    the compute ledger's measure; wall_s also counts any wait for a busy core."""
-    m = record.meta
-    fail = record.steps[-1].info.get("failure") if record.steps and not record.success else None
-    return {
-        "seed": record.seed,
-        "success": bool(record.success),
-        "steps": int(m["steps"]),
-        "first_success_step": m.get("first_success_step"),
-        "policy_calls": int(m.get("policy_calls", 0)),
-        "policy_time_s": float(sum(m.get("policy_latency_s") or [])),
-        "wall_s": float(wall_s),
-        **({"cpu_s": round(float(cpu_s), 3)} if cpu_s is not None else {}),
-        "timings": {k: round(float(v), 4) for k, v in m.get("timings", {}).items()},
-        "failure": fail,
-        "records": files,
-        "source": record.source,
-    }
 
 
 def _run_seeds(
@@ -396,7 +336,7 @@ def _run_seeds_inner(cfg, out, source_spec, seeds, record_writer, profile, bar) 
         want = cfg.record == "all" or (cfg.record == "failures" and not rec.success)
         if want and record_writer is not None:
             files = [str(p) for p in record_writer(rec, out / "records" / f"{cfg.task}_seed{seed}")]
-        _append(path, episode_row(rec, time.perf_counter() - t0, files, time.process_time() - c0))
+        append_episode(path, episode_row(rec, time.perf_counter() - t0, files, time.process_time() - c0))
         n += 1
         if bar is not None:
             bar.update(1)
@@ -563,7 +503,7 @@ def evaluate(
     )
 
     path = out / EPISODES_FILE
-    rows, dirty = read_results(path)
+    rows, dirty = read_episodes(path)
     if dirty:  # drop torn/duplicate lines so the file is again exactly the truth
         atomic_write_text(path, "".join(json.dumps(r, sort_keys=True) + "\n" for r in rows))
     done = {int(r["seed"]) for r in rows}
@@ -599,7 +539,7 @@ def evaluate(
             _run_workers(cfg, out, source_spec, todo, record_writer, profile, workers, bar)
         if bar is not None:
             bar.close()
-    rows, _ = read_results(path)
+    rows, _ = read_episodes(path)
     wanted = set(cfg.seeds)
     rows = sorted((r for r in rows if int(r["seed"]) in wanted), key=lambda r: int(r["seed"]))
     if len(rows) != cfg.episodes:
@@ -629,7 +569,7 @@ def _run_workers(cfg, out, source_spec, todo, record_writer, profile, workers, b
         while any(p.is_alive() for p in procs):
             time.sleep(0.5)
             if bar is not None:
-                n = len(read_results(path)[0])
+                n = len(read_episodes(path)[0])
                 bar.n = min(n, bar.total)
                 bar.refresh()
         bad = [p.exitcode for p in procs if p.exitcode not in (0, None)]

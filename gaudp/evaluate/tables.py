@@ -478,9 +478,9 @@ def _has_episodes(result: dict) -> bool:
 
 
 def _episodes(result: dict) -> list[dict]:
-    from gaudp.evaluate.eval import read_results
+    from gaudp.evaluate.episode_log import read_episodes
 
-    return read_results(Path(result["path"]) / "episodes.jsonl")[0]
+    return read_episodes(Path(result["path"]) / "episodes.jsonl")[0]
 
 
 def _json_files(root: str | os.PathLike, pattern: str, what: str) -> list[tuple[Path, dict]]:

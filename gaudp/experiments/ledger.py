@@ -98,9 +98,9 @@ def backfill_ledger(ledger: str | os.PathLike, outs: dict[str, str]) -> int:
 
 def _episodes(folder: Path) -> list[dict]:
     """An eval folder's episodes, read as evaluation reads them (one per seed, torn lines skipped)."""
-    from gaudp.evaluate.eval import read_results
+    from gaudp.evaluate.episode_log import read_episodes
 
-    return read_results(Path(folder) / "episodes.jsonl")[0]
+    return read_episodes(Path(folder) / "episodes.jsonl")[0]
 
 
 def read_ledgers(root: str | os.PathLike) -> list[dict]:

@@ -64,9 +64,9 @@ def train_progress(
 def eval_progress(job: Job) -> JobProgress | None:
     """How far an evaluation is, from the episodes its episodes.jsonl holds (one line per finished seed) over
     the episodes it runs, its workers sharing what is left; None before its first episode."""
-    from gaudp.evaluate.eval import read_results
+    from gaudp.evaluate.episode_log import read_episodes
 
-    rows, _ = read_results(Path(job.out) / "episodes.jsonl")
+    rows, _ = read_episodes(Path(job.out) / "episodes.jsonl")
     times = [float(r["wall_s"]) for r in rows if "wall_s" in r]
     total = int(job.protocol.get("episodes") or 0)
     if not times or not total:

@@ -248,7 +248,7 @@ class Runner:
         and a success came at or after it (the cell's rate is then the uncapped one, above the capped)."""
         from gaudp.data import EpisodeStore
         from gaudp.errors import GaudpError
-        from gaudp.evaluate.eval import read_results
+        from gaudp.evaluate.episode_log import read_episodes
         from gaudp.evaluate.step_cap import cap_for_store, outcomes_kept
 
         try:
@@ -256,7 +256,7 @@ class Runner:
             cap, _ = cap_for_store(job.protocol["step_cap"], store, job.task)
         except GaudpError:
             return  # no store on this machine: nothing to derive the cap from
-        if cap is not None and not outcomes_kept(read_results(cell / "episodes.jsonl")[0], cap):
+        if cap is not None and not outcomes_kept(read_episodes(cell / "episodes.jsonl")[0], cap):
             print(
                 f"warning: {job.id}: the committed result ran to the task's limit and has successes at or "
                 f"after the {cap}-step cap; it stands with its uncapped rate",

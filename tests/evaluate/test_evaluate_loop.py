@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from gaudp.evaluate import HoldSource, ReplaySource, RolloutConfig, rollout
-from gaudp.evaluate.eval import EPISODES_FILE, read_results
+from gaudp.evaluate.episode_log import EPISODES_FILE, read_episodes
 from tests.helpers.paths import ROOT
 
 TASK = "LiftBarrier-rf"
@@ -137,12 +137,12 @@ def test_killed_eval_resumes_to_exactly_n(tmp_path: Path) -> None:
     path = out / EPISODES_FILE
     try:
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(read_results(path)[0]) < 2:
+        while time.monotonic() < deadline and len(read_episodes(path)[0]) < 2:
             time.sleep(0.2)
         os.killpg(proc.pid, signal.SIGKILL)  # the coordinator and its workers, mid-run
     finally:
         proc.wait(30)
-    before = len(read_results(path)[0])
+    before = len(read_episodes(path)[0])
     assert 2 <= before < n, before
     with open(path, "a") as f:
         f.write('{"seed": 10')  # a line torn by the kill
