@@ -295,7 +295,8 @@ class Runner:
     def estimate_s(self, st: JobState) -> float:
         """A job's expected wall seconds: the median of the most alike measured jobs in the ledgers (every plan's
         committed lines under results/ and this run's, each at its work over every attempt, which is what a
-        fresh run costs). Alike, best first: the same stage, task and method; for an evaluation the same task
+        fresh run costs; among equally alike lines, those that counted their CPU seconds). Alike, best first:
+        the same stage, task and method; for an evaluation the same task
         (its episode lengths and failures set its time), for the other stages the same method; the same stage;
         else the stage's own rough estimate (jobs.STAGES). An evaluation's is scaled to its episode count, a
         training's or finetune's given --steps to them. The lines are core-seconds, so the estimate is divided by the cores the job holds (an
@@ -319,7 +320,7 @@ class Runner:
             return core_seconds(line) * (episodes / per if per else 1.0)
 
         tiers = [
-            [cost(line) for line in self.history if line.get("stage") == j.stage and keep(line)]
+            [(line, cost(line)) for line in self.history if line.get("stage") == j.stage and keep(line)]
             for keep in (
                 lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
                 (lambda line: line.get("task") == j.task)
@@ -328,8 +329,10 @@ class Runner:
                 lambda line: True,
             )
         ]
-        for seconds in tiers:
-            seconds = [x for x in seconds if x > 0]
+        for lines in tiers:
+            # lines that counted their CPU seconds first: wall time counts any wait for a busy core too
+            cpu = [c for line, c in lines if c > 0 and line.get("core_measure") == "cpu"]
+            seconds = cpu or [c for _, c in lines if c > 0]
             if seconds:
                 return statistics.median_high(seconds) / j.cores
         return STAGES[j.stage].estimate_s / j.cores

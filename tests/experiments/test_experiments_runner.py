@@ -531,6 +531,15 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     short = load_plan(_write_plan(tmp_path, TINY_PLAN.replace("steps = 0", "steps = 0\n[train]\nsteps = 50")))
     runner = Runner(short, tmp_path / "w", tmp_path / "results")
     assert runner.estimate_s(runner.states["train/LiftBarrier-rf/gaudp"]) == 200.0  # 2000 s / 500 x 50
+    # a line that counted its steps' CPU seconds outranks wall-time lines as alike (theirs count the wait for a
+    # busy core): the method's lines elsewhere are 7000 s and 5000 s of wall time, 1200 CPU seconds
+    lines[1] = line("train/TwoRobotsStackCube-rf/gaudp", 900.0, 1250.0, 4000.0) | {
+        "core_s": 1200.0,
+        "core_measure": "cpu",
+    }
+    ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results")
+    assert runner.estimate_s(runner.states["train/LiftBarrier-rf/gaudp"]) == 1250.0  # its process's CPU
 
 
 def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
