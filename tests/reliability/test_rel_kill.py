@@ -198,7 +198,7 @@ def test_collection_survives_sigkill_same_episodes(tmp_path: Path) -> None:
 
 
 # --------------------------------------------------------------------------------------------- evaluation
-_VOLATILE = {"timings", "wall_s", "policy_time_s", "records"}
+_VOLATILE = {"timings", "wall_s", "cpu_s", "policy_time_s", "records"}  # time, not outcome
 
 
 def _eval_cmd(ckpt: Path, out: Path, n: int) -> list[str]:
