@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks._report import repo_path, write_report  # noqa: E402
 from gaudp.errors import BadInputError  # noqa: E402
 from gaudp.evaluate.open_loop import spaced_windows  # noqa: E402
-from gaudp.export import export_policy, export_recon  # noqa: E402
+from gaudp.export import export_policy, export_recon, stored_dtype  # noqa: E402
 from gaudp.policy.checkpoint import (  # noqa: E402
     load_policy,
     read_meta,  # noqa: E402
@@ -49,10 +49,6 @@ def _quantiles(x: torch.Tensor) -> dict:
         torch.tensor([0.5, 0.99], dtype=torch.float64),
     )
     return {"median": float(q[0]), "p99": float(q[1]), "max": float(x.max())}
-
-
-def _stored_as(meta: dict) -> str:
-    return (meta.get("exported") or {}).get("dtype", "float32")
 
 
 def main() -> None:
@@ -82,7 +78,7 @@ def main() -> None:
         raise SystemExit(f"--policy {args.policy}: names no reconstructor on this machine")
     recon_path = recon_ckpt.resolve(recon_path)
     part_path = recon_path if args.part == "recon" else ckpt
-    stored_as = _stored_as(recon_ckpt.read_meta(recon_path) if args.part == "recon" else read_meta(ckpt))
+    stored_as = stored_dtype(recon_ckpt.read_meta(recon_path) if args.part == "recon" else read_meta(ckpt))
     if stored_as == "int8":
         raise SystemExit(f"--part {args.part}: {part_path} is int8 already; nothing to compare")
     recon_a = recon_ckpt.load_checkpoint(recon_path).model.eval()

@@ -28,7 +28,7 @@ from benchmarks._report import repo_path, write_report  # noqa: E402
 from gaudp.evaluate.episode_log import read_episodes  # noqa: E402
 from gaudp.evaluate.eval import EvalConfig, evaluate  # noqa: E402
 from gaudp.evaluate.stats import wilson_interval  # noqa: E402
-from gaudp.export import export_policy  # noqa: E402
+from gaudp.export import export_policy, stored_dtype  # noqa: E402
 from gaudp.policy.checkpoint import read_meta, recorded_recon_path, resolve_checkpoint  # noqa: E402
 
 
@@ -75,7 +75,7 @@ def main() -> None:
     if ckpt is None:
         raise SystemExit(f"--policy {args.policy}: no policy checkpoint there")
     meta = read_meta(ckpt)
-    stored_as = (meta.get("exported") or {}).get("dtype", "float32")
+    stored_as = stored_dtype(meta)
     if stored_as == "int8":
         raise SystemExit(f"--policy {args.policy}: stored as int8 already; nothing to compare")
     if args.reference and not Path(args.reference).is_file():

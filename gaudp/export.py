@@ -36,6 +36,12 @@ def quantize_int8(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.round(w / scale).clamp(-127, 127).to(torch.int8), scale
 
 
+def stored_dtype(meta: dict) -> str:
+    """How a checkpoint's large tensors are stored: the dtype its export recorded, else float32 (a training's
+    own weights)."""
+    return (meta.get("exported") or {}).get("dtype", "float32")
+
+
 def compact(state: dict[str, torch.Tensor], dtype: str) -> dict[str, torch.Tensor]:
     """The tensors to store: large float tensors as `dtype`; with int8, matrices and kernels as int8 rows plus
     their scales (key + INT8_SCALE) and large vectors as float16."""
@@ -138,11 +144,11 @@ def export_policy(
         if artifact_kind(recon) != "recon":
             raise BadInputError(f"{recon}: not a reconstructor checkpoint", field="recon")
         rel = os.path.relpath(Path(recon).resolve(), Path(out).resolve())
+        recorded = meta.get("recon") or {}
         meta["recon"] = {
-            **(meta.get("recon") or {}),
+            **recorded,
             "path": rel,
             # a training's recon path, or an export's own record of it when an export is exported again
-            "trained_with": (meta.get("recon") or {}).get("trained_with")
-            or (meta.get("recon") or {}).get("path"),
+            "trained_with": recorded.get("trained_with") or recorded.get("path"),
         }
     return save_checkpoint(out, policy, meta, tensors=compact(policy_state(policy), dtype))

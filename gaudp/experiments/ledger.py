@@ -52,10 +52,8 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
         rows = [r for r in MetricsLog(out / "metrics.jsonl").records() if "step_time_s" in r]
         if rows:
             work = {"steps": len(rows), "work_s": round(sum(r["step_time_s"] for r in rows), 1)}
-            if all("step_cpu_s" in r for r in rows):  # the CPU each step used
-                work["core_s"] = round(sum(r["step_cpu_s"] for r in rows), 1)
-                work["core_measure"] = "cpu"
-            elif all("threads" in r for r in rows):  # each step's wall time at the threads it ran with
+            work |= _cpu_work(rows, "step_cpu_s")
+            if "core_s" not in work and all("threads" in r for r in rows):  # wall time at each step's threads
                 work["core_s"] = round(sum(r["step_time_s"] * r["threads"] for r in rows), 1)
             return work
     if stage == "eval":
@@ -69,11 +67,15 @@ def work_of(stage: str, out: str | os.PathLike) -> dict:
                 "success_s": round(sum(ok), 1),
                 "failure_s": round(sum(bad), 1),
             }
-            if all("cpu_s" in e for e in eps):  # the CPU each episode used
-                work["core_s"] = round(sum(float(e["cpu_s"]) for e in eps), 1)
-                work["core_measure"] = "cpu"
-            return work
+            return work | _cpu_work(eps, "cpu_s")
     return {}
+
+
+def _cpu_work(records: list[dict], key: str) -> dict:
+    """core_s = the CPU seconds every record holds under `key`, measured as "cpu"; {} where one lacks it."""
+    if not all(key in r for r in records):
+        return {}
+    return {"core_s": round(sum(float(r[key]) for r in records), 1), "core_measure": "cpu"}
 
 
 def backfill_ledger(ledger: str | os.PathLike, outs: dict[str, str]) -> int:

@@ -124,8 +124,9 @@ class ExportStage:
     """Exports into `out` (e.g. checkpoints/) for the listed methods, with their reconstructor.
     recon_storage, policy_storage: how the reconstructor's and the policy's large tensors are stored, float16
     or int8 (half the size; see gaudp.export). The table's cells evaluate their training's own weights, or
-    the shipped checkpoint a [checkpoints] entry names, whatever a new export stores. An export folder already in `out` counts as done whatever its storage: exports
-    are committed, and writing one again would only grow the repository."""
+    the shipped checkpoint a [checkpoints] entry names, whatever a new export stores. An export folder
+    already in `out` counts as done whatever its storage: exports are committed, and writing one again would
+    only grow the repository."""
 
     methods: list[str] = field(default_factory=list)
     out: str = "checkpoints"
