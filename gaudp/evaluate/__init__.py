@@ -1,14 +1,9 @@
 """Closed-loop evaluation: rollouts -> EpisodeRecord, success tables with Wilson intervals, robustness, paper tables."""
 
-from gaudp.evaluate.eval import (
-    EvalConfig,
-    EvalReport,
-    evaluate,
-    load_eval_policy,
-    rollout_record,
-    training_seeds,
-)
+from gaudp.evaluate.episode import record_episode, rollout_record
+from gaudp.evaluate.eval import EvalConfig, EvalReport, evaluate
 from gaudp.evaluate.observation import agent_cameras, policy_input_keys, policy_observation, policy_state
+from gaudp.evaluate.policy_source import build_source, load_eval_policy
 from gaudp.evaluate.robustness import PERTURBATIONS, check_perturbations, make_perturbation
 from gaudp.evaluate.rollout import RolloutConfig, rollout
 from gaudp.evaluate.sources import (
@@ -21,6 +16,7 @@ from gaudp.evaluate.sources import (
 )
 from gaudp.evaluate.stats import summarize_episodes, wilson_interval
 from gaudp.evaluate.tables import build_tables, find_results, write_tables
+from gaudp.evaluate.training_data import training_seeds
 
 __all__ = [
     "PERTURBATIONS",
@@ -34,6 +30,7 @@ __all__ = [
     "ReplaySource",
     "RolloutConfig",
     "agent_cameras",
+    "build_source",
     "build_tables",
     "find_results",
     "check_perturbations",
@@ -43,6 +40,7 @@ __all__ = [
     "policy_input_keys",
     "policy_observation",
     "policy_state",
+    "record_episode",
     "rollout",
     "rollout_record",
     "summarize_episodes",

@@ -176,7 +176,7 @@ class Replayer:
                 torch.set_num_threads(threads)
 
     def _get_source(self, ckpt_dir: Path, p: Protocol):
-        from gaudp.evaluate.eval import build_source
+        from gaudp.evaluate.policy_source import build_source
 
         key = (str(ckpt_dir), p.task, p.device, p.inference_steps, p.recon_dtype)
         if self._source is None or self._source[0] != key:

@@ -150,7 +150,7 @@ class ResultsSource:
 
     def replay(self, ckpt: Path, seed: int, protocol):
         """The episode `seed` of `ckpt` under `protocol`: from the cache, else simulated and filed."""
-        from gaudp.evaluate.eval import uses_reconstructor
+        from gaudp.evaluate.policy_source import uses_reconstructor
         from gaudp.policy.checkpoint import read_meta
 
         depth = not uses_reconstructor(read_meta(Path(ckpt)))

@@ -123,7 +123,7 @@ def _policy_on_store(ckpt, data, device, recon, recon_dtype, threads):
     import torch
 
     from gaudp.data import EpisodeStore
-    from gaudp.evaluate.eval import load_eval_policy
+    from gaudp.evaluate.policy_source import load_eval_policy
 
     torch.set_num_threads(threads)
     store = EpisodeStore.open(data)

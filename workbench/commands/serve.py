@@ -110,17 +110,10 @@ def expert_rollout_fn(task: str, profile: str = "fast", gaussians_every: int = 4
 
 
 def policy_rollout_fn(ckpt: Path, task: str, device: str):
-    """seed -> EpisodeRecord of the checkpoint's policy, through gaudp.evaluate (the closed-loop rollout)."""
-    try:
-        from gaudp import evaluate
-    except ImportError as e:
-        raise BadInputError(
-            f"--ckpt: policy rollouts need gaudp.evaluate, which this install lacks ({e})"
-        ) from e
-    fn = getattr(evaluate, "rollout_record", None) or getattr(evaluate, "rollout", None)
-    if fn is None:
-        raise BadInputError("--ckpt: gaudp.evaluate has no rollout function (rollout_record / rollout)")
-    return lambda seed: fn(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
+    """seed -> EpisodeRecord of the checkpoint's policy: the evaluation's own source and closed loop."""
+    from gaudp.evaluate.episode import rollout_record
+
+    return lambda seed: rollout_record(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
 
 
 def bundled_default() -> tuple[Path | None, Path | None, str | None]:
