@@ -28,7 +28,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._report import repo_path, write_report  # noqa: E402
+from benchmarks._report import repo_path, store_report, write_report  # noqa: E402
 from gaudp.errors import BadInputError  # noqa: E402
 from gaudp.evaluate.open_loop import spaced_windows  # noqa: E402
 from gaudp.export import export_policy, export_recon, stored_dtype  # noqa: E402
@@ -131,7 +131,7 @@ def main() -> None:
         "policy": repo_path(args.policy),
         "recon": repo_path(recon_path),
         f"{args.part}_stored_as": stored_as,
-        "data": repo_path(args.data),
+        "data": store_report(args.data),
         "windows": args.windows,
         "inference_steps": args.inference_steps,
         f"{args.part}_mb": {stored_as: size_a / 1e6, "int8": size_b / 1e6},
