@@ -12,7 +12,6 @@ medians within one table, not against another machine's.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 from collections import defaultdict
@@ -20,17 +19,25 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks._report import write_report  # noqa: E402
 from gaudp.experiments.ledger import episode_throughput, read_ledgers  # noqa: E402
 from gaudp.sim import TASKS  # noqa: E402
 
 
-def train_rates(dirs: list[Path]) -> dict[str, dict[int, list[float]]]:
-    """method -> arm count -> steps/s of each finished training whose ledger line records its steps."""
-    rates: dict[str, dict[int, list[float]]] = defaultdict(lambda: defaultdict(list))
+def train_rates(dirs: list[Path]) -> dict[tuple[str, int, str], list[float]]:
+    """(method, arm count, measure) -> steps/s of each finished training whose ledger line records its steps:
+    over its CPU seconds where it counted them (measure "cpu", one core's rate whatever shared the machine),
+    else over its summed step wall times ("wall", which a busy machine stretches)."""
+    rates: dict[tuple[str, int, str], list[float]] = defaultdict(list)
     for d in dirs:
         for r in read_ledgers(d):
-            if r["stage"] == "train" and r.get("steps") and r.get("work_s"):
-                rates[r["method"]][TASKS[r["task"]].num_arms].append(r["steps"] / r["work_s"])
+            if r["stage"] != "train" or not r.get("steps"):
+                continue
+            measure, secs = (
+                ("cpu", r.get("core_s")) if r.get("core_measure") == "cpu" else ("wall", r.get("work_s"))
+            )
+            if secs:
+                rates[(r["method"], TASKS[r["task"]].num_arms, measure)].append(r["steps"] / secs)
     return rates
 
 
@@ -40,19 +47,19 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="also write the tables as JSON")
     args = ap.parse_args()
     rates = train_rates(args.dirs)
-    print("training (steps/s of one core; median over runs)")
-    print(f"{'method':18s} {'arms':>4s} {'runs':>4s} {'steps/s':>8s}")
+    print("training (steps/s of one core; median over runs; cpu: over CPU seconds, wall: over wall seconds)")
+    print(f"{'method':18s} {'arms':>4s} {'measure':>7s} {'runs':>4s} {'steps/s':>8s}")
     train_rows = []
-    for method in sorted(rates):
-        for arms in sorted(rates[method]):
-            v = rates[method][arms]
-            train_rows.append(
-                {"method": method, "arms": arms, "runs": len(v), "steps_per_s": statistics.median(v)}
-            )
-            print(f"{method:18s} {arms:4d} {len(v):4d} {statistics.median(v):8.3f}")
+    for (method, arms, measure), v in sorted(rates.items()):
+        rate = statistics.median(v)
+        train_rows.append(
+            {"method": method, "arms": arms, "measure": measure, "runs": len(v), "steps_per_s": rate}
+        )
+        print(f"{method:18s} {arms:4d} {measure:>7s} {len(v):4d} {rate:8.3f}")
     print("\nevaluation (episodes per hour of one core; median seconds per episode)")
     print(
-        f"{'cell':48s} {'n':>4s} {'all/h':>7s} {'success/h':>10s} {'med s':>6s} {'failure/h':>10s} {'med s':>6s}"
+        f"{'cell':48s} {'measure':>7s} {'n':>4s} {'all/h':>7s} {'success/h':>10s} {'med s':>6s} "
+        f"{'failure/h':>10s} {'med s':>6s}"
     )
     eval_rows = []
     for d in args.dirs:
@@ -61,12 +68,11 @@ def main() -> None:
             eval_rows.append(row)
             s, f = row["success"], row["failure"]
             print(
-                f"{row['cell']:48s} {row['n']:4d} {row['all']['per_hour'] or 0:7.1f} "
+                f"{row['cell']:48s} {row['measure']:>7s} {row['n']:4d} {row['all']['per_hour'] or 0:7.1f} "
                 f"{s['per_hour'] or 0:10.1f} {s['median_s'] or 0:6.1f} {f['per_hour'] or 0:10.1f} {f['median_s'] or 0:6.1f}"
             )
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"train": train_rows, "eval": eval_rows}, indent=1) + "\n")
+        write_report(args.out, {"train": train_rows, "eval": eval_rows})
         print(f"wrote {args.out}")
 
 

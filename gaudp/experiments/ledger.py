@@ -212,7 +212,10 @@ def ledger_markdown(lines: list[dict], cores: int = 2) -> str:
 
 def episode_throughput(results_root: str | os.PathLike) -> list[dict]:
     """Per committed eval cell: episodes per hour of one core, overall and for successes and failures apart
-    (a failure runs to the task's step limit), with the median episode seconds, from its episodes.jsonl."""
+    (a failure runs to the task's step limit), with the median episode seconds, from its episodes.jsonl.
+
+    `measure` says which seconds: "cpu" where every episode recorded its CPU seconds (what one core spends,
+    whatever else shared the machine), else "wall" (which a busy machine inflates)."""
     rows = []
     for ep in sorted(Path(results_root).rglob("episodes.jsonl")):
         eps = _episodes(ep.parent)
@@ -223,13 +226,19 @@ def episode_throughput(results_root: str | os.PathLike) -> list[dict]:
             if (ep.parent / "results.json").exists()
             else {}
         )
-        row = {"cell": ep.parent.relative_to(results_root).as_posix(), "task": res.get("task"), "n": len(eps)}
+        key = "cpu_s" if all("cpu_s" in e for e in eps) else "wall_s"
+        row = {
+            "cell": ep.parent.relative_to(results_root).as_posix(),
+            "task": res.get("task"),
+            "n": len(eps),
+            "measure": key.removesuffix("_s"),
+        }
         for name, sel in (
             ("all", eps),
             ("success", [e for e in eps if e.get("success")]),
             ("failure", [e for e in eps if not e.get("success")]),
         ):
-            secs = [float(e["wall_s"]) for e in sel]
+            secs = [float(e[key]) for e in sel]
             row[name] = {
                 "episodes": len(secs),
                 "per_hour": round(3600 * len(secs) / sum(secs), 1) if secs else None,

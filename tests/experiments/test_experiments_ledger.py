@@ -134,7 +134,23 @@ def test_episode_throughput_separates_successes_and_failures(tmp_path):
     assert row["cell"] == "A/dp" and row["task"] == "A" and row["n"] == 4
     assert row["success"] == {"episodes": 3, "per_hour": 360.0, "median_s": 10.0}
     assert row["failure"] == {"episodes": 1, "per_hour": 40.0, "median_s": 90.0}
-    assert row["all"]["per_hour"] == 120.0
+    assert row["all"]["per_hour"] == 120.0 and row["measure"] == "wall"
+
+
+def test_episode_throughput_counts_cpu_seconds_where_every_episode_has_them(tmp_path):
+    """A loaded machine stretches wall time, not CPU time: a cell whose episodes all recorded cpu_s is
+    measured in it; one line without it and the cell falls back to wall seconds for every episode."""
+    eps = [{"seed": 1, "success": True, "wall_s": 30.0, "cpu_s": 12.0}]
+    eps.append({"seed": 2, "success": False, "wall_s": 90.0, "cpu_s": 36.0})
+    _write_jsonl(tmp_path / "A" / "dp" / "episodes.jsonl", eps)
+    _write_jsonl(
+        tmp_path / "A" / "dp3" / "episodes.jsonl", [*eps, {"seed": 3, "success": True, "wall_s": 60.0}]
+    )
+    cpu, wall = episode_throughput(tmp_path)
+    assert (cpu["cell"], cpu["measure"], wall["cell"], wall["measure"]) == ("A/dp", "cpu", "A/dp3", "wall")
+    assert cpu["success"] == {"episodes": 1, "per_hour": 300.0, "median_s": 12.0}
+    assert cpu["failure"] == {"episodes": 1, "per_hour": 100.0, "median_s": 36.0}
+    assert wall["success"] == {"episodes": 2, "per_hour": 80.0, "median_s": 45.0}
 
 
 def test_a_job_counts_once_when_merged_branches_hold_two_of_its_lines(tmp_path):
