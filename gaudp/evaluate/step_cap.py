@@ -2,9 +2,10 @@
 
 A failed episode runs to the task's limit, so on CameraAlignment-rf and TakePhoto-rf (1,500 steps, demos of
 100-250) failures cost most of an evaluation. A policy that has not succeeded after several times the
-longest expert demo has, in every evaluation measured so far, not succeeded at all (the latest success seen
-was at 3.76x the longest demo). `step_cap` k stops episodes at ceil(k x the longest training demo), where
-that is below the task's own limit.
+longest expert demo rarely succeeds later: in the committed evaluations that ran to the task's limit, the
+latest success came at 3.76x the longest demo without perturbations and at 4.19x under random lighting.
+`step_cap` k stops episodes at ceil(k x the longest training demo), where that is below the task's own
+limit.
 
 Capping only turns a success after the cap into a failure. So an uncapped evaluation gives exactly the
 capped outcomes when every success in it came before the cap (`outcomes_kept`), which is how the cap is

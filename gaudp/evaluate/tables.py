@@ -3,8 +3,8 @@
 PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each): the main
 and ablation tables' per-task rates are read from the task specs (each task's file carries its row of
 the paper), the efficiency, parameter, robustness and reconstruction numbers are written here. Our
-numbers come from `results.json` files (gaudp.evaluate.eval) found under a directory; a method/task we
-have not evaluated shows "-". A result's method is named from its policy kind and ablation.
+numbers come from the evaluations' `results.json` files (gaudp.evaluate.summary) found under a directory; a
+method/task we have not evaluated shows "-". A result's method is named from its policy kind and ablation.
 """
 
 from __future__ import annotations
