@@ -98,23 +98,36 @@ def place_camera_on_pedestal(env: RoboFactoryEnv, env_idx: torch.Tensor, pedesta
     return cam
 
 
+def build_photo_scene(env: RoboFactoryEnv, camera_mass: float, meat_mass: float) -> None:
+    """The pedestal, the photo camera and the meat, which CameraAlignment-rf and TakePhoto-rf share (their
+    masses differ as RoboFactory's do), as env.pedestal / camera / meat and env.objects."""
+    env.pedestal = build_pedestal(env.scene)
+    env.camera = build_photo_camera(env.scene, mass=camera_mass)
+    env.meat = build_meat(env.scene, mass=meat_mass, friction=(0.3, 0.3))
+    env.objects = {"pedestal": env.pedestal, "camera": env.camera, "meat": env.meat}
+
+
+def place_photo_scene(
+    env: RoboFactoryEnv,
+    env_idx: torch.Tensor,
+    meat_low: tuple[float, float, float],
+    meat_span: tuple[float, float, float],
+) -> None:
+    """The camera on its pedestal, then the meat drawn uniformly in [meat_low, meat_low + meat_span] (in this
+    order: the seeded draws are the same as each task's own)."""
+    place_camera_on_pedestal(env, env_idx, env.pedestal, env.camera)
+    env._place(env.meat, env._uniform(env_idx, meat_low, meat_span), yaw_quat(MEAT_YAW))
+
+
 @register_env(SPEC.id, max_episode_steps=SPEC.max_episode_steps)
 class CameraAlignmentEnv(RoboFactoryEnv):
     SPEC = SPEC
 
     def _build_objects(self) -> None:
-        self.pedestal = build_pedestal(self.scene)
-        self.camera = build_photo_camera(self.scene, mass=0.001)
-        self.meat = build_meat(self.scene, mass=0.1, friction=(0.3, 0.3))
-        self.objects = {"pedestal": self.pedestal, "camera": self.camera, "meat": self.meat}
+        build_photo_scene(self, camera_mass=0.001, meat_mass=0.1)
 
     def _init_objects(self, env_idx: torch.Tensor, b: int) -> None:
-        place_camera_on_pedestal(self, env_idx, self.pedestal, self.camera)
-        self._place(
-            self.meat,
-            self._uniform(env_idx, (0.3, -0.05, MEAT_HALF[2] + 0.001), (0.1, 0.1, 0.0)),
-            yaw_quat(MEAT_YAW),
-        )
+        place_photo_scene(self, env_idx, (0.3, -0.05, MEAT_HALF[2] + 0.001), (0.1, 0.1, 0.0))
 
     def evaluate(self):
         base_z = self.agent.agents[0].robot.pose.p[:, 2]

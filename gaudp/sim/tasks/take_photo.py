@@ -25,13 +25,10 @@ from gaudp.sim.assets import (
     CAMERA_BUTTON,
     CAMERA_BUTTON_HALF_H,
     MEAT_HALF,
-    build_meat,
-    build_pedestal,
-    build_photo_camera,
 )
-from gaudp.sim.base import GraspFrame, RoboFactoryEnv, topdown_grasp, yaw_quat
+from gaudp.sim.base import GraspFrame, RoboFactoryEnv, topdown_grasp
 from gaudp.sim.spec import ArmSpec, CamSpec, home_with, make_spec
-from gaudp.sim.tasks.camera_alignment import MEAT_YAW, camera_grasps, place_camera_on_pedestal
+from gaudp.sim.tasks.camera_alignment import build_photo_scene, camera_grasps, place_photo_scene
 
 BUTTON_OFFSET = (0.035, -0.09)
 LIFT_HEIGHT = 0.2
@@ -89,18 +86,10 @@ class TakePhotoEnv(RoboFactoryEnv):
     SPEC = SPEC
 
     def _build_objects(self) -> None:
-        self.pedestal = build_pedestal(self.scene)
-        self.camera = build_photo_camera(self.scene, mass=0.01)
-        self.meat = build_meat(self.scene, mass=0.005, friction=(0.3, 0.3))
-        self.objects = {"pedestal": self.pedestal, "camera": self.camera, "meat": self.meat}
+        build_photo_scene(self, camera_mass=0.01, meat_mass=0.005)
 
     def _init_objects(self, env_idx: torch.Tensor, b: int) -> None:
-        place_camera_on_pedestal(self, env_idx, self.pedestal, self.camera)
-        self._place(
-            self.meat,
-            self._uniform(env_idx, (0.45, -0.4, MEAT_HALF[2] + 0.001), (0.15, 0.2, 0.0)),
-            yaw_quat(MEAT_YAW),
-        )
+        place_photo_scene(self, env_idx, (0.45, -0.4, MEAT_HALF[2] + 0.001), (0.15, 0.2, 0.0))
 
     def evaluate(self):
         ag = self.agent.agents
