@@ -75,7 +75,7 @@ def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
 def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
     """Ours beside the paper's bar for every method, including one the paper has no row for (the expert),
     and the paper's own bars alone when nothing was evaluated."""
-    from gaudp.evaluate.tables import bar_plot, bar_series
+    from gaudp.evaluate.plots import bar_plot, bar_series
 
     ours = [_result("gaudp", "none", 97, 100), _result("expert", "none", 100, 100)]
     ours.append(_result("dp", "none", 0, 100) | {"wilson95": [3.5e-18, 0.037]})  # an old file's rounding
@@ -234,7 +234,7 @@ def test_a_plan_of_perturbed_cells_alone_leaves_the_main_plot_to_the_papers_bars
 
 
 def test_robustness_plot_needs_perturbed_results(tmp_path):
-    from gaudp.evaluate.tables import robustness_plot
+    from gaudp.evaluate.plots import robustness_plot
 
     clean = {**_result("dp", "none", 39, 50), "path": str(tmp_path)}
     assert robustness_plot([clean], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
