@@ -20,22 +20,23 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks._report import write_report  # noqa: E402
-from gaudp.experiments.ledger import episode_throughput, read_ledgers  # noqa: E402
+from gaudp.experiments.ledger import episode_throughput, read_ledgers, threads_of  # noqa: E402
 from gaudp.sim import TASKS  # noqa: E402
 
 
 def train_rates(dirs: list[Path]) -> dict[tuple[str, int, str], list[float]]:
-    """(method, arm count, measure) -> steps/s of each finished training whose ledger line records its steps:
-    over its CPU seconds where it counted them (measure "cpu", one core's rate whatever shared the machine),
-    else over its summed step wall times ("wall", which a busy machine stretches)."""
+    """(method, arm count, measure) -> steps/s of one core for each finished training whose ledger line records
+    its steps: over its steps' CPU seconds where it counted them (measure "cpu", whatever shared the machine),
+    else over its steps' wall seconds times the threads it held ("wall", which a busy machine stretches)."""
     rates: dict[tuple[str, int, str], list[float]] = defaultdict(list)
     for d in dirs:
         for r in read_ledgers(d):
             if r["stage"] != "train" or not r.get("steps"):
                 continue
-            measure, secs = (
-                ("cpu", r.get("core_s")) if r.get("core_measure") == "cpu" else ("wall", r.get("work_s"))
-            )
+            if r.get("core_measure") == "cpu":
+                measure, secs = "cpu", r.get("core_s")
+            else:
+                measure, secs = "wall", r.get("core_s") or float(r.get("work_s") or 0.0) * threads_of(r)
             if secs:
                 rates[(r["method"], TASKS[r["task"]].num_arms, measure)].append(r["steps"] / secs)
     return rates
@@ -47,7 +48,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="also write the tables as JSON")
     args = ap.parse_args()
     rates = train_rates(args.dirs)
-    print("training (steps/s of one core; median over runs; cpu: over CPU seconds, wall: over wall seconds)")
+    print("training (steps/s of one core; median over runs; cpu: over CPU seconds, wall: over wall seconds x threads)")
     print(f"{'method':18s} {'arms':>4s} {'measure':>7s} {'runs':>4s} {'steps/s':>8s}")
     train_rows = []
     for (method, arms, measure), v in sorted(rates.items()):

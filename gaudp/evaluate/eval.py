@@ -290,7 +290,7 @@ def evaluate(
         policy_parameters(meta) if ckpt_dir else None,
     )
     _claim(out, cfg, ident)
-    todo = _seeds_left(out, cfg)
+    todo = _repair_and_seeds_left(out, cfg)
     source_spec = {
         "source": source,
         "task": cfg.task,
@@ -411,7 +411,7 @@ def _claim(out: Path, cfg: EvalConfig, ident: dict) -> None:
     )
 
 
-def _seeds_left(out: Path, cfg: EvalConfig) -> list[int]:
+def _repair_and_seeds_left(out: Path, cfg: EvalConfig) -> list[int]:
     """cfg's seeds with no finished episode in OUT/episodes.jsonl, after rewriting the file without torn or
     duplicate lines so it is again exactly the truth."""
     path = out / EPISODES_FILE

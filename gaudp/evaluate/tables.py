@@ -422,7 +422,8 @@ def recon_table_markdown(compares: list[dict]) -> list[str]:
 
 
 def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Find results under `root`, write RESULTS.md and results.png (into `out`, default `root`)."""
+    """Find results under `root`, write RESULTS.md, results.png and (with perturbed results) robustness.png into
+    `out` (default `root`)."""
     from gaudp.io import atomic_write_text
 
     results = find_results(root)
