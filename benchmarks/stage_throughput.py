@@ -48,7 +48,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=None, help="also write the tables as JSON")
     args = ap.parse_args()
     rates = train_rates(args.dirs)
-    print("training (steps/s of one core; median over runs; cpu: over CPU seconds, wall: over wall seconds x threads)")
+    print(
+        "training (steps/s of one core; median over runs; cpu: over CPU seconds, wall: over wall seconds x threads)"
+    )
     print(f"{'method':18s} {'arms':>4s} {'measure':>7s} {'runs':>4s} {'steps/s':>8s}")
     train_rows = []
     for (method, arms, measure), v in sorted(rates.items()):
