@@ -11,10 +11,10 @@ Idempotent and resumable by construction:
   for the first's marker. The lock dies with the process that held it, so a killed runner leaves none.
 
 When an eval finishes, its small result files (results.json, episodes.jsonl) are copied to
-results/<plan>/<task>/<method>/ with the cell's compute (wall and CPU seconds of every job the cell
-needed, and its work over every attempt: gaudp.experiments.ledger), and a line per finished job goes to
-results/<plan>/ledger.jsonl. With commit=True those files are
-committed at once, so no finished cell is ever lost to a lost machine.
+results/<plan>/<task>/<method>/ (gaudp.experiments.publish) with the cell's compute (wall and CPU seconds of
+every job the cell needed, and its work over every attempt: gaudp.experiments.ledger), and a line per
+finished job goes to results/<plan>/ledger.jsonl. With commit=True those files are committed at once, so no
+finished cell is ever lost to a lost machine.
 """
 
 from __future__ import annotations
@@ -23,7 +23,6 @@ import fcntl
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -36,7 +35,16 @@ from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, sprea
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledger_lines, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
 from gaudp.experiments.progress import job_progress
-from gaudp.io import atomic_copy, atomic_write_json, relative_to_root
+from gaudp.experiments.publish import (
+    commit_results,
+    export_in_place,
+    publish_cell,
+    publish_compare,
+    publish_reliance,
+    read_json,
+    uncommitted_files,
+)
+from gaudp.io import atomic_write_json
 
 
 def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[str]) -> None:
@@ -48,10 +56,6 @@ def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[st
             continue
         needed.add(jid)
         stack += states[jid].job.deps
-
-
-class JobFailed(GaudpError):
-    """A job's command exited non-zero; its log names why."""
 
 
 @dataclass
@@ -140,11 +144,11 @@ class Runner:
         states = {jid: JobState(j) for jid, j in self.all_jobs.items() if jid in wanted}
         for st in states.values():
             m = marker_path(self.workdir, st.job.id)
-            exported = st.job.stage not in ("export", "export-recon") or _export_in_place(st.job.out)
+            exported = st.job.stage not in ("export", "export-recon") or export_in_place(st.job.out)
             if m.exists() and exported and (self._stale(st.job) or self._marker_of_other_protocol(st.job, m)):
                 pass  # its output is of another recipe or protocol: not done, and the job's own check says why
             elif m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
-                rec = _read_json(m)
+                rec = read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
                 st.status, st.published = "done", True
@@ -192,7 +196,7 @@ class Runner:
         path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
         if not path.exists():
             return False
-        got = _read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
+        got = read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
         if got is None or got == want:
             return False
         print(
@@ -207,7 +211,7 @@ class Runner:
         """A marker written under another protocol (the plan's episodes, seeds, steps or recipe changed since
         the job ran): the job runs again, and its command resumes or refuses its old output. A marker that
         records no protocol stands."""
-        recorded = _read_json(marker).get("protocol")
+        recorded = read_json(marker).get("protocol")
         if recorded is None or recorded == job.protocol:
             return False
         print(
@@ -222,21 +226,21 @@ class Runner:
         work directory holds; an export is done when its
         checkpoint is in place."""
         if job.stage == "export":
-            return _export_in_place(job.out)
+            return export_in_place(job.out)
         if job.stage == "reliance":
             path = reliance_file(self.results, job.task, job.method)
-            return path.exists() and all(_read_json(path).get(k) == v for k, v in job.protocol.items())
+            return path.exists() and all(read_json(path).get(k) == v for k, v in job.protocol.items())
         if job.stage == "recon-compare":  # published by this version of compare
             from gaudp.recon.compare import COMPARE_FORMAT
 
             path = self.results / job.task / "recon" / "compare.json"
-            return path.exists() and _read_json(path).get("format") == COMPARE_FORMAT
+            return path.exists() and read_json(path).get("format") == COMPARE_FORMAT
         if job.stage != "eval":
             return False
         res = self.results / job.task / Path(job.out).name / "results.json"
         if not res.exists() or not (res.parent / "episodes.jsonl").exists():
             return False
-        r = _read_json(res)
+        r = read_json(res)
         want = dict(job.protocol)
         if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
             del want["step_cap"]  # ran to the task's own limit: the capped outcomes and more
@@ -451,7 +455,7 @@ class Runner:
                 and not cell.exists()
                 and (Path(job.out) / "results.json").exists()
             ):
-                changed += self._publish_cell(job)
+                changed += publish_cell(self.results, self.plan, job, self.cell_compute(job.id))
         if changed and self.commit:
             commit_results(changed, f"results {self.plan.name}: cells finished here, published again")
 
@@ -489,20 +493,7 @@ class Runner:
         """Commit what a stopped runner published but did not commit (results/<plan>/ is the runner's own)."""
         if not self.results.is_dir():
             return
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=all", "--", "."],
-            cwd=self.results,
-            capture_output=True,
-            text=True,
-        )
-        if status.returncode != 0:
-            return
-        top = subprocess.run(
-            ["git", "rev-parse", "--show-toplevel"], cwd=self.results, capture_output=True, text=True
-        ).stdout.strip()
-        paths = [Path(top) / line[3:] for line in status.stdout.splitlines() if line[3:]]
-        paths = [p for p in paths if p.is_file()]
-        if paths:
+        if paths := uncommitted_files(self.results):
             commit_results(paths, f"results {self.plan.name}: files a stopped runner left uncommitted")
 
     def _done_elsewhere(self, st: JobState) -> bool:
@@ -510,7 +501,7 @@ class Runner:
         m = marker_path(self.workdir, st.job.id)
         if st.stale_marker or not m.exists():
             return False
-        rec = _read_json(m)
+        rec = read_json(m)
         st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
         return True
 
@@ -558,11 +549,11 @@ class Runner:
         # fails this job alone, before it has a ledger line or a marker
         changed = []
         if job.stage == "eval":
-            changed += self._publish_cell(job, own=rec)
+            changed += publish_cell(self.results, self.plan, job, self.cell_compute(job.id, rec))
         if job.stage == "recon-compare":
-            changed += self._publish_compare(job)
+            changed += publish_compare(self.results, self.plan, job)
         if job.stage == "reliance":
-            changed += self._publish_reliance(job)
+            changed += publish_reliance(self.results, self.plan, job)
         changed.insert(0, self._append_ledger(rec))
         self.history.append({**rec, "plan": self.plan.name})  # this run's measurements inform its estimates
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
@@ -587,106 +578,10 @@ class Runner:
                 if jid == eval_id and own is not None:
                     work = own.get("work_s")
                 else:
-                    work = _read_json(m).get("work_s") if m.exists() else None
+                    work = read_json(m).get("work_s") if m.exists() else None
                 out[self.all_jobs[jid].stage] = {
                     "wall_s": round(st.wall_s, 1),
                     "cpu_s": round(st.cpu_s, 1),
                     **({"work_s": work} if work is not None else {}),
                 }
         return out
-
-    def _publish_compare(self, job: Job) -> list[Path]:
-        """A task's reconstructor comparison (compare.json, compare.md) into results/<plan>/<task>/recon/,
-        checkpoint and store paths inside the checkout made relative."""
-        src, dst = Path(job.out), self.results / job.task / "recon"
-        dst.mkdir(parents=True, exist_ok=True)
-        res = _read_json(src / "compare.json")
-        for key in ("a", "b", "data"):
-            if res.get(key):
-                res[key] = relative_to_root(res[key], Path.cwd())
-        res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
-        atomic_copy(src / "compare.md", dst / "compare.md")
-        atomic_write_json(dst / "compare.json", res)  # last: the comparison counts as published from here
-        return [dst / "compare.json", dst / "compare.md"]
-
-    def _publish_reliance(self, job: Job) -> list[Path]:
-        """A cell's input reliance into results/<plan>/<task>/<method>/reliance.json, the store's path made
-        relative. The file records what was measured (windows, denoising steps, parameters); one that does
-        not match the job's protocol is refused rather than published under it."""
-        res = _read_json(Path(job.out) / "reliance.json")
-        off = {k: (v, res.get(k)) for k, v in job.protocol.items() if res.get(k) != v}
-        if off:
-            raise JobFailed(f"{job.id}: {job.out}/reliance.json was measured under other settings: {off}")
-        dst = reliance_file(self.results, job.task, job.method)
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        res["store"] = relative_to_root(res["store"], Path.cwd())
-        res["plan"] = {"name": self.plan.name, "preset": self.plan.preset}
-        atomic_write_json(dst, res)
-        return [dst]
-
-    def _publish_cell(self, job: Job, own: dict | None = None) -> list[Path]:
-        src = Path(job.out)
-        dst = self.results / job.task / src.name  # the cell's folder: method[@protocol]
-        dst.mkdir(parents=True, exist_ok=True)
-        res = _read_json(src / "results.json")
-        for key in (
-            "ckpt",
-            "run_dir",
-        ):  # inside the checkout: relative, so the file reads the same on any clone
-            if res.get(key):
-                res[key] = relative_to_root(res[key], Path.cwd())
-        res["compute"] = self.cell_compute(job.id, own)
-        protocol = job.id.partition("@")[2]
-        res["plan"] = {
-            "name": self.plan.name,
-            "preset": self.plan.preset,
-            "method": job.method,
-            "protocol": protocol,
-            **({"train_set": self.plan.train.overrides} if self.plan.train.overrides else {}),
-        }
-        atomic_copy(src / "episodes.jsonl", dst / "episodes.jsonl")
-        atomic_write_json(dst / "results.json", res)  # last: the cell counts as published from here
-        return [dst / "results.json", dst / "episodes.jsonl"]
-
-
-def _export_in_place(out: str) -> bool:
-    """An export's folder holds its weights and their description (meta.json for a policy, config.json for a
-    reconstructor), in the runner's checkout (relative paths from its cwd)."""
-    o = Path(out)
-    return (o / "model.safetensors").exists() and ((o / "meta.json").exists() or (o / "config.json").exists())
-
-
-def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
-    """git add + commit exactly these paths (nothing else staged goes in); a no-op outside a git checkout.
-    Another git process holding the index (a second runner, an editor) is waited for; a commit that still
-    fails is reported, never raised: the result files stay on disk for the next commit."""
-    paths = [Path(p).resolve() for p in paths]
-    top = subprocess.run(
-        ["git", "rev-parse", "--show-toplevel"], cwd=paths[0].parent, capture_output=True, text=True
-    )
-    if top.returncode != 0:
-        return False
-    root = top.stdout.strip()
-    rel = [os.path.relpath(p, root) for p in paths]
-    for _ in range(attempts):
-        add = subprocess.run(["git", "add", "--", *rel], cwd=root, capture_output=True, text=True)
-        if add.returncode == 0:
-            done = subprocess.run(
-                ["git", "commit", "-q", "-m", message, "--", *rel], cwd=root, capture_output=True, text=True
-            )
-            if done.returncode == 0 or "nothing" in done.stdout + done.stderr:
-                return True
-            if "index.lock" not in done.stderr:
-                break
-        elif "index.lock" not in add.stderr:
-            break
-        time.sleep(0.5)
-    print(f"warning: could not commit {', '.join(rel)}; they are on disk", file=sys.stderr)
-    return False
-
-
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise BadInputError(f"{path}: unreadable ({e})") from None
