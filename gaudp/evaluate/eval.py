@@ -17,9 +17,7 @@ separate processes over disjoint seed subsets, each with its own env and policy.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
 import os
-import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -50,6 +48,7 @@ from gaudp.io import (
     package_versions,
 )
 from gaudp.types import EpisodeRecord
+from gaudp.workers import episode_bar, run_workers
 
 SOURCES = tuple(EVAL_SOURCES)
 DEVICES = ("auto", "cpu", "cuda")
@@ -303,7 +302,7 @@ def evaluate(
     }
     t0 = time.perf_counter()
     if todo:
-        bar = _progress_bar(cfg, len(todo)) if progress else None
+        bar = episode_bar(cfg.episodes, cfg.episodes - len(todo), f"eval {cfg.task}") if progress else None
         workers = min(cfg.workers, len(todo))
         if workers == 1:
             _run_seeds(cfg, out, source_spec, todo, record_writer, profile, bar)
@@ -422,44 +421,13 @@ def _repair_and_seeds_left(out: Path, cfg: EvalConfig) -> list[int]:
     return [s for s in cfg.seeds if s not in done]
 
 
-def _progress_bar(cfg: EvalConfig, left: int):
-    from tqdm import tqdm
-
-    return tqdm(
-        total=cfg.episodes,
-        initial=cfg.episodes - left,
-        desc=f"eval {cfg.task}",
-        unit="ep",
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
-
-
 def _run_workers(cfg, out, source_spec, todo, record_writer, profile, workers, bar) -> None:
-    ctx = mp.get_context("spawn")
-    procs = [
-        ctx.Process(
-            target=_worker_main,
-            args=(cfg, str(out), source_spec, todo[w::workers], record_writer, profile),
-            daemon=True,
-        )
-        for w in range(workers)
-    ]
-    for p in procs:
-        p.start()
     path = out / EPISODES_FILE
-    try:
-        while any(p.is_alive() for p in procs):
-            time.sleep(0.5)
-            if bar is not None:
-                n = len(read_episodes(path)[0])
-                bar.n = min(n, bar.total)
-                bar.refresh()
-        bad = [p.exitcode for p in procs if p.exitcode not in (0, None)]
-        if bad:
-            raise GaudpError(f"eval: {len(bad)} worker(s) exited with codes {bad}; rerun to resume")
-    finally:
-        for p in procs:
-            if p.is_alive():
-                p.kill()
-                p.join()
+
+    def poll() -> None:
+        if bar is not None:
+            bar.n = min(len(read_episodes(path)[0]), bar.total)
+            bar.refresh()
+
+    args = [(cfg, str(out), source_spec, todo[w::workers], record_writer, profile) for w in range(workers)]
+    run_workers("eval", _worker_main, args, poll)

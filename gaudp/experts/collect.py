@@ -14,9 +14,7 @@ store under its commit lock; the coordinator draws the progress bar from the man
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,11 +24,12 @@ import numpy as np
 
 from gaudp.config import register_presets
 from gaudp.data.store import Episode, EpisodeStore, StoreSpec
-from gaudp.errors import BadInputError, GaudpError
+from gaudp.errors import BadInputError
 from gaudp.experts.executor import GRIPPER_OPEN, LockstepExecutor, PlanFailed
 from gaudp.experts.planner import ARM_DOF, MultiArmPlanner
 from gaudp.experts.solutions import solution_for
 from gaudp.io import die_with_parent
+from gaudp.workers import episode_bar, run_workers
 
 
 @dataclass
@@ -286,18 +285,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike, progress: bool = True) -
 
 
 def _bar(cfg: CollectConfig, initial: int, progress: bool):
-    if not progress:
-        return None
-    from tqdm import tqdm
-
-    return tqdm(
-        total=cfg.episodes,
-        initial=initial,
-        desc=f"collect {cfg.task}",
-        unit="ep",
-        file=sys.stderr,
-        dynamic_ncols=True,
-    )
+    return episode_bar(cfg.episodes, initial, f"collect {cfg.task}") if progress else None
 
 
 def _update_bar(bar, store: EpisodeStore) -> None:
@@ -328,26 +316,12 @@ def _run_inline(cfg: CollectConfig, store: EpisodeStore, bar) -> None:
 
 
 def _run_workers(cfg: CollectConfig, out: Path, store: EpisodeStore, bar) -> None:
-    ctx = mp.get_context("spawn")
-    procs = [
-        ctx.Process(target=_worker_main, args=(cfg, str(out), w), daemon=True) for w in range(cfg.workers)
-    ]
-    for p in procs:
-        p.start()
-    try:
-        while any(p.is_alive() for p in procs):
-            time.sleep(0.5)
-            store.refresh()
-            if bar is not None:
-                _update_bar(bar, store)
-        bad = [p.exitcode for p in procs if p.exitcode not in (0, None)]
-        if bad:
-            raise GaudpError(f"collect: {len(bad)} worker(s) exited with codes {bad}; rerun to resume")
-    finally:
-        for p in procs:
-            if p.is_alive():
-                p.kill()
-                p.join()
+    def poll() -> None:
+        store.refresh()
+        if bar is not None:
+            _update_bar(bar, store)
+
+    run_workers("collect", _worker_main, [(cfg, str(out), w) for w in range(cfg.workers)], poll)
 
 
 def _np(x) -> np.ndarray:
