@@ -47,6 +47,7 @@ def test_every_shipped_gaudp_loads_for_its_task():
         "TwoRobotsStackCube-rf",
         "CameraAlignment-rf",
         "ThreeRobotsStackCube-rf",
+        "TakePhoto-rf",
     } <= set(shipped)
     for task, ckpt in shipped.items():
         policy, meta = load_policy(ckpt, task=task, num_arms=TASKS[task].num_arms)
