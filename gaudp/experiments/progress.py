@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gaudp.experiments.jobs import Job
+from gaudp.training import POLICY_STEPS
 
 
 @dataclass
@@ -73,6 +74,31 @@ def eval_progress(job: Job) -> JobProgress | None:
         return None
     left = max(0, total - len(rows)) * statistics.median_high(times) / job.workers
     return JobProgress(len(rows), total, left, successes=sum(bool(r.get("success")) for r in rows))
+
+
+def kept_fraction(job: Job) -> float:
+    """The share of a job that a rerun keeps from an earlier attempt, in [0, 1]: a training's latest step
+    checkpoint over its steps (it resumes there), an evaluation's finished episodes over its total (it resumes
+    those seeds); 0 for other stages and where nothing is kept or the files are unreadable. A queued job's
+    estimate is the rest of it."""
+    try:
+        if job.stage == "train":
+            out = Path(job.out)
+            marker = out / POLICY_STEPS.subdir / POLICY_STEPS.marker
+            if not marker.is_file():
+                return 0.0
+            steps = int(json.loads((out / "config.json").read_text())["train"]["steps"])
+            done = int(json.loads(marker.read_text())["step"])
+        elif job.stage == "eval":
+            from gaudp.evaluate.episode_log import read_episodes
+
+            rows, _ = read_episodes(Path(job.out) / "episodes.jsonl")
+            steps, done = int(job.protocol.get("episodes") or 0), len(rows)
+        else:
+            return 0.0
+    except (OSError, ValueError, KeyError, TypeError):
+        return 0.0
+    return min(max(done / steps, 0.0), 1.0) if steps > 0 else 0.0
 
 
 def job_progress(job: Job, since: float | None = None) -> JobProgress | None:

@@ -34,7 +34,7 @@ from gaudp.experiments.engines import make_engine, usable_cores
 from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, spread_over_cores
 from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledger_lines, read_ledgers, work_of
 from gaudp.experiments.plan import Plan
-from gaudp.experiments.progress import job_progress
+from gaudp.experiments.progress import job_progress, kept_fraction
 from gaudp.experiments.publish import (
     commit_results,
     export_in_place,
@@ -341,17 +341,22 @@ class Runner:
                 return statistics.median_high(seconds) / j.cores
         return STAGES[j.stage].estimate_s / j.cores
 
+    def todo_s(self, st: JobState) -> float:
+        """A job's expected wall seconds from where it would start now: estimate_s less the share of it an
+        earlier attempt left on disk (a training's checkpoint, an evaluation's finished episodes)."""
+        return self.estimate_s(st) * (1.0 - kept_fraction(st.job))
+
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
         it has logged some (it may have resumed), else the estimate less the time it has run."""
         progress = job_progress(st.job, since=st.started)
         if progress is not None:
             return progress.left_s
-        return max(0.0, self.estimate_s(st) - (time.time() - st.started))
+        return max(0.0, self.todo_s(st) - (time.time() - st.started))
 
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
-        left = sum(self.estimate_s(s) for s in self.states.values() if s.status in ("queued", "elsewhere"))
+        left = sum(self.todo_s(s) for s in self.states.values() if s.status in ("queued", "elsewhere"))
         left += sum(self.left_s(s) for s in self.states.values() if s.status == "running")
         return left / self.slots
 

@@ -542,6 +542,32 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     assert runner.estimate_s(runner.states["train/LiftBarrier-rf/gaudp"]) == 1250.0  # its process's CPU
 
 
+def test_a_queued_jobs_estimate_leaves_out_what_an_earlier_attempt_kept(tmp_path):
+    """A training killed after a checkpoint resumes there and an evaluation keeps its finished seeds, so the
+    dry run and the ETA count only the rest: a real tiny training whose latest checkpoint is moved back to
+    step 4 of 8, and an evaluation holding one of its two episodes."""
+    from gaudp.experiments.progress import kept_fraction
+    from gaudp.training.checkpoints import write_marker
+    from tests.helpers.policy import tiny_dp
+    from tests.helpers.store import synthetic_store
+
+    runner = Runner(load_plan(_write_plan(tmp_path)), tmp_path / "w", tmp_path / "results")
+    train, ev = runner.states["train/LiftBarrier-rf/dp"], runner.states["eval/LiftBarrier-rf/dp"]
+    fresh = {s.job.id: runner.estimate_s(s) for s in (train, ev)}
+    assert runner.todo_s(train) == fresh[train.job.id] and kept_fraction(train.job) == 0.0  # nothing yet
+    tiny_dp(synthetic_store(tmp_path / "store", T=12, episodes=2).path, train.job.out, steps=8)
+    assert kept_fraction(train.job) == 1.0
+    write_marker(Path(train.job.out) / "checkpoints" / "latest.json", "step_00000004", 4)
+    assert kept_fraction(train.job) == 0.5
+    assert runner.todo_s(train) == pytest.approx(fresh[train.job.id] / 2)
+    cell = ROOT / "results" / "cpu-main" / "LiftBarrier-rf" / "dp" / "episodes.jsonl"
+    Path(ev.job.out).mkdir(parents=True)
+    (Path(ev.job.out) / "episodes.jsonl").write_text(cell.read_text().splitlines()[0] + "\n")
+    assert kept_fraction(ev.job) == 0.5 and runner.todo_s(ev) == pytest.approx(fresh[ev.job.id] / 2)
+    (Path(ev.job.out) / "episodes.jsonl").write_text("not json\n")  # unreadable rows keep nothing
+    assert kept_fraction(ev.job) == 0.0
+
+
 def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
     """--cores-per-job 2: trainings and reconstructor finetunes run two torch threads, evaluations two worker
     processes, collections keep the plan's workers (they decide the store's demos), and the runner runs half

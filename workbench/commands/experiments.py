@@ -128,11 +128,12 @@ def reproduce_cmd(
         for s in runner.states.values():
             deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
             state = "committed" if s.published else s.status
-            est = f"  ~{_fmt_s(runner.estimate_s(s))}" if s.status != "done" else ""
+            est = f"  ~{_fmt_s(runner.todo_s(s))}" if s.status != "done" else ""
             typer.echo(f"[{state}] {s.job.id}{deps}{est}\n    gaudp-workbench {' '.join(s.job.argv)}")
         typer.echo(
             f"ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s) "
-            "(estimates: the committed ledgers' most alike jobs, their core-hours over the cores each job holds)"
+            "(estimates: the committed ledgers' most alike jobs, their core-hours over the cores each job holds, "
+            "less what a job kept from an earlier attempt)"
         )
         return
     if live:
