@@ -19,10 +19,8 @@ finished cell is ever lost to a lost machine.
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
-import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -31,10 +29,12 @@ from pathlib import Path
 
 from gaudp.errors import BadInputError, GaudpError
 from gaudp.experiments.engines import make_engine, usable_cores
+from gaudp.experiments.estimates import Estimates
 from gaudp.experiments.jobs import STAGES, Job, build_jobs, reliance_file, spread_over_cores
-from gaudp.experiments.ledger import backfill_ledger, core_seconds, read_ledger_lines, read_ledgers, work_of
+from gaudp.experiments.ledger import backfill_ledger, read_ledger_lines, read_ledgers, work_of
+from gaudp.experiments.markers import lock_path, log_path, marker_path, try_lock
 from gaudp.experiments.plan import Plan
-from gaudp.experiments.progress import job_progress, kept_fraction
+from gaudp.experiments.progress import job_progress
 from gaudp.experiments.publish import (
     commit_results,
     export_in_place,
@@ -79,31 +79,6 @@ class RunReport:
     failed: list[str] = field(default_factory=list)
 
 
-def marker_path(workdir: Path, job_id: str) -> Path:
-    return workdir / "jobs" / (job_id.replace("/", "__") + ".json")
-
-
-def lock_path(workdir: Path, job_id: str) -> Path:
-    return workdir / "jobs" / (job_id.replace("/", "__") + ".lock")
-
-
-def try_lock(path: Path) -> int | None:
-    """An exclusive lock on `path`, held until the returned fd is closed or this process dies; None when
-    another process (or another open of the file) holds it. Children do not inherit it (close_fds)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        return None
-    return fd
-
-
-def log_path(workdir: Path, job_id: str) -> Path:
-    return workdir / "logs" / (job_id.replace("/", "__") + ".log")
-
-
 class Runner:
     """Schedules a plan's jobs on an engine; see the module docstring for the guarantees."""
 
@@ -131,7 +106,7 @@ class Runner:
             jid: spread_over_cores(j, cores_per_job) for jid, j in build_jobs(plan, self.workdir).items()
         }
         # the committed ledgers' jobs, for estimates before this run has measured any
-        self.history = read_ledgers(results_root) if Path(results_root).is_dir() else []
+        self.estimates = Estimates(read_ledgers(results_root) if Path(results_root).is_dir() else [])
         self.engine = make_engine(engine, self.workdir)
         wanted = {j.id for j in self.all_jobs.values() if only is None or only(j)}
         for jid in list(wanted):  # a selected job brings the jobs it waits for
@@ -296,67 +271,19 @@ class Runner:
                     s.status = "blocked"
         return out
 
-    def estimate_s(self, st: JobState) -> float:
-        """A job's expected wall seconds: the median of the most alike measured jobs in the ledgers (every plan's
-        committed lines under results/ and this run's, each at its work over every attempt, which is what a
-        fresh run costs; among equally alike lines, those that counted their CPU seconds). Alike, best first:
-        the same stage, task and method; for an evaluation the same task
-        (its episode lengths and failures set its time), for the other stages the same method; the same stage;
-        else the stage's own rough estimate (jobs.STAGES). An evaluation's is scaled to its episode count, a
-        training's or finetune's given --steps to them. The lines are core-seconds, so the estimate is divided by the cores the job holds (an
-        evaluation's workers, a training's threads): ideal scaling, which a training on two threads misses by
-        about a quarter when its alike lines ran on one."""
-        j = st.job
-        episodes = j.protocol.get("episodes")
-        steps = int(j.argv[j.argv.index("--steps") + 1]) if "--steps" in j.argv else None
-        per_step = j.stage in ("train", "recon")
-
-        def cost(line: dict) -> float:
-            """An eval's at this job's episode count; a training's or finetune's at its --steps where the line
-            logged its steps. A line of neither steps nor a minute's work (a run resumed at its last step)
-            says nothing of a training's cost and counts 0."""
-            if per_step:
-                done = line.get("steps")
-                if done and steps:
-                    return core_seconds(line) * steps / done
-                return core_seconds(line) if done or core_seconds(line) >= 60 else 0.0
-            per = line.get("episodes") if j.stage == "eval" and episodes else None
-            return core_seconds(line) * (episodes / per if per else 1.0)
-
-        tiers = [
-            [(line, cost(line)) for line in self.history if line.get("stage") == j.stage and keep(line)]
-            for keep in (
-                lambda line: (line.get("task"), line.get("method")) == (j.task, j.method),
-                (lambda line: line.get("task") == j.task)
-                if j.stage == "eval"
-                else (lambda line: line.get("method") == j.method),
-                lambda line: True,
-            )
-        ]
-        for lines in tiers:
-            # lines that counted their CPU seconds first: wall time counts any wait for a busy core too
-            cpu = [c for line, c in lines if c > 0 and line.get("core_measure") == "cpu"]
-            seconds = cpu or [c for _, c in lines if c > 0]
-            if seconds:
-                return statistics.median_high(seconds) / j.cores
-        return STAGES[j.stage].estimate_s / j.cores
-
-    def todo_s(self, st: JobState) -> float:
-        """A job's expected wall seconds from where it would start now: estimate_s less the share of it an
-        earlier attempt left on disk (a training's checkpoint, an evaluation's finished episodes)."""
-        return self.estimate_s(st) * (1.0 - kept_fraction(st.job))
-
     def left_s(self, st: JobState) -> float:
         """A running job's remaining wall seconds: a training's or an evaluation's from its own progress where
         it has logged some (it may have resumed), else the estimate less the time it has run."""
         progress = job_progress(st.job, since=st.started)
         if progress is not None:
             return progress.left_s
-        return max(0.0, self.todo_s(st) - (time.time() - st.started))
+        return max(0.0, self.estimates.todo_s(st.job) - (time.time() - st.started))
 
     def eta_s(self) -> float:
         """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
-        left = sum(self.todo_s(s) for s in self.states.values() if s.status in ("queued", "elsewhere"))
+        left = sum(
+            self.estimates.todo_s(s.job) for s in self.states.values() if s.status in ("queued", "elsewhere")
+        )
         left += sum(self.left_s(s) for s in self.states.values() if s.status == "running")
         return left / self.slots
 
@@ -560,7 +487,7 @@ class Runner:
         if job.stage == "reliance":
             changed += publish_reliance(self.results, self.plan, job)
         changed.insert(0, self._append_ledger(rec))
-        self.history.append({**rec, "plan": self.plan.name})  # this run's measurements inform its estimates
+        self.estimates.learn({**rec, "plan": self.plan.name})
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
             commit_results(changed, f"results {self.plan.name}: {job.id}")

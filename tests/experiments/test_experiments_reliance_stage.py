@@ -12,8 +12,9 @@ import pytest
 
 from gaudp.errors import BadInputError
 from gaudp.experiments.jobs import build_jobs
+from gaudp.experiments.markers import marker_path
 from gaudp.experiments.plan import load_plan
-from gaudp.experiments.runner import Runner, marker_path
+from gaudp.experiments.runner import Runner
 from tests.helpers.paths import ROOT
 
 PLAN = """

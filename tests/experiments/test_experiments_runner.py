@@ -17,8 +17,9 @@ import pytest
 
 from gaudp.errors import BadInputError
 from gaudp.experiments.jobs import build_jobs
+from gaudp.experiments.markers import marker_path
 from gaudp.experiments.plan import load_plan
-from gaudp.experiments.runner import Runner, marker_path
+from gaudp.experiments.runner import Runner
 from tests.helpers.paths import ROOT
 
 TINY_PLAN = """
@@ -452,7 +453,7 @@ def test_two_runners_on_one_work_directory_run_a_job_once(tmp_path):
     """A job's lock keeps a second runner (another --only selection on the same work directory) from
     running it beside the first: it waits, then takes the first's marker; a lock whose holder is gone
     frees the job."""
-    from gaudp.experiments.runner import lock_path, try_lock
+    from gaudp.experiments.markers import lock_path, try_lock
 
     plan = load_plan(_write_plan(tmp_path))
     workdir = tmp_path / "w"
@@ -513,7 +514,7 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
         x["episodes"] = 4  # the tiny plan's evals run 2: half of it
     ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
     runner = Runner(plan, tmp_path / "w", tmp_path / "results")
-    est = {jid: runner.estimate_s(s) for jid, s in runner.states.items()}
+    est = {jid: runner.estimates.fresh_s(s.job) for jid, s in runner.states.items()}
     assert est["train/LiftBarrier-rf/dp"] == 3000.0  # its own cell, at its work over every attempt
     assert est["train/LiftBarrier-rf/gaudp"] == 7000.0  # the method's median elsewhere (5000 and 7000)
     assert est["collect/LiftBarrier-rf"] == 410.0  # the stage elsewhere, at the larger of work and CPU
@@ -522,15 +523,19 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     )  # an evaluation: its task's (not its method's), per episode
     # on two cores (two eval workers, two training threads), half the time
     two = Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=2)
-    assert two.estimate_s(two.states["eval/LiftBarrier-rf/dp"]) == 500.0
-    assert two.estimate_s(two.states["train/LiftBarrier-rf/dp"]) == 1500.0
-    assert two.estimate_s(two.states["collect/LiftBarrier-rf"]) == 410.0  # a collection keeps its workers
+    assert two.estimates.fresh_s(two.states["eval/LiftBarrier-rf/dp"].job) == 500.0
+    assert two.estimates.fresh_s(two.states["train/LiftBarrier-rf/dp"].job) == 1500.0
+    assert (
+        two.estimates.fresh_s(two.states["collect/LiftBarrier-rf"].job) == 410.0
+    )  # a collection keeps its workers
     # a training given --steps: the alike lines' cost per logged step, times its steps
     lines[1] = line("train/LiftBarrier-rf/gaudp", 900.0, 800.0, 2000.0) | {"steps": 500}
     ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
     short = load_plan(_write_plan(tmp_path, TINY_PLAN.replace("steps = 0", "steps = 0\n[train]\nsteps = 50")))
     runner = Runner(short, tmp_path / "w", tmp_path / "results")
-    assert runner.estimate_s(runner.states["train/LiftBarrier-rf/gaudp"]) == 200.0  # 2000 s / 500 x 50
+    assert (
+        runner.estimates.fresh_s(runner.states["train/LiftBarrier-rf/gaudp"].job) == 200.0
+    )  # 2000 s / 500 x 50
     # a line that counted its steps' CPU seconds outranks wall-time lines as alike (theirs count the wait for a
     # busy core): the method's lines elsewhere are 7000 s and 5000 s of wall time, 1200 CPU seconds
     lines[1] = line("train/TwoRobotsStackCube-rf/gaudp", 900.0, 1250.0, 4000.0) | {
@@ -539,7 +544,9 @@ def test_eta_estimates_come_from_the_committed_ledgers(tmp_path):
     }
     ledger.write_text("".join(json.dumps(line) + "\n" for line in lines))
     runner = Runner(plan, tmp_path / "w", tmp_path / "results")
-    assert runner.estimate_s(runner.states["train/LiftBarrier-rf/gaudp"]) == 1250.0  # its process's CPU
+    assert (
+        runner.estimates.fresh_s(runner.states["train/LiftBarrier-rf/gaudp"].job) == 1250.0
+    )  # its process's CPU
 
 
 def test_a_queued_jobs_estimate_leaves_out_what_an_earlier_attempt_kept(tmp_path):
@@ -553,17 +560,21 @@ def test_a_queued_jobs_estimate_leaves_out_what_an_earlier_attempt_kept(tmp_path
 
     runner = Runner(load_plan(_write_plan(tmp_path)), tmp_path / "w", tmp_path / "results")
     train, ev = runner.states["train/LiftBarrier-rf/dp"], runner.states["eval/LiftBarrier-rf/dp"]
-    fresh = {s.job.id: runner.estimate_s(s) for s in (train, ev)}
-    assert runner.todo_s(train) == fresh[train.job.id] and kept_fraction(train.job) == 0.0  # nothing yet
+    fresh = {s.job.id: runner.estimates.fresh_s(s.job) for s in (train, ev)}
+    assert (
+        runner.estimates.todo_s(train.job) == fresh[train.job.id] and kept_fraction(train.job) == 0.0
+    )  # nothing yet
     tiny_dp(synthetic_store(tmp_path / "store", T=12, episodes=2).path, train.job.out, steps=8)
     assert kept_fraction(train.job) == 1.0
     write_marker(Path(train.job.out) / "checkpoints" / "latest.json", "step_00000004", 4)
     assert kept_fraction(train.job) == 0.5
-    assert runner.todo_s(train) == pytest.approx(fresh[train.job.id] / 2)
+    assert runner.estimates.todo_s(train.job) == pytest.approx(fresh[train.job.id] / 2)
     cell = ROOT / "results" / "cpu-main" / "LiftBarrier-rf" / "dp" / "episodes.jsonl"
     Path(ev.job.out).mkdir(parents=True)
     (Path(ev.job.out) / "episodes.jsonl").write_text(cell.read_text().splitlines()[0] + "\n")
-    assert kept_fraction(ev.job) == 0.5 and runner.todo_s(ev) == pytest.approx(fresh[ev.job.id] / 2)
+    assert kept_fraction(ev.job) == 0.5 and runner.estimates.todo_s(ev.job) == pytest.approx(
+        fresh[ev.job.id] / 2
+    )
     (Path(ev.job.out) / "episodes.jsonl").write_text("not json\n")  # unreadable rows keep nothing
     assert kept_fraction(ev.job) == 0.0
 
@@ -652,7 +663,7 @@ def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_pat
 def test_a_runner_with_nothing_changing_still_reports_on_its_heartbeat(tmp_path):
     """--no-live logs a line per change and one every heartbeat without: here the one ready job waits on a lock
     this test holds (another runner's, as far as the runner can tell), so only the heartbeat calls back."""
-    from gaudp.experiments.runner import lock_path, try_lock
+    from gaudp.experiments.markers import lock_path, try_lock
 
     runner = Runner(load_plan(_write_plan(tmp_path)), tmp_path / "w", tmp_path / "results")
     waiting = [s.job.id for s in runner.ready()]

@@ -128,7 +128,7 @@ def reproduce_cmd(
         for s in runner.states.values():
             deps = f"  (after {', '.join(s.job.deps)})" if s.job.deps else ""
             state = "committed" if s.published else s.status
-            est = f"  ~{_fmt_s(runner.todo_s(s))}" if s.status != "done" else ""
+            est = f"  ~{_fmt_s(runner.estimates.todo_s(s.job))}" if s.status != "done" else ""
             typer.echo(f"[{state}] {s.job.id}{deps}{est}\n    gaudp-workbench {' '.join(s.job.argv)}")
         typer.echo(
             f"ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s) "
