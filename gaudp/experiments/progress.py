@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from gaudp.experiments.jobs import Job
-from gaudp.training import POLICY_STEPS
+from gaudp.training import POLICY_STEPS, StepCheckpoints
 
 
 @dataclass
@@ -23,6 +23,15 @@ class JobProgress:
     def note(self, unit: str) -> str:
         wins = f", {self.successes} successes" if self.successes is not None else ""
         return f"{unit} {self.done:,}/{self.total:,}{wins}"
+
+
+def _run_steps(out: Path) -> int:
+    """A training run's length in steps from its config.json, or for a run sized in epochs from its
+    summary.json (0 before it has one); OSError, ValueError or KeyError where they are unreadable."""
+    steps = int(json.loads((out / "config.json").read_text())["train"]["steps"])
+    if steps <= 0 and (out / "summary.json").exists():
+        steps = int(json.loads((out / "summary.json").read_text()).get("max_steps") or 0)
+    return steps
 
 
 def train_progress(
@@ -39,9 +48,7 @@ def train_progress(
     if since is not None and metrics.stat().st_mtime < since:
         return None
     try:
-        steps = int(json.loads(config.read_text())["train"]["steps"])
-        if steps <= 0 and (out / "summary.json").exists():  # a run sized in epochs: its summary has the steps
-            steps = int(json.loads((out / "summary.json").read_text()).get("max_steps") or 0)
+        steps = _run_steps(out)
         with open(metrics, "rb") as fh:
             start = max(0, fh.seek(0, os.SEEK_END) - 200 * recent)
             fh.seek(start)
@@ -83,12 +90,10 @@ def kept_fraction(job: Job) -> float:
     estimate is the rest of it."""
     try:
         if job.stage == "train":
-            out = Path(job.out)
-            marker = out / POLICY_STEPS.subdir / POLICY_STEPS.marker
+            marker = StepCheckpoints(job.out, POLICY_STEPS).marker
             if not marker.is_file():
                 return 0.0
-            steps = int(json.loads((out / "config.json").read_text())["train"]["steps"])
-            done = int(json.loads(marker.read_text())["step"])
+            steps, done = _run_steps(Path(job.out)), int(json.loads(marker.read_text())["step"])
         elif job.stage == "eval":
             from gaudp.evaluate.episode_log import read_episodes
 
