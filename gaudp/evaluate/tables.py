@@ -349,11 +349,19 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         "paper train GPU h (x DP) | paper FPS (x DP) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for v in (v for v in VARIANTS if v.name in res):  # a run's results are keyed by variant name
-        r, label = res[v.name], v.label
-        p = (
-            PAPER_EFFICIENCY.get(label) if run.get("arms", 2) == 2 else None
-        )  # the paper's: Lift Barrier, 2 arms
+    # a run's results are keyed by variant name; a run whose GauDP ran its reconstructor's blocks in another
+    # dtype (policy_speed --recon-dtype) also timed it in float32 as "gaudp_fp32", shown below it
+    dtype = run.get("recon_dtype", "float32")
+    rows = [(v.name, v.label) for v in VARIANTS if v.name in res]
+    if "gaudp_fp32" in res:
+        at = next(i for i, (name, _) in enumerate(rows) if name == "gaudp") + 1
+        rows[at:at] = [("gaudp_fp32", "GauDP, reconstructor in float32")]
+    for name, label in rows:
+        r = res[name]
+        if name == "gaudp" and dtype != "float32":
+            label = f"GauDP, reconstructor in {dtype}"
+        paper_row = "GauDP" if name == "gaudp" else label  # the paper's: Lift Barrier, 2 arms
+        p = PAPER_EFFICIENCY.get(paper_row) if run.get("arms", 2) == 2 else None
         params = _fmt_params(r["params"]) + (
             f" ({_fmt_params(r['params_full'])} full)" if "params_full" in r else ""
         )

@@ -140,6 +140,40 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
     )
 
 
+def test_a_run_with_a_bfloat16_reconstructor_shows_both_gaudp_rows():
+    """policy_speed --recon-dtype bfloat16 times GauDP as rollouts run it and in float32 ("gaudp_fp32"):
+    both rows appear, each named by its dtype, the paper's GauDP numbers beside the first only."""
+    from gaudp.evaluate.tables import efficiency_table_markdown
+
+    def timed(step, ddpm100, ddpm10):
+        return {
+            "params": 8_000_000,
+            "train_step_s": step,
+            "chunk_ddpm100_s": ddpm100,
+            "chunk_ddpm10_s": ddpm10,
+        }
+
+    run = {
+        "path": "efficiency/policy_speed_cpu.json",
+        "recon_dtype": "bfloat16",
+        "results": {
+            "dp": timed(0.5, 1.0, 0.1),
+            "gaudp_fp32": timed(0.8, 1.6, 0.2),
+            "gaudp": timed(0.8, 1.25, 0.125),
+        },
+    }
+    rows = [line for line in efficiency_table_markdown(run) if line.startswith("| ") and "---" not in line][
+        1:
+    ]
+    assert [r.split(" | ")[0] for r in rows] == [
+        "| DP",
+        "| GauDP, reconstructor in bfloat16",
+        "| GauDP, reconstructor in float32",
+    ]
+    assert "| 0.80 (0.80x) | 8.00 (0.80x) | 6.5 (1.35x) | 1.28 (0.86x) |" in rows[1]
+    assert rows[2].endswith("| 0.62 (0.62x) | 5.00 (0.50x) | - | - |")
+
+
 def test_recon_comparisons_render_per_task_beside_the_paper(tmp_path):
     """The runner publishes <plan>/<task>/recon/compare.json; `results` tables a and b per task and view."""
     import json
