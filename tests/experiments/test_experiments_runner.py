@@ -130,18 +130,28 @@ def test_robustness_plan_perturbs_its_own_cells():
 
 def test_ablation_plan_reuses_cpu_mains_stores_and_reconstructors():
     """cpu-ablations works in cpu-main's work directory, with word-for-word the same collect and recon jobs,
-    so its ablations train on the demos and reconstructors cpu-main's GauDP trained on."""
+    so its ablations train on the demos and reconstructors cpu-main's GauDP trained on: a task's shipped
+    reconstructor stands in only where it is a float16 export of that task's recon job (int8 ones do not)."""
     main, abl = load_plan(ROOT / "plans" / "cpu-main.toml"), load_plan(ROOT / "plans" / "cpu-ablations.toml")
     assert abl.workdir_name == main.workdir_name == "cpu-main" and len(abl.cells) == 30
     mj, aj = build_jobs(main, "/w"), build_jobs(abl, "/w")
     shared = [jid for jid in aj if jid.startswith(("collect/", "recon/"))]
-    assert len(shared) == 11  # six stores; five finetunes (LiftBarrier-rf's reconstructor is shipped)
     assert all(aj[j].argv == mj[j].argv for j in shared)
-    lb = aj["train/LiftBarrier-rf/gaudp/no_prefuse"]
-    assert lb.argv[lb.argv.index("--recon") + 1] == "checkpoints/recon_slim_cpu"
-    assert (
-        "recon/LiftBarrier-rf" not in aj and "recon/PlaceFood-rf" in aj["train/PlaceFood-rf/gaudp/local"].deps
-    )
+    assert sorted(j for j in shared if j.startswith("recon/")) == [
+        f"recon/{t}" for t in sorted(("CameraAlignment-rf", "ThreeRobotsStackCube-rf", "TakePhoto-rf"))
+    ]
+    for task in abl.tasks:
+        job = aj[f"train/{task}/gaudp/no_prefuse"]
+        recon = job.argv[job.argv.index("--recon") + 1]
+        if task == "LiftBarrier-rf":
+            assert recon == main.recon.init == "checkpoints/recon_slim_cpu"
+        elif f"recon/{task}" in job.deps:
+            assert recon == str(Path(mj[f"recon/{task}"].out) / "final.ckpt")
+        else:
+            meta = json.loads((ROOT / recon / "config.json").read_text())
+            assert meta["exported"]["dtype"] == "float16" and meta["init"] == main.recon.init
+            # exported from the final checkpoint of cpu-main's recon job for this task
+            assert Path(meta["exported"]["from"]).parts[-3:] == ("recon", task, "final.ckpt")
     assert "train/LiftBarrier-rf/gaudp/unify_coords" not in aj  # shipped
     assert {aj[j].protocol["episodes"] for j in aj if j.startswith("eval/")} == {50}
 
