@@ -12,7 +12,8 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER, find_results, method_name, protocol_of
+from gaudp.evaluate.result_files import find_results
+from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER, method_name, protocol_of
 
 
 @dataclass(frozen=True)

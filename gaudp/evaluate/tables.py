@@ -2,20 +2,20 @@
 
 PAPER_* hold the paper's own numbers exactly as printed (success rates in %, 100 episodes each): the main
 and ablation tables' per-task rates are read from the task specs (each task's file carries its row of
-the paper), the efficiency, parameter, robustness and reconstruction numbers are written here. Our
-numbers come from the evaluations' `results.json` files (gaudp.evaluate.summary) found under a directory; a
-method/task we have not evaluated shows "-". A result's method is named from its policy kind and ablation.
+the paper), the robustness numbers are written here; the cost tables (efficiency, parameters) live in
+gaudp.evaluate.cost_tables, the reconstruction table in gaudp.evaluate.recon_table. Our numbers come from
+the evaluations' `results.json` files (gaudp.evaluate.result_files) found under a directory; a method/task
+we have not evaluated shows "-". A result's method is named from its policy kind and ablation.
 """
 
 from __future__ import annotations
 
-import json
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
-from gaudp.errors import BadInputError
+from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY, efficiency_table_markdown, fmt_params
+from gaudp.evaluate.result_files import find_recon_compares, find_results, find_speed_runs, json_files
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
 from gaudp.variants import VARIANTS, variant_name, variant_named
@@ -38,20 +38,6 @@ def _paper_rows(rows: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
 PAPER_MAIN = _paper_rows(MAIN_ROWS)
 PAPER_ABLATION = _paper_rows(ABLATION_ROWS)
 
-# Efficiency table (tab:efficiency, Lift Barrier; training on A100, inference on RTX 5090) and the
-# appendix parameter table (tab:param-table, 2 agents).
-PAPER_EFFICIENCY = {
-    "DP": {"train_gpu_h": 4.8, "fps": 1.49, "params_2arm": 129.949e6},
-    "DP3(XYZ)": {"train_gpu_h": 2.5, "fps": 1.57, "params_2arm": None},
-    "GauDP": {"train_gpu_h": 6.5, "fps": 1.28, "params_2arm": 129.959e6},
-}
-# The appendix parameter table (tab:param-table): millions of parameters per arm count.
-PAPER_PARAMETERS_M = {
-    "DP": {2: 129.949, 3: 163.584, 4: 197.130},
-    "GauDP (policy)": {2: 129.959, 3: 163.594, 4: 197.140},
-    "LargeDP": {2: 721.286, 3: 956.335, 4: 1191.0},
-    "GauDP-full": {2: 750.505, 3: 784.140, 4: 817.686},
-}
 # Robustness appendix (tab:robutness): Grab Roller, random lighting + distractors. Not one of our six tasks.
 PAPER_ROBUSTNESS = {"task": "Grab Roller", "DP": 20, "DP3(XYZ)": 46, "GauDP": 50}
 
@@ -70,37 +56,6 @@ STANDS_IN = {v.label: variant_named(v.same_as).label for v in VARIANTS if v.same
 def method_name(result: dict) -> str:
     key = (str(result.get("policy_kind")), str(result.get("ablation", "none")))
     return METHOD_NAMES.get(key, variant_name(*key))
-
-
-def find_results(root: str | os.PathLike, strict: bool = True) -> list[dict]:
-    """Every results.json under `root` (the eval output dirs), each with its path added. A damaged file or one
-    of a task we do not have is an error naming it; with strict=False (a browser of cells, where one bad file
-    must not hide the others) it is skipped with a warning on stderr."""
-    root = Path(root)
-    if not root.is_dir():
-        raise BadInputError(f"DIR: {root} is not a directory of eval results")
-    out = []
-    for p in sorted(root.rglob("results.json")):
-        try:
-            r = json.loads(p.read_text())
-            if not isinstance(r, dict):
-                raise ValueError("not a JSON object")
-        except (OSError, ValueError) as e:  # results.json is written atomically: this one was damaged
-            problem = f"{p}: not a readable eval result ({e})"
-        else:
-            if "success_rate" not in r or "task" not in r:
-                continue  # another tool's results.json
-            problem = (
-                "" if r["task"] in TASKS else f"{p}: task {r['task']!r} is not one of {', '.join(TASKS)}"
-            )
-        if problem and strict:
-            raise BadInputError(problem)
-        if problem:
-            print(f"warning: {problem}; skipped", file=sys.stderr)
-        else:
-            r["path"] = str(p.parent)
-            out.append(r)
-    return out
 
 
 def best_result(results: list[dict], method: str, task: str, robust: bool) -> dict | None:
@@ -186,10 +141,6 @@ def step_cap_lines(results: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
-def _fmt_params(n: float | None) -> str:
-    return "-" if n is None else f"{n / 1e6:.3f}M"
-
-
 def protocol_of(result: dict) -> str:
     """The eval protocol a result belongs to: the plan's [[eval]] name ('' for a plan's main protocol). A cell
     trained with a plan's [train] set overrides (a probe's recipe, not the paper's) is a protocol of its own,
@@ -245,8 +196,8 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
         th = "-" if r is None or r.get("train_hours") is None else f"{r['train_hours']:.2f}"
         cps = "-" if r is None or r.get("policy_calls_per_s") is None else f"{r['policy_calls_per_s']:.2f}"
         parts.append(
-            f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {_fmt_params(p['params_2arm'])} | "
-            f"{_fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |"
+            f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {fmt_params(p['params_2arm'])} | "
+            f"{fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |"
         )
     for run in speed_runs:
         parts += [
@@ -315,120 +266,6 @@ def _episodes(result: dict) -> list[dict]:
     return read_episodes(Path(result["path"]) / "episodes.jsonl")[0]
 
 
-def _json_files(root: str | os.PathLike, pattern: str, what: str) -> list[tuple[Path, dict]]:
-    """(path, parsed) of every file under `root` matching `pattern`; an unreadable one is a one-line error."""
-    root, out = Path(root), []
-    for p in sorted(root.rglob(pattern)) if root.is_dir() else []:
-        try:
-            out.append((p, json.loads(p.read_text())))
-        except (OSError, ValueError) as e:
-            raise BadInputError(f"{p}: not a readable {what} ({e})") from None
-    return out
-
-
-def find_speed_runs(root: str | os.PathLike) -> list[dict]:
-    """Every policy_speed*.json under `root` (benchmarks/policy_speed.py --out), each with its path added."""
-    return [
-        {**run, "path": p.relative_to(root).as_posix()}
-        for p, run in _json_files(root, "policy_speed*.json", "policy_speed run")
-        if run.get("benchmark") == "policy_speed"
-    ]
-
-
-def efficiency_table_markdown(run: dict) -> list[str]:
-    """One policy_speed run as the paper's efficiency table: train step time and policy calls/s per method,
-    each as a ratio to DP measured in the same run, beside the paper's hours and FPS and their ratio to DP."""
-    res, dp = run["results"], run["results"]["dp"]
-    paper_dp = PAPER_EFFICIENCY["DP"]
-    lines = [
-        f"Measured in one run ({run.get('preset')} preset, {run.get('arms', 2)} arms, device {run.get('device')}, "
-        f"{run.get('threads')} thread(s), batch {run.get('batch_size')}, reconstructor {run.get('recon')}, "
-        f"random inputs; `{run['path']}`). Ratios are to DP in the same run.",
-        "",
-        "| Method | params (ours) | train step s (x DP) | calls/s DDPM-100 (x DP) | calls/s DDPM-10 (x DP) | "
-        "paper train GPU h (x DP) | paper FPS (x DP) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    # a run's results are keyed by variant name; a run whose GauDP ran its reconstructor's blocks in another
-    # dtype (policy_speed --recon-dtype) also timed it in float32 as "gaudp_fp32", shown below it
-    dtype = run.get("recon_dtype", "float32")
-    rows = [(v.name, v.label) for v in VARIANTS if v.name in res]
-    if "gaudp_fp32" in res:
-        at = next(i for i, (name, _) in enumerate(rows) if name == "gaudp") + 1
-        rows[at:at] = [("gaudp_fp32", "GauDP, reconstructor in float32")]
-    for name, label in rows:
-        r = res[name]
-        if name == "gaudp" and dtype != "float32":
-            label = f"GauDP, reconstructor in {dtype}"
-        paper_row = "GauDP" if name == "gaudp" else label  # the paper's: Lift Barrier, 2 arms
-        p = PAPER_EFFICIENCY.get(paper_row) if run.get("arms", 2) == 2 else None
-        params = _fmt_params(r["params"]) + (
-            f" ({_fmt_params(r['params_full'])} full)" if "params_full" in r else ""
-        )
-
-        def calls(c: str, r=r) -> str:
-            """The rate of protocol c; a dense policy has one expansion per call, compared with DP's c."""
-            s = r.get(f"chunk_{c}_s", r.get("chunk_dense_s"))
-            tag = " one expansion" if f"chunk_{c}_s" not in r and s is not None else ""
-            return "-" if s is None else f"{1 / s:.2f} ({dp[f'chunk_{c}_s'] / s:.2f}x{tag})"
-
-        paper_h = (
-            "-" if p is None else f"{p['train_gpu_h']} ({p['train_gpu_h'] / paper_dp['train_gpu_h']:.2f}x)"
-        )
-        paper_fps = "-" if p is None else f"{p['fps']} ({p['fps'] / paper_dp['fps']:.2f}x)"
-        lines.append(
-            f"| {label} | {params} | {r['train_step_s']:.3f} ({r['train_step_s'] / dp['train_step_s']:.2f}x) | "
-            f"{calls('ddpm100')} | {calls('ddpm10')} | {paper_h} | {paper_fps} |"
-        )
-    return lines
-
-
-def find_recon_compares(root: str | os.PathLike) -> list[dict]:
-    """Every reconstructor comparison the runner published under `root` (<plan>/<task>/recon/compare.json)."""
-    return [c for _, c in _json_files(root, "recon/compare.json", "compare.json")]
-
-
-# the paper's reconstruction table (pretrained NoPoSplat vs finetuned on the tasks): PSNR, SSIM, LPIPS
-PAPER_RECON = {"pretrained": (17.918, 0.580, 0.492), "finetuned": (23.424, 0.779, 0.148)}
-
-
-def _model_label(path: str) -> str:
-    """A checkpoint's name in a table: an export folder's name, or a run's file with its two parents."""
-    p = Path(path)
-    return "/".join(p.parts[-3:]) if p.suffix == ".ckpt" else p.name
-
-
-def recon_table_markdown(compares: list[dict]) -> list[str]:
-    """Per task, the pretrained model (a) and the task's reconstructor (b) at the reference views, the global
-    camera and the novel camera, beside the paper's pretrained -> finetuned numbers."""
-
-    def pair(row: dict, view: str) -> str:
-        p, s_ = row.get(f"psnr_{view}"), row.get(f"ssim_{view}")
-        return "-" if p is None or s_ is None else f"{p:.2f} / {s_:.3f}"
-
-    pre, fin = PAPER_RECON["pretrained"], PAPER_RECON["finetuned"]
-    role = {"a": "pretrained", "b": "the task's"}
-    lines = [
-        f"Paper (pretrained NoPoSplat -> finetuned, its tasks): PSNR {pre[0]} -> {fin[0]}, SSIM {pre[1]} -> "
-        f"{fin[1]}, LPIPS {pre[2]} -> {fin[2]}. Ours: PSNR / SSIM on fresh-seed episodes no model trained on; the "
-        "global camera is a render target at finetuning, the novel camera is one no training episode rendered.",
-        "",
-        "| task | model | episodes (frames) | reference views | global camera | novel camera | depth err ref / novel (m) | LPIPS novel |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for c in sorted(compares, key=lambda c: TASK_ORDER.index(c["task"]) if c["task"] in TASK_ORDER else 99):
-        for name in ("a", "b"):
-            row = c["table"][name]
-            d_ref, d_nov, lp = row.get("depth_ref"), row.get("depth_novel"), row.get("lpips_novel")
-            depth = "-" if d_ref is None else f"{d_ref:.3f} / " + ("-" if d_nov is None else f"{d_nov:.3f}")
-            lines.append(
-                f"| {TASK_LABELS.get(c['task'], c['task'])} | {role[name]}: {_model_label(c[name])} | {len(c['episodes'])} "
-                f"({c['frames']}) | {pair(row, 'ref')} | {pair(row, 'global')} | {pair(row, 'novel')} | {depth} | "
-                f"{'unavailable' if lp is None else f'{lp:.3f}'} |"
-            )
-    return lines
-
-
 def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
     """Find results under `root`, write RESULTS.md, results.png and (with perturbed results) robustness.png into
     `out` (default `root`)."""
@@ -439,7 +276,7 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out.mkdir(parents=True, exist_ok=True)
     md = build_tables(results, find_speed_runs(root))
     # the runner's (results/<plan>/<task>/<method>/reliance.json) and `reliance --out` files alike
-    reliance = [run for _, run in _json_files(root, "reliance*.json", "input reliance run")]
+    reliance = [run for _, run in json_files(root, "reliance*.json", "input reliance run")]
     if reliance:
         from gaudp.evaluate.reliance import reliance_table_markdown
 
@@ -451,6 +288,8 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
         )
     compares = find_recon_compares(root)
     if compares:
+        from gaudp.evaluate.recon_table import recon_table_markdown  # it reads this module's task order
+
         md += "\n### Reconstruction per task\n\n" + "\n".join(recon_table_markdown(compares)) + "\n"
     ledgers = read_ledgers(root)
     if ledgers:
@@ -469,19 +308,3 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
         "robustness_plot": None if robust_png is None else str(robust_png),
         "text": md,
     }
-
-
-def parameter_table_markdown(
-    presets: tuple[str, ...] = ("paper", "cpu"), arms: tuple[int, ...] = (2, 3, 4)
-) -> str:
-    """The paper's parameter table beside ours, counted from the models at each preset (millions)."""
-    from gaudp.policy.params import parameter_rows
-
-    ours = {p: parameter_rows(p, arms) for p in presets}
-    head = " | ".join(f"ours, `{p}` preset" for p in presets)
-    lines = [f"| model | arms | paper | {head} |", "|---" * (3 + len(presets)) + "|"]
-    for row, paper in PAPER_PARAMETERS_M.items():
-        for a in arms:
-            cells = " | ".join(f"{ours[p][row][a] / 1e6:.3f} M" for p in presets)
-            lines.append(f"| {row} | {a} | {paper[a]:.3f} M | {cells} |")
-    return "\n".join(lines)

@@ -143,7 +143,7 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
 def test_a_run_with_a_bfloat16_reconstructor_shows_both_gaudp_rows():
     """policy_speed --recon-dtype bfloat16 times GauDP as rollouts run it and in float32 ("gaudp_fp32"):
     both rows appear, each named by its dtype, the paper's GauDP numbers beside the first only."""
-    from gaudp.evaluate.tables import efficiency_table_markdown
+    from gaudp.evaluate.cost_tables import efficiency_table_markdown
 
     def timed(step, ddpm100, ddpm10):
         return {
@@ -304,7 +304,7 @@ def test_a_damaged_or_foreign_results_file_is_an_error_naming_it(tmp_path, capsy
     import pytest
 
     from gaudp.errors import BadInputError
-    from gaudp.evaluate.tables import find_results
+    from gaudp.evaluate.result_files import find_results
 
     cell = tmp_path / "LiftBarrier-rf" / "dp"
     cell.mkdir(parents=True)

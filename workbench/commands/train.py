@@ -85,7 +85,7 @@ def params_cmd(
     """Parameter counts of DP, GauDP (policy and full) and LargeDP for 2 / 3 / 4 arms, beside the paper's."""
     from gaudp.config import PRESET_NAMES
     from gaudp.errors import BadInputError
-    from gaudp.evaluate.tables import parameter_table_markdown
+    from gaudp.evaluate.cost_tables import parameter_table_markdown
 
     for p in preset:
         if p not in PRESET_NAMES:
