@@ -51,10 +51,10 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         rows[at:at] = [("gaudp_fp32", "GauDP, reconstructor in float32")]
     for name, label in rows:
         r = res[name]
+        # the paper's numbers (Lift Barrier, 2 arms), by the variant's own label
+        p = PAPER_EFFICIENCY.get(label) if run.get("arms", 2) == 2 else None
         if name == "gaudp" and dtype != "float32":
             label = f"GauDP, reconstructor in {dtype}"
-        paper_row = "GauDP" if name == "gaudp" else label  # the paper's: Lift Barrier, 2 arms
-        p = PAPER_EFFICIENCY.get(paper_row) if run.get("arms", 2) == 2 else None
         params = fmt_params(r["params"]) + (
             f" ({fmt_params(r['params_full'])} full)" if "params_full" in r else ""
         )
