@@ -8,12 +8,17 @@ import os
 from pathlib import Path
 
 
+def _job_file(workdir: Path, folder: str, job_id: str, suffix: str) -> Path:
+    """A job's file: its id with "/" spelled "__", so every job's files sit flat in one folder."""
+    return workdir / folder / (job_id.replace("/", "__") + suffix)
+
+
 def marker_path(workdir: Path, job_id: str) -> Path:
-    return workdir / "jobs" / (job_id.replace("/", "__") + ".json")
+    return _job_file(workdir, "jobs", job_id, ".json")
 
 
 def lock_path(workdir: Path, job_id: str) -> Path:
-    return workdir / "jobs" / (job_id.replace("/", "__") + ".lock")
+    return _job_file(workdir, "jobs", job_id, ".lock")
 
 
 def try_lock(path: Path) -> int | None:
@@ -30,4 +35,4 @@ def try_lock(path: Path) -> int | None:
 
 
 def log_path(workdir: Path, job_id: str) -> Path:
-    return workdir / "logs" / (job_id.replace("/", "__") + ".log")
+    return _job_file(workdir, "logs", job_id, ".log")
