@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from gaudp.evaluate.tables import TASK_LABELS, TASK_ORDER
+from gaudp.sim import TASKS  # the one list of tasks: its order is the table's, each spec has its label
 
 # the paper's reconstruction table (pretrained NoPoSplat vs finetuned on the tasks): PSNR, SSIM, LPIPS
 PAPER_RECON = {"pretrained": (17.918, 0.580, 0.492), "finetuned": (23.424, 0.779, 0.148)}
@@ -36,13 +36,14 @@ def recon_table_markdown(compares: list[dict]) -> list[str]:
         "| task | model | episodes (frames) | reference views | global camera | novel camera | depth err ref / novel (m) | LPIPS novel |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for c in sorted(compares, key=lambda c: TASK_ORDER.index(c["task"]) if c["task"] in TASK_ORDER else 99):
+    order = list(TASKS)
+    for c in sorted(compares, key=lambda c: order.index(c["task"]) if c["task"] in TASKS else 99):
         for name in ("a", "b"):
             row = c["table"][name]
             d_ref, d_nov, lp = row.get("depth_ref"), row.get("depth_novel"), row.get("lpips_novel")
             depth = "-" if d_ref is None else f"{d_ref:.3f} / " + ("-" if d_nov is None else f"{d_nov:.3f}")
             lines.append(
-                f"| {TASK_LABELS.get(c['task'], c['task'])} | {role[name]}: {_model_label(c[name])} | {len(c['episodes'])} "
+                f"| {TASKS[c['task']].label if c['task'] in TASKS else c['task']} | {role[name]}: {_model_label(c[name])} | {len(c['episodes'])} "
                 f"({c['frames']}) | {pair(row, 'ref')} | {pair(row, 'global')} | {pair(row, 'novel')} | {depth} | "
                 f"{'unavailable' if lp is None else f'{lp:.3f}'} |"
             )

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY, efficiency_table_markdown, fmt_params
+from gaudp.evaluate.recon_table import recon_table_markdown
 from gaudp.evaluate.result_files import find_recon_compares, find_results, find_speed_runs, json_files
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
@@ -288,8 +289,6 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
         )
     compares = find_recon_compares(root)
     if compares:
-        from gaudp.evaluate.recon_table import recon_table_markdown  # it reads this module's task order
-
         md += "\n### Reconstruction per task\n\n" + "\n".join(recon_table_markdown(compares)) + "\n"
     ledgers = read_ledgers(root)
     if ledgers:
