@@ -10,6 +10,7 @@ from gaudp.evaluate.tables import (
     MAIN_ROWS,
     METHOD_ORDER,
     PAPER_ABLATION,
+    PAPER_LARGE_DP,
     PAPER_MAIN,
     PAPER_ROBUSTNESS,
     TASK_LABELS,
@@ -21,14 +22,17 @@ from gaudp.evaluate.tables import (
 )
 
 
-def bar_series(results: list[dict]) -> list[tuple[str, list, list, bool, int]]:
-    """The main plot's bars: per method we evaluated, the paper's (where it has the row) and ours; the paper's
-    DP, DP3(XYZ) and GauDP alone without results. Each (label, rate per task or None, Wilson (lo, hi) per task
-    or None, ours, colour index)."""
-    paper = {**PAPER_MAIN, **PAPER_ABLATION}
-    methods = sorted(
-        {method_name(r) for r in results}, key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m)
-    )
+def bar_series(
+    results: list[dict], methods: list[str] | None = None
+) -> list[tuple[str, list, list, bool, int]]:
+    """The main plot's bars: per method we evaluated (only `methods`, when given), the paper's (where it has the
+    row) and ours; the paper's DP, DP3(XYZ) and GauDP alone without results. Each (label, rate per task or
+    None, Wilson (lo, hi) per task or None, ours, colour index)."""
+    paper = {**PAPER_MAIN, **PAPER_ABLATION, **PAPER_LARGE_DP}
+    evaluated = {method_name(r) for r in results}
+    if methods is not None:
+        evaluated &= set(methods)
+    methods = sorted(evaluated, key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m))
     series: list[tuple[str, list, list, bool, int]] = []
     for ci, m in enumerate(methods or ["DP", "DP3(XYZ)", "GauDP"]):
         if m in paper:
@@ -47,53 +51,89 @@ def bar_series(results: list[dict]) -> list[tuple[str, list, list, bool, int]]:
     return series
 
 
-def bar_plot(results: list[dict], path: str | os.PathLike) -> Path:
-    """Per task, every method we evaluated: the paper's number (plain bar) beside ours (hatched, same colour,
-    95 % Wilson interval as the error bar), so a reader sees the gap and how sure we are of it at a glance.
-    With no results of ours it shows the paper's DP, DP3(XYZ) and GauDP."""
+def bar_plot(
+    results: list[dict], path: str | os.PathLike, methods: list[str] | None = None, title: str = ""
+) -> Path:
+    """One panel per task, one row per method: our success rate as a bar with its 95 % Wilson interval, the
+    paper's number as a diamond on the same row, so a reader sees the gap and how sure we are of it at a
+    glance (a diamond without a bar: not evaluated here). With no results of ours it shows the paper's DP,
+    DP3(XYZ) and GauDP. `methods` limits the rows (bar_series)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    series = bar_series(results)
-    colours = plt.get_cmap("tab10").colors
-    x = np.arange(len(TASK_ORDER))
-    w = 0.8 / max(1, len(series))
-    fig, ax = plt.subplots(figsize=(11, 4.2), dpi=110)
-    for i, (label, vals, cis, ours, ci) in enumerate(series):
-        xs = x + (i - (len(series) - 1) / 2) * w
-        v = [0.0 if a is None else a for a in vals]
-        bars = ax.bar(
-            xs,
-            v,
-            w,
-            label=label,
-            color=colours[ci % len(colours)],
-            alpha=1.0 if ours else 0.45,
-            hatch="//" if ours else None,
-            edgecolor="black",
-            linewidth=0.4,
-        )
-        for b, a in zip(bars, vals, strict=True):
-            if a is None:
-                b.set_visible(False)
-        have = [(xx, a, c) for xx, a, c in zip(xs, vals, cis, strict=True) if a is not None and c is not None]
-        if have:
-            xx, a, c = zip(*have, strict=True)
-            err = np.array(  # clipped at 0: an interval's end can sit a rounding error past its rate
-                [
-                    [ai - lo for ai, (lo, _) in zip(a, c, strict=True)],
-                    [hi - ai for ai, (_, hi) in zip(a, c, strict=True)],
-                ]
-            ).clip(min=0.0)
-            ax.errorbar(xx, a, yerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
-    ax.set_xticks(x, [TASK_LABELS[t] for t in TASK_ORDER], fontsize=8)
-    ax.set_ylabel("success rate (%)")
-    ax.set_ylim(0, 100)
-    ax.set_title("Success rate: the paper (plain) vs ours (hatched, 95% Wilson interval)")
-    ax.legend(fontsize=7, ncol=2)
+    rows: dict[int, dict] = {}  # colour index -> {"name", "paper", "ours", "ci"}
+    for label, vals, cis, ours, ci in bar_series(results, methods):
+        row = rows.setdefault(ci, {"name": label.rsplit(" (", 1)[0], "paper": None, "ours": None, "ci": None})
+        row["ours" if ours else "paper"] = vals
+        if ours:
+            row["ci"] = cis
+    order = sorted(rows)
+    colours = plt.get_cmap("tab20" if len(order) > 10 else "tab10").colors
+    ncols = 3
+    nrows = -(-len(TASK_ORDER) // ncols)
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(11, 0.9 + nrows * (0.55 + 0.24 * len(order))),
+        dpi=110,
+        sharey=True,
+        squeeze=False,
+    )
+    y = np.arange(len(order))[::-1]  # the first method on top
+    for ti, task in enumerate(TASK_ORDER):
+        ax = axes[ti // ncols][ti % ncols]
+        for yy, ci in zip(y, order, strict=True):
+            row = rows[ci]
+            ours = None if row["ours"] is None else row["ours"][ti]
+            if ours is not None:
+                lo, hi = row["ci"][ti]
+                err = np.array([[ours - lo], [hi - ours]]).clip(
+                    min=0.0
+                )  # an end can sit a rounding error past
+                ax.barh(yy, ours, 0.7, color=colours[ci % len(colours)], edgecolor="black", linewidth=0.4)
+                ax.errorbar(ours, yy, xerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
+                r = best_result(results, row["name"], task, robust=False)
+                inside = hi > 78  # no room right of the interval: the count goes inside the bar
+                ax.text(
+                    min(ours, lo) - 2 if inside else hi + 2,
+                    yy,
+                    f"{r['successes']}/{r['episodes']}",
+                    ha="right" if inside else "left",
+                    va="center",
+                    fontsize=6,
+                    color="white" if inside else "black",
+                )
+            elif results:
+                ax.text(98, yy, "not run", ha="right", va="center", fontsize=6, color="grey")
+            paper = None if row["paper"] is None else row["paper"][ti]
+            if paper is not None:
+                ax.plot(
+                    paper, yy, marker="D", markersize=4.5, color="black", markerfacecolor="white", zorder=3
+                )
+        ax.set_title(TASK_LABELS[task], fontsize=9)
+        ax.set_xlim(0, 100)
+        ax.set_xticks(range(0, 101, 25))
+        ax.tick_params(labelsize=7)
+        ax.grid(axis="x", linewidth=0.3, alpha=0.6)
+        ax.set_yticks(y, [rows[ci]["name"] for ci in order], fontsize=7)
+    for ax in axes[-1]:
+        ax.set_xlabel("success rate (%)", fontsize=8)
+    for extra in range(len(TASK_ORDER), nrows * ncols):
+        axes[extra // ncols][extra % ncols].set_visible(False)
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles = [
+        Patch(facecolor="lightgrey", edgecolor="black", linewidth=0.4, label="ours (95% Wilson interval)"),
+        Line2D([], [], marker="D", color="black", markerfacecolor="white", linestyle="none", label="paper"),
+    ]
+    fig.legend(handles=handles, loc="upper right", fontsize=8, ncol=2, frameon=False)
+    fig.suptitle(
+        title or "Success rate: ours (bars) and the paper's (diamonds)", fontsize=10, x=0.02, ha="left"
+    )
     return save_figure(fig, path)
 
 
@@ -172,6 +212,86 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
     ax.set_yticks(range(0, 101, 20))
     ax.set_title("Robustness: clean vs perturbed (ours, 95% Wilson) and the paper's perturbed", fontsize=9)
     ax.legend(fontsize=7, loc="upper center", ncol=4)
+    return save_figure(fig, path)
+
+
+# the efficiency plot's panels: (title, the run's timing key, whether a larger time is a larger bar)
+_EFFICIENCY_PANELS = (
+    ("training step time (x DP)", "train_step_s", True),
+    ("policy calls/s, DDPM-100 (x DP)", "chunk_ddpm100_s", False),
+    ("policy calls/s, DDPM-10 (x DP)", "chunk_ddpm10_s", False),
+)
+# the paper's ratio (2 arms, Lift Barrier) for the panel of each key: train GPU hours and FPS against DP's
+_PAPER_EFFICIENCY_KEY = {"train_step_s": "train_gpu_h", "chunk_ddpm100_s": "fps"}
+
+
+def efficiency_plot(speed_runs: list[dict], path: str | os.PathLike) -> Path | None:
+    """Per arm count, each method's training step time and policy call rate as a ratio to DP's in the same run
+    (benchmarks/policy_speed.py), the paper's 2-arm ratios as diamonds: one sitting's ratios, the numbers that
+    carry from machine to machine. Methods timed under DP's samplers only (the dense heads have no DDPM
+    protocol). None without runs."""
+    runs = sorted((r for r in speed_runs if "dp" in r.get("results", {})), key=lambda r: r.get("arms", 2))
+    if not runs:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY
+    from gaudp.variants import VARIANTS
+
+    names = [
+        v
+        for v in VARIANTS
+        if v.name != "dp" and v.head == "diffusion" and any(v.name in r["results"] for r in runs)
+    ]
+    arms = [int(r.get("arms", 2)) for r in runs]
+    colours = plt.get_cmap("tab10").colors
+    fig, axes = plt.subplots(1, len(_EFFICIENCY_PANELS), figsize=(11, 3.4), dpi=110, sharey=True)
+    w = 0.8 / max(1, len(names))
+    top = 1.0
+    for ax, (title, key, slower_is_taller) in zip(axes, _EFFICIENCY_PANELS, strict=True):
+        for ni, v in enumerate(names):
+            xs, ratios = [], []
+            for ai, run in enumerate(runs):
+                r, dp = run["results"].get(v.name), run["results"]["dp"]
+                if r is None or r.get(key) is None or dp.get(key) is None:
+                    continue
+                xs.append(ai + (ni - (len(names) - 1) / 2) * w)
+                ratios.append(r[key] / dp[key] if slower_is_taller else dp[key] / r[key])
+            ax.bar(
+                xs,
+                ratios,
+                w,
+                color=colours[ni % len(colours)],
+                edgecolor="black",
+                linewidth=0.4,
+                label=v.label if ax is axes[0] else None,
+            )
+            top = max([top, *ratios])
+            for x, q in zip(xs, ratios, strict=True):
+                ax.text(x, q + 0.03, f"{q:.2f}", ha="center", va="bottom", fontsize=6)
+            paper, paper_dp = PAPER_EFFICIENCY.get(v.label), PAPER_EFFICIENCY["DP"]
+            if paper is not None and key in _PAPER_EFFICIENCY_KEY and 2 in arms:
+                k = _PAPER_EFFICIENCY_KEY[key]
+                q = paper[k] / paper_dp[k]
+                x = arms.index(2) + (ni - (len(names) - 1) / 2) * w
+                ax.plot(x, q, marker="D", markersize=5, color="black", markerfacecolor="white", zorder=3)
+        ax.axhline(1.0, color="black", linewidth=0.8, linestyle="--")
+        ax.set_xticks(np.arange(len(runs)), [f"{a} arms" for a in arms], fontsize=8)
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(labelsize=7)
+    axes[0].set_ylim(0, 1.15 * top)
+    axes[0].set_ylabel("ratio to DP (dashed line)", fontsize=8)
+    from matplotlib.lines import Line2D
+
+    handles, labels = axes[0].get_legend_handles_labels()
+    handles.append(Line2D([], [], marker="D", color="black", markerfacecolor="white", linestyle="none"))
+    labels.append("paper (2 arms; FPS for calls/s)")
+    fig.legend(handles, labels, loc="upper right", fontsize=7, ncol=len(labels), frameon=False)
+    fig.suptitle("Efficiency, one sitting per arm count: ratio to DP", fontsize=10, x=0.02, ha="left")
     return save_figure(fig, path)
 
 

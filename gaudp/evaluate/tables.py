@@ -24,12 +24,16 @@ from gaudp.variants import VARIANTS, variant_name, variant_named
 TASK_ORDER = tuple(TASKS)
 TASK_LABELS = {t: spec.label for t, spec in TASKS.items()}
 
-# The rows of the paper's main table (tab:main) and of its ablation table (exp:abla-tab) plus the appendix's
-# global vs local table; each task's spec holds its column of these numbers (TaskSpec.paper_success).
+# The rows of the paper's main table (tab:main), of its ablation table (exp:abla-tab) plus the appendix's
+# global vs local table, and of its model-size table (tab:large-dp); each task's spec holds its column of
+# these numbers (TaskSpec.paper_success).
 MAIN_ROWS = ("DP3(XYZ)", "DP3(XYZ+RGB)", "3D Dense Policy", "DP", "2D Dense Policy", "GauDP")
 ABLATION_ROWS = ("w/ unify coor.", "w/o prefuse", "w/o Image", "w/o Gaussian", "Local GauDP", "GauDP")
+LARGE_DP_ROWS = ("DP", "LargeDP", "GauDP")
+# rows of the ablation and model-size tables that the main table does not have: their cells get a plot of their own
+ABLATION_ONLY_ROWS = tuple(m for m in dict.fromkeys([*ABLATION_ROWS, *LARGE_DP_ROWS]) if m not in MAIN_ROWS)
 # where a method's bars, plots and lists go: the paper's rows in its order, then any other method
-METHOD_ORDER = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS]))}
+METHOD_ORDER = {m: i for i, m in enumerate(dict.fromkeys([*MAIN_ROWS, *ABLATION_ROWS, *LARGE_DP_ROWS]))}
 
 
 def _paper_rows(rows: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
@@ -38,6 +42,13 @@ def _paper_rows(rows: tuple[str, ...]) -> dict[str, tuple[int, ...]]:
 
 PAPER_MAIN = _paper_rows(MAIN_ROWS)
 PAPER_ABLATION = _paper_rows(ABLATION_ROWS)
+PAPER_LARGE_DP = _paper_rows(LARGE_DP_ROWS)
+# (title, the paper's rows) of each success table, in the order `results` prints them
+SUCCESS_TABLES = (
+    ("Main comparison (paper Table: success rate across tasks)", PAPER_MAIN),
+    ("Ablations (paper ablation table + global vs local appendix)", PAPER_ABLATION),
+    ("Model size (paper: DP scaled to GauDP-full's parameter count)", PAPER_LARGE_DP),
+)
 
 # Robustness appendix (tab:robutness): Grab Roller, random lighting + distractors. Not one of our six tasks.
 PAPER_ROBUSTNESS = {"task": "Grab Roller", "DP": 20, "DP3(XYZ)": 46, "GauDP": 50}
@@ -89,7 +100,8 @@ def clean_results(results: list[dict]) -> list[dict]:
 
 def _success_table(
     title: str, paper: dict[str, tuple], results: list[dict], extra_methods: list[str]
-) -> list[str]:
+) -> tuple[list[str], set[str]]:
+    """The table's markdown lines and the rows that have cells of their own (not a stand-in's)."""
     cols = " | ".join(f"{TASK_LABELS[t]} paper | ours" for t in TASK_ORDER)
     lines = [
         f"### {title}",
@@ -97,23 +109,42 @@ def _success_table(
         f"| Method | {cols} | Avg paper | Avg ours |",
         "|---" * (2 + 2 * len(TASK_ORDER) + 1) + "|",
     ]
+    measured: set[str] = set()
     for method in [*paper, *[m for m in extra_methods if m not in paper]]:
         p = paper.get(method)
         cells, ours_rates = [], []
         for i, t in enumerate(TASK_ORDER):
             r = best_result(results, method, t, robust=False)
             note = ""
-            if r is None and method in STANDS_IN:
+            if r is not None:
+                measured.add(method)
+            elif method in STANDS_IN:
                 r = best_result(results, STANDS_IN[method], t, robust=False)
                 note = f" ({STANDS_IN[method]}'s)" if r is not None else ""
             cells.append(f"{'-' if p is None else f'{p[i]}%'} | {_ours(r)}{note}")
             if r is not None:
                 ours_rates.append(r["success_rate"])
         avg_p = "-" if p is None else f"{sum(p) / len(p):.2f}%"
-        avg_o = (
-            f"{100 * sum(ours_rates) / len(ours_rates):.1f}% ({len(ours_rates)} tasks)" if ours_rates else "-"
-        )
+        n = len(ours_rates)
+        avg_o = f"{100 * sum(ours_rates) / n:.1f}% ({n} task{'s' if n != 1 else ''})" if n else "-"
         lines.append(f"| {method} | {' | '.join(cells)} | {avg_p} | {avg_o} |")
+    return lines, measured
+
+
+def success_tables(results: list[dict], tag: str = "", reference: bool = False) -> list[str]:
+    """One protocol's success tables (SUCCESS_TABLES). A table is printed when a row that no earlier table
+    printed has cells of ours (the ablation table for an ablation cell, not for GauDP's, which the main
+    table shows), or with `reference` (nothing evaluated: the paper's numbers alone). Methods in no paper
+    table (the expert) join the main table."""
+    in_tables = {m for _, rows in SUCCESS_TABLES for m in rows}
+    extra = sorted({method_name(r) for r in results} - in_tables)
+    lines: list[str] = []
+    shown: set[str] = set()
+    for i, (title, paper) in enumerate(SUCCESS_TABLES):
+        table, measured = _success_table(f"{title}{tag}", paper, results, extra if i == 0 else [])
+        if reference or measured - shown:
+            lines += [*table, ""]
+        shown |= set(paper) | set(extra)
     return lines
 
 
@@ -172,43 +203,58 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
     for proto in sorted({protocol_of(r) for r in clean}) or [""]:
         rs = [r for r in clean if protocol_of(r) == proto]
         tag = f" [protocol {proto}: {_describe(rs)}]" if proto else (f" [{_describe(rs)}]" if rs else "")
-        ours_methods = sorted({method_name(r) for r in rs})
-        main_extra = [m for m in ours_methods if m not in PAPER_ABLATION or m == "GauDP"]
-        parts += _success_table(
-            f"Main comparison (paper Table: success rate across tasks){tag}", PAPER_MAIN, rs, main_extra
-        )
-        parts += [""]
-        parts += _success_table(
-            f"Ablations (paper ablation table + global vs local appendix){tag}", PAPER_ABLATION, rs, []
-        )
-        parts += [""]
+        parts += success_tables(rs, tag, reference=not results)
         parts += step_cap_lines(rs)
     robust = [r for r in results if r.get("robustness")]
+    reference = not results
     results = clean_results(results)
-    parts += [
+    parts += _eval_efficiency_lines(results, reference)
+    for run in speed_runs:
+        parts += [
+            f"### Efficiency, measured in one run ({run.get('arms', 2)} arms)",
+            "",
+            *efficiency_table_markdown(run),
+            "",
+        ]
+    if robust or reference:
+        parts += _robustness_lines(results, robust)
+    while parts[-1] == "":
+        parts.pop()
+    return "\n".join(parts) + "\n"
+
+
+def _eval_efficiency_lines(clean: list[dict], reference: bool) -> list[str]:
+    """LiftBarrier-rf's training hours, call rate and parameters as the evaluations recorded them, beside the
+    paper's efficiency table; nothing when no evaluation recorded any (and something was evaluated)."""
+    rows, recorded = [], False
+    for method, p in PAPER_EFFICIENCY.items():
+        r = best_result(clean, method, "LiftBarrier-rf", robust=False)
+        got = {
+            k: None if r is None else r.get(k) for k in ("train_hours", "policy_calls_per_s", "parameters")
+        }
+        recorded |= any(v is not None for v in got.values())
+        th = "-" if got["train_hours"] is None else f"{got['train_hours']:.2f}"
+        cps = "-" if got["policy_calls_per_s"] is None else f"{got['policy_calls_per_s']:.2f}"
+        rows.append(
+            f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {fmt_params(p['params_2arm'])} | "
+            f"{fmt_params(got['parameters'])} | {'-' if r is None else r.get('device')} |"
+        )
+    if not (recorded or reference):
+        return []
+    return [
         "### Efficiency (Lift Barrier)",
         "",
         "| Method | train GPU h (paper, A100) | train h (ours) | inference FPS (paper, RTX 5090) | "
         "policy calls/s (ours) | params 2-arm (paper) | params (ours) | ours device |",
         "|---|---|---|---|---|---|---|---|",
-    ]
-    for method, p in PAPER_EFFICIENCY.items():
-        r = best_result(results, method, "LiftBarrier-rf", robust=False)
-        th = "-" if r is None or r.get("train_hours") is None else f"{r['train_hours']:.2f}"
-        cps = "-" if r is None or r.get("policy_calls_per_s") is None else f"{r['policy_calls_per_s']:.2f}"
-        parts.append(
-            f"| {method} | {p['train_gpu_h']} | {th} | {p['fps']} | {cps} | {fmt_params(p['params_2arm'])} | "
-            f"{fmt_params(None if r is None else r.get('parameters'))} | {'-' if r is None else r.get('device')} |"
-        )
-    for run in speed_runs:
-        parts += [
-            "",
-            f"### Efficiency, measured in one run ({run.get('arms', 2)} arms)",
-            "",
-            *efficiency_table_markdown(run),
-        ]
-    parts += [
+        *rows,
         "",
+    ]
+
+
+def _robustness_lines(clean: list[dict], robust: list[dict]) -> list[str]:
+    """The perturbed cells beside the paper's robustness numbers and each one's clean cell on its seeds."""
+    lines = [
         "### Robustness (random lighting, distractors, camera jitter)",
         "",
         f"Paper ({PAPER_ROBUSTNESS['task']}, lighting + 10 distractors): DP {PAPER_ROBUSTNESS['DP']}%, "
@@ -223,13 +269,13 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
     for r in sorted(robust, key=lambda r: (method_name(r), r["task"], ",".join(r["robustness"]))):
         m = method_name(r)
         paper = PAPER_ROBUSTNESS.get(m)
-        parts.append(
+        lines.append(
             f"| {m} | {r['task']} | {', '.join(r['robustness'])} | "
-            f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_clean_count(results, [r])} | {_ours(r)} |"
+            f"{'-' if paper is None else f'{paper}% (Grab Roller)'} | {_clean_count(clean, [r])} | {_ours(r)} |"
         )
     if not robust:
-        parts.append("| - | - | - | - | - | - |")
-    return "\n".join(parts) + "\n"
+        lines.append("| - | - | - | - | - | - |")
+    return lines
 
 
 def clean_on_seeds(clean: list[dict], perturbed: list[dict]) -> tuple[int, int] | None:
@@ -268,14 +314,16 @@ def _episodes(result: dict) -> list[dict]:
 
 
 def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Find results under `root`, write RESULTS.md, results.png and (with perturbed results) robustness.png into
-    `out` (default `root`)."""
+    """Find results under `root`, write RESULTS.md, results.png (every method evaluated), ablations.png (with
+    cells of the ablation and model-size tables' own rows: those beside GauDP and DP), robustness.png (with perturbed cells) and
+    efficiency.png (with policy_speed runs) into `out` (default `root`)."""
     from gaudp.io import atomic_write_text
 
     results = find_results(root)
     out = Path(out) if out is not None else Path(root)
     out.mkdir(parents=True, exist_ok=True)
-    md = build_tables(results, find_speed_runs(root))
+    speed_runs = find_speed_runs(root)
+    md = build_tables(results, speed_runs)
     # the runner's (results/<plan>/<task>/<method>/reliance.json) and `reliance --out` files alike
     reliance = [run for _, run in json_files(root, "reliance*.json", "input reliance run")]
     if reliance:
@@ -295,15 +343,26 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
         md += "\n### Compute ledger\n\n" + ledger_markdown(ledgers)
     atomic_write_text(out / "RESULTS.md", md)
     plotted = clean_results(results)  # perturbed cells have a plot of their own
-    from gaudp.evaluate.plots import bar_plot, bar_series, robustness_plot
+    from gaudp.evaluate.plots import bar_plot, bar_series, efficiency_plot, robustness_plot
 
     png = bar_plot(plotted, out / "results.png")
+    ablation_png = None
+    if {method_name(r) for r in plotted} & set(ABLATION_ONLY_ROWS):
+        ablation_png = bar_plot(
+            plotted,
+            out / "ablations.png",
+            [*ABLATION_ONLY_ROWS, "DP", "GauDP"],
+            "Ablations, local GauDP and LargeDP: ours (bars) and the paper's (diamonds); DP is w/o Gaussian",
+        )
     robust_png = robustness_plot(results, out / "robustness.png")
+    efficiency_png = efficiency_plot(speed_runs, out / "efficiency.png")
     return {
         "results": len(results),
         "markdown": str(out / "RESULTS.md"),
         "plot": str(png),
         "plot_bars": [label for label, *_ in bar_series(plotted)],
+        "ablation_plot": None if ablation_png is None else str(ablation_png),
         "robustness_plot": None if robust_png is None else str(robust_png),
+        "efficiency_plot": None if efficiency_png is None else str(efficiency_png),
         "text": md,
     }

@@ -112,7 +112,7 @@ def test_cli_eval_expert_and_hold(tmp_path: Path) -> None:
     assert "| 72% | -" in lines["GauDP"] and "19.67%" in lines["GauDP"]  # paper beside ours (not evaluated)
     assert "100% [34-100] n=2" in lines["Expert (scripted replay)"]
     assert "0% [0-66] n=2" in lines["Do nothing (hold)"]
-    assert len(eff) == 1  # efficiency table row: the paper's GPU hours
+    assert eff == []  # no evaluation recorded a training time or call rate: no efficiency table of dashes
     png = (tmp_path / "tables" / "results.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 

@@ -4,7 +4,14 @@ import json
 
 import pytest
 
-from gaudp.evaluate.tables import PAPER_ABLATION, PAPER_MAIN, TASK_ORDER, build_tables, method_name
+from gaudp.evaluate.tables import (
+    PAPER_ABLATION,
+    PAPER_LARGE_DP,
+    PAPER_MAIN,
+    TASK_ORDER,
+    build_tables,
+    method_name,
+)
 from gaudp.sim import TASKS
 from gaudp.variants import VARIANTS
 
@@ -16,6 +23,9 @@ def test_paper_rows_read_from_the_specs_in_task_order():
     assert PAPER_MAIN["DP3(XYZ+RGB)"] == (31, 25, 1, 18, 0, 11)
     assert PAPER_ABLATION["w/ unify coor."] == (30, 1, 8, 26, 0, 0)
     assert sum(PAPER_MAIN["DP"]) / 6 == 5.0 and round(sum(PAPER_MAIN["GauDP"]) / 6, 2) == 19.67
+    # the model-size table (tab:large-dp): its DP and GauDP rows are the main table's
+    assert PAPER_LARGE_DP["LargeDP"] == (60, 12, 4, 29, 0, 0) and sum(PAPER_LARGE_DP["LargeDP"]) / 6 == 17.5
+    assert PAPER_LARGE_DP["DP"] == PAPER_MAIN["DP"] and PAPER_LARGE_DP["GauDP"] == PAPER_MAIN["GauDP"]
     assert all(TASKS[t].label for t in TASK_ORDER)
 
 
@@ -57,6 +67,33 @@ def test_protocols_get_their_own_tables():
     assert "97% [0-100] n=100" in main and "n=200" not in main and "0% [0-100] n=200" in rest
 
 
+def test_a_table_is_printed_where_one_of_its_own_rows_was_measured():
+    """An ablation plan's cells print the ablation table, not a main table of dashes; GauDP's cell alone (the
+    main table has its row) prints no ablation table; a LargeDP cell prints the model-size table beside the
+    paper's 60 %. With nothing evaluated every table is printed, the paper's numbers alone."""
+
+    def titles(md: str) -> list[str]:
+        return [line.split(" [")[0] for line in md.splitlines() if line.startswith("### ")]
+
+    ablation = build_tables([_result("gaudp", "unify_coords", 48, 50)])
+    assert titles(ablation) == ["### Ablations (paper ablation table + global vs local appendix)"]
+    assert "| 10.83% | 96.0% (1 task) |" in ablation
+    gaudp = build_tables(
+        [_result("gaudp", "none", 12, 50, "ddpm100"), _result("dp", "none", 9, 50, "ddpm100")]
+    )
+    assert titles(gaudp) == ["### Main comparison (paper Table: success rate across tasks)"]
+    large = build_tables([_result("dp", "large", 40, 50)])
+    row = next(line for line in large.splitlines() if line.startswith("| LargeDP |"))
+    assert row.startswith("| LargeDP | 60% | 80% [0-100] n=50 | 12% | - |") and row.endswith(
+        "| 17.50% | 80.0% (1 task) |"
+    )
+    assert titles(large) == ["### Model size (paper: DP scaled to GauDP-full's parameter count)"]
+    timed = build_tables([_result("gaudp", "none", 45, 50) | {"train_hours": 0.8, "policy_calls_per_s": 2.5}])
+    assert "| GauDP | 6.5 | 0.80 | 1.28 | 2.50 |" in timed and "### Robustness" not in timed
+    everything = titles(build_tables([]))
+    assert len(everything) == 5 and everything[-1].startswith("### Robustness")
+
+
 def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
     """The paper's "w/o Gaussian" is DP (gaudp/no_gaussian has DP's network, parameter for parameter): its
     ablation row shows DP's cell, named as DP's; a cell of its own replaces it."""
@@ -65,8 +102,10 @@ def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
         abl = md.split("### Ablations")[1]
         return next(line for line in abl.splitlines() if line.startswith(f"| {name} |"))
 
-    dp_only = build_tables([_result("dp", "none", 84, 100)])
+    unify = _result("gaudp", "unify_coords", 40, 50)  # an ablation cell, so the ablation table is printed
+    dp_only = build_tables([_result("dp", "none", 84, 100), unify])
     assert "84% [0-100] n=100 (DP's)" in row(dp_only, "w/o Gaussian")
+    assert "### Ablations" not in build_tables([_result("dp", "none", 84, 100)])  # a stand-in alone: no table
     own = build_tables([_result("dp", "none", 84, 100), _result("gaudp", "no_gaussian", 30, 50)])
     assert "60% [0-100] n=50 |" in row(own, "w/o Gaussian") and "DP's" not in row(own, "w/o Gaussian")
     assert "(DP's)" not in row(dp_only, "GauDP")
@@ -90,6 +129,10 @@ def test_bar_plot_draws_ours_beside_the_paper_with_intervals(tmp_path):
     assert bars["GauDP (paper)"][0] == [72.0, 15.0, 2.0, 26.0, 0.0, 3.0]
     lb_rate, lb_ci = bars["DP (ours)"][0][0], bars["DP (ours)"][1][0]  # LiftBarrier-rf, in percent
     assert lb_rate == 0.0 and lb_ci == pytest.approx((0.0, 3.7)) and bars["DP (ours)"][0][1:] == [None] * 5
+    assert [label for label, *_ in bar_series(ours, ["GauDP", "LargeDP"])] == [
+        "GauDP (paper)",
+        "GauDP (ours)",
+    ]
     a = bar_plot(ours, tmp_path / "a.png").read_bytes()
     b = bar_plot([], tmp_path / "b.png").read_bytes()
     assert a[:8] == b[:8] == b"\x89PNG\r\n\x1a\n" and a != b
@@ -123,7 +166,10 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
     (tmp_path / "efficiency" / "policy_speed_cpu.json").write_text(json.dumps(run))  # no "arms": 2
     four = {**run, "arms": 4, "results": {"dp": timed(14_000_000, 1.0, 3.0, 0.3)}}
     (tmp_path / "efficiency" / "policy_speed_cpu_4arms.json").write_text(json.dumps(four))
-    text = write_tables(tmp_path)["text"]
+    written = write_tables(tmp_path)
+    assert written["efficiency_plot"] == str(tmp_path / "efficiency.png")  # the ratios drawn, per arm count
+    assert (tmp_path / "efficiency.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = written["text"]
     md, md4 = text.split("### Efficiency, measured in one run (2 arms)")[1].split("(4 arms)")
     dp4 = next(line for line in md4.splitlines() if line.startswith("| DP |"))
     assert dp4.endswith("| 1.000 (1.00x) | 0.33 (1.00x) | 3.33 (1.00x) | - | - |")  # the paper's: 2 arms only
@@ -265,6 +311,29 @@ def test_a_plan_of_perturbed_cells_alone_leaves_the_main_plot_to_the_papers_bars
         "2D Dense Policy (paper)",
         "2D Dense Policy (ours)",
     ]
+
+
+def test_ablation_cells_get_a_plot_of_their_own_beside_gaudp_and_dp(tmp_path):
+    """results.png plots every method; cells of rows only the ablation and model-size tables have (an ablation,
+    local GauDP, LargeDP) also get ablations.png, beside GauDP and DP (the paper's w/o Gaussian)."""
+    from gaudp.evaluate.tables import write_tables
+
+    def cell(kind, ablation, k):
+        d = tmp_path / "p" / "LiftBarrier-rf" / f"{kind}-{ablation}"
+        d.mkdir(parents=True)
+        (d / "results.json").write_text(json.dumps(_result(kind, ablation, k, 50)))
+
+    cell("dp", "none", 40)
+    cell("gaudp", "none", 45)
+    out = write_tables(tmp_path / "p")
+    assert out["ablation_plot"] is None and not (tmp_path / "p" / "ablations.png").exists()
+    assert out["efficiency_plot"] is None  # no policy_speed run under the root
+    cell("dp", "large", 30)
+    cell("gaudp", "local", 20)
+    out = write_tables(tmp_path / "p")
+    ours = ["DP (ours)", "GauDP (ours)", "Local GauDP (ours)", "LargeDP (ours)"]
+    assert [b for b in out["plot_bars"] if b.endswith("(ours)")] == ours and out["ablation_plot"]
+    assert (tmp_path / "p" / "ablations.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_robustness_plot_needs_perturbed_results(tmp_path):

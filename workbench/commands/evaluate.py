@@ -107,14 +107,16 @@ def eval_cmd(
 
 def results_cmd(
     root: Path = typer.Argument(..., help="directory holding eval output dirs (searched for results.json)"),
-    out: Path = typer.Option(None, "--out", help="where RESULTS.md and results.png go (default: DIR)"),
+    out: Path = typer.Option(None, "--out", help="where RESULTS.md and the plots go (default: DIR)"),
 ) -> None:
-    """Paper tables (main, ablations, efficiency, robustness) with our numbers beside the paper's, plus a bar plot."""
+    """Paper tables (main, ablations, model size, efficiency, robustness) with our numbers beside the paper's,
+    and a plot per table that has cells (results.png, ablations.png, efficiency.png, robustness.png)."""
     from gaudp.evaluate.tables import write_tables
 
     info = write_tables(root, out)
     typer.echo(info["text"])
-    typer.echo(f"{info['results']} result files; tables {info['markdown']}; plot {info['plot']}")
+    plots = [info[k] for k in ("plot", "ablation_plot", "efficiency_plot", "robustness_plot") if info.get(k)]
+    typer.echo(f"{info['results']} result files; tables {info['markdown']}; plots {', '.join(plots)}")
 
 
 def _policy_on_store(ckpt, data, device, recon, recon_dtype, threads):

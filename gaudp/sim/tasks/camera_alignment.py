@@ -72,6 +72,7 @@ SPEC = make_spec(
         "w/o Image": 28,
         "w/o Gaussian": 3,
         "Local GauDP": 15,
+        "LargeDP": 29,
     },
 )
 

@@ -51,6 +51,7 @@ SPEC = make_spec(
         "w/o Image": 32,
         "w/o Gaussian": 9,
         "Local GauDP": 3,
+        "LargeDP": 60,
     },
 )
 

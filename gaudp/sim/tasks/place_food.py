@@ -65,6 +65,7 @@ SPEC = make_spec(
         "w/o Image": 7,
         "w/o Gaussian": 12,
         "Local GauDP": 12,
+        "LargeDP": 12,
     },
 )
 

@@ -77,6 +77,7 @@ SPEC = make_spec(
         "w/o Image": 0,
         "w/o Gaussian": 0,
         "Local GauDP": 2,
+        "LargeDP": 0,
     },
 )
 

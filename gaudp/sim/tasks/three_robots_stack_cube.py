@@ -47,6 +47,7 @@ SPEC = make_spec(
         "w/o Image": 0,
         "w/o Gaussian": 0,
         "Local GauDP": 0,
+        "LargeDP": 0,
     },
 )
 

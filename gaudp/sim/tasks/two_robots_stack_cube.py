@@ -51,6 +51,7 @@ SPEC = make_spec(
         "w/o Image": 0,
         "w/o Gaussian": 6,
         "Local GauDP": 0,
+        "LargeDP": 4,
     },
 )
 
