@@ -23,21 +23,25 @@ from gaudp.evaluate.tables import (
 
 
 def bar_series(
-    results: list[dict], methods: list[str] | None = None
+    results: list[dict], methods: list[str] | None = None, every_row: bool = False
 ) -> list[tuple[str, list, list, bool, int]]:
-    """The main plot's bars: per method we evaluated (only `methods`, when given), the paper's (where it has the
-    row) and ours; the paper's DP, DP3(XYZ) and GauDP alone without results. Each (label, rate per task or
-    None, Wilson (lo, hi) per task or None, ours, colour index)."""
+    """The main plot's bars: per method we evaluated (only `methods`, when given; with `every_row`, each of
+    `methods` whether evaluated or not), the paper's (where it has the row) and ours (where evaluated); the
+    paper's DP, DP3(XYZ) and GauDP alone when no row is left. Each (label, rate per task or None, Wilson
+    (lo, hi) per task or None, ours, colour index)."""
     paper = {**PAPER_MAIN, **PAPER_ABLATION, **PAPER_LARGE_DP}
     evaluated = {method_name(r) for r in results}
-    if methods is not None:
-        evaluated &= set(methods)
-    methods = sorted(evaluated, key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m))
+    rows = evaluated if methods is None else set(methods) if every_row else evaluated & set(methods)
+    rows = sorted(rows, key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m)) or [
+        "DP",
+        "DP3(XYZ)",
+        "GauDP",
+    ]
     series: list[tuple[str, list, list, bool, int]] = []
-    for ci, m in enumerate(methods or ["DP", "DP3(XYZ)", "GauDP"]):
+    for ci, m in enumerate(rows):
         if m in paper:
             series.append((f"{m} (paper)", [float(v) for v in paper[m]], [None] * len(TASK_ORDER), False, ci))
-        if methods:
+        if m in evaluated:
             rs = [best_result(results, m, t, robust=False) for t in TASK_ORDER]
             series.append(
                 (
@@ -52,12 +56,16 @@ def bar_series(
 
 
 def bar_plot(
-    results: list[dict], path: str | os.PathLike, methods: list[str] | None = None, title: str = ""
+    results: list[dict],
+    path: str | os.PathLike,
+    methods: list[str] | None = None,
+    title: str = "",
+    every_row: bool = False,
 ) -> Path:
     """One panel per task, one row per method: our success rate as a bar with its 95 % Wilson interval, the
     paper's number as a diamond on the same row, so a reader sees the gap and how sure we are of it at a
     glance (a diamond without a bar: not evaluated here). With no results of ours it shows the paper's DP,
-    DP3(XYZ) and GauDP. `methods` limits the rows (bar_series)."""
+    DP3(XYZ) and GauDP. `methods` and `every_row` choose the rows (bar_series)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -65,7 +73,7 @@ def bar_plot(
     import numpy as np
 
     rows: dict[int, dict] = {}  # colour index -> {"name", "paper", "ours", "ci"}
-    for label, vals, cis, ours, ci in bar_series(results, methods):
+    for label, vals, cis, ours, ci in bar_series(results, methods, every_row):
         row = rows.setdefault(ci, {"name": label.rsplit(" (", 1)[0], "paper": None, "ours": None, "ci": None})
         row["ours" if ours else "paper"] = vals
         if ours:
@@ -96,7 +104,9 @@ def bar_plot(
                 ax.barh(yy, ours, 0.7, color=colours[ci % len(colours)], edgecolor="black", linewidth=0.4)
                 ax.errorbar(ours, yy, xerr=err, fmt="none", ecolor="black", elinewidth=0.8, capsize=2)
                 r = best_result(results, row["name"], task, robust=False)
-                inside = hi > 78  # no room right of the interval: the count goes inside the bar
+                inside = (
+                    hi > 78 and ours >= 20
+                )  # no room right of the interval: the count goes inside the bar
                 ax.text(
                     min(ours, lo) - 2 if inside else hi + 2,
                     yy,
@@ -225,11 +235,31 @@ _EFFICIENCY_PANELS = (
 _PAPER_EFFICIENCY_KEY = {"train_step_s": "train_gpu_h", "chunk_ddpm100_s": "fps"}
 
 
+def _efficiency_rows(runs: list[dict]) -> list[tuple[str, str, str]]:
+    """(key in a run's results, label, the paper's efficiency row or '') per method the plot draws: each
+    diffusion variant but DP that a run timed, in the variant table's order; GauDP named by its reconstructor's
+    dtype when the runs timed it in another than float32, and its float32 timing ("gaudp_fp32") beside it."""
+    from gaudp.variants import VARIANTS
+
+    dtypes = {str(r.get("recon_dtype", "float32")) for r in runs if "gaudp" in r["results"]}
+    rows = []
+    for v in VARIANTS:
+        if v.name == "dp" or v.head != "diffusion" or not any(v.name in r["results"] for r in runs):
+            continue
+        label = v.label
+        if v.name == "gaudp" and dtypes - {"float32"}:
+            label = f"GauDP, reconstructor in {' / '.join(sorted(dtypes))}"
+        rows.append((v.name, label, v.label))
+        if v.name == "gaudp" and any("gaudp_fp32" in r["results"] for r in runs):
+            rows.append(("gaudp_fp32", "GauDP, reconstructor in float32", ""))
+    return rows
+
+
 def efficiency_plot(speed_runs: list[dict], path: str | os.PathLike) -> Path | None:
     """Per arm count, each method's training step time and policy call rate as a ratio to DP's in the same run
     (benchmarks/policy_speed.py), the paper's 2-arm ratios as diamonds: one sitting's ratios, the numbers that
-    carry from machine to machine. Methods timed under DP's samplers only (the dense heads have no DDPM
-    protocol). None without runs."""
+    carry from machine to machine. Diffusion policies only: a dense head's call is one expansion, with no
+    DDPM protocol to set beside DP's, and the table shows its step time. None without runs."""
     runs = sorted((r for r in speed_runs if "dp" in r.get("results", {})), key=lambda r: r.get("arms", 2))
     if not runs:
         return None
@@ -240,26 +270,24 @@ def efficiency_plot(speed_runs: list[dict], path: str | os.PathLike) -> Path | N
     import numpy as np
 
     from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY
-    from gaudp.variants import VARIANTS
 
-    names = [
-        v
-        for v in VARIANTS
-        if v.name != "dp" and v.head == "diffusion" and any(v.name in r["results"] for r in runs)
-    ]
+    rows = _efficiency_rows(runs)
     arms = [int(r.get("arms", 2)) for r in runs]
     colours = plt.get_cmap("tab10").colors
-    fig, axes = plt.subplots(1, len(_EFFICIENCY_PANELS), figsize=(11, 3.4), dpi=110, sharey=True)
-    w = 0.8 / max(1, len(names))
-    top = 1.0
+    fig, axes = plt.subplots(1, len(_EFFICIENCY_PANELS), figsize=(11, 3.6), dpi=110, sharey=True)
+    w = 0.8 / max(1, len(rows))
+    top, diamonds, labelled = 1.0, False, set()
     for ax, (title, key, slower_is_taller) in zip(axes, _EFFICIENCY_PANELS, strict=True):
-        for ni, v in enumerate(names):
+        for ni, (name, label, paper_row) in enumerate(rows):
+            if name == "gaudp_fp32" and key == "train_step_s":
+                continue  # training reads cached grids, without the reconstructor: one step time for both dtypes
+            offset = (ni - (len(rows) - 1) / 2) * w
             xs, ratios = [], []
             for ai, run in enumerate(runs):
-                r, dp = run["results"].get(v.name), run["results"]["dp"]
+                r, dp = run["results"].get(name), run["results"]["dp"]
                 if r is None or r.get(key) is None or dp.get(key) is None:
                     continue
-                xs.append(ai + (ni - (len(names) - 1) / 2) * w)
+                xs.append(ai + offset)
                 ratios.append(r[key] / dp[key] if slower_is_taller else dp[key] / r[key])
             ax.bar(
                 xs,
@@ -268,17 +296,26 @@ def efficiency_plot(speed_runs: list[dict], path: str | os.PathLike) -> Path | N
                 color=colours[ni % len(colours)],
                 edgecolor="black",
                 linewidth=0.4,
-                label=v.label if ax is axes[0] else None,
+                label=None if label in labelled else label,
             )
+            labelled.add(label)
             top = max([top, *ratios])
             for x, q in zip(xs, ratios, strict=True):
                 ax.text(x, q + 0.03, f"{q:.2f}", ha="center", va="bottom", fontsize=6)
-            paper, paper_dp = PAPER_EFFICIENCY.get(v.label), PAPER_EFFICIENCY["DP"]
+            paper, paper_dp = PAPER_EFFICIENCY.get(paper_row), PAPER_EFFICIENCY["DP"]
             if paper is not None and key in _PAPER_EFFICIENCY_KEY and 2 in arms:
                 k = _PAPER_EFFICIENCY_KEY[key]
                 q = paper[k] / paper_dp[k]
-                x = arms.index(2) + (ni - (len(names) - 1) / 2) * w
-                ax.plot(x, q, marker="D", markersize=5, color="black", markerfacecolor="white", zorder=3)
+                ax.plot(
+                    arms.index(2) + offset,
+                    q,
+                    marker="D",
+                    markersize=5,
+                    color="black",
+                    markerfacecolor="white",
+                    zorder=3,
+                )
+                top, diamonds = max(top, q), True
         ax.axhline(1.0, color="black", linewidth=0.8, linestyle="--")
         ax.set_xticks(np.arange(len(runs)), [f"{a} arms" for a in arms], fontsize=8)
         ax.set_title(title, fontsize=9)
@@ -287,10 +324,13 @@ def efficiency_plot(speed_runs: list[dict], path: str | os.PathLike) -> Path | N
     axes[0].set_ylabel("ratio to DP (dashed line)", fontsize=8)
     from matplotlib.lines import Line2D
 
-    handles, labels = axes[0].get_legend_handles_labels()
-    handles.append(Line2D([], [], marker="D", color="black", markerfacecolor="white", linestyle="none"))
-    labels.append("paper (2 arms; FPS for calls/s)")
-    fig.legend(handles, labels, loc="upper right", fontsize=7, ncol=len(labels), frameon=False)
+    handles, labels = [
+        sum(hl, []) for hl in zip(*(ax.get_legend_handles_labels() for ax in axes), strict=True)
+    ]
+    if diamonds:
+        handles.append(Line2D([], [], marker="D", color="black", markerfacecolor="white", linestyle="none"))
+        labels.append("paper (2 arms; its FPS for calls/s)")
+    fig.legend(handles, labels, loc="upper right", fontsize=7, ncol=3, frameon=False)
     fig.suptitle("Efficiency, one sitting per arm count: ratio to DP", fontsize=10, x=0.02, ha="left")
     return save_figure(fig, path)
 

@@ -144,7 +144,7 @@ def success_tables(results: list[dict], tag: str = "", reference: bool = False) 
         table, measured = _success_table(f"{title}{tag}", paper, results, extra if i == 0 else [])
         if reference or measured - shown:
             lines += [*table, ""]
-        shown |= set(paper) | set(extra)
+            shown |= set(paper) | set(extra)
     return lines
 
 
@@ -191,19 +191,22 @@ def _describe(results: list[dict]) -> str:
 
 
 def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
-    """Markdown: main comparison and ablations per eval protocol, efficiency (from the evals, and from each
-    policy_speed run), robustness; paper columns beside ours."""
+    """Markdown: the success tables (main, ablations, model size) per eval protocol, efficiency (from the evals,
+    and from each policy_speed run), robustness; paper columns beside ours. A section with no cell of ours is
+    left out, except that with no clean cell at all every success table is printed with the paper's numbers
+    alone (and with no result at all, every section)."""
     parts = [
         "# Results: paper vs this reproduction",
         "",
-        "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated.",
+        "Ours: success rate, 95% Wilson interval, number of episodes (seeds from 1000). '-' = not evaluated; "
+        "a table with no cell of ours here is left out.",
         "",
     ]
     clean = [r for r in results if not r.get("robustness")]  # perturbed cells have a table of their own
     for proto in sorted({protocol_of(r) for r in clean}) or [""]:
         rs = [r for r in clean if protocol_of(r) == proto]
         tag = f" [protocol {proto}: {_describe(rs)}]" if proto else (f" [{_describe(rs)}]" if rs else "")
-        parts += success_tables(rs, tag, reference=not results)
+        parts += success_tables(rs, tag, reference=not clean)
         parts += step_cap_lines(rs)
     robust = [r for r in results if r.get("robustness")]
     reference = not results
@@ -347,15 +350,26 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
 
     png = bar_plot(plotted, out / "results.png")
     ablation_png = None
-    if {method_name(r) for r in plotted} & set(ABLATION_ONLY_ROWS):
+    evaluated = {method_name(r) for r in plotted}
+    if evaluated & set(ABLATION_ONLY_ROWS):
+        # every row of the two tables, run or not; a stand-in row without cells of its own is its stand-in's row
+        rows = [m for m in ABLATION_ONLY_ROWS if m in evaluated or m not in STANDS_IN]
         ablation_png = bar_plot(
             plotted,
             out / "ablations.png",
-            [*ABLATION_ONLY_ROWS, "DP", "GauDP"],
+            [*rows, "DP", "GauDP"],
             "Ablations, local GauDP and LargeDP: ours (bars) and the paper's (diamonds); DP is w/o Gaussian",
+            every_row=True,
         )
     robust_png = robustness_plot(results, out / "robustness.png")
     efficiency_png = efficiency_plot(speed_runs, out / "efficiency.png")
+    for name, drawn in (
+        ("ablations.png", ablation_png),
+        ("robustness.png", robust_png),
+        ("efficiency.png", efficiency_png),
+    ):
+        if drawn is None:
+            (out / name).unlink(missing_ok=True)  # a plot of cells no longer under `root` would outlive them
     return {
         "results": len(results),
         "markdown": str(out / "RESULTS.md"),

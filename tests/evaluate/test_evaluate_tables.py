@@ -25,7 +25,7 @@ def test_paper_rows_read_from_the_specs_in_task_order():
     assert sum(PAPER_MAIN["DP"]) / 6 == 5.0 and round(sum(PAPER_MAIN["GauDP"]) / 6, 2) == 19.67
     # the model-size table (tab:large-dp): its DP and GauDP rows are the main table's
     assert PAPER_LARGE_DP["LargeDP"] == (60, 12, 4, 29, 0, 0) and sum(PAPER_LARGE_DP["LargeDP"]) / 6 == 17.5
-    assert PAPER_LARGE_DP["DP"] == PAPER_MAIN["DP"] and PAPER_LARGE_DP["GauDP"] == PAPER_MAIN["GauDP"]
+    assert PAPER_LARGE_DP["DP"] == (9, 12, 6, 3, 0, 0) and PAPER_LARGE_DP["GauDP"] == (72, 15, 2, 26, 0, 3)
     assert all(TASKS[t].label for t in TASK_ORDER)
 
 
@@ -92,6 +92,9 @@ def test_a_table_is_printed_where_one_of_its_own_rows_was_measured():
     assert "| GauDP | 6.5 | 0.80 | 1.28 | 2.50 |" in timed and "### Robustness" not in timed
     everything = titles(build_tables([]))
     assert len(everything) == 5 and everything[-1].startswith("### Robustness")
+    # perturbed cells alone: the success tables hold the paper's numbers, the robustness table the cells
+    perturbed = {**_result("dp", "none", 1, 2, "perturbed"), "robustness": ["lighting"]}
+    assert titles(build_tables([perturbed])) == [*everything[:3], everything[-1]]
 
 
 def test_without_its_own_cells_w_o_gaussian_shows_dps_marked_as_dps():
@@ -184,6 +187,37 @@ def test_a_policy_speed_run_renders_as_the_efficiency_table(tmp_path):
         "0.500 (1.00x) | 20.00 (40.00x one expansion) | 20.00 (5.00x one expansion)"
         in rows["2D Dense Policy"]
     )
+
+
+def test_the_efficiency_plot_names_gaudp_by_its_dtype_and_leaves_out_the_dense_heads(tmp_path):
+    """GauDP's bars carry its reconstructor's dtype (the paper's diamond sits beside them), its float32 timing
+    beside it; a dense head has no DDPM call to set beside DP's. A 3-arm run alone, one of its timings
+    missing, still draws (no 2-arm run: no paper diamonds)."""
+    from gaudp.evaluate.plots import _efficiency_rows, efficiency_plot
+
+    def timed(step, ddpm100, ddpm10=None):
+        return {"params": 1, "train_step_s": step, "chunk_ddpm100_s": ddpm100, "chunk_ddpm10_s": ddpm10}
+
+    run = {
+        "arms": 3,
+        "recon_dtype": "bfloat16",
+        "results": {
+            "dp": timed(0.5, 1.0, 0.1),
+            "gaudp": timed(0.8, 1.25),
+            "gaudp_fp32": timed(0.8, 1.6),
+            "dp/large": timed(0.6, 2.0, 0.2),
+            "dense2d": {"params": 1, "train_step_s": 0.5, "chunk_dense_s": 0.01},
+        },
+    }
+    assert _efficiency_rows([run]) == [
+        ("dp/large", "LargeDP", "LargeDP"),
+        ("gaudp", "GauDP, reconstructor in bfloat16", "GauDP"),
+        ("gaudp_fp32", "GauDP, reconstructor in float32", ""),
+    ]
+    assert _efficiency_rows([{**run, "recon_dtype": "float32"}])[1] == ("gaudp", "GauDP", "GauDP")
+    png = efficiency_plot([run], tmp_path / "e.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert efficiency_plot([], tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
 
 
 def test_a_run_with_a_bfloat16_reconstructor_shows_both_gaudp_rows():
@@ -334,6 +368,13 @@ def test_ablation_cells_get_a_plot_of_their_own_beside_gaudp_and_dp(tmp_path):
     ours = ["DP (ours)", "GauDP (ours)", "Local GauDP (ours)", "LargeDP (ours)"]
     assert [b for b in out["plot_bars"] if b.endswith("(ours)")] == ours and out["ablation_plot"]
     assert (tmp_path / "p" / "ablations.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("dp-large", "gaudp-local"):  # those cells gone: their plot goes with them
+        for f in (tmp_path / "p" / "LiftBarrier-rf" / name).iterdir():
+            f.unlink()
+    assert (
+        write_tables(tmp_path / "p")["ablation_plot"] is None
+        and not (tmp_path / "p" / "ablations.png").exists()
+    )
 
 
 def test_robustness_plot_needs_perturbed_results(tmp_path):

@@ -107,7 +107,9 @@ def eval_cmd(
 
 def results_cmd(
     root: Path = typer.Argument(..., help="directory holding eval output dirs (searched for results.json)"),
-    out: Path = typer.Option(None, "--out", help="where RESULTS.md and the plots go (default: DIR)"),
+    out: Path = typer.Option(
+        None, "--out", help="where RESULTS.md and the plots go, replacing those there (default: DIR)"
+    ),
 ) -> None:
     """Paper tables (main, ablations, model size, efficiency, robustness) with our numbers beside the paper's,
     and a plot per table that has cells (results.png, ablations.png, efficiency.png, robustness.png)."""
