@@ -2,7 +2,9 @@
 
 A cell is what `gaudp eval` left behind (results.json and episodes.jsonl), read as the row a researcher
 starts from: task, method, successes with the Wilson interval, the paper's number for the same task and
-method, and its episodes with failures first, which is where "why did this fail?" begins.
+method, and its episodes with failures first, which is where "why did this fail?" begins; and, seed by seed,
+against its task's GauDP cell (DP's for GauDP), where the seeds only one of the two solves are the failures
+worth replaying first.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from functools import cached_property
 from pathlib import Path
 
 from gaudp.evaluate.result_files import find_results
+from gaudp.evaluate.stats import PairedOutcomes, paired_outcomes
 from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER, method_name, protocol_of
 
 
@@ -159,3 +162,69 @@ def find_cells(root: str | os.PathLike) -> list[Cell]:
         if r.get("source", "policy") == "policy"
     ]
     return sorted(cells, key=_order)
+
+
+@dataclass(frozen=True)
+class Pairing:
+    """A cell read against another on the seeds both ran: which seeds only one of them solves."""
+
+    other: Cell
+    outcomes: PairedOutcomes
+    only_this: tuple[int, ...]  # seeds this cell solves and the other fails
+    only_other: tuple[int, ...]
+
+    def markdown(self) -> str:
+        """One paragraph for the cell view: the discordant seeds (the ones worth replaying side by side)."""
+
+        def seeds(s: tuple[int, ...]) -> str:
+            shown = ", ".join(map(str, s[:12]))
+            return f" ({shown}{', ...' if len(s) > 12 else ''})" if s else ""
+
+        o, other = self.outcomes, self.other
+        return (
+            f"Against {other.method} ({other.plan}, {other.episodes} episodes) on the {o.seeds} seeds both ran: "
+            f"{o.a} against {o.b}. Only this cell solves {o.only_a}{seeds(self.only_this)}, only "
+            f"{other.method} {o.only_b}{seeds(self.only_other)}; exact McNemar p = {o.p_value:.2g}."
+        )
+
+
+def paired_reference(cell: Cell, cells: list[Cell]) -> Cell | None:
+    """The cell `cell` is read against seed by seed: its task's GauDP cell (DP's for a GauDP cell), under the
+    same protocol and perturbations; of several, its own plan's, then one with the same episode limit, then
+    the one with the most episodes."""
+    want = "DP" if cell.method == "GauDP" else "GauDP"
+    perturbed = sorted(cell.result.get("robustness") or [])
+    cands = [
+        c
+        for c in cells
+        if c is not cell
+        and c.task == cell.task
+        and c.method == want
+        and c.protocol == cell.protocol
+        and sorted(c.result.get("robustness") or []) == perturbed
+    ]
+    limit = cell.result.get("max_steps")
+    return max(
+        cands,
+        key=lambda c: (c.plan == cell.plan, c.result.get("max_steps") == limit, c.episodes),
+        default=None,
+    )
+
+
+def pairing(cell: Cell, cells: list[Cell]) -> Pairing | None:
+    """`cell` against paired_reference on their shared seeds; None without a reference or a shared seed."""
+    other = paired_reference(cell, cells)
+    if other is None:
+        return None
+    mine = {e.seed: e.success for e in cell.logged}
+    theirs = {e.seed: e.success for e in other.logged}
+    outcomes = paired_outcomes(mine, theirs)
+    if outcomes is None:
+        return None
+    shared = sorted(set(mine) & set(theirs))
+    return Pairing(
+        other,
+        outcomes,
+        only_this=tuple(s for s in shared if mine[s] and not theirs[s]),
+        only_other=tuple(s for s in shared if theirs[s] and not mine[s]),
+    )

@@ -1,9 +1,11 @@
-"""Success-rate statistics: the Wilson score interval (good at 0 %, 100 % and small n, unlike p +- 1.96 se)."""
+"""Success-rate statistics: the Wilson score interval (good at 0 %, 100 % and small n, unlike p +- 1.96 se) and
+the paired comparison of two cells on their shared seeds (exact McNemar)."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 
 from gaudp.errors import BadInputError
 
@@ -48,3 +50,44 @@ def summarize_episodes(rows: Iterable[dict]) -> dict:
         "mean_policy_latency_s": (busy / calls) if calls else None,
         "mean_episode_wall_s": sum(float(r.get("wall_s", 0.0)) for r in rows) / n,
     }
+
+
+@dataclass(frozen=True)
+class PairedOutcomes:
+    """Two cells' outcomes on the seeds both ran: a paired comparison, which separates two policies that two
+    overlapping Wilson intervals cannot (the seeds that both solve or both fail say nothing about the gap)."""
+
+    seeds: int
+    a: int  # successes of a on the shared seeds
+    b: int
+    only_a: int  # seeds a solves and b does not
+    only_b: int
+
+    @property
+    def p_value(self) -> float:
+        """Two-sided exact McNemar test: under no difference the discordant seeds split as fair coin flips."""
+        return mcnemar_exact(self.only_a, self.only_b)
+
+
+def paired_outcomes(a: dict[int, bool], b: dict[int, bool]) -> PairedOutcomes | None:
+    """a and b: success per seed. None without a shared seed."""
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        return None
+    return PairedOutcomes(
+        seeds=len(shared),
+        a=sum(a[s] for s in shared),
+        b=sum(b[s] for s in shared),
+        only_a=sum(a[s] and not b[s] for s in shared),
+        only_b=sum(b[s] and not a[s] for s in shared),
+    )
+
+
+def mcnemar_exact(only_a: int, only_b: int) -> float:
+    """The exact (binomial) McNemar p-value, two-sided; 1.0 with no discordant pair."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    from scipy.stats import binomtest
+
+    return float(binomtest(min(only_a, only_b), n, 0.5).pvalue)

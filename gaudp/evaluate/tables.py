@@ -211,6 +211,7 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
     robust = [r for r in results if r.get("robustness")]
     reference = not results
     results = clean_results(results)
+    parts += paired_lines(results)
     parts += _eval_efficiency_lines(results, reference)
     for run in speed_runs:
         parts += [
@@ -224,6 +225,51 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
     while parts[-1] == "":
         parts.pop()
     return "\n".join(parts) + "\n"
+
+
+def paired_lines(clean: list[dict]) -> list[str]:
+    """Each cell beside the GauDP cell of its task on the seeds both ran (the main protocol's cells, with their
+    episodes at hand): how many seeds only one of the two solves, and the exact McNemar p-value of that split.
+    Nothing without such a pair."""
+    from gaudp.evaluate.stats import paired_outcomes
+
+    rows = []
+    for task in TASK_ORDER:
+        ref = best_result(clean, "GauDP", task, robust=False)
+        if ref is None or not _has_episodes(ref):
+            continue
+        ref_seeds = _outcomes(ref)
+        methods = sorted(
+            {method_name(r) for r in clean if r["task"] == task} - {"GauDP"},
+            key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m),
+        )
+        for m in methods:
+            r = best_result(clean, m, task, robust=False)
+            pair = paired_outcomes(_outcomes(r), ref_seeds) if _has_episodes(r) else None
+            if pair is not None:
+                rows.append(
+                    f"| {task} | {m} | {pair.seeds} | {pair.a} | {pair.b} | {pair.only_a} | {pair.only_b} | "
+                    f"{pair.p_value:.2g} |"
+                )
+    if not rows:
+        return []
+    return [
+        "### Paired with GauDP on the same seeds",
+        "",
+        "Each cell against its task's GauDP cell on the seeds both ran. The seeds both solve or both fail say "
+        "nothing about the gap; the ones only one solves do, and the exact McNemar test asks how likely a split "
+        "at least that uneven is if the two policies were equally good (small p: a real difference; one test per "
+        "row, with no correction for the number of rows).",
+        "",
+        "| task | method | shared seeds | method solves | GauDP solves | only the method | only GauDP | p |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+    ]
+
+
+def _outcomes(result: dict) -> dict[int, bool]:
+    return {int(e["seed"]): bool(e["success"]) for e in _episodes(result)}
 
 
 def _eval_efficiency_lines(clean: list[dict], reference: bool) -> list[str]:

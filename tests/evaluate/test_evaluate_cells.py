@@ -45,6 +45,37 @@ def test_cells_of_the_committed_lb_frames_plan():
     assert gaudp.episode(999) is None
 
 
+def test_a_cell_is_paired_seed_by_seed_with_gaudp_and_gaudp_with_dp():
+    """On the committed cpu-lb-frames cells (seeds read from their episodes.jsonl by hand): GauDP solves 13
+    seeds DP fails and DP 3 that GauDP fails, exact McNemar p = 2 x P(X <= 3 | 16, 1/2) = 2 x 697 / 2^16;
+    unify coords solves four seeds GauDP fails and fails none GauDP solves. The DDPM-100 cells pair with each
+    other, not with the DDPM-10 ones."""
+    from gaudp.evaluate.cells import pairing
+
+    cells = {c.name: c for c in find_cells(LB_FRAMES)}
+    g = pairing(cells["LiftBarrier-rf/gaudp"], list(cells.values()))
+    assert g.other is cells["LiftBarrier-rf/dp"] and (g.outcomes.seeds, g.outcomes.a, g.outcomes.b) == (
+        100,
+        94,
+        84,
+    )
+    assert g.only_this == (1008, 1023, 1024, 1027, 1034, 1036, 1038, 1047, 1057, 1062, 1069, 1088, 1094)
+    assert g.only_other == (1012, 1029, 1040)
+    assert g.outcomes.p_value == pytest.approx(2 * 697 / 2**16)
+    assert "only DP 3 (1012, 1029, 1040); exact McNemar p = 0.021." in g.markdown()
+    u = pairing(cells["LiftBarrier-rf/gaudp-unify_coords"], list(cells.values()))
+    assert (
+        u.other is cells["LiftBarrier-rf/gaudp"]
+        and u.only_this == (1012, 1029, 1031, 1046)
+        and u.only_other == ()
+    )
+    d = pairing(cells["LiftBarrier-rf/dp@ddpm100"], list(cells.values()))
+    assert d.other is cells["LiftBarrier-rf/gaudp@ddpm100"] and d.only_this == (1044,)
+    assert (
+        pairing(cells["LiftBarrier-rf/gaudp"], [cells["LiftBarrier-rf/gaudp"]]) is None
+    )  # nothing to pair with
+
+
 def _repo(tmp_path: Path, plan_entry: str | None = None) -> Path:
     """A repository with the shipped DP and GauDP exports' meta.json (enough to be found), one plan; the GauDP
     export names RUN (which does not exist) as the run it was exported from."""

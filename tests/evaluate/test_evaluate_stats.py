@@ -53,3 +53,30 @@ def test_wilson_edges_are_exact(n: int) -> None:
     """No successes: the interval starts at exactly 0; all successes: it ends at exactly 1 (a plot's error bar
     below a 0 % bar must not be negative)."""
     assert wilson_interval(0, n)[0] == 0.0 and wilson_interval(n, n)[1] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("only_a", "only_b", "p"),
+    [
+        (4, 0, 0.125),  # 2 x (1/2)^4
+        (10, 1, 24 / 2048),  # 2 x (C(11,0) + C(11,1)) / 2^11
+        (3, 4, 1.0),  # the nearest split to even: no evidence
+        (0, 0, 1.0),  # no discordant seed
+        (0, 19, 2 / 2**19),
+    ],
+)
+def test_exact_mcnemar_by_hand(only_a: int, only_b: int, p: float) -> None:
+    from gaudp.evaluate.stats import mcnemar_exact
+
+    assert mcnemar_exact(only_a, only_b) == pytest.approx(p, rel=1e-12)
+
+
+def test_paired_outcomes_count_the_shared_seeds_only() -> None:
+    from gaudp.evaluate.stats import paired_outcomes
+
+    a = {1000: True, 1001: True, 1002: False, 1003: True, 1099: True}  # 1099: a's alone
+    b = {1000: True, 1001: False, 1002: True, 1003: False, 1050: False}
+    pair = paired_outcomes(a, b)
+    assert (pair.seeds, pair.a, pair.b, pair.only_a, pair.only_b) == (4, 3, 2, 2, 1)
+    assert pair.p_value == pytest.approx(1.0)
+    assert paired_outcomes({1: True}, {2: True}) is None

@@ -303,6 +303,29 @@ def _cell_dir(root, name, outcomes):
     return str(d)
 
 
+def test_each_cell_is_paired_with_its_tasks_gaudp_on_the_seeds_both_ran(tmp_path):
+    """The paired table counts the seeds only one of the two solves (on the seeds both ran) and gives the exact
+    McNemar p-value; a cell without its episodes at hand, or with no shared seed, has no row."""
+    gaudp = {
+        **_result("gaudp", "none", 2, 5),
+        "path": _cell_dir(
+            tmp_path, "g", [(1000, True), (1001, False), (1002, False), (1003, False), (1004, True)]
+        ),
+    }
+    dp = {
+        **_result("dp", "none", 4, 4),
+        "path": _cell_dir(tmp_path, "d", [(1000, True), (1001, True), (1002, True), (1003, True)]),
+    }
+    far = {**_result("dp3", "none", 1, 1), "path": _cell_dir(tmp_path, "f", [(2000, True)])}
+    md = build_tables([gaudp, dp, far, _result("dense2d", "none", 1, 2)])
+    rows = [
+        line for line in md.split("### Paired with GauDP")[1].splitlines() if line.startswith("| LiftBarrier")
+    ]
+    # seeds 1000-1003: DP solves 4, GauDP 1; only DP 3 (p = 2/8), only GauDP 0
+    assert rows == ["| LiftBarrier-rf | DP | 4 | 4 | 1 | 3 | 0 | 0.25 |"]
+    assert "### Paired" not in build_tables([dp, far])  # no GauDP cell to pair with
+
+
 def test_perturbed_cells_of_another_plan_fill_the_robustness_table_with_the_clean_cell_on_their_seeds(
     tmp_path,
 ):

@@ -90,10 +90,16 @@ def test_results_tab_lists_every_cell_and_a_cell_its_episodes_failures_first(res
     app.select(app.results.cell("LiftBarrier-rf/gaudp"))
     seeds = list(app.episode_buttons)
     assert seeds[:6] == GAUDP_FAILURES and len(seeds) == 100
-    assert app.episode_buttons[1012].label == "✗ seed 1012 · failure · 500 steps"
+    assert app.episode_buttons[1041].label == "✗ seed 1041 · failure · 500 steps"
     assert app.episode_buttons[1000].label == "✓ seed 1000 · success at step 82 · 83 steps"
     assert "94/100 = 94.0 % [87.5, 97.2], paper 72 %" in app.cell_md.content
     assert "checkpoints/gaudp_LiftBarrier-rf_cpu" in app.cell_md.content
+    # seed by seed against DP: the failures DP solves are marked, the ones it fails too are not
+    assert (
+        "Against DP (cpu-lb-frames, 100 episodes) on the 100 seeds both ran: 94 against 84."
+        in app.cell_md.content
+    )
+    assert app.episode_buttons[1012].label == "✗ seed 1012 · failure · 500 steps · DP solves it"
     app.select(app.results.cell("LiftBarrier-rf/gaudp-unify_coords"))  # the previous cell's buttons go
     assert list(app.episode_buttons)[:3] == [1040, 1041, 1000] and len(app.episode_buttons) == 100
     with pytest.raises(BadInputError, match="not one of the results"):

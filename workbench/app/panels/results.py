@@ -144,10 +144,20 @@ class ResultsPanel(Panel):
             reads = "" if cell.reliance is None else _reads_markdown(cell.reliance)
         except Exception as e:  # noqa: BLE001 - the rest of the cell is still worth showing
             reads = f"What it reads: could not read its reliance.json (`{type(e).__name__}: {e}`).\n\n"
+        try:
+            from gaudp.evaluate.cells import pairing
+
+            paired = pairing(cell, self._app.results.cells())
+        except Exception as e:  # noqa: BLE001 - the rest of the cell is still worth showing
+            paired, against = None, f"Could not pair it seed by seed (`{type(e).__name__}: {e}`).\n\n"
+        else:
+            against = "" if paired is None else paired.markdown() + "\n\n"
+        solved_by_other = set() if paired is None else set(paired.only_other)
         self.cell_md.content = (
             f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
-            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n{reads}"
-            f"{len(fails)} failures, {len(cell.logged) - len(fails)} successes: click one to replay it."
+            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n{reads}{against}"
+            f"{len(fails)} failures, {len(cell.logged) - len(fails)} successes: click one to replay it"
+            + (f" (a failure {paired.other.method} solves is marked)." if solved_by_other else ".")
         )
         for folder, episodes in (
             (self._failures, fails),
@@ -156,7 +166,10 @@ class ResultsPanel(Panel):
             folder.visible = bool(episodes)
             with folder:
                 for ep in episodes:
-                    button = self._gui.add_button(ep.label, color=None if ep.success else "red")
+                    label = ep.label + (
+                        f" · {paired.other.method} solves it" if ep.seed in solved_by_other else ""
+                    )
+                    button = self._gui.add_button(label, color=None if ep.success else "red")
                     button.on_click(lambda _e, c=cell, s=ep.seed: self.open(c, s))
                     self._episode_buttons.append(button)
                     self.episode_buttons[ep.seed] = button
