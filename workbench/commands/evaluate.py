@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from gaudp.choices import EVAL_SOURCES, PERTURBATIONS, RECORD_MODES, listed
+from gaudp.errors import BadInputError
 from workbench.options import Device, InferenceSteps, Progress, Recon, ReconDtype, Task, Threads
 
 
@@ -110,6 +111,12 @@ def results_cmd(
     out: Path = typer.Option(
         None, "--out", help="where RESULTS.md and the plots go, replacing those there (default: DIR)"
     ),
+    readme: Path = typer.Option(
+        None,
+        "--readme",
+        help="a markdown file (the README) whose marked result tables are rewritten from the result files "
+        "(gaudp.evaluate.readme_tables)",
+    ),
 ) -> None:
     """Paper tables (main, ablations, model size, efficiency, robustness) with our numbers beside the paper's,
     and a plot per table that has cells (results.png, ablations.png, efficiency.png, robustness.png)."""
@@ -119,6 +126,13 @@ def results_cmd(
     typer.echo(info["text"])
     plots = [info[k] for k in ("plot", "ablation_plot", "efficiency_plot", "robustness_plot") if info.get(k)]
     typer.echo(f"{info['results']} result files; tables {info['markdown']}; plots {', '.join(plots)}")
+    if readme is not None:
+        from gaudp.evaluate.readme_tables import sync_readme
+
+        if not readme.is_file():
+            raise BadInputError(f"--readme {readme}: not a file", field="readme")
+        names = sync_readme(readme)
+        typer.echo(f"{readme}: rewrote {', '.join(names)}" if names else f"{readme}: no marked result table")
 
 
 def _policy_on_store(ckpt, data, device, recon, recon_dtype, threads):

@@ -1,0 +1,110 @@
+"""Result tables kept in a markdown file (the README), rewritten from the committed result files so that the
+numbers a reader sees cannot drift from the cells behind them.
+
+A table lives between two markers; the opening one names the table and the result folders it is read from:
+
+    <!-- results-table ablations: results/cpu-ablations beside results/cpu-main -->
+    ...  (rewritten by `gaudp-workbench results DIR --readme README.md`)
+    <!-- /results-table -->
+
+Folders are relative to the markdown file. "ablations" is the paper's ablation table with local GauDP and
+LargeDP, one row per task: the first folder's cells, the second's GauDP (and DP, for w/o Gaussian, which is DP
+parameter for parameter); a cell not yet evaluated reads "queued", with the paper's number beside it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+from gaudp.errors import BadInputError
+from gaudp.evaluate.result_files import find_results
+from gaudp.evaluate.tables import ABLATION_ROWS, LARGE_DP_ROWS, STANDS_IN, TASK_ORDER, best_result
+from gaudp.sim import TASKS
+
+_OPEN = re.compile(r"<!-- results-table (?P<name>[\w-]+): (?P<first>\S+) beside (?P<second>\S+) -->\n")
+_CLOSE = "<!-- /results-table -->"
+
+# the ablation table's columns: the ablation rows and LargeDP, then GauDP (the main plan's cell)
+ABLATION_COLUMNS = (
+    *[m for m in ABLATION_ROWS if m != "GauDP"],
+    *[m for m in LARGE_DP_ROWS if m not in ("DP", "GauDP")],
+)
+
+
+def _pct(x: float) -> str:
+    """A Wilson end in percent as the README writes it: one decimal, 0 and 100 bare."""
+    v = 100 * x
+    return "0" if v == 0 else "100" if v == 100 else f"{v:.1f}"
+
+
+def _counted(r: dict) -> str:
+    return f"{r['successes']}/{r['episodes']}"
+
+
+def ablation_table(ablation: list[dict], main: list[dict]) -> list[str]:
+    """The README's ablation table: a row per task, a column per ablation row and LargeDP, then GauDP."""
+    header = [
+        "task",
+        *[f"{m} (= {STANDS_IN[m]})" if m in STANDS_IN else m for m in ABLATION_COLUMNS],
+        "GauDP",
+    ]
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    for task in TASK_ORDER:
+        paper = TASKS[task].paper_success
+        cells = []
+        for m in ABLATION_COLUMNS:
+            r = best_result(ablation, m, task, robust=False)
+            if r is not None:
+                lo, hi = r["wilson95"]
+                cells.append(f"**{_counted(r)}** [{_pct(lo)}, {_pct(hi)}] (paper {paper[m]} %)")
+                continue
+            stand_in = best_result(main, STANDS_IN[m], task, robust=False) if m in STANDS_IN else None
+            if stand_in is not None:
+                cells.append(f"{_counted(stand_in)}, {STANDS_IN[m]}'s (paper {paper[m]} %)")
+            else:
+                cells.append(f"queued (paper {paper[m]} %)")
+        g = best_result(main, "GauDP", task, robust=False)
+        cells.append(f"{'-' if g is None else _counted(g)} (paper {paper['GauDP']} %)")
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    return lines
+
+
+TABLES = {"ablations": ablation_table}
+
+
+def sync_readme(path: str | os.PathLike) -> list[str]:
+    """Rewrite every marked table in the markdown file `path` from its folders' result files (atomically;
+    the file is left as it was when any marker is broken). Returns the names of the tables rewritten."""
+    from gaudp.io import atomic_write_text
+
+    path = Path(path)
+    text = path.read_text()
+    out, pos, names = [], 0, []
+    for m in _OPEN.finditer(text):
+        if m.start() < pos:
+            continue
+        end = text.find(_CLOSE, m.end())
+        if end < 0:
+            raise BadInputError(
+                f"{path}: results-table {m['name']!r} has no closing {_CLOSE}", field="readme"
+            )
+        if m["name"] not in TABLES:
+            raise BadInputError(
+                f"{path}: unknown results-table {m['name']!r}; known: {', '.join(TABLES)}", field="readme"
+            )
+        folders = []
+        for key in ("first", "second"):
+            folder = path.parent / m[key]
+            if not folder.is_dir():
+                raise BadInputError(
+                    f"{path}: results-table {m['name']!r} names {m[key]}, not a folder", field="readme"
+                )
+            folders.append(find_results(folder))
+        out += [text[pos : m.end()], "\n".join(TABLES[m["name"]](*folders)) + "\n"]
+        pos, names = end, [*names, m["name"]]
+    out.append(text[pos:])
+    if names:
+        atomic_write_text(path, "".join(out))
+    return names

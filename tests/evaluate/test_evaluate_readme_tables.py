@@ -1,0 +1,93 @@
+"""The README's marked result tables are the committed result files' own: rewriting them changes nothing, and a
+rewrite reads its folders, fills what is evaluated and leaves a broken file as it was."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from gaudp.errors import BadInputError
+from gaudp.evaluate.readme_tables import ablation_table, sync_readme
+from gaudp.evaluate.result_files import find_results
+from tests.helpers.paths import ROOT
+
+
+def _block(text: str, name: str) -> str:
+    start = text.index(f"<!-- results-table {name}:")
+    return text[text.index("\n", start) + 1 : text.index("<!-- /results-table -->", start)]
+
+
+def test_the_readmes_ablation_table_is_the_committed_cells():
+    """Merging a cell's results without rewriting the README (`results results --readme README.md`) fails
+    here, so the README's ablation table cannot fall behind the cells."""
+    text = (ROOT / "README.md").read_text()
+    table = ablation_table(
+        find_results(ROOT / "results" / "cpu-ablations"), find_results(ROOT / "results" / "cpu-main")
+    )
+    assert _block(text, "ablations") == "\n".join(table) + "\n"
+
+
+def _cell(root, task, kind, ablation, k, n, lo, hi):
+    d = root / task / f"{kind}-{ablation}"
+    d.mkdir(parents=True)
+    r = {"task": task, "policy_kind": kind, "ablation": ablation, "episodes": n, "successes": k}
+    (d / "results.json").write_text(json.dumps(r | {"success_rate": k / n, "wilson95": [lo, hi]}))
+
+
+def test_sync_fills_the_marked_table_and_leaves_a_broken_file_alone(tmp_path):
+    _cell(tmp_path / "abl", "PlaceFood-rf", "gaudp", "no_prefuse", 48, 50, 0.865, 0.989)
+    _cell(tmp_path / "main", "PlaceFood-rf", "dp", "none", 92, 100, 0.85, 0.959)
+    _cell(tmp_path / "main", "PlaceFood-rf", "gaudp", "none", 61, 100, 0.512, 0.7)
+    readme = tmp_path / "README.md"
+    readme.write_text(
+        "intro\n<!-- results-table ablations: abl beside main -->\nold\n<!-- /results-table -->\nend\n"
+    )
+    assert sync_readme(readme) == ["ablations"]
+    text = readme.read_text()
+    assert text.startswith(
+        "intro\n<!-- results-table ablations: abl beside main -->\n| task | w/ unify coor. |"
+    )
+    assert text.endswith("<!-- /results-table -->\nend\n") and "old" not in text
+    row = next(line for line in text.splitlines() if line.startswith("| PlaceFood-rf |"))
+    cells = row.strip("| ").split(" | ")
+    assert cells[1] == "queued (paper 1 %)"  # w/ unify coor.: not evaluated
+    assert cells[2] == "**48/50** [86.5, 98.9] (paper 4 %)"  # w/o prefuse
+    assert cells[4] == "92/100, DP's (paper 12 %)"  # w/o Gaussian: DP's cell
+    assert cells[7] == "61/100 (paper 15 %)"  # GauDP, from the second folder
+    lift = next(line for line in text.splitlines() if line.startswith("| LiftBarrier-rf |"))
+    assert lift.endswith("| queued (paper 60 %) | - (paper 72 %) |")
+    for broken, match in (
+        ("<!-- results-table ablations: abl beside main -->\nno end\n", "no closing"),
+        (
+            "<!-- results-table tables: abl beside main -->\n<!-- /results-table -->\n",
+            "unknown results-table",
+        ),
+        (
+            "<!-- results-table ablations: abl beside gone -->\n<!-- /results-table -->\n",
+            "gone, not a folder",
+        ),
+    ):
+        readme.write_text(broken)
+        with pytest.raises(BadInputError, match=match):
+            sync_readme(readme)
+        assert readme.read_text() == broken
+    readme.write_text("no markers\n")
+    assert sync_readme(readme) == [] and readme.read_text() == "no markers\n"
+
+
+def test_results_rewrites_the_readme_it_is_given_and_names_a_missing_one(tmp_path):
+    from typer.testing import CliRunner
+
+    from workbench.cli import app
+
+    _cell(tmp_path / "abl", "LiftBarrier-rf", "dp", "large", 30, 50, 0.46, 0.73)
+    (tmp_path / "main").mkdir()
+    readme = tmp_path / "README.md"
+    readme.write_text("<!-- results-table ablations: abl beside main -->\n<!-- /results-table -->\n")
+    res = CliRunner().invoke(app, ["results", str(tmp_path / "abl"), "--readme", str(readme)])
+    assert res.exit_code == 0, res.output
+    assert f"{readme}: rewrote ablations" in res.output
+    assert "| **30/50** [46.0, 73.0] (paper 60 %) | - (paper 72 %) |" in readme.read_text()
+    res = CliRunner().invoke(app, ["results", str(tmp_path / "abl"), "--readme", str(tmp_path / "nope.md")])
+    assert res.exit_code != 0 and "--readme" in res.output and "nope.md: not a file" in res.output
