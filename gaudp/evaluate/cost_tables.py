@@ -28,6 +28,23 @@ def fmt_params(n: float | None) -> str:
     return "-" if n is None else f"{n / 1e6:.3f}M"
 
 
+def efficiency_rows(run: dict) -> list[tuple[str, str, str]]:
+    """(key in the run's results, label, the paper's row or '') per method a policy_speed run timed, in the
+    variant table's order. A run's results are keyed by variant name; a run whose GauDP ran its reconstructor's
+    blocks in another dtype (policy_speed --recon-dtype) names GauDP by that dtype and also timed it in float32
+    as "gaudp_fp32", the row right after it."""
+    res, dtype = run["results"], run.get("recon_dtype", "float32")
+    rows = []
+    for v in VARIANTS:
+        if v.name not in res:
+            continue
+        label = f"GauDP, reconstructor in {dtype}" if v.name == "gaudp" and dtype != "float32" else v.label
+        rows.append((v.name, label, v.label))
+        if v.name == "gaudp" and "gaudp_fp32" in res:
+            rows.append(("gaudp_fp32", "GauDP, reconstructor in float32", ""))
+    return rows
+
+
 def efficiency_table_markdown(run: dict) -> list[str]:
     """One policy_speed run as the paper's efficiency table: train step time and policy calls/s per method,
     each as a ratio to DP measured in the same run, beside the paper's hours and FPS and their ratio to DP."""
@@ -42,19 +59,10 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         "paper train GPU h (x DP) | paper FPS (x DP) |",
         "|---|---|---|---|---|---|---|",
     ]
-    # a run's results are keyed by variant name; a run whose GauDP ran its reconstructor's blocks in another
-    # dtype (policy_speed --recon-dtype) also timed it in float32 as "gaudp_fp32", shown below it
-    dtype = run.get("recon_dtype", "float32")
-    rows = [(v.name, v.label) for v in VARIANTS if v.name in res]
-    if "gaudp_fp32" in res:
-        at = next(i for i, (name, _) in enumerate(rows) if name == "gaudp") + 1
-        rows[at:at] = [("gaudp_fp32", "GauDP, reconstructor in float32")]
-    for name, label in rows:
+    for name, label, paper_row in efficiency_rows(run):
         r = res[name]
         # the paper's numbers (Lift Barrier, 2 arms), by the variant's own label
-        p = PAPER_EFFICIENCY.get(label) if run.get("arms", 2) == 2 else None
-        if name == "gaudp" and dtype != "float32":
-            label = f"GauDP, reconstructor in {dtype}"
+        p = PAPER_EFFICIENCY.get(paper_row) if run.get("arms", 2) == 2 else None
         params = fmt_params(r["params"]) + (
             f" ({fmt_params(r['params_full'])} full)" if "params_full" in r else ""
         )

@@ -236,23 +236,18 @@ _PAPER_EFFICIENCY_KEY = {"train_step_s": "train_gpu_h", "chunk_ddpm100_s": "fps"
 
 
 def _efficiency_rows(runs: list[dict]) -> list[tuple[str, str, str]]:
-    """(key in a run's results, label, the paper's efficiency row or '') per method the plot draws: each
-    diffusion variant but DP that a run timed, in the variant table's order; GauDP named by its reconstructor's
-    dtype when the runs timed it in another than float32, and its float32 timing ("gaudp_fp32") beside it."""
+    """The runs' efficiency_rows (gaudp.evaluate.cost_tables) that the plot draws, each key once, in the first
+    run's order: every method but DP and the dense heads."""
+    from gaudp.evaluate.cost_tables import efficiency_rows
     from gaudp.variants import VARIANTS
 
-    dtypes = {str(r.get("recon_dtype", "float32")) for r in runs if "gaudp" in r["results"]}
-    rows = []
-    for v in VARIANTS:
-        if v.name == "dp" or v.head != "diffusion" or not any(v.name in r["results"] for r in runs):
-            continue
-        label = v.label
-        if v.name == "gaudp" and dtypes - {"float32"}:
-            label = f"GauDP, reconstructor in {' / '.join(sorted(dtypes))}"
-        rows.append((v.name, label, v.label))
-        if v.name == "gaudp" and any("gaudp_fp32" in r["results"] for r in runs):
-            rows.append(("gaudp_fp32", "GauDP, reconstructor in float32", ""))
-    return rows
+    dense = {v.name for v in VARIANTS if v.head != "diffusion"}
+    rows = {}
+    for run in runs:
+        for row in efficiency_rows(run):
+            if row[0] != "dp" and row[0] not in dense:
+                rows.setdefault(row[0], row)
+    return list(rows.values())
 
 
 def efficiency_plot(speed_runs: list[dict], path: str | os.PathLike) -> Path | None:
