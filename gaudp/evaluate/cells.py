@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 
-from gaudp.evaluate.result_files import find_results
+from gaudp.evaluate.result_files import find_results, protocol_of
 from gaudp.evaluate.stats import PairedOutcomes, paired_outcomes
-from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER, method_name, protocol_of
+from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER, method_name
 
 
 @dataclass(frozen=True)
@@ -116,9 +116,9 @@ class Cell:
     @cached_property
     def logged(self) -> list[Episode]:
         """The cell's episodes, failures first, each group by seed."""
-        from gaudp.evaluate.episode_log import EPISODES_FILE, read_episodes
+        from gaudp.evaluate.episode_log import cell_episodes
 
-        rows, _ = read_episodes(self.folder / EPISODES_FILE)
+        rows = cell_episodes(self.folder, self.result)
         eps = [
             Episode(
                 int(r["seed"]),
@@ -189,26 +189,10 @@ class Pairing:
 
 
 def paired_reference(cell: Cell, cells: list[Cell]) -> Cell | None:
-    """The cell `cell` is read against seed by seed: its task's GauDP cell (DP's for a GauDP cell), under the
-    same protocol and perturbations; of several, its own plan's, then one with the same episode limit, then
-    the one with the most episodes."""
-    want = "DP" if cell.method == "GauDP" else "GauDP"
-    perturbed = sorted(cell.result.get("robustness") or [])
-    cands = [
-        c
-        for c in cells
-        if c is not cell
-        and c.task == cell.task
-        and c.method == want
-        and c.protocol == cell.protocol
-        and sorted(c.result.get("robustness") or []) == perturbed
-    ]
-    limit = cell.result.get("max_steps")
-    return max(
-        cands,
-        key=lambda c: (c.plan == cell.plan, c.result.get("max_steps") == limit, c.episodes),
-        default=None,
-    )
+    """The cell `cell` is read against seed by seed (gaudp.evaluate.pairs, the rule RESULTS.md pairs by)."""
+    from gaudp.evaluate.pairs import paired_reference as reference
+
+    return reference(cell.result, cells, lambda c: (c.result, c.folder))
 
 
 def pairing(cell: Cell, cells: list[Cell]) -> Pairing | None:

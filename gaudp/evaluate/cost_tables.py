@@ -23,6 +23,10 @@ PAPER_PARAMETERS_M = {
     "GauDP-full": {2: 750.505, 3: 784.140, 4: 817.686},
 }
 
+# the sampling protocols whose policy call rates the efficiency table and plot show: (the run's timing key
+# suffix, label); the first is the paper's (its FPS is DDPM-100's)
+CALL_PROTOCOLS = (("ddpm100", "DDPM-100"), ("ddpm10", "DDPM-10"))
+
 
 def fmt_params(n: float | None) -> str:
     return "-" if n is None else f"{n / 1e6:.3f}M"
@@ -55,9 +59,10 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         f"{run.get('threads')} thread(s), batch {run.get('batch_size')}, reconstructor {run.get('recon')}, "
         f"random inputs; `{run['path']}`). Ratios are to DP in the same run.",
         "",
-        "| Method | params (ours) | train step s (x DP) | calls/s DDPM-100 (x DP) | calls/s DDPM-10 (x DP) | "
-        "paper train GPU h (x DP) | paper FPS (x DP) |",
-        "|---|---|---|---|---|---|---|",
+        "| Method | params (ours) | train step s (x DP) | "
+        + "".join(f"calls/s {label} (x DP) | " for _, label in CALL_PROTOCOLS)
+        + "paper train GPU h (x DP) | paper FPS (x DP) |",
+        "|---" * (5 + len(CALL_PROTOCOLS)) + "|",
     ]
     for name, label, paper_row in efficiency_rows(run):
         r = res[name]
@@ -79,7 +84,8 @@ def efficiency_table_markdown(run: dict) -> list[str]:
         paper_fps = "-" if p is None else f"{p['fps']} ({p['fps'] / paper_dp['fps']:.2f}x)"
         lines.append(
             f"| {label} | {params} | {r['train_step_s']:.3f} ({r['train_step_s'] / dp['train_step_s']:.2f}x) | "
-            f"{calls('ddpm100')} | {calls('ddpm10')} | {paper_h} | {paper_fps} |"
+            + "".join(f"{calls(c)} | " for c, _ in CALL_PROTOCOLS)
+            + f"{paper_h} | {paper_fps} |"
         )
     return lines
 

@@ -42,6 +42,17 @@ def read_episodes(path: Path) -> tuple[list[dict], bool]:
     return rows, dirty
 
 
+def cell_episodes(folder: str | os.PathLike, result: dict) -> list[dict]:
+    """The episodes a cell's results.json counts, by seed: the lines of its episodes.jsonl whose seed lies in
+    the result's seed_start..seed_end (a folder evaluated again with fewer episodes keeps the older lines,
+    which its summary leaves out, and so must every reader that pairs or lists its seeds)."""
+    rows, _ = read_episodes(Path(folder) / EPISODES_FILE)
+    lo, hi = result.get("seed_start"), result.get("seed_end")
+    if lo is not None and hi is not None:
+        rows = [r for r in rows if int(lo) <= int(r["seed"]) <= int(hi)]
+    return sorted(rows, key=lambda r: int(r["seed"]))
+
+
 def append_episode(path: Path, row: dict) -> None:
     """Append one episode's line, durably, unless its seed is there already (two workers, or a resumed run,
     never count an episode twice)."""

@@ -6,8 +6,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from gaudp.evaluate.cost_tables import CALL_PROTOCOLS
 from gaudp.evaluate.tables import (
-    MAIN_ROWS,
     METHOD_ORDER,
     PAPER_ABLATION,
     PAPER_LARGE_DP,
@@ -164,7 +164,7 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
 
     groups = sorted(
         {(method_name(r), r["task"]) for r in robust},
-        key=lambda g: (MAIN_ROWS.index(g[0]) if g[0] in MAIN_ROWS else 99, g),
+        key=lambda g: (METHOD_ORDER.get(g[0], len(METHOD_ORDER)), g),
     )
     kinds = sorted({", ".join(r["robustness"]) for r in robust}, key=len, reverse=True)
     fig, ax = plt.subplots(figsize=(7.5, 3.8), dpi=110)
@@ -177,7 +177,12 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
         if counted is not None:
             bars.append(("clean (ours)", *counted, 0))
         for ki, kind in enumerate(kinds):
-            r = next((r for r in mine if ", ".join(r["robustness"]) == kind), None)
+            # of several cells of one perturbation set (two plans), the one with the most episodes
+            r = max(
+                (r for r in mine if ", ".join(r["robustness"]) == kind),
+                key=lambda r: r["episodes"],
+                default=None,
+            )
             if r is not None:
                 bars.append((f"{kind} (ours)", int(r["successes"]), int(r["episodes"]), 1 + ki))
         for bi, (label, k, n, ci) in enumerate(bars):
@@ -228,11 +233,11 @@ def robustness_plot(results: list[dict], path: str | os.PathLike) -> Path | None
 # the efficiency plot's panels: (title, the run's timing key, whether a larger time is a larger bar)
 _EFFICIENCY_PANELS = (
     ("training step time (x DP)", "train_step_s", True),
-    ("policy calls/s, DDPM-100 (x DP)", "chunk_ddpm100_s", False),
-    ("policy calls/s, DDPM-10 (x DP)", "chunk_ddpm10_s", False),
+    *((f"policy calls/s, {label} (x DP)", f"chunk_{c}_s", False) for c, label in CALL_PROTOCOLS),
 )
-# the paper's ratio (2 arms, Lift Barrier) for the panel of each key: train GPU hours and FPS against DP's
-_PAPER_EFFICIENCY_KEY = {"train_step_s": "train_gpu_h", "chunk_ddpm100_s": "fps"}
+# the paper's ratio (2 arms, Lift Barrier) for the panel of each key: train GPU hours and FPS (the first call
+# protocol's) against DP's
+_PAPER_EFFICIENCY_KEY = {"train_step_s": "train_gpu_h", f"chunk_{CALL_PROTOCOLS[0][0]}_s": "fps"}
 
 
 def _efficiency_rows(runs: list[dict]) -> list[tuple[str, str, str]]:

@@ -20,17 +20,11 @@ from pathlib import Path
 
 from gaudp.errors import BadInputError
 from gaudp.evaluate.result_files import find_results
-from gaudp.evaluate.tables import ABLATION_ROWS, LARGE_DP_ROWS, STANDS_IN, TASK_ORDER, best_result
+from gaudp.evaluate.tables import ABLATION_ONLY_ROWS, STANDS_IN, TASK_ORDER, best_result, clean_results
 from gaudp.sim import TASKS
 
 _OPEN = re.compile(r"<!-- results-table (?P<name>[\w-]+): (?P<first>\S+) beside (?P<second>\S+) -->\n")
 _CLOSE = "<!-- /results-table -->"
-
-# the ablation table's columns: the ablation rows and LargeDP, then GauDP (the main plan's cell)
-ABLATION_COLUMNS = (
-    *[m for m in ABLATION_ROWS if m != "GauDP"],
-    *[m for m in LARGE_DP_ROWS if m not in ("DP", "GauDP")],
-)
 
 
 def _pct(x: float) -> str:
@@ -44,17 +38,18 @@ def _counted(r: dict) -> str:
 
 
 def ablation_table(ablation: list[dict], main: list[dict]) -> list[str]:
-    """The README's ablation table: a row per task, a column per ablation row and LargeDP, then GauDP."""
+    """The README's ablation table: a row per task, a column per row of the ablation and model-size tables that
+    the main table lacks (LargeDP among them), then GauDP (the main plan's cell)."""
     header = [
         "task",
-        *[f"{m} (= {STANDS_IN[m]})" if m in STANDS_IN else m for m in ABLATION_COLUMNS],
+        *[f"{m} (= {STANDS_IN[m]})" if m in STANDS_IN else m for m in ABLATION_ONLY_ROWS],
         "GauDP",
     ]
     lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
     for task in TASK_ORDER:
         paper = TASKS[task].paper_success
         cells = []
-        for m in ABLATION_COLUMNS:
+        for m in ABLATION_ONLY_ROWS:
             r = best_result(ablation, m, task, robust=False)
             if r is not None:
                 lo, hi = r["wilson95"]
@@ -101,7 +96,7 @@ def sync_readme(path: str | os.PathLike) -> list[str]:
                 raise BadInputError(
                     f"{path}: results-table {m['name']!r} names {m[key]}, not a folder", field="readme"
                 )
-            folders.append(find_results(folder))
+            folders.append(clean_results(find_results(folder)))  # the main protocol, unperturbed
         out += [text[pos : m.end()], "\n".join(TABLES[m["name"]](*folders)) + "\n"]
         pos, names = end, [*names, m["name"]]
     out.append(text[pos:])

@@ -15,6 +15,16 @@ from gaudp.errors import BadInputError
 from gaudp.sim import TASKS
 
 
+def protocol_of(result: dict) -> str:
+    """The eval protocol a result belongs to: the plan's [[eval]] name ('' for a plan's main protocol). A cell
+    trained with a plan's [train] set overrides (a probe's recipe, not the paper's) is a protocol of its own,
+    named by them, so it never stands in a table for the plain recipe's cell."""
+    plan = result.get("plan") or {}
+    name = str(plan.get("protocol") or "")
+    recipe = ", ".join(f"{k}={v}" for k, v in sorted((plan.get("train_set") or {}).items()))
+    return f"{name} {recipe}".strip() if recipe else name
+
+
 def find_results(root: str | os.PathLike, strict: bool = True) -> list[dict]:
     """Every results.json under `root` (the eval output dirs), each with its path added. A damaged file or one
     of a task we do not have is an error naming it; with strict=False (a browser of cells, where one bad file

@@ -16,7 +16,13 @@ from typing import Any
 
 from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY, efficiency_table_markdown, fmt_params
 from gaudp.evaluate.recon_table import recon_table_markdown
-from gaudp.evaluate.result_files import find_recon_compares, find_results, find_speed_runs, json_files
+from gaudp.evaluate.result_files import (
+    find_recon_compares,
+    find_results,
+    find_speed_runs,
+    json_files,
+    protocol_of,
+)
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
 from gaudp.variants import VARIANTS, variant_name, variant_named
@@ -92,10 +98,10 @@ def _rate_cell(rate: float, lo: float, hi: float, n: int) -> str:
 
 
 def clean_results(results: list[dict]) -> list[dict]:
-    """The unperturbed cells of the main protocol (all unperturbed cells where no result has it): what the
-    efficiency table and a perturbed cell's clean counterpart are read from."""
-    clean = [r for r in results if not r.get("robustness")]
-    return [r for r in clean if protocol_of(r) == ""] or clean
+    """The unperturbed cells of each plan's main protocol: what the plots, the paired and efficiency tables and
+    a perturbed cell's clean counterpart are read from (a probe's or another sampler's cells are other
+    experiments: they have their own success tables and nothing else)."""
+    return [r for r in results if not r.get("robustness") and protocol_of(r) == ""]
 
 
 def _success_table(
@@ -173,16 +179,6 @@ def step_cap_lines(results: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
-def protocol_of(result: dict) -> str:
-    """The eval protocol a result belongs to: the plan's [[eval]] name ('' for a plan's main protocol). A cell
-    trained with a plan's [train] set overrides (a probe's recipe, not the paper's) is a protocol of its own,
-    named by them, so it never stands in a table for the plain recipe's cell."""
-    plan = result.get("plan") or {}
-    name = str(plan.get("protocol") or "")
-    recipe = ", ".join(f"{k}={v}" for k, v in sorted((plan.get("train_set") or {}).items()))
-    return f"{name} {recipe}".strip() if recipe else name
-
-
 def _describe(results: list[dict]) -> str:
     """'DDPM-10, 100 episodes' style summary of the samplers and episode counts in a protocol's results."""
     steps = sorted({str(r.get("inference_steps") or "policy default") for r in results})
@@ -228,41 +224,41 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
 
 
 def paired_lines(clean: list[dict]) -> list[str]:
-    """Each cell beside the GauDP cell of its task on the seeds both ran (the main protocol's cells, with their
-    episodes at hand): how many seeds only one of the two solves, and the exact McNemar p-value of that split.
-    Nothing without such a pair."""
+    """Each cell the success tables show beside its reference cell (gaudp.evaluate.pairs: its task's GauDP
+    cell) on the seeds both ran: how many seeds only one of the two solves, and the exact McNemar p-value of
+    that split. Nothing without such a pair."""
+    from gaudp.evaluate.pairs import paired_reference
     from gaudp.evaluate.stats import paired_outcomes
 
     rows = []
     for task in TASK_ORDER:
-        ref = best_result(clean, "GauDP", task, robust=False)
-        if ref is None or not _has_episodes(ref):
-            continue
-        ref_seeds = _outcomes(ref)
         methods = sorted(
             {method_name(r) for r in clean if r["task"] == task} - {"GauDP"},
             key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m),
         )
         for m in methods:
             r = best_result(clean, m, task, robust=False)
-            pair = paired_outcomes(_outcomes(r), ref_seeds) if _has_episodes(r) else None
+            ref = paired_reference(r, clean, _entry)
+            pair = None if ref is None else paired_outcomes(_outcomes(r), _outcomes(ref))
             if pair is not None:
                 rows.append(
-                    f"| {task} | {m} | {pair.seeds} | {pair.a} | {pair.b} | {pair.only_a} | {pair.only_b} | "
-                    f"{pair.p_value:.2g} |"
+                    f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | {pair.only_a} | "
+                    f"{pair.only_b} | {pair.p_value:.2g} |"
                 )
     if not rows:
         return []
     return [
         "### Paired with GauDP on the same seeds",
         "",
-        "Each cell against its task's GauDP cell on the seeds both ran. The seeds both solve or both fail say "
+        "Each cell against its task's GauDP cell (`gaudp.evaluate.pairs`: the same protocol, then its own plan's, "
+        "then one with the same episode limit, then the most episodes) on the seeds both ran. The seeds both solve or both fail say "
         "nothing about the gap; the ones only one solves do, and the exact McNemar test asks how likely a split "
         "at least that uneven is if the two policies were equally good (small p: a real difference; one test per "
         "row, with no correction for the number of rows).",
         "",
-        "| task | method | shared seeds | method solves | GauDP solves | only the method | only GauDP | p |",
-        "|---|---|---|---|---|---|---|---|",
+        "| task | method | GauDP cell's plan | shared seeds | method solves | GauDP solves | only the method | "
+        "only GauDP | p |",
+        "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
     ]
@@ -272,12 +268,42 @@ def _outcomes(result: dict) -> dict[int, bool]:
     return {int(e["seed"]): bool(e["success"]) for e in _episodes(result)}
 
 
+def _entry(result: dict) -> tuple[dict, Path | None]:
+    return result, Path(result["path"]) if "path" in result else None
+
+
+def _plan(result: dict) -> str:
+    return str((result.get("plan") or {}).get("name") or "-")
+
+
+def efficiency_plan(clean: list[dict]) -> str | None:
+    """The plan whose LiftBarrier-rf evaluations the efficiency table reads: the one with cells of the most
+    of its methods (a tie goes to the plan of GauDP's table cell). One plan, because a call rate is measured
+    while the cell ran, under whatever shared the machine then: rates from two plans' sittings do not
+    compare."""
+    lb = [r for r in clean if r["task"] == "LiftBarrier-rf" and method_name(r) in PAPER_EFFICIENCY]
+    plans = {_plan(r) for r in lb}
+    if not plans:
+        return None
+    gaudp = best_result(lb, "GauDP", "LiftBarrier-rf", robust=False)
+    return max(
+        sorted(plans),
+        key=lambda p: (
+            len({method_name(r) for r in lb if _plan(r) == p}),
+            gaudp is not None and _plan(gaudp) == p,
+        ),
+    )
+
+
 def _eval_efficiency_lines(clean: list[dict], reference: bool) -> list[str]:
-    """LiftBarrier-rf's training hours, call rate and parameters as the evaluations recorded them, beside the
-    paper's efficiency table; nothing when no evaluation recorded any (and something was evaluated)."""
+    """LiftBarrier-rf's training hours, call rate and parameters as one plan's evaluations recorded them
+    (efficiency_plan), beside the paper's efficiency table; nothing when no evaluation recorded any (and
+    something was evaluated)."""
+    plan = efficiency_plan(clean)
+    cells = [r for r in clean if _plan(r) == plan]
     rows, recorded = [], False
     for method, p in PAPER_EFFICIENCY.items():
-        r = best_result(clean, method, "LiftBarrier-rf", robust=False)
+        r = best_result(cells, method, "LiftBarrier-rf", robust=False)
         got = {
             k: None if r is None else r.get(k) for k in ("train_hours", "policy_calls_per_s", "parameters")
         }
@@ -290,9 +316,20 @@ def _eval_efficiency_lines(clean: list[dict], reference: bool) -> list[str]:
         )
     if not (recorded or reference):
         return []
+    source = (
+        []
+        if plan is None
+        else [
+            f"From {plan}'s LiftBarrier-rf evaluations: each call rate was measured while its cell ran, beside "
+            "whatever else shared the machine (train h: '-' where the cell evaluated a shipped checkpoint); the "
+            "one-run table below times the methods side by side.",
+            "",
+        ]
+    )
     return [
         "### Efficiency (Lift Barrier)",
         "",
+        *source,
         "| Method | train GPU h (paper, A100) | train h (ours) | inference FPS (paper, RTX 5090) | "
         "policy calls/s (ours) | params 2-arm (paper) | params (ours) | ours device |",
         "|---|---|---|---|---|---|---|---|",
@@ -315,7 +352,8 @@ def _robustness_lines(clean: list[dict], robust: list[dict]) -> list[str]:
         "| Method | task | perturbations | paper | ours (clean) | ours (perturbed) |",
         "|---|---|---|---|---|---|",
     ]
-    for r in sorted(robust, key=lambda r: (method_name(r), r["task"], ",".join(r["robustness"]))):
+    order = lambda r: (METHOD_ORDER.get(method_name(r), len(METHOD_ORDER)), method_name(r))  # noqa: E731
+    for r in sorted(robust, key=lambda r: (*order(r), r["task"], ",".join(r["robustness"]))):
         m = method_name(r)
         paper = PAPER_ROBUSTNESS.get(m)
         lines.append(
@@ -329,8 +367,9 @@ def _robustness_lines(clean: list[dict], robust: list[dict]) -> list[str]:
 
 def clean_on_seeds(clean: list[dict], perturbed: list[dict]) -> tuple[int, int] | None:
     """(successes, episodes) of the perturbed cells' method's best clean cell of their task, on the seeds the
-    perturbed cells ran: the clean and perturbed numbers then differ only by the perturbation. Without that
-    cell's episodes, its whole count; None without a clean cell."""
+    perturbed cells ran: the clean and perturbed numbers then differ only by the perturbation. Without
+    logged episodes, the clean cell's whole count; None without a clean cell or without a seed in common
+    (a count on other seeds would not be the same episodes perturbed)."""
     r0 = perturbed[0]
     best = best_result(clean, method_name(r0), r0["task"], robust=False)
     if best is None:
@@ -338,8 +377,8 @@ def clean_on_seeds(clean: list[dict], perturbed: list[dict]) -> tuple[int, int] 
     if not all(_has_episodes(r) for r in [best, *perturbed]):
         return int(best["successes"]), int(best["episodes"])
     seeds = {int(e["seed"]) for r in perturbed for e in _episodes(r)}
-    eps = [e for e in _episodes(best) if int(e["seed"]) in seeds] or _episodes(best)
-    return sum(bool(e["success"]) for e in eps), len(eps)
+    eps = [e for e in _episodes(best) if int(e["seed"]) in seeds]
+    return (sum(bool(e["success"]) for e in eps), len(eps)) if eps else None
 
 
 def _clean_count(clean: list[dict], perturbed: list[dict]) -> str:
@@ -357,13 +396,14 @@ def _has_episodes(result: dict) -> bool:
 
 
 def _episodes(result: dict) -> list[dict]:
-    from gaudp.evaluate.episode_log import read_episodes
+    from gaudp.evaluate.episode_log import cell_episodes
 
-    return read_episodes(Path(result["path"]) / "episodes.jsonl")[0]
+    return cell_episodes(result["path"], result) if "path" in result else []
 
 
 def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) -> dict[str, Any]:
-    """Find results under `root`, write RESULTS.md, results.png (every method evaluated), ablations.png (with
+    """Find results under `root`, write RESULTS.md, results.png (every method evaluated in a main protocol; the
+    paper's alone with nothing evaluated), ablations.png (with
     cells of the ablation and model-size tables' own rows: those beside GauDP and DP), robustness.png (with perturbed cells) and
     efficiency.png (with policy_speed runs) into `out` (default `root`)."""
     from gaudp.io import atomic_write_text
@@ -394,7 +434,8 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     plotted = clean_results(results)  # perturbed cells have a plot of their own
     from gaudp.evaluate.plots import bar_plot, bar_series, efficiency_plot, robustness_plot
 
-    png = bar_plot(plotted, out / "results.png")
+    # with nothing evaluated, the paper's numbers alone; with only other protocols' cells, no plot
+    png = bar_plot(plotted, out / "results.png") if plotted or not results else None
     ablation_png = None
     evaluated = {method_name(r) for r in plotted}
     if evaluated & set(ABLATION_ONLY_ROWS):
@@ -410,6 +451,7 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     robust_png = robustness_plot(results, out / "robustness.png")
     efficiency_png = efficiency_plot(speed_runs, out / "efficiency.png")
     for name, drawn in (
+        ("results.png", png),
         ("ablations.png", ablation_png),
         ("robustness.png", robust_png),
         ("efficiency.png", efficiency_png),
@@ -419,8 +461,8 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     return {
         "results": len(results),
         "markdown": str(out / "RESULTS.md"),
-        "plot": str(png),
-        "plot_bars": [label for label, *_ in bar_series(plotted)],
+        "plot": None if png is None else str(png),
+        "plot_bars": [] if png is None else [label for label, *_ in bar_series(plotted)],
         "ablation_plot": None if ablation_png is None else str(ablation_png),
         "robustness_plot": None if robust_png is None else str(robust_png),
         "efficiency_plot": None if efficiency_png is None else str(efficiency_png),

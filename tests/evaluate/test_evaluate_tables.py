@@ -322,7 +322,7 @@ def test_each_cell_is_paired_with_its_tasks_gaudp_on_the_seeds_both_ran(tmp_path
         line for line in md.split("### Paired with GauDP")[1].splitlines() if line.startswith("| LiftBarrier")
     ]
     # seeds 1000-1003: DP solves 4, GauDP 1; only DP 3 (p = 2/8), only GauDP 0
-    assert rows == ["| LiftBarrier-rf | DP | 4 | 4 | 1 | 3 | 0 | 0.25 |"]
+    assert rows == ["| LiftBarrier-rf | DP | - | 4 | 4 | 1 | 3 | 0 | 0.25 |"]  # '-': a result of no plan
     assert "### Paired" not in build_tables([dp, far])  # no GauDP cell to pair with
 
 
@@ -349,18 +349,26 @@ def test_perturbed_cells_of_another_plan_fill_the_robustness_table_with_the_clea
     assert row.split(" | ")[4] == "50% [9-91] n=2" and row.endswith("| 50% [0-100] n=2 |")
 
 
-def test_a_plan_of_perturbed_cells_alone_leaves_the_main_plot_to_the_papers_bars(tmp_path):
-    """The main plot draws clean cells only: a root holding nothing but a perturbed cell (the robustness plan
-    read alone) gets the paper's bars and no empty bar of ours; its cell has the robustness plot."""
+def test_a_plan_of_perturbed_cells_alone_has_no_main_plot(tmp_path):
+    """The main plot draws the main protocol's clean cells only: a root holding nothing but a perturbed cell
+    (the robustness plan read alone) gets no results.png (a stale one is removed), its cell the robustness
+    plot; with nothing evaluated at all, the plot shows the paper's bars."""
     from gaudp.evaluate.tables import write_tables
 
     robust = {**_result("dense2d", "none", 35, 50, "perturbed"), "robustness": ["lighting"]}
     d = tmp_path / "plan" / "LiftBarrier-rf" / "dense2d@perturbed"
     d.mkdir(parents=True)
     (d / "results.json").write_text(json.dumps(robust))
+    (tmp_path / "plan" / "results.png").write_bytes(b"stale")
     out = write_tables(tmp_path / "plan")
     assert out["robustness_plot"] is not None
-    assert out["plot_bars"] == ["DP (paper)", "DP3(XYZ) (paper)", "GauDP (paper)"]
+    assert out["plot"] is None and not (tmp_path / "plan" / "results.png").exists()
+    (tmp_path / "empty").mkdir()
+    assert write_tables(tmp_path / "empty")["plot_bars"] == [
+        "DP (paper)",
+        "DP3(XYZ) (paper)",
+        "GauDP (paper)",
+    ]
     clean = tmp_path / "plan" / "LiftBarrier-rf" / "dense2d"
     clean.mkdir()
     (clean / "results.json").write_text(json.dumps(_result("dense2d", "none", 40, 50)))
@@ -455,3 +463,59 @@ def test_a_damaged_or_foreign_results_file_is_an_error_naming_it(tmp_path, capsy
         find_results(tmp_path)
     (cell / "results.json").write_text(json.dumps(_result("dp", "none", 1, 2)))
     assert [r["successes"] for r in find_results(tmp_path)] == [1]
+
+
+def test_the_efficiency_table_reads_one_plans_evaluations(tmp_path):
+    """Call rates measured while two plans' cells ran do not compare, so the table takes every row from the
+    plan with cells of the most of its methods: here plan a (DP and GauDP) over plan b (a faster DP alone)."""
+
+    def cell(kind, plan, calls_per_s, hours=None):
+        return {
+            **_result(kind, "none", 1, 2),
+            "plan": {"name": plan, "protocol": ""},
+            "policy_calls_per_s": calls_per_s,
+            "train_hours": hours,
+            "parameters": 1_000_000,
+            "device": "cpu",
+        }
+
+    md = build_tables([cell("dp", "a", 1.5), cell("gaudp", "a", 1.0, 1.25), cell("dp", "b", 4.5)])
+    table = md.split("### Efficiency (Lift Barrier)")[1]
+    assert "From a's LiftBarrier-rf evaluations" in table
+    rows = {
+        line.split(" | ")[0].strip("| "): line.split(" | ") for line in table.splitlines() if line[:2] == "| "
+    }
+    assert rows["DP"][4] == "1.50" and rows["GauDP"][2:5] == ["1.25", "1.28", "1.00"]
+    assert rows["DP3(XYZ)"][4] == "-"  # plan a has no DP3 cell: no rate from elsewhere
+
+
+def test_a_perturbed_cell_without_a_seed_in_common_gets_no_clean_count(tmp_path):
+    """The robustness table's clean number is the clean cell on the perturbed cell's seeds; with no seed in
+    common there is no such count, and the table says '-' rather than show other seeds' outcomes."""
+    clean = {**_result("dp", "none", 2, 2), "path": _cell_dir(tmp_path, "c", [(1000, True), (1001, True)])}
+    perturbed = {
+        **_result("dp", "none", 0, 1, "lit"),
+        "robustness": ["lighting"],
+        "path": _cell_dir(tmp_path, "p", [(2000, False)]),
+    }
+    row = next(
+        line for line in build_tables([clean, perturbed]).splitlines() if line.startswith("| DP | Lift")
+    )
+    assert row.split(" | ")[4] == "-"
+
+
+def test_every_row_the_tables_name_is_a_variants_label():
+    """The paper's rows are spelled in this module; each must be a row of the variant table (or the table's
+    stand-in), or a renamed variant would leave its row silently empty."""
+    from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY
+    from gaudp.evaluate.tables import ABLATION_ROWS, LARGE_DP_ROWS, MAIN_ROWS, PAPER_ROBUSTNESS
+
+    labels = {v.label for v in VARIANTS}
+    named = {
+        *MAIN_ROWS,
+        *ABLATION_ROWS,
+        *LARGE_DP_ROWS,
+        *PAPER_EFFICIENCY,
+        *(set(PAPER_ROBUSTNESS) - {"task"}),
+    }
+    assert named <= labels, named - labels

@@ -1,0 +1,80 @@
+"""Which cell an evaluated cell is read against seed by seed: one rule for RESULTS.md's paired table and the
+web app's cell view, so the two never name different references for the same cell.
+
+A cell is paired with its task's GauDP cell (a GauDP cell with DP's): the paper's comparison. Of several
+candidates, the reference is one under the same protocol and perturbations (another sampler or another
+lighting is another experiment), then, in order: one with its episodes logged (without them there is no
+seed to pair), one from the cell's own plan (same machine, same sitting), one with the same episode limit
+(a step cap could cut a slow success), the most episodes; a tie goes to the first folder in path order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import TypeVar
+
+from gaudp.evaluate.episode_log import EPISODES_FILE
+from gaudp.evaluate.result_files import protocol_of
+from gaudp.sim import TASKS
+from gaudp.variants import variant_name
+
+# the variant a cell's variant is read against; every other variant is read against GauDP
+REFERENCE_VARIANT = {"gaudp": "dp"}
+DEFAULT_REFERENCE = "gaudp"
+
+T = TypeVar("T")
+
+
+def variant_of(result: dict) -> str:
+    """'gaudp', 'dp/large': the variant name of an evaluation's policy kind and ablation."""
+    return variant_name(str(result.get("policy_kind")), str(result.get("ablation", "none")))
+
+
+def reference_variant(result: dict) -> str:
+    return REFERENCE_VARIANT.get(variant_of(result), DEFAULT_REFERENCE)
+
+
+def episode_limit(result: dict) -> int | None:
+    """The step limit a cell's episodes ran under: its cap, else its task's own limit (an uncapped cell stores
+    max_steps None, the same limit as a cap equal to the task's)."""
+    if result.get("max_steps"):
+        return int(result["max_steps"])
+    spec = TASKS.get(str(result.get("task")))
+    return None if spec is None else spec.max_episode_steps
+
+
+def _plan_name(result: dict) -> str | None:
+    return (result.get("plan") or {}).get("name")
+
+
+def paired_reference(
+    result: dict, candidates: Iterable[T], entry: Callable[[T], tuple[dict, Path | None]]
+) -> T | None:
+    """The candidate `result` is read against (module docstring), None where there is none. A candidate is
+    whatever the caller holds (a result dict, a cell); `entry` gives its result and its folder."""
+    want, proto = reference_variant(result), protocol_of(result)
+    perturbed = sorted(result.get("robustness") or [])
+    plan, limit = _plan_name(result), episode_limit(result)
+    eligible = []
+    for c in candidates:
+        r, folder = entry(c)
+        if (
+            r is not result
+            and r.get("task") == result.get("task")
+            and variant_of(r) == want
+            and protocol_of(r) == proto
+            and sorted(r.get("robustness") or []) == perturbed
+        ):
+            logged = folder is not None and (Path(folder) / EPISODES_FILE).exists()
+            rank = (
+                logged,
+                plan is not None and _plan_name(r) == plan,
+                episode_limit(r) == limit,
+                r["episodes"],
+            )
+            eligible.append((rank, str(folder or ""), c))
+    if not eligible:
+        return None
+    best = max(rank for rank, _, _ in eligible)
+    return min((item for item in eligible if item[0] == best), key=lambda item: item[1])[2]
