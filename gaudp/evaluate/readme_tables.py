@@ -7,9 +7,11 @@ A table lives between two markers; the opening one names the table and the resul
     ...  (rewritten by `gaudp-workbench results DIR --readme README.md`)
     <!-- /results-table -->
 
-Folders are relative to the markdown file. "ablations" is the paper's ablation table with local GauDP and
-LargeDP, one row per task: the first folder's cells, the second's GauDP (and DP, for w/o Gaussian, which is DP
-parameter for parameter); a cell not yet evaluated reads "queued", with the paper's number beside it.
+Folders are relative to the markdown file. The tables (TABLES):
+- "ablations" (two folders): the paper's ablation table with local GauDP and LargeDP, one row per task: the
+  first folder's cells, the second's GauDP (and DP, for w/o Gaussian, which is DP parameter for parameter); a
+  cell not yet evaluated reads "queued", with the paper's number beside it.
+- "reliance" (one folder): every input reliance run under the folder, as RESULTS.md tables them.
 """
 
 from __future__ import annotations
@@ -19,11 +21,11 @@ import re
 from pathlib import Path
 
 from gaudp.errors import BadInputError
-from gaudp.evaluate.result_files import find_results
+from gaudp.evaluate.result_files import find_reliance_runs, find_results
 from gaudp.evaluate.tables import ABLATION_ONLY_ROWS, STANDS_IN, TASK_ORDER, best_result, clean_results
 from gaudp.sim import TASKS
 
-_OPEN = re.compile(r"<!-- results-table (?P<name>[\w-]+): (?P<first>\S+) beside (?P<second>\S+) -->\n")
+_OPEN = re.compile(r"<!-- results-table (?P<name>[\w-]+): (?P<first>\S+)(?: beside (?P<second>\S+))? -->\n")
 _CLOSE = "<!-- /results-table -->"
 
 
@@ -66,7 +68,19 @@ def ablation_table(ablation: list[dict], main: list[dict]) -> list[str]:
     return lines
 
 
-TABLES = {"ablations": ablation_table}
+def _ablations(cells: Path, main: Path) -> list[str]:
+    # the main protocol's unperturbed cells of each folder
+    return ablation_table(clean_results(find_results(cells)), clean_results(find_results(main)))
+
+
+def _reliance(folder: Path) -> list[str]:
+    from gaudp.evaluate.reliance import reliance_table_markdown
+
+    return reliance_table_markdown(find_reliance_runs(folder))
+
+
+# table name -> (the function that renders it from its marker's folders, how many folders it reads)
+TABLES = {"ablations": (_ablations, 2), "reliance": (_reliance, 1)}
 
 
 def sync_readme(path: str | os.PathLike) -> list[str]:
@@ -89,15 +103,23 @@ def sync_readme(path: str | os.PathLike) -> list[str]:
             raise BadInputError(
                 f"{path}: unknown results-table {m['name']!r}; known: {', '.join(TABLES)}", field="readme"
             )
+        render, wanted = TABLES[m["name"]]
+        named = [m[key] for key in ("first", "second") if m[key]]
+        if len(named) != wanted:
+            raise BadInputError(
+                f"{path}: results-table {m['name']!r} reads {wanted} folder(s) ('A' or 'A beside B'), "
+                f"got {len(named)}",
+                field="readme",
+            )
         folders = []
-        for key in ("first", "second"):
-            folder = path.parent / m[key]
+        for name in named:
+            folder = path.parent / name
             if not folder.is_dir():
                 raise BadInputError(
-                    f"{path}: results-table {m['name']!r} names {m[key]}, not a folder", field="readme"
+                    f"{path}: results-table {m['name']!r} names {name}, not a folder", field="readme"
                 )
-            folders.append(clean_results(find_results(folder)))  # the main protocol, unperturbed
-        out += [text[pos : m.end()], "\n".join(TABLES[m["name"]](*folders)) + "\n"]
+            folders.append(folder)
+        out += [text[pos : m.end()], "\n".join(render(*folders)) + "\n"]
         pos, names = end, [*names, m["name"]]
     out.append(text[pos:])
     if names:

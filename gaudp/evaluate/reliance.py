@@ -114,15 +114,26 @@ def reliance_line(run: dict) -> str:
 
 def reliance_table_markdown(runs: list[dict]) -> list[str]:
     """One row per committed reliance run (InputReliance.to_dict()): each input's change, and its multiple of
-    the noise's; plan: the runner's plan that measured it ('-' for a `reliance --out` file)."""
+    the noise's; plan: the runner's plan that measured it ('-' for a `reliance --out` file). Rows in the
+    result tables' order: task, then the paper's method order, then plan."""
+    from gaudp.evaluate.tables import METHOD_ORDER, TASK_ORDER
     from gaudp.variants import variant_named
+
+    def order(r: dict) -> tuple:
+        task, label = r["task"], variant_named(r["method"]).label
+        return (
+            TASK_ORDER.index(task) if task in TASK_ORDER else len(TASK_ORDER),
+            METHOD_ORDER.get(label, len(METHOD_ORDER)),
+            label,
+            r.get("plan", {}).get("name", ""),
+        )
 
     names = [n for n in INPUT_NAMES.values() if any(n in r["inputs_rad"] for r in runs)]
     lines = [
         "| task | policy | plan | two noise seeds | " + " | ".join(names) + " |",
         "|---" * (4 + len(names)) + "|",
     ]
-    for r in sorted(runs, key=lambda r: (r["task"], r["method"], r.get("plan", {}).get("name", ""))):
+    for r in sorted(runs, key=order):  # the tables' task and method order
         cells = []
         for n in names:
             rad, ratio = r["inputs_rad"].get(n), r["ratio"].get(n)

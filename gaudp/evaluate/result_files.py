@@ -76,6 +76,12 @@ def find_speed_runs(root: str | os.PathLike) -> list[dict]:
     ]
 
 
+def find_reliance_runs(root: str | os.PathLike) -> list[dict]:
+    """Every input reliance run under `root`: the runner's (<plan>/<task>/<method>/reliance.json) and
+    `gaudp-workbench reliance --out` files alike."""
+    return [run for _, run in json_files(root, "reliance*.json", "input reliance run")]
+
+
 def find_recon_compares(root: str | os.PathLike) -> list[dict]:
     """Every reconstructor comparison the runner published under `root` (<plan>/<task>/recon/compare.json)."""
     return [c for _, c in json_files(root, "recon/compare.json", "compare.json")]

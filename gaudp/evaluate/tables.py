@@ -18,9 +18,9 @@ from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY, efficiency_table_markdo
 from gaudp.evaluate.recon_table import recon_table_markdown
 from gaudp.evaluate.result_files import (
     find_recon_compares,
+    find_reliance_runs,
     find_results,
     find_speed_runs,
-    json_files,
     protocol_of,
 )
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
@@ -413,8 +413,7 @@ def write_tables(root: str | os.PathLike, out: str | os.PathLike | None = None) 
     out.mkdir(parents=True, exist_ok=True)
     speed_runs = find_speed_runs(root)
     md = build_tables(results, speed_runs)
-    # the runner's (results/<plan>/<task>/<method>/reliance.json) and `reliance --out` files alike
-    reliance = [run for _, run in json_files(root, "reliance*.json", "input reliance run")]
+    reliance = find_reliance_runs(root)
     if reliance:
         from gaudp.evaluate.reliance import reliance_table_markdown
 

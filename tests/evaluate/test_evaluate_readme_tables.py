@@ -28,6 +28,17 @@ def test_the_readmes_ablation_table_is_the_committed_cells():
     assert _block(text, "ablations") == "\n".join(table) + "\n"
 
 
+def test_the_readmes_reliance_table_has_every_committed_run():
+    """Every committed reliance run (a plan's reliance.json, a `reliance --out` file) is a row of the README's
+    table: a cell's reliance job that commits without the README rewritten fails here."""
+    text = _block((ROOT / "README.md").read_text(), "reliance")
+    runs = list((ROOT / "results").rglob("reliance*.json"))
+    rows = [line for line in text.splitlines() if line.startswith("| ") and line.split(" | ")[0] != "| task"]
+    assert len(runs) >= 30 and len(rows) == len(runs)
+    wprefuse = next(r for r in rows if r.startswith("| PlaceFood-rf | w/o prefuse | cpu-ablations |"))
+    assert "| 0.0092 (1.3×) |" in wprefuse  # its Gaussian grids, as reliance.json records them
+
+
 def _cell(root, task, kind, ablation, k, n, lo, hi):
     d = root / task / f"{kind}-{ablation}"
     d.mkdir(parents=True)
@@ -66,6 +77,14 @@ def test_sync_fills_the_marked_table_and_leaves_a_broken_file_alone(tmp_path):
         (
             "<!-- results-table ablations: abl beside gone -->\n<!-- /results-table -->\n",
             "gone, not a folder",
+        ),
+        (
+            "<!-- results-table ablations: abl -->\n<!-- /results-table -->\n",
+            "reads 2 folder",
+        ),
+        (
+            "<!-- results-table reliance: abl beside main -->\n<!-- /results-table -->\n",
+            "reads 1 folder",
         ),
     ):
         readme.write_text(broken)
