@@ -116,6 +116,7 @@ def _success_table(
         "|---" * (2 + 2 * len(TASK_ORDER) + 1) + "|",
     ]
     measured: set[str] = set()
+    shown: list[tuple[str, str, str]] = []  # (plan, task, method) of each cell of ours in the table
     for method in [*paper, *[m for m in extra_methods if m not in paper]]:
         p = paper.get(method)
         cells, ours_rates = [], []
@@ -130,11 +131,24 @@ def _success_table(
             cells.append(f"{'-' if p is None else f'{p[i]}%'} | {_ours(r)}{note}")
             if r is not None:
                 ours_rates.append(r["success_rate"])
+                if not note:
+                    shown.append((_plan(r), t, method))
         avg_p = "-" if p is None else f"{sum(p) / len(p):.2f}%"
         n = len(ours_rates)
         avg_o = f"{100 * sum(ours_rates) / n:.1f}% ({n} task{'s' if n != 1 else ''})" if n else "-"
         lines.append(f"| {method} | {' | '.join(cells)} | {avg_p} | {avg_o} |")
-    return lines, measured
+    return [*lines, *_provenance_lines(shown)], measured
+
+
+def _provenance_lines(shown: list[tuple[str, str, str]]) -> list[str]:
+    """Which plan each cell of a table comes from, where more than one does (of a method and task evaluated
+    by two plans, a table shows the cell with the most episodes): the plan with the most cells by count, the
+    others' cells by name."""
+    plans = sorted({p for p, _, _ in shown}, key=lambda p: (-sum(q == p for q, _, _ in shown), p))
+    if len(plans) < 2:
+        return []
+    others = "; ".join(f"{p}: " + ", ".join(f"{t} {m}" for q, t, m in shown if q == p) for p in plans[1:])
+    return ["", f"Cells from {plans[0]} ({sum(q == plans[0] for q, _, _ in shown)} cells), except {others}."]
 
 
 def success_tables(results: list[dict], tag: str = "", reference: bool = False) -> list[str]:

@@ -519,3 +519,24 @@ def test_every_row_the_tables_name_is_a_variants_label():
         *(set(PAPER_ROBUSTNESS) - {"task"}),
     }
     assert named <= labels, named - labels
+
+
+def test_a_table_read_from_several_plans_names_the_plan_of_each_cell():
+    """Of one method and task evaluated by two plans a table shows one cell; which plan it came from is named
+    below the table (the plan with most cells by count), and nothing is said when one plan gives every cell."""
+
+    def cell(kind, ablation, plan, n, task="LiftBarrier-rf"):
+        return {**_result(kind, ablation, 1, n), "task": task, "plan": {"name": plan, "protocol": ""}}
+
+    one = build_tables([cell("dp", "none", "main", 10), cell("gaudp", "none", "main", 10)])
+    assert "Cells from" not in one
+    md = build_tables(
+        [
+            cell("dp", "none", "main", 10),
+            cell("dp", "none", "main", 10, "PlaceFood-rf"),
+            cell("gaudp", "none", "main", 10),
+            cell("gaudp", "none", "frames", 100),  # more episodes: this one is shown
+        ]
+    )
+    main = md.split("### Main comparison")[1].split("###")[0]
+    assert "Cells from main (2 cells), except frames: LiftBarrier-rf GauDP." in main
