@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import types
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -200,13 +202,53 @@ _STAGES = {
 }
 
 
+def _type_error(value: Any, hint: Any) -> str:
+    """Why a TOML value does not fit a field's annotation ('' where it does): whole numbers for int (true
+    is not one), any number for float, strings, booleans, lists and tables checked entry by entry."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if hint is Any:
+        return ""
+    if origin in (typing.Union, types.UnionType):
+        return "" if any(not _type_error(value, a) for a in args) else f"expected {_type_name(hint)}"
+    if origin is list:
+        if not isinstance(value, list):
+            return f"expected a list, got {value!r}"
+        return next((f"entry {v!r}: {e}" for v in value if (e := _type_error(v, args[0]))), "")
+    if origin is dict:
+        if not isinstance(value, dict):
+            return f"expected a table, got {value!r}"
+        return next((f"{k} = {v!r}: {e}" for k, v in value.items() if (e := _type_error(v, args[1]))), "")
+    if dataclasses.is_dataclass(hint):
+        return "" if isinstance(value, hint) else f"expected a table, got {value!r}"
+    ok = {
+        int: lambda v: type(v) is int,
+        float: lambda v: type(v) in (int, float),
+        str: lambda v: isinstance(v, str),
+        bool: lambda v: isinstance(v, bool),
+    }.get(hint)
+    return "" if ok is None or ok(value) else f"expected {_type_name(hint)}, got {value!r}"
+
+
+def _type_name(hint: Any) -> str:
+    names = {int: "a whole number", float: "a number", str: "a string", bool: "true or false"}
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        return " or ".join(_type_name(a) for a in typing.get_args(hint))
+    return names.get(hint, getattr(hint, "__name__", str(hint)))
+
+
 def _build(cls, data: dict, where: str):
+    if not isinstance(data, dict):
+        raise BadInputError(f"{where}: expected a table of fields, got {data!r}")
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
         raise BadInputError(
             f"{where}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
         )
+    hints = typing.get_type_hints(cls)
+    for name, value in data.items():
+        if problem := _type_error(value, hints[name]):
+            raise BadInputError(f"{where} {name}: {problem}")
     try:
         return cls(**data)
     except TypeError as e:
@@ -240,7 +282,10 @@ def load_plan(path: str | os.PathLike) -> Plan:
     if not plan.tasks or not plan.methods:
         raise BadInputError(f"{path}: tasks and methods must each list at least one entry")
     for t in plan.tasks:
-        check_task(t)
+        try:
+            check_task(t)
+        except BadInputError as e:
+            raise BadInputError(f"{path} tasks: {e}") from None
     for m in [*plan.methods, *plan.export.methods]:
         try:
             variant_named(m)
@@ -265,10 +310,6 @@ def load_plan(path: str | os.PathLike) -> Plan:
             )
     for e in plan.eval:
         where = f"{path} [eval {e.name or 'main'}]"
-        if not isinstance(e.inference_steps, dict):
-            raise BadInputError(
-                f"{where} inference_steps: a table of policy kind = steps, e.g. {{ dp = 10 }}"
-            )
         stray = sorted(set(e.inference_steps) - set(POLICY_KINDS))
         if stray:  # a misspelt kind would quietly run that policy's own (often 10x costlier) sampler
             raise BadInputError(

@@ -115,7 +115,7 @@ def commit_results(paths: list[Path], message: str, attempts: int = 20) -> bool:
 def uncommitted_files(folder: Path) -> list[Path]:
     """The files under `folder` that git reports as changed or untracked; [] outside a git checkout."""
     status = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=all", "--", "."],
+        ["git", "status", "--porcelain", "-z", "--untracked-files=all", "--", "."],
         cwd=folder,
         capture_output=True,
         text=True,
@@ -125,7 +125,14 @@ def uncommitted_files(folder: Path) -> list[Path]:
     top = subprocess.run(
         ["git", "rev-parse", "--show-toplevel"], cwd=folder, capture_output=True, text=True
     ).stdout.strip()
-    paths = [Path(top) / line[3:] for line in status.stdout.splitlines() if line[3:]]
+    # -z: 'XY path' entries split by NUL, names unquoted (spaces, non-ASCII); a rename's entry is followed
+    # by its old name
+    entries, paths = iter(status.stdout.split("\0")), []
+    for entry in entries:
+        if len(entry) > 3:
+            paths.append(Path(top) / entry[3:])
+            if entry[0] in "RC":
+                next(entries, None)
     return [p for p in paths if p.is_file()]
 
 

@@ -415,10 +415,15 @@ class Runner:
         """One finished job's line in results/<plan>/ledger.jsonl (its command and protocol stay in its marker)."""
         self.results.mkdir(parents=True, exist_ok=True)
         ledger = self.results / "ledger.jsonl"
-        with open(ledger, "a") as fh:
-            fh.write(
-                json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
-            )
+        line = json.dumps({k: v for k, v in rec.items() if k not in ("argv", "engine", "protocol")}) + "\n"
+        with open(ledger, "ab+") as fh:
+            # a torn last line (a kill mid-write) must not swallow this one: start it on a line of its own
+            end = fh.seek(0, os.SEEK_END)
+            if end:
+                fh.seek(end - 1)
+                if fh.read(1) != b"\n":
+                    line = "\n" + line
+            fh.write(line.encode())  # one write in append mode: two runners' lines never interleave
         return ledger
 
     def _commit_leftovers(self) -> None:
@@ -490,7 +495,14 @@ class Runner:
         self.estimates.learn({**rec, "plan": self.plan.name})
         atomic_write_json(marker_path(self.workdir, job.id), rec)  # last: the job counts as done from here
         if self.commit:
-            commit_results(changed, f"results {self.plan.name}: {job.id}")
+            # the job is done whatever git says: a commit that fails leaves its files for the next one
+            try:
+                committed = commit_results(changed, f"results {self.plan.name}: {job.id}")
+            except OSError as e:  # git itself missing or unrunnable
+                print(f"warning: {job.id}: not committed ({e}); its files are on disk", file=sys.stderr)
+                committed = False
+            if committed:
+                self._commit_leftovers()  # and whatever an earlier failed commit left behind
 
     def cell_compute(self, eval_id: str, own: dict | None = None) -> dict:
         """Wall and CPU seconds of every finished job a cell's eval needed, by stage (shared jobs included);

@@ -95,8 +95,11 @@ def test_cells_with_fixed_checkpoints_need_no_store(tmp_path):
         ("steps = 0", 'steps = 0\ncompare_to = "x"\nheldout_seed_start = 995', "heldout_seed_start"),
         ("max_steps = 12", "max_steps = 12\ninference_steps = { gauDP = 10 }", r"\['gauDP'\] are not policy"),
         ("max_steps = 12", "max_steps = 12\ninference_steps = { dp = 0 }", "whole numbers >= 1"),
-        ("max_steps = 12", "max_steps = 12\ninference_steps = { dp = true }", "whole numbers >= 1"),
-        ("max_steps = 12", "max_steps = 12\ninference_steps = 10", "a table of policy kind"),
+        (
+            "max_steps = 12",
+            "max_steps = 12\ninference_steps = { dp = true }",
+            "dp = True: expected a whole number",
+        ),
     ],
 )
 def test_bad_plans_name_the_field(tmp_path, old, new, names):
@@ -282,6 +285,40 @@ def test_bad_stage_field_and_overlapping_seeds(tmp_path):
         load_plan(_write_plan(tmp_path, TINY_PLAN.replace("episodes = 2", "episods = 2")))
     with pytest.raises(BadInputError, match="evaluation seeds"):
         load_plan(_write_plan(tmp_path, TINY_PLAN.replace("seed_start = 1000", "seed_start = 3")))
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        ("episodes = 2", 'episodes = "2"', r"plan.toml \[eval\] episodes: expected a whole number, got '2'"),
+        ("episodes = 2", "episodes = true", r"\[eval\] episodes: expected a whole number, got True"),
+        ("seed_start = 1000", "seed_start = 1000.5", r"\[eval\] seed_start: expected a whole number"),
+        ('tasks = ["LiftBarrier-rf"]', 'tasks = "LiftBarrier-rf"', r"plan.toml tasks: expected a list"),
+        ('tasks = ["LiftBarrier-rf"]', 'tasks = ["LiftBarier-rf"]', r"plan.toml tasks: .*'LiftBarier-rf'"),
+        (
+            'methods = ["dp", "gaudp"]',
+            'methods = ["dp", 3]',
+            r"plan.toml methods: entry 3: expected a string",
+        ),
+        (
+            "[collect]\nepisodes = 1",
+            "collect = 5",
+            r"plan.toml \[collect\]: expected a table of fields, got 5",
+        ),
+        ("steps = 0", 'steps = 0\nalpha_depth = "x"', r"\[recon\] alpha_depth: expected a number, got 'x'"),
+        (
+            "max_steps = 12",
+            "max_steps = 12\ninference_steps = 10",
+            r"\[eval\] inference_steps: expected a table",
+        ),
+    ],
+)
+def test_a_plan_value_of_the_wrong_type_is_one_line_naming_the_file_and_field(tmp_path, old, new, message):
+    """Every field is checked against its annotation when the file is read: a wrong type is a BadInputError
+    naming the plan file and the field, not a TypeError from deep in the runner."""
+    assert old in TINY_PLAN
+    with pytest.raises(BadInputError, match=message):
+        load_plan(_write_plan(tmp_path, TINY_PLAN.replace(old, new)))
 
 
 def _markers(workdir: Path) -> dict[str, float]:
@@ -763,3 +800,38 @@ def test_a_cell_published_by_a_stopped_runner_is_recorded_and_committed_at_the_n
     assert status.stdout == ""  # the cell and its ledger line are committed
     log = subprocess.run([*git, "log", "--name-only", "-1"], capture_output=True, text=True, check=True)
     assert "results/tiny-two-cells/LiftBarrier-rf/dp/results.json" in log.stdout
+
+
+def test_a_ledger_line_after_a_torn_one_starts_on_its_own_line(tmp_path):
+    """A kill mid-write leaves a last line without its newline; the next finished job's line must not be glued
+    onto it (that would lose both to the reader, which skips what does not parse)."""
+    from gaudp.experiments.ledger import read_ledger_lines
+
+    runner = Runner(load_plan(_write_plan(tmp_path)), tmp_path / "w", tmp_path / "results")
+    ledger = runner._append_ledger({"id": "a", "stage": "train"})
+    with open(ledger, "a") as fh:
+        fh.write('{"id": "torn", "sta')
+    runner._append_ledger({"id": "b", "stage": "eval"})
+    assert [r["id"] for r in read_ledger_lines(ledger)] == ["a", "b"]
+
+
+def test_uncommitted_result_files_are_found_whatever_their_names(tmp_path, monkeypatch):
+    """git quotes a path with a space or a non-ASCII letter in its plain status; a result file so named must
+    still be committed, as must a renamed one (listed under its new name)."""
+    from gaudp.experiments.publish import uncommitted_files
+
+    for who in ("AUTHOR", "COMMITTER"):
+        monkeypatch.setenv(f"GIT_{who}_NAME", "t")
+        monkeypatch.setenv(f"GIT_{who}_EMAIL", "t@t")
+    git = ["git", "-C", str(tmp_path)]
+    subprocess.run([*git, "init", "-q"], check=True)
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "old.json").write_text("{}")
+    subprocess.run([*git, "add", "."], check=True)
+    subprocess.run([*git, "commit", "-q", "-m", "init"], check=True)
+    subprocess.run([*git, "mv", "results/old.json", "results/new.json"], check=True)
+    for name in ("a cell.json", "café.json"):
+        (results / name).write_text("{}")
+    found = sorted(p.name for p in uncommitted_files(results))
+    assert found == ["a cell.json", "café.json", "new.json"]
