@@ -69,7 +69,9 @@ class JobState:
     handle: object = None
     published: bool = False  # done because its result files are committed, not by a marker here
     lock: int | None = None  # the fd of the job's lock while this runner runs it
-    stale_marker: bool = False  # a marker found at start that does not make it done (recipe, checkout)
+    # the mtime (ns) of a marker found at start that does not make it done (recipe, checkout): one written
+    # since (another runner finished the job) has another
+    stale_marker: int | None = None
 
 
 @dataclass
@@ -120,14 +122,21 @@ class Runner:
         for st in states.values():
             m = marker_path(self.workdir, st.job.id)
             exported = st.job.stage not in ("export", "export-recon") or export_in_place(st.job.out)
-            if m.exists() and exported and (self._stale(st.job) or self._marker_of_other_protocol(st.job, m)):
-                pass  # its output is of another recipe or protocol: not done, and the job's own check says why
-            elif m.exists() and exported:  # an export lives in the checkout: another checkout must redo it
+            marked = m.exists() and exported  # an export lives in the checkout: another checkout must redo it
+            # a marker of another recipe or protocol proves nothing; committed results of this one still do
+            outdated = marked and (
+                self._stale(st.job, warn=False) or self._other_protocol(st.job, m, warn=False)
+            )
+            if marked and not outdated:
                 rec = read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
                 st.status, st.published = "done", True
-            st.stale_marker = m.exists() and st.status != "done"  # a marker that proves nothing here
+            elif outdated:  # it runs again: say why (the job's own command resumes or refuses its output)
+                if not self._stale(st.job):
+                    self._other_protocol(st.job, m)
+            if m.exists() and st.status != "done":  # a marker that proves nothing here
+                st.stale_marker = m.stat().st_mtime_ns
         # only what an unfinished cell (eval, export, or a job --only names) waits for runs: on a fresh
         # machine (no work directory) the committed cells stay done and their stores and trainings are not
         # rebuilt, and a cell with a fixed checkpoint needs no store (unless a step cap is derived from it)
@@ -161,7 +170,7 @@ class Runner:
             )
         ]
 
-    def _stale(self, job: Job) -> bool:
+    def _stale(self, job: Job, warn: bool = True) -> bool:
         """A finished training or evaluation whose output has another parameter count than the plan's
         recipe (the recipe changed since it ran): it is redone, which the trainer and eval refuse until the
         old run is moved aside, so the warning names it."""
@@ -174,25 +183,27 @@ class Runner:
         got = read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
         if got is None or got == want:
             return False
-        print(
-            f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
-            f"{want:,}; move {job.out} aside to redo it",
-            file=sys.stderr,
-        )
+        if warn:
+            print(
+                f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
+                f"{want:,}; move {job.out} aside to redo it",
+                file=sys.stderr,
+            )
         return True
 
     @staticmethod
-    def _marker_of_other_protocol(job: Job, marker: Path) -> bool:
+    def _other_protocol(job: Job, marker: Path, warn: bool = True) -> bool:
         """A marker written under another protocol (the plan's episodes, seeds, steps or recipe changed since
         the job ran): the job runs again, and its command resumes or refuses its old output. A marker that
         records no protocol stands."""
         recorded = read_json(marker).get("protocol")
         if recorded is None or recorded == job.protocol:
             return False
-        print(
-            f"warning: {job.id}: done under {recorded}, the plan now asks {job.protocol}; it runs again",
-            file=sys.stderr,
-        )
+        if warn:
+            print(
+                f"warning: {job.id}: done under {recorded}, the plan now asks {job.protocol}; it runs again",
+                file=sys.stderr,
+            )
         return True
 
     def _published(self, job: Job) -> bool:
@@ -436,9 +447,11 @@ class Runner:
     def _done_elsewhere(self, st: JobState) -> bool:
         """Another runner on this work directory finished the job since this one started: take its marker."""
         m = marker_path(self.workdir, st.job.id)
-        if st.stale_marker or not m.exists():
+        if not m.exists() or m.stat().st_mtime_ns == st.stale_marker:
             return False
         rec = read_json(m)
+        if rec.get("protocol") not in (None, st.job.protocol):  # another plan's version finished it
+            return False
         st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
         return True
 

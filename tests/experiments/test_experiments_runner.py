@@ -835,3 +835,51 @@ def test_uncommitted_result_files_are_found_whatever_their_names(tmp_path, monke
         (results / name).write_text("{}")
     found = sorted(p.name for p in uncommitted_files(results))
     assert found == ["a cell.json", "café.json", "new.json"]
+
+
+def test_a_job_with_a_stale_marker_is_taken_as_done_once_another_runner_finishes_it(tmp_path):
+    """Two runners on one work directory: a marker of another protocol makes the job run again; while this
+    runner waits for the other to run it, the other's fresh marker (the plan's protocol) makes it done here,
+    so it does not run twice. The stale marker alone, or a fresh one of yet another protocol, does not."""
+    plan, workdir = load_plan(_write_plan(tmp_path)), tmp_path / "w"
+    jid = "eval/LiftBarrier-rf/dp"
+    job = Runner(plan, workdir, tmp_path / "results").all_jobs[jid]
+    marker = marker_path(workdir, jid)
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps({"id": jid, "protocol": {"episodes": 1}}))
+    runner = Runner(plan, workdir, tmp_path / "results", only=lambda j: j.id == jid)
+    st = runner.states[jid]
+    assert st.status != "done" and st.stale_marker is not None
+    assert not runner._done_elsewhere(st)
+    t = marker.stat().st_mtime_ns
+    marker.write_text(json.dumps({"id": jid, "protocol": {"episodes": 3}}))
+    os.utime(marker, ns=(t + 10**6, t + 10**6))
+    assert not runner._done_elsewhere(st)
+    marker.write_text(json.dumps({"id": jid, "protocol": job.protocol, "wall_s": 5.0}))
+    os.utime(marker, ns=(t + 2 * 10**6, t + 2 * 10**6))
+    assert runner._done_elsewhere(st) and st.status == "done" and st.wall_s == 5.0
+
+
+def test_a_committed_cell_of_the_plans_protocol_stands_beside_an_outdated_marker(tmp_path, capsys):
+    """A marker here from an older protocol, and the cell committed under the current one (by another machine):
+    the cell is done, not evaluated again over its committed files; without the committed cell it runs again
+    and the warning says why."""
+    plan, workdir = load_plan(_write_plan(tmp_path)), tmp_path / "w"
+    jid = "eval/LiftBarrier-rf/dp"
+    job = Runner(plan, workdir, tmp_path / "results").all_jobs[jid]
+    marker = marker_path(workdir, jid)
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    marker.write_text(json.dumps({"id": jid, "protocol": {**job.protocol, "episodes": 1}}))
+    pick = lambda j: j.id == jid  # noqa: E731
+    st = Runner(plan, workdir, tmp_path / "results", only=pick).states[jid]
+    assert st.status == "queued" and "it runs again" in capsys.readouterr().err
+    cell = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
+    cell.mkdir(parents=True)
+    (cell / "episodes.jsonl").write_text(
+        "".join(json.dumps({"seed": s, "success": True}) + "\n" for s in (1000, 1001))
+    )
+    (cell / "results.json").write_text(
+        json.dumps({**job.protocol, "task": "LiftBarrier-rf", "success_rate": 1.0})
+    )
+    st = Runner(plan, workdir, tmp_path / "results", only=pick).states[jid]
+    assert (st.status, st.published) == ("done", True) and "it runs again" not in capsys.readouterr().err
