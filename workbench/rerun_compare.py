@@ -20,7 +20,7 @@ from gaudp.io import atomic_path
 from gaudp.types import EpisodeRecord
 from workbench.app import compare_views as cv
 from workbench.app import kinematics, views
-from workbench.rerun_log import APP_ID, log_camera, log_splats
+from workbench.rerun_log import APP_ID, log_camera, log_splats, policy_tag
 
 DEFAULT_DIR = Path("recordings")
 
@@ -87,12 +87,13 @@ def write_compare_rrd(
         )
     if a.num_steps == 0 or b.num_steps == 0:
         raise BadInputError("compare: a record has no steps")
-    path = Path(path) if path is not None else DEFAULT_DIR / f"{a.task}_seed{a.seed}_compare.rrd"
+    stem = f"{a.task}_seed{a.seed}_compare_{policy_tag(a) or 'a'}_vs_{policy_tag(b) or 'b'}"
+    path = Path(path) if path is not None else DEFAULT_DIR / f"{stem}.rrd"
     path = path if path.suffix == ".rrd" else path.with_suffix(".rrd")
     pair = (a, b)
     executed = [kinematics.executed_ee_path(r) for r in pair]
     with atomic_path(path) as tmp:
-        rec = rr.RecordingStream(APP_ID, recording_id=f"{a.task}-{a.seed}-compare")
+        rec = rr.RecordingStream(APP_ID, recording_id=stem)
         rec.save(str(tmp), default_blueprint=compare_blueprint(a))
         try:
             _log_static(rec, pair, labels)
@@ -106,6 +107,8 @@ def write_compare_rrd(
                 for i, r in enumerate(pair):
                     if t < r.num_steps:
                         _log_step(rec, r, i, t, executed[i], chunks, fresh, max_gaussians, jpeg_quality)
+                    else:  # its episode is over; the other's new chunks still reach its last pictures
+                        _log_chunks_in_cameras(rec, r, i, chunks, fresh)
             rec.flush()
         finally:
             rec.disconnect()
@@ -131,6 +134,25 @@ def _log_static(rec, pair: tuple[EpisodeRecord, EpisodeRecord], labels: tuple[st
         rec.log("/log", rr.TextLog(f"{who}: {labels[i]}: {cv.outcome(pair[i])}"), static=True)
 
 
+def _log_chunks_in_cameras(rec, r: EpisodeRecord, i: int, chunks: list, fresh: list[bool]) -> None:
+    """Each chunk predicted at this step (A's and B's), projected into side i's camera pictures."""
+    import rerun as rr
+
+    who = cv.NAMES[i]
+    for name, cam in r.cameras.items():
+        for j, chunk in enumerate(chunks):
+            if chunk is not None and fresh[j]:  # each chunk drawn into both pictures when it is predicted
+                strips = [views.project_path(cam, p) for p in chunk]
+                rec.log(
+                    f"/cams/{name}/{who}/pred_{cv.NAMES[j]}",
+                    rr.LineStrips2D(
+                        [st[np.isfinite(st).all(-1)] for st in strips],
+                        colors=[cv.COMPARE_COLORS[j]] * len(strips),
+                        labels=[f"{cv.NAMES[j]} {a}" for a in r.agent_names[: len(strips)]],
+                    ),
+                )
+
+
 def _log_step(
     rec,
     r: EpisodeRecord,
@@ -146,20 +168,10 @@ def _log_step(
 
     who, col = cv.NAMES[i], cv.COMPARE_COLORS[i]
     s = r.steps[t]
-    for name, cam in r.cameras.items():
+    for name in r.cameras:
         if name in s.rgb:
             rec.log(f"/cams/{name}/{who}/rgb", rr.Image(s.rgb[name]).compress(jpeg_quality=jpeg_quality))
-        for j, chunk in enumerate(chunks):
-            if chunk is not None and fresh[j]:  # each chunk drawn into both pictures when it is predicted
-                strips = [views.project_path(cam, p) for p in chunk]
-                rec.log(
-                    f"/cams/{name}/{who}/pred_{cv.NAMES[j]}",
-                    rr.LineStrips2D(
-                        [st[np.isfinite(st).all(-1)] for st in strips],
-                        colors=[cv.COMPARE_COLORS[j]] * len(strips),
-                        labels=[f"{cv.NAMES[j]} {a}" for a in r.agent_names[: len(strips)]],
-                    ),
-                )
+    _log_chunks_in_cameras(rec, r, i, chunks, fresh)
     if fresh[i] and chunks[i] is not None:
         rec.log(
             f"/world/{who}/pred",

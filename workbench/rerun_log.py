@@ -23,6 +23,26 @@ DEFAULT_DIR = Path("recordings")
 APP_ID = "gaudp_workbench"
 
 
+def policy_tag(record: EpisodeRecord) -> str:
+    """Which policy played `record`, as a file-name part: its checkpoint's name (the run's, for a step
+    folder) and a short digest of the checkpoint's full path, so two policies' episodes of one seed get two
+    files and two recording ids (the viewer merges recordings that share an id); '' without a checkpoint."""
+    import hashlib
+
+    ckpt = (record.meta.get("replay") or {}).get("ckpt") or record.meta.get("ckpt")
+    if not ckpt:
+        return ""
+    p = Path(str(ckpt))
+    name = p.parent.parent.name if p.name.startswith("step_") and p.parent.name == "checkpoints" else p.name
+    digest = hashlib.sha1(str(ckpt).encode()).hexdigest()[:8]
+    return "".join(ch if ch.isalnum() or ch in "-_." else "-" for ch in name) + f"-{digest}"
+
+
+def _stem(record: EpisodeRecord, what: str) -> str:
+    tag = policy_tag(record)
+    return f"{record.task}_seed{record.seed}_{what}" + (f"_{tag}" if tag else "")
+
+
 def _wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 1:], q[..., :1]], -1)
 
@@ -82,13 +102,9 @@ def write_rrd(
         raise BadInputError("write_rrd record: it has no steps")
     if gaussians_every < 1:
         raise BadInputError(f"write_rrd gaussians_every: expected >= 1, got {gaussians_every}")
-    path = (
-        Path(path)
-        if path is not None
-        else DEFAULT_DIR / f"{record.task}_seed{record.seed}_{record.source}.rrd"
-    )
+    path = Path(path) if path is not None else DEFAULT_DIR / f"{_stem(record, record.source)}.rrd"
     path = path if path.suffix == ".rrd" else path.with_suffix(".rrd")
-    rid = recording_id or f"{record.task}-{record.seed}-{record.source}"
+    rid = recording_id or _stem(record, record.source)
     dt = float(record.meta.get("control_dt", 0.05))
     exec_path = kinematics.executed_ee_path(record)
     with atomic_path(path) as tmp:

@@ -13,7 +13,10 @@ cell's task, kind and ablation:
 4. the shipped export `checkpoints/<kind>[-<ablation>]_<task>_<preset>`.
 
 Rules 3 and 4 give a checkpoint other than the evaluated one; when its meta says it is the float16 export
-of the evaluated run (`exported.from`), the UI says so, since float16 rounding can change a rollout.
+of the evaluated run (`exported.from`), the UI says so, since float16 rounding can change a rollout. A
+stand-in that is visibly another policy (trained for another number of steps, or the cell's policy trained
+with a probe's config overrides) is never used: replaying it would show another policy's episodes under the
+cell's name.
 """
 
 from __future__ import annotations
@@ -115,6 +118,22 @@ def _fits(meta: dict, result: dict) -> bool:
     )
 
 
+def _other_recipe(meta: dict, result: dict) -> str:
+    """Why a stand-in checkpoint (rules 3 and 4) cannot replay the cell: trained for another number of steps,
+    or the cell's policy was trained with a plan's [train] set overrides (a probe's recipe), which a meta does
+    not record; '' where nothing says so. An export of the evaluated run itself always can."""
+    exported = (meta.get("exported") or {}).get("from")
+    if exported and result.get("ckpt") and _same_path(exported, result["ckpt"]):
+        return ""
+    step, trained = meta.get("step"), result.get("train_step")
+    if step is not None and trained is not None and int(step) != int(trained):
+        return f"{meta['__dir__']} was trained {step} steps, the evaluated policy {trained}"
+    if (result.get("plan") or {}).get("train_set"):
+        overrides = ", ".join(f"{k}={v}" for k, v in sorted(result["plan"]["train_set"].items()))
+        return f"the evaluated policy was trained with {overrides}, which {meta['__dir__']} was not"
+    return ""
+
+
 def _plan_entry(result: dict, root: Path) -> Path | None:
     plan = result.get("plan") or {}
     path = root / "plans" / f"{plan.get('name')}.toml"
@@ -165,11 +184,21 @@ def resolve_cell_checkpoint(
     BadInputError naming its results.json.
     """
     root = Path(root).resolve() if root is not None else repository_of(where)
+    refused = []  # stand-ins of the cell's task and kind that are another policy
     for rule, path in candidates(result, root):
         meta = _meta(path)
-        if meta is not None and _fits(meta, result):
-            exported = (meta.get("exported") or {}).get("from")
-            return ResolvedCheckpoint(Path(meta["__dir__"]).resolve(), rule, result.get("ckpt"), exported)
+        if meta is None or not _fits(meta, result):
+            continue
+        if rule in RULES[2:] and (why := _other_recipe(meta, result)):
+            refused.append(why)
+            continue
+        exported = (meta.get("exported") or {}).get("from")
+        return ResolvedCheckpoint(Path(meta["__dir__"]).resolve(), rule, result.get("ckpt"), exported)
+    if refused:
+        raise BadInputError(
+            f"{Path(where) / 'results.json'}: its checkpoint {result.get('ckpt')!r} is not on this machine, and "
+            f"no other replays it: {'; '.join(refused)}"
+        )
     raise BadInputError(
         f"{Path(where) / 'results.json'}: its checkpoint {result.get('ckpt')!r} is not on this "
         f"machine, and neither the plan's [checkpoints] entry nor checkpoints/{export_dirname(result)} "

@@ -141,6 +141,28 @@ def test_checkpoint_rule_skips_another_tasks_policy_and_says_when_nothing_fits(t
         resolve_cell_checkpoint(other, cell, root)
 
 
+def test_a_stand_in_that_is_another_policy_is_refused_with_the_reason(tmp_path):
+    """The shipped export stands in for a missing run of the same recipe, never for a policy trained for
+    another number of steps or with a probe's config overrides: its episodes would be another policy's."""
+    root = _repo(tmp_path)
+    cell = root / "results" / "p" / "LiftBarrier-rf" / "gaudp"
+    short = {**_result("gaudp", "/nowhere/run/step_1500"), "train_step": 1500}
+    with pytest.raises(
+        BadInputError, match=r"gaudp_LiftBarrier-rf_cpu was trained 8000 steps, the evaluated policy 1500"
+    ):
+        resolve_cell_checkpoint(short, cell, root)
+    probe = {**_result("gaudp", "/nowhere/run/step_8000"), "train_step": 8000}
+    probe["plan"]["train_set"] = {"image_dropout": 0.3}
+    with pytest.raises(
+        BadInputError, match=r"trained with image_dropout=0.3, which .*gaudp_LiftBarrier-rf_cpu was not"
+    ):
+        resolve_cell_checkpoint(probe, cell, root)
+    same = {**_result("gaudp", "/nowhere/run/step_8000"), "train_step": 8000}
+    assert resolve_cell_checkpoint(same, cell, root).rule == "shipped"  # the same recipe: it stands in
+    own = {**probe, "ckpt": str(tmp_path / RUN)}  # the export of the evaluated run itself replays it
+    assert resolve_cell_checkpoint(own, cell, root).export_of_evaluated
+
+
 def test_the_committed_gaudp_cell_names_the_export_it_replays_with():
     cell = next(c for c in find_cells(LB_FRAMES) if c.name == "LiftBarrier-rf/gaudp")
     if Path(cell.result["ckpt"]).exists():

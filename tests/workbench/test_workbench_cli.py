@@ -119,3 +119,14 @@ def test_records_menu_stays_inside_its_folder(tmp_path):
         with pytest.raises(BadInputError):
             resolve_in(root, bad)
     assert resolve_in(root, "sub/a.npz") == (root / "sub" / "a.npz").resolve()
+
+
+def test_without_a_results_folder_the_tabs_get_none_to_browse(monkeypatch, tmp_path):
+    """An install with no results/ (and no --results): the Results tab is handed nothing, so it says there
+    is no results folder instead of reading one that does not exist; a named folder is browsed."""
+    import workbench.commands.serve as serve
+
+    monkeypatch.setattr(serve, "default_results", lambda: None)
+    assert serve.results_source(None, None) is None
+    (tmp_path / "plan").mkdir()
+    assert serve.results_source(tmp_path / "plan", None).results_dir == (tmp_path / "plan").resolve()

@@ -186,7 +186,8 @@ def test_compare_rrd_holds_both_policies_on_one_timeline(tmp_path):
         store, f"/cams/{cam}/B/rgb"
     ) == list(range(9))
     assert _rows(store, "/world/B/pred") == [0, 4, 8]
-    assert _rows(store, f"/cams/{cam}/A/pred_B") == [0, 4]  # B's chunks drawn into A's picture while A lasts
+    # B's chunks drawn into A's picture, also after A's episode ended (step 8: over A's last picture)
+    assert _rows(store, f"/cams/{cam}/A/pred_B") == [0, 4, 8]
     assert _rows(store, f"/cams/{cam}/B/pred_A") == [0, 4]
     legend = " ".join(
         str(t)
@@ -197,3 +198,25 @@ def test_compare_rrd_holds_both_policies_on_one_timeline(tmp_path):
     assert "dp · run-a" in legend and "gaudp · run-b" in legend
     with pytest.raises(BadInputError, match="need the same"):
         write_compare_rrd(a, analytic_record(T=3, seed=1), tmp_path / "x.rrd")
+
+
+def test_two_policies_episodes_of_one_seed_get_their_own_files_and_recordings(tmp_path, monkeypatch):
+    """The default .rrd name and recording id carry the policy (its checkpoint), so recording the same seed
+    of two policies keeps both files, and the viewer does not merge them into one recording."""
+    from workbench.rerun_log import write_rrd
+
+    monkeypatch.chdir(tmp_path)
+    paths = []
+    for ckpt in (
+        "/w/train/LiftBarrier-rf/gaudp/checkpoints/step_00008000",
+        "/r/checkpoints/gaudp_LiftBarrier-rf_cpu",
+    ):
+        rec = analytic_record(T=3, seed=7)
+        rec.meta["replay"] = {"ckpt": ckpt}
+        paths.append(write_rrd(rec, None, gaussians_every=3))
+    names = [p.name for p in paths]
+    assert names[0] != names[1] and all(p.exists() for p in paths)
+    assert names[0].startswith("Analytic-test_seed7_test_gaudp-")  # the run's name
+    assert "_gaudp_LiftBarrier-rf_cpu-" in names[1]
+    ids = {RrdReader(str(p)).recordings()[0] for p in paths}
+    assert len(ids) == 2

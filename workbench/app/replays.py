@@ -139,14 +139,15 @@ class ResultsSource:
 
     # -------------------------------------------------------------------------------------- replays
     def _replays(self):
-        if self._cache is None:
-            from gaudp.evaluate.replay import ReplayCache
-            from workbench.app.record_io import load_record, save_record
+        with self._lock:  # one cache (and one loaded policy) however many threads ask first
+            if self._cache is None:
+                from gaudp.evaluate.replay import ReplayCache
+                from workbench.app.record_io import load_record, save_record
 
-            self._cache = ReplayCache(
-                self.cache_dir, lambda rec, path: save_record(rec, path, compress=True), load_record
-            )
-        return self._cache
+                self._cache = ReplayCache(
+                    self.cache_dir, lambda rec, path: save_record(rec, path, compress=True), load_record
+                )
+            return self._cache
 
     def replay(self, ckpt: Path, seed: int, protocol):
         """The episode `seed` of `ckpt` under `protocol`: from the cache, else simulated and filed."""

@@ -106,6 +106,7 @@ class Workbench:
         self.last_render_s = 0.0
         self._playing = threading.Event()
         self._worker: threading.Thread | None = None
+        self._worker_lock = threading.Lock()
         self._fk_thread: threading.Thread | None = None  # loads the Panda kinematics after the first frame
         self._build_gui()
         self._render_thread = threading.Thread(target=self._render_loop, name="workbench-render", daemon=True)
@@ -253,11 +254,12 @@ class Workbench:
 
     def run_in_worker(self, fn: Callable[[], None]) -> threading.Thread | None:
         """Run fn in the one background worker; None (and fn not run) while an earlier job still runs."""
-        if self._worker is not None and self._worker.is_alive():
-            return None
-        self._worker = threading.Thread(target=fn, name="workbench-worker", daemon=True)
-        self._worker.start()
-        return self._worker
+        with self._worker_lock:  # two clicks at once (viser runs callbacks on a thread pool) start one job
+            if self._worker is not None and self._worker.is_alive():
+                return None
+            self._worker = threading.Thread(target=fn, name="workbench-worker", daemon=True)
+            self._worker.start()
+            return self._worker
 
     def start_rollout(self, seed: int) -> threading.Thread | None:
         """Run rollout_fn(seed) in the worker; the page stays live and shows the result when done."""

@@ -144,7 +144,8 @@ def default_results() -> Path | None:
 
 def results_source(results: Path | None, cache_dir: Path | None):
     """What the Results and Compare tabs browse: `results` (default: default_results()), replays cached in
-    `cache_dir` (default: gaudp.evaluate.replay.default_cache_dir())."""
+    `cache_dir` (default: gaudp.evaluate.replay.default_cache_dir()); None without a results folder (an
+    install with no results/), which the tabs say."""
     from workbench.app.replays import ResultsSource
 
     if results is not None and not Path(os.path.expanduser(str(results))).is_dir():
@@ -154,7 +155,7 @@ def results_source(results: Path | None, cache_dir: Path | None):
     if cache_dir is not None and Path(cache_dir).exists() and not Path(cache_dir).is_dir():
         raise BadInputError(f"expected a folder, got the file {str(cache_dir)!r}", field="cache_dir")
     folder = Path(os.path.expanduser(str(results))) if results is not None else default_results()
-    return ResultsSource(folder, cache_dir)
+    return None if folder is None else ResultsSource(folder, cache_dir)  # None: the tab says there is none
 
 
 def serve_cmd(

@@ -70,6 +70,8 @@ class ResultsPanel(Panel):
     def build(self, app: Host, tab: Any) -> None:
         self._app, self._gui, self._tab = app, app.server.gui, tab
         self._drawn = threading.Event()
+        # viser runs callbacks on a thread pool: two quick clicks on rows must not interleave their lists
+        self._select_lock = threading.Lock()
         self._rows: list[Any] = []  # folders of row buttons
         self._episode_buttons: list[Any] = []
         self.cell = None
@@ -97,13 +99,11 @@ class ResultsPanel(Panel):
                 self._app.config.fk_delay_s
             )  # this panel draws first: let the rest of the frame go out
         try:
-            cells = self._app.results.cells()
+            self.show_rows(self._app.results.cells())
         except Exception as e:  # noqa: BLE001 - shown in the page; the app keeps serving
             self.results_md.content = (
                 f"Could not read `{self._app.results.results_dir}`: `{type(e).__name__}: {e}`"
             )
-            return
-        self.show_rows(cells)
 
     def show_rows(self, cells: list) -> None:
         """One folder per plan and task, one button per evaluation."""
@@ -131,9 +131,14 @@ class ResultsPanel(Panel):
     # ------------------------------------------------------------------------------------- a cell
     def select(self, cell) -> None:
         """Show the cell's summary and its episodes, failures first; each episode is a button that opens it."""
+        with self._select_lock:  # the last click's cell, whole
+            self._select(cell)
+
+    def _select(self, cell) -> None:
         for h in self._episode_buttons:
             h.remove()
         self._episode_buttons, self.episode_buttons, self.cell = [], {}, cell
+        self.replay_md.content = ""  # the previous cell's replay message
         paper = "the paper has no such row" if cell.paper is None else f"paper {cell.paper} %"
         try:
             ckpt = self._app.results.checkpoint(cell).describe(self._app.results.root)
