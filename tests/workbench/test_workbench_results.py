@@ -220,3 +220,17 @@ def test_two_policies_episodes_of_one_seed_get_their_own_files_and_recordings(tm
     assert "_gaudp_LiftBarrier-rf_cpu-" in names[1]
     ids = {RrdReader(str(p)).recordings()[0] for p in paths}
     assert len(ids) == 2
+
+
+def test_a_replays_text_gives_the_command_that_writes_it_to_rerun():
+    """The page says where a replay is cached and how to scrub it in Rerun; a record that is no replay has no
+    cache and no such line."""
+    from workbench.app.panels.results import replay_markdown
+
+    rec = analytic_record(T=3, seed=4)
+    rec.meta["replay"] = {"cache": "/c/replays/LiftBarrier-rf/seed4_ab12.npz", "matches": True, "logged": {}}
+    text = replay_markdown(rec)
+    assert "`gaudp-workbench record --record /c/replays/LiftBarrier-rf/seed4_ab12.npz`" in text
+    assert "matches the log" in text
+    rec.meta["replay"] = {"matches": False, "logged": {}}
+    assert "gaudp-workbench record" not in replay_markdown(rec)

@@ -51,6 +51,9 @@ def replay_markdown(record: EpisodeRecord) -> str:
             if proto
             else "",
             f"_{how} in {float(r.get('seconds', 0.0)):.1f} s; cached as `{r.get('cache')}`._",
+            f"To scrub it in Rerun: `gaudp-workbench record --record {r.get('cache')}` (then `rerun FILE`)."
+            if r.get("cache")
+            else "",
         ]
     )
 
