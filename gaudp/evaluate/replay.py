@@ -178,7 +178,8 @@ class Replayer:
     def _get_source(self, ckpt_dir: Path, p: Protocol):
         from gaudp.evaluate.policy_source import build_source
 
-        key = (str(ckpt_dir), p.task, p.device, p.inference_steps, p.recon_dtype)
+        # by the files' digest, not the path alone: a checkpoint rewritten in place (a new export) loads anew
+        key = (checkpoint_digest(ckpt_dir), p.task, p.device, p.inference_steps, p.recon_dtype)
         if self._source is None or self._source[0] != key:
             self._source = None  # let the previous policy go before the next one loads
             self._source = (
