@@ -192,7 +192,7 @@ def paired_reference(cell: Cell, cells: list[Cell]) -> Cell | None:
     """The cell `cell` is read against seed by seed (gaudp.evaluate.pairs, the rule RESULTS.md pairs by)."""
     from gaudp.evaluate.pairs import paired_reference as reference
 
-    return reference(cell.result, cells, lambda c: (c.result, c.folder))
+    return reference(cell.result, cells, lambda c: (c.result, c.folder), cell.folder)
 
 
 def pairing(cell: Cell, cells: list[Cell]) -> Pairing | None:

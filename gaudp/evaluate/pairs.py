@@ -44,18 +44,25 @@ def episode_limit(result: dict) -> int | None:
     return None if spec is None else spec.max_episode_steps
 
 
-def _plan_name(result: dict) -> str | None:
-    return (result.get("plan") or {}).get("name")
+def plan_of(result: dict, folder: Path | None) -> str | None:
+    """The plan a cell belongs to: the one its results.json names, else the folder it lies in
+    (results/<plan>/<task>/<method>), as a hand-run evaluation's names none."""
+    named = (result.get("plan") or {}).get("name")
+    return named or (Path(folder).parent.parent.name if folder is not None else None)
 
 
 def paired_reference(
-    result: dict, candidates: Iterable[T], entry: Callable[[T], tuple[dict, Path | None]]
+    result: dict,
+    candidates: Iterable[T],
+    entry: Callable[[T], tuple[dict, Path | None]],
+    where: Path | None = None,
 ) -> T | None:
-    """The candidate `result` is read against (module docstring), None where there is none. A candidate is
-    whatever the caller holds (a result dict, a cell); `entry` gives its result and its folder."""
+    """The candidate the cell `result` (in folder `where`) is read against (module docstring), None where
+    there is none. A candidate is whatever the caller holds (a result dict, a cell); `entry` gives its result
+    and its folder."""
     want, proto = reference_variant(result), protocol_of(result)
     perturbed = sorted(result.get("robustness") or [])
-    plan, limit = _plan_name(result), episode_limit(result)
+    plan, limit = plan_of(result, where), episode_limit(result)
     eligible = []
     for c in candidates:
         r, folder = entry(c)
@@ -69,7 +76,7 @@ def paired_reference(
             logged = folder is not None and (Path(folder) / EPISODES_FILE).exists()
             rank = (
                 logged,
-                plan is not None and _plan_name(r) == plan,
+                plan is not None and plan_of(r, folder) == plan,
                 episode_limit(r) == limit,
                 r["episodes"],
             )

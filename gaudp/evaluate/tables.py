@@ -241,37 +241,39 @@ def paired_lines(clean: list[dict]) -> list[str]:
     """Each cell the success tables show beside its reference cell (gaudp.evaluate.pairs: its task's GauDP
     cell) on the seeds both ran: how many seeds only one of the two solves, and the exact McNemar p-value of
     that split. Nothing without such a pair."""
-    from gaudp.evaluate.pairs import paired_reference
+    from gaudp.evaluate.pairs import DEFAULT_REFERENCE, paired_reference
     from gaudp.evaluate.stats import paired_outcomes
 
+    ref_label = variant_named(DEFAULT_REFERENCE).label  # the table's column; its own row is paired elsewhere
     rows = []
     for task in TASK_ORDER:
         methods = sorted(
-            {method_name(r) for r in clean if r["task"] == task} - {"GauDP"},
+            {method_name(r) for r in clean if r["task"] == task} - {ref_label},
             key=lambda m: (METHOD_ORDER.get(m, len(METHOD_ORDER)), m),
         )
         for m in methods:
             r = best_result(clean, m, task, robust=False)
-            ref = paired_reference(r, clean, _entry)
+            ref = paired_reference(r, clean, _entry, _entry(r)[1])
             pair = None if ref is None else paired_outcomes(_outcomes(r), _outcomes(ref))
             if pair is not None:
                 rows.append(
-                    f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | {pair.only_a} | "
-                    f"{pair.only_b} | {pair.p_value:.2g} |"
+                    f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | "
+                    f"{pair.only_a} | {pair.only_b} | {pair.p_value:.2g} |"
                 )
     if not rows:
         return []
     return [
-        "### Paired with GauDP on the same seeds",
+        f"### Paired with {ref_label} on the same seeds",
         "",
-        "Each cell against its task's GauDP cell (`gaudp.evaluate.pairs`: the same protocol, then its own plan's, "
-        "then one with the same episode limit, then the most episodes) on the seeds both ran. The seeds both solve or both fail say "
-        "nothing about the gap; the ones only one solves do, and the exact McNemar test asks how likely a split "
-        "at least that uneven is if the two policies were equally good (small p: a real difference; one test per "
-        "row, with no correction for the number of rows).",
+        f"Each cell against its task's {ref_label} cell (`gaudp.evaluate.pairs`: the same protocol and "
+        "perturbations; then one with its episodes logged, its own plan's, one with the same episode limit, the "
+        "most episodes) on the seeds both ran. The seeds both solve or both fail say nothing about the gap; the "
+        "ones only one solves do, and the exact McNemar test asks how likely a split at least that uneven is if "
+        "the two policies were equally good (small p: a real difference; one test per row, with no correction "
+        "for the number of rows).",
         "",
-        "| task | method | GauDP cell's plan | shared seeds | method solves | GauDP solves | only the method | "
-        "only GauDP | p |",
+        f"| task | method | {ref_label} cell's plan | shared seeds | method solves | {ref_label} solves | "
+        f"only the method | only {ref_label} | p |",
         "|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
@@ -287,7 +289,10 @@ def _entry(result: dict) -> tuple[dict, Path | None]:
 
 
 def _plan(result: dict) -> str:
-    return str((result.get("plan") or {}).get("name") or "-")
+    """The cell's plan (gaudp.evaluate.pairs.plan_of: named, else its folder's), '-' for neither."""
+    from gaudp.evaluate.pairs import plan_of
+
+    return plan_of(*_entry(result)) or "-"
 
 
 def efficiency_plan(clean: list[dict]) -> str | None:
@@ -332,7 +337,7 @@ def _eval_efficiency_lines(clean: list[dict], reference: bool) -> list[str]:
         return []
     source = (
         []
-        if plan is None
+        if plan in (None, "-")  # results of no plan: nothing to name
         else [
             f"From {plan}'s LiftBarrier-rf evaluations: each call rate was measured while its cell ran, beside "
             "whatever else shared the machine (train h: '-' where the cell evaluated a shipped checkpoint); the "

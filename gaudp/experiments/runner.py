@@ -438,7 +438,10 @@ class Runner:
         return ledger
 
     def _commit_leftovers(self) -> None:
-        """Commit what a stopped runner published but did not commit (results/<plan>/ is the runner's own)."""
+        """Commit what a stopped runner, or an earlier failed commit, left uncommitted (results/<plan>/ is the
+        runners' own). Beside a second runner on the plan this can take a cell it is still publishing, its
+        episodes.jsonl before its results.json: harmless, as a cell counts as published from results.json,
+        which that runner commits itself."""
         if not self.results.is_dir():
             return
         if paths := uncommitted_files(self.results):
@@ -449,6 +452,8 @@ class Runner:
         m = marker_path(self.workdir, st.job.id)
         if not m.exists() or m.stat().st_mtime_ns == st.stale_marker:
             return False
+        if st.job.stage in ("export", "export-recon") and not export_in_place(st.job.out):
+            return False  # exported into another checkout: this one still needs its own
         rec = read_json(m)
         if rec.get("protocol") not in (None, st.job.protocol):  # another plan's version finished it
             return False

@@ -138,3 +138,24 @@ def test_the_paired_table_and_the_cell_view_name_the_same_reference_for_every_co
         assert (p.outcomes.only_a, p.outcomes.only_b) == (int(only_a), int(only_b))
         checked += 1
     assert checked == len(rows)
+
+
+def test_a_hand_run_cell_names_no_plan_and_is_of_its_folders(tmp_path):
+    """results.json of a hand-run evaluation names no plan; its folder (results/<plan>/<task>/<method>) does,
+    so a DP cell still prefers the GauDP of its own folder to another folder's larger one."""
+
+    def cell(plan, kind, episodes):
+        folder = tmp_path / plan / "LiftBarrier-rf" / kind
+        folder.mkdir(parents=True)
+        (folder / "episodes.jsonl").write_text(json.dumps({"seed": 1000, "success": True}) + "\n")
+        return {
+            "task": "LiftBarrier-rf",
+            "policy_kind": kind,
+            "ablation": "none",
+            "episodes": episodes,
+        }, folder
+
+    dp, own, other = cell("p1", "dp", 10), cell("p1", "gaudp", 10), cell("p2", "gaudp", 100)
+    found = paired_reference(dp[0], [own, other], lambda c: c, dp[1])
+    assert found is own
+    assert paired_reference(dp[0], [own, other], lambda c: c) is other  # without its folder: most episodes

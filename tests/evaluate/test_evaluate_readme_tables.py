@@ -8,8 +8,7 @@ import json
 import pytest
 
 from gaudp.errors import BadInputError
-from gaudp.evaluate.readme_tables import ablation_table, sync_readme
-from gaudp.evaluate.result_files import find_results
+from gaudp.evaluate.readme_tables import TABLES, sync_readme
 from tests.helpers.paths import ROOT
 
 
@@ -22,9 +21,8 @@ def test_the_readmes_ablation_table_is_the_committed_cells():
     """Merging a cell's results without rewriting the README (`results results --readme README.md`) fails
     here, so the README's ablation table cannot fall behind the cells."""
     text = (ROOT / "README.md").read_text()
-    table = ablation_table(
-        find_results(ROOT / "results" / "cpu-ablations"), find_results(ROOT / "results" / "cpu-main")
-    )
+    render, _ = TABLES["ablations"]  # what sync_readme writes there
+    table = render(ROOT / "results" / "cpu-ablations", ROOT / "results" / "cpu-main")
     assert _block(text, "ablations") == "\n".join(table) + "\n"
 
 

@@ -322,7 +322,8 @@ def test_each_cell_is_paired_with_its_tasks_gaudp_on_the_seeds_both_ran(tmp_path
         line for line in md.split("### Paired with GauDP")[1].splitlines() if line.startswith("| LiftBarrier")
     ]
     # seeds 1000-1003: DP solves 4, GauDP 1; only DP 3 (p = 2/8), only GauDP 0
-    assert rows == ["| LiftBarrier-rf | DP | - | 4 | 4 | 1 | 3 | 0 | 0.25 |"]  # '-': a result of no plan
+    # a result naming no plan is of the folder two above it (results/<plan>/<task>/<method>)
+    assert rows == [f"| LiftBarrier-rf | DP | {tmp_path.parent.name} | 4 | 4 | 1 | 3 | 0 | 0.25 |"]
     assert "### Paired" not in build_tables([dp, far])  # no GauDP cell to pair with
 
 

@@ -34,9 +34,9 @@ class ComparePanel(Panel):
         self._choices: dict[str, Any] = {}
         self._task: str | None = None
         self._pair: tuple[EpisodeRecord, EpisodeRecord] | None = None  # (A, B), padded to one length
-        # a finished comparison waiting for bind (under the server's render lock) to become _pair, so a frame
-        # never draws a new pair with the old pair's paths
-        self._pending: tuple[EpisodeRecord, EpisodeRecord] | None = None
+        # a finished comparison (its pair and labels) waiting for bind, under the server's render lock, to become
+        # _pair and _labels, so a frame never draws a new pair with the old pair's paths or labels
+        self._pending: tuple[tuple[EpisodeRecord, EpisodeRecord], tuple[str, str]] | None = None
         self._labels: tuple[str, str] = cv.NAMES
         self._paths: dict[int, kinematics.RecordPaths] = {}
         self.other: EpisodeRecord | None = None  # the one of A, B that is not the page's record
@@ -137,10 +137,10 @@ class ComparePanel(Panel):
                 self.legend_md.content = f"Could not compare: `{type(e).__name__}: {e}`"
                 return
             n = max(ra.record.num_steps, rb.record.num_steps)
-            self._labels = (a, b)
-            pair = self._pending = (cv.pad_record(ra.record, n), cv.pad_record(rb.record, n))
+            pair = (cv.pad_record(ra.record, n), cv.pad_record(rb.record, n))
+            self._pending = (pair, (a, b))
             self._app.set_record(pair[0])
-            self.legend_md.content = cv.legend_markdown(self._labels, pair)
+            self.legend_md.content = cv.legend_markdown((a, b), pair)
 
         thread = self._app.run_in_worker(work)
         if thread is None:
@@ -161,8 +161,8 @@ class ComparePanel(Panel):
         for h in self.compare_images.values():
             h.remove()
         self.compare_images = {}
-        if self._pending is not None and record is self._pending[0]:
-            self._pair, self._pending = self._pending, None
+        if self._pending is not None and record is self._pending[0][0]:
+            (self._pair, self._labels), self._pending = self._pending, None
         if self._pair is not None and any(record is r for r in self._pair):
             self.other = self._pair[1] if record is self._pair[0] else self._pair[0]
             self._paths = {i: kinematics.RecordPaths(r) for i, r in enumerate(self._pair)}

@@ -141,7 +141,6 @@ class ResultsPanel(Panel):
         for h in self._episode_buttons:
             h.remove()
         self._episode_buttons, self.episode_buttons, self.cell = [], {}, cell
-        self.replay_md.content = ""  # the previous cell's replay message
         paper = "the paper has no such row" if cell.paper is None else f"paper {cell.paper} %"
         try:
             ckpt = self._app.results.checkpoint(cell).describe(self._app.results.root)
