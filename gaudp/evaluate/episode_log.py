@@ -19,6 +19,11 @@ if TYPE_CHECKING:
 EPISODES_FILE = "episodes.jsonl"
 
 
+def has_episode_log(folder: str | os.PathLike | None) -> bool:
+    """Whether an evaluation's folder logged its episodes (per-seed outcomes: what pairing and replays need)."""
+    return folder is not None and (Path(folder) / EPISODES_FILE).exists()
+
+
 def read_episodes(path: Path) -> tuple[list[dict], bool]:
     """Unique (by seed, first wins) valid episode lines, and whether the file needs rewriting (a torn or
     repeated line)."""

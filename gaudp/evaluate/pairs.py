@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import TypeVar
 
-from gaudp.evaluate.episode_log import EPISODES_FILE
+from gaudp.evaluate.episode_log import has_episode_log
 from gaudp.evaluate.result_files import protocol_of
 from gaudp.sim import TASKS
 from gaudp.variants import variant_name
@@ -73,9 +73,8 @@ def paired_reference(
             and protocol_of(r) == proto
             and sorted(r.get("robustness") or []) == perturbed
         ):
-            logged = folder is not None and (Path(folder) / EPISODES_FILE).exists()
             rank = (
-                logged,
+                has_episode_log(folder),
                 plan is not None and plan_of(r, folder) == plan,
                 episode_limit(r) == limit,
                 r["episodes"],

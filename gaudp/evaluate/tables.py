@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY, efficiency_table_markdown, fmt_params
+from gaudp.evaluate.episode_log import cell_episodes, has_episode_log
+from gaudp.evaluate.pairs import DEFAULT_REFERENCE, paired_reference, plan_of
 from gaudp.evaluate.recon_table import recon_table_markdown
 from gaudp.evaluate.result_files import (
     find_recon_compares,
@@ -241,7 +243,6 @@ def paired_lines(clean: list[dict]) -> list[str]:
     """Each cell the success tables show beside its reference cell (gaudp.evaluate.pairs: its task's GauDP
     cell) on the seeds both ran: how many seeds only one of the two solves, and the exact McNemar p-value of
     that split. Nothing without such a pair."""
-    from gaudp.evaluate.pairs import DEFAULT_REFERENCE, paired_reference
     from gaudp.evaluate.stats import paired_outcomes
 
     ref_label = variant_named(DEFAULT_REFERENCE).label  # the table's column; its own row is paired elsewhere
@@ -290,8 +291,6 @@ def _entry(result: dict) -> tuple[dict, Path | None]:
 
 def _plan(result: dict) -> str:
     """The cell's plan (gaudp.evaluate.pairs.plan_of: named, else its folder's), '-' for neither."""
-    from gaudp.evaluate.pairs import plan_of
-
     return plan_of(*_entry(result)) or "-"
 
 
@@ -393,7 +392,7 @@ def clean_on_seeds(clean: list[dict], perturbed: list[dict]) -> tuple[int, int] 
     best = best_result(clean, method_name(r0), r0["task"], robust=False)
     if best is None:
         return None
-    if not all(_has_episodes(r) for r in [best, *perturbed]):
+    if not all(has_episode_log(r.get("path")) for r in [best, *perturbed]):
         return int(best["successes"]), int(best["episodes"])
     seeds = {int(e["seed"]) for r in perturbed for e in _episodes(r)}
     eps = [e for e in _episodes(best) if int(e["seed"]) in seeds]
@@ -410,13 +409,7 @@ def _clean_count(clean: list[dict], perturbed: list[dict]) -> str:
     return _rate_cell(k / n, *wilson_interval(k, n), n)
 
 
-def _has_episodes(result: dict) -> bool:
-    return "path" in result and (Path(result["path"]) / "episodes.jsonl").exists()
-
-
 def _episodes(result: dict) -> list[dict]:
-    from gaudp.evaluate.episode_log import cell_episodes
-
     return cell_episodes(result["path"], result) if "path" in result else []
 
 

@@ -124,17 +124,14 @@ class Runner:
             exported = st.job.stage not in ("export", "export-recon") or export_in_place(st.job.out)
             marked = m.exists() and exported  # an export lives in the checkout: another checkout must redo it
             # a marker of another recipe or protocol proves nothing; committed results of this one still do
-            outdated = marked and (
-                self._stale(st.job, warn=False) or self._other_protocol(st.job, m, warn=False)
-            )
+            outdated = (self._stale(st.job) or self._other_protocol(st.job, m)) if marked else None
             if marked and not outdated:
                 rec = read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
                 st.status, st.published = "done", True
             elif outdated:  # it runs again: say why (the job's own command resumes or refuses its output)
-                if not self._stale(st.job):
-                    self._other_protocol(st.job, m)
+                print(f"warning: {st.job.id}: {outdated}", file=sys.stderr)
             if m.exists() and st.status != "done":  # a marker that proves nothing here
                 st.stale_marker = m.stat().st_mtime_ns
         # only what an unfinished cell (eval, export, or a job --only names) waits for runs: on a fresh
@@ -170,41 +167,34 @@ class Runner:
             )
         ]
 
-    def _stale(self, job: Job, warn: bool = True) -> bool:
-        """A finished training or evaluation whose output has another parameter count than the plan's
-        recipe (the recipe changed since it ran): it is redone, which the trainer and eval refuse until the
-        old run is moved aside, so the warning names it."""
+    @staticmethod
+    def _stale(job: Job) -> str | None:
+        """Why a finished training or evaluation is redone, when its output has another parameter count than
+        the plan's recipe (the recipe changed since it ran); the trainer and eval refuse until the old run is
+        moved aside, so the reason names it. None when it stands."""
         want = job.protocol.get("parameters")
         if want is None or job.stage not in ("train", "eval"):
-            return False
+            return None
         path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
         if not path.exists():
-            return False
+            return None
         got = read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
         if got is None or got == want:
-            return False
-        if warn:
-            print(
-                f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
-                f"{want:,}; move {job.out} aside to redo it",
-                file=sys.stderr,
-            )
-        return True
+            return None
+        return (
+            f"{path} is of a policy with {got:,} parameters, the plan's recipe has {want:,}; "
+            f"move {job.out} aside to redo it"
+        )
 
     @staticmethod
-    def _other_protocol(job: Job, marker: Path, warn: bool = True) -> bool:
-        """A marker written under another protocol (the plan's episodes, seeds, steps or recipe changed since
-        the job ran): the job runs again, and its command resumes or refuses its old output. A marker that
-        records no protocol stands."""
+    def _other_protocol(job: Job, marker: Path) -> str | None:
+        """Why a marker proves nothing when it was written under another protocol (the plan's episodes,
+        seeds, steps or recipe changed since the job ran): the job runs again, and its command resumes or
+        refuses its old output. A marker that records no protocol stands (None)."""
         recorded = read_json(marker).get("protocol")
         if recorded is None or recorded == job.protocol:
-            return False
-        if warn:
-            print(
-                f"warning: {job.id}: done under {recorded}, the plan now asks {job.protocol}; it runs again",
-                file=sys.stderr,
-            )
-        return True
+            return None
+        return f"done under {recorded}, the plan now asks {job.protocol}; it runs again"
 
     def _published(self, job: Job) -> bool:
         """An eval whose result files are committed under results/ with the same protocol (episodes, seeds,
@@ -224,7 +214,9 @@ class Runner:
         if job.stage != "eval":
             return False
         res = self.results / job.task / Path(job.out).name / "results.json"
-        if not res.exists() or not (res.parent / "episodes.jsonl").exists():
+        from gaudp.evaluate.episode_log import has_episode_log  # (the evaluate package imports the simulator)
+
+        if not res.exists() or not has_episode_log(res.parent):
             return False
         r = read_json(res)
         want = dict(job.protocol)
@@ -238,7 +230,7 @@ class Runner:
         and a success came at or after it (the cell's rate is then the uncapped one, above the capped)."""
         from gaudp.data import EpisodeStore
         from gaudp.errors import GaudpError
-        from gaudp.evaluate.episode_log import read_episodes
+        from gaudp.evaluate.episode_log import EPISODES_FILE, read_episodes
         from gaudp.evaluate.step_cap import cap_for_store, outcomes_kept
 
         try:
@@ -246,7 +238,7 @@ class Runner:
             cap, _ = cap_for_store(job.protocol["step_cap"], store, job.task)
         except GaudpError:
             return  # no store on this machine: nothing to derive the cap from
-        if cap is not None and not outcomes_kept(read_episodes(cell / "episodes.jsonl")[0], cap):
+        if cap is not None and not outcomes_kept(read_episodes(cell / EPISODES_FILE)[0], cap):
             print(
                 f"warning: {job.id}: the committed result ran to the task's limit and has successes at or "
                 f"after the {cap}-step cap; it stands with its uncapped rate",
