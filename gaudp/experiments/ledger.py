@@ -1,17 +1,17 @@
 """The compute ledger: what each finished job cost, and the tables a reader wants from it.
 
 A job's wall and CPU seconds count only its last attempt: a training killed at a machine's end and resumed
-on the next one restarts those clocks. Its own records do not: a training's metrics.jsonl holds one line
-per optimisation step with that step's wall and CPU time (cut back to the checkpoint on resume, so a redone
-step counts once), an evaluation's episodes.jsonl one line per episode with its wall and CPU time. `work_of`
-sums those, so the ledger's `work_s` is the job's wall time over every attempt and its `core_s` the CPU
-seconds its steps or episodes used (`core_measure` "cpu"): the core-hours, which a wait for a busy core does
-not inflate. Records from before steps and episodes kept their CPU time count wall time instead: a
-training's steps each times the threads it ran with (`reproduce --cores-per-job`; a line from before steps
-recorded their threads takes the job's), an evaluation's episodes once (seconds one core was held); on a
-machine shared with more processes than cores those overstate the compute (a single attempt's `cpu_s`
-beside its `wall_s` shows by how much). The CPU seconds are the job's own process's, every thread of it:
-DataLoader worker processes, other DDP ranks and GPU time are not in them.
+on the next one restarts those clocks. Its own records do not: a training's metrics.jsonl holds one line per
+optimisation step with that step's wall and CPU time, fetching its batch included (cut back to the
+checkpoint on resume, so a redone step counts once), an evaluation's episodes.jsonl one line per episode
+with its wall and CPU time. `work_of` sums those, so the ledger's `work_s` is the job's wall time over every
+attempt and its `core_s` the CPU seconds its steps or episodes used (`core_measure` "cpu"): the core-hours,
+which a wait for a busy core does not inflate. Records from before steps and episodes kept their CPU time
+count wall time instead: a training's steps each times the threads it ran with (`reproduce --cores-per-job`;
+a line from before steps recorded their threads takes the job's), an evaluation's episodes once (seconds one
+core was held); on a machine shared with more processes than cores those overstate the compute (a single
+attempt's `cpu_s` beside its `wall_s` shows by how much). The CPU seconds are the job's own process's, every
+thread of it: DataLoader worker processes, other DDP ranks and GPU time are not in them.
 """
 
 from __future__ import annotations

@@ -262,8 +262,10 @@ def train(
             loader = DataLoader(
                 dataset, batch_sampler=batches, num_workers=cfg.num_workers, collate_fn=default_collate
             )
+            # a step's clocks run from the end of the step before: fetching and collating its batch (and the
+            # checkpoint written after the step before) are its work too, which the ledger's core-hours count
+            t0, c0 = time.perf_counter(), time.process_time()
             for batch in loader:
-                t0, c0 = time.perf_counter(), time.process_time()
                 loss, _ = model(_to(batch, dev), _step_generator(seed, step, rank))
                 check = loss.detach().clone()
                 if world > 1:
@@ -292,6 +294,7 @@ def train(
                     "step_cpu_s": time.process_time() - c0,
                     "threads": torch.get_num_threads(),  # the cores the step held
                 }
+                t0, c0 = time.perf_counter(), time.process_time()
                 history.append(rec)
                 if rank == 0:
                     metrics.append(rec)

@@ -106,6 +106,37 @@ def test_policy_run_in_the_saved_layout_resumes_exactly(tmp_path):
     assert all(0 < r["step_cpu_s"] <= 2 * torch.get_num_threads() * r["step_time_s"] for r in _metrics(a))
 
 
+class _SlowWindows(_Windows):
+    """Windows whose fetch burns `burn_s` CPU seconds each: what decoding a store's frames costs."""
+
+    burn_s = 0.05
+
+    def __getitem__(self, i):
+        import time
+
+        t0 = time.process_time()
+        while time.process_time() - t0 < self.burn_s:
+            pass
+        return self.items[i]
+
+
+def test_policy_step_times_count_fetching_the_batch(tmp_path):
+    """The ledger's core-hours are the summed step CPU seconds: a step's clocks include fetching its batch
+    (with no loader workers, the training process decodes it), else slow data would be free."""
+    import statistics
+
+    from gaudp.policy.trainer import TrainConfig, train
+
+    tcfg = TrainConfig(steps=4, batch_size=4, lr=1e-3, warmup_steps=1, ckpt_every=4, num_workers=0)
+    cpu_s = {}
+    for name, kind in (("fast", _Windows), ("slow", _SlowWindows)):
+        policy = _policy(0)
+        train(policy, kind(policy.cfg, n=8), tcfg, tmp_path / name, seed=0, device="cpu", progress=False)
+        cpu_s[name] = statistics.median(r["step_cpu_s"] for r in _metrics(tmp_path / name))
+    fetch_s = tcfg.batch_size * _SlowWindows.burn_s  # what each slow batch's fetch burns
+    assert cpu_s["slow"] - cpu_s["fast"] >= 0.9 * fetch_s, cpu_s
+
+
 # ----------------------------------------------------------------------------------------- reconstructor
 class _Views:
     """Two random views per sample (context = render views), drawn from the trainer's generator, so a
