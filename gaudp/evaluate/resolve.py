@@ -175,6 +175,15 @@ def candidates(result: dict, root: Path) -> list[tuple[str, Path]]:
     return out
 
 
+def checkpoint_identity(path: str | os.PathLike) -> tuple[Path, str | None] | None:
+    """(the policy checkpoint directory `path` loads, resolved; the run it is the export of, or None): what
+    says which evaluated cells a checkpoint given by hand stands for. None where `path` holds no policy."""
+    meta = _meta(Path(path))
+    if meta is None:
+        return None
+    return Path(meta["__dir__"]).resolve(), (meta.get("exported") or {}).get("from")
+
+
 def resolve_cell_checkpoint(
     result: dict, where: str | os.PathLike, root: str | os.PathLike | None = None
 ) -> ResolvedCheckpoint:

@@ -72,6 +72,26 @@ def test_a_replay_reproduces_the_logged_outcome_and_step_count(cache, cell, seed
     np.testing.assert_array_equal(again.record.steps[-1].qpos, rec.steps[-1].qpos)
 
 
+def test_serves_rollout_of_a_shipped_policy_is_the_tables_episode(cache):
+    """The Rollout tab's button on a shipped policy (`serve --task T`) runs the cell's protocol: seed 1012 of
+    the LiftBarrier-rf DP export is cpu-lb-frames' logged success in 53 steps, and the tab says so."""
+    from workbench.commands.serve import policy_rollout_fn
+
+    rollout = policy_rollout_fn(
+        ROOT / "checkpoints" / "dp_LiftBarrier-rf_cpu",
+        "LiftBarrier-rf",
+        "cpu",
+        ResultsSource(LB_FRAMES, cache),
+    )
+    rec = rollout(1012)
+    assert (rec.success, rec.num_steps) == (True, 53)
+    note = rec.meta["rollout_note"]
+    assert note.startswith(
+        "Under the protocol of `LiftBarrier-rf/dp` (10 denoising steps, the task's step limit"
+    )
+    assert "it logged success in 53 steps: matches" in note
+
+
 def test_record_compare_writes_one_ab_recording(cache, tmp_path):
     out = tmp_path / "ab.rrd"
     dp, gaudp = (

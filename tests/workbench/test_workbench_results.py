@@ -129,6 +129,24 @@ def test_compare_tab_offers_every_policy_of_the_task(results_app):
     assert app.choice(app.b_dropdown.value).ckpt != app.choice(app.a_dropdown.value).ckpt
 
 
+def test_a_shipped_policys_rollouts_take_the_protocol_of_the_cell_that_evaluated_it(tmp_path):
+    """`serve --task T` rolls the shipped policy out under the protocol of the cell that ran it, so seed s is
+    the table's episode s: the committed cells that evaluated each export's run, most episodes first."""
+    source = ResultsSource(ROOT / "results", tmp_path / "cache")
+    ck = ROOT / "checkpoints"
+    cell = source.table_cell_of(ck / "gaudp_TakePhoto-rf_cpu", "TakePhoto-rf")
+    # cpu-main's 100-episode cell; its robustness and probe cells are not the table's protocol
+    assert cell.name == "cpu-main/TakePhoto-rf/gaudp"
+    assert (cell.result["inference_steps"], cell.result["max_steps"]) == (10, 972)
+    # the LiftBarrier-rf DP export: two plans evaluated its run with 100 episodes each; the first by name
+    assert source.table_cell_of(ck / "dp_LiftBarrier-rf_cpu", "LiftBarrier-rf").name == (
+        "cpu-lb-frames/LiftBarrier-rf/dp"
+    )
+    # no cell of another task, and no policy in a reconstructor's folder
+    assert source.table_cell_of(ck / "gaudp_TakePhoto-rf_cpu", "LiftBarrier-rf") is None
+    assert source.table_cell_of(ck / "recon_slim_cpu", "LiftBarrier-rf") is None
+
+
 def test_serve_refuses_a_results_path_that_is_not_a_folder(tmp_path):
     line = error_of(invoke(["serve", "--results", str(tmp_path / "nowhere"), "--max-seconds", "0.1"]))
     assert line.startswith("error: --results: expected a folder of evaluations")

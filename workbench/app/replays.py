@@ -191,6 +191,56 @@ class ResultsSource:
         )
         return rep
 
+    # --------------------------------------------------------------------------------------- rollouts
+    def table_cell_of(self, ckpt: Path, task: str):
+        """The evaluated cell a rollout of `ckpt` reproduces: of `task`'s unperturbed cells of their plan's
+        main protocol, one that ran `ckpt`, or the run `ckpt` is the float16 export of, or whose replays load
+        `ckpt` as the evaluated checkpoint or its export; the most episodes, then the first by name. None
+        where no cell evaluated it (its rollouts then run at the policy's own settings)."""
+        from gaudp.evaluate.resolve import checkpoint_identity
+
+        ident = checkpoint_identity(ckpt)
+        if ident is None:
+            return None
+        path, exported_from = ident
+
+        def ran(cell) -> bool:
+            recorded = cell.result.get("ckpt")
+            if recorded and exported_from and os.path.normpath(recorded) == os.path.normpath(exported_from):
+                return True
+            try:
+                ck = self.checkpoint(cell)
+            except BadInputError:  # its checkpoint is not on this machine
+                return False
+            return ck.path == path and (ck.evaluated or ck.export_of_evaluated)
+
+        found = [
+            c
+            for c in self.cells()
+            if c.task == task and not c.protocol and not c.result.get("robustness") and ran(c)
+        ]
+        return min(found, key=lambda c: (-c.episodes, c.name), default=None)
+
+    def rollout(self, ckpt: Path, seed: int, cell) -> EpisodeRecord:
+        """Episode `seed` of `ckpt` under `cell`'s protocol (cached like any replay): for a seed the cell
+        evaluated, the table's own episode. Its meta["rollout_note"] says which protocol ran and, for such a
+        seed, whether the outcome matches the cell's log."""
+        from gaudp.evaluate.replay import Protocol
+
+        protocol = Protocol.of_result(cell.result)
+        rep = self.replay(ckpt, seed, protocol)
+        record = rep.record
+        note = f"Under the protocol of `{cell.name}` ({protocol.describe()})"
+        logged = cell.episode(seed)
+        if logged is None:
+            note += f"; seed {seed} is not one of its episodes"
+        else:
+            same = record.success == logged.success and record.meta.get("steps") == logged.steps
+            was = "success" if logged.success else "failure"
+            note += f"; it logged {was} in {logged.steps} steps: {'matches' if same else 'differs'}"
+        record.meta["rollout_note"] = note + ("; loaded from the replay cache." if rep.cached else ".")
+        return record
+
     # ---------------------------------------------------------------------------------------- compare
     def policies(self, task: str) -> list[PolicyChoice]:
         """Every policy of `task` a comparison may pick: each evaluated cell, then each shipped checkpoint of

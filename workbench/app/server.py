@@ -277,6 +277,8 @@ class Workbench:
                     f"Rollout seed {seed}: {'success' if record.success else 'failure'}, "
                     f"{record.num_steps} steps, {time.perf_counter() - t0:.1f} s"
                 )
+                if note := record.meta.get("rollout_note"):  # which protocol ran, against the table's log
+                    news += f"\n\n{note}"
             except Exception as e:  # shown in the page; the server keeps running
                 news = f"Rollout seed {seed} failed: `{type(e).__name__}: {e}`"
             self._announce(news)

@@ -109,11 +109,37 @@ def expert_rollout_fn(task: str, profile: str = "fast", gaussians_every: int = 4
     return rollout
 
 
-def policy_rollout_fn(ckpt: Path, task: str, device: str):
-    """seed -> EpisodeRecord of the checkpoint's policy: the evaluation's own source and closed loop."""
+def policy_rollout_fn(ckpt: Path, task: str, device: str, browse=None):
+    """seed -> EpisodeRecord of the checkpoint's policy, through the evaluation's own source and closed loop.
+
+    Where an evaluated cell under `browse` ran this checkpoint (ResultsSource.table_cell_of), rollouts run
+    under that cell's protocol (its denoising steps, step limit, profile, device), so seed s is the table's
+    episode s, and they are cached as its replays are; elsewhere, at the policy's own denoising steps and
+    the task's step limit on `device`. Says which on the console."""
+    cell = browse.table_cell_of(ckpt, task) if browse is not None else None
+    if cell is not None:
+        from gaudp.evaluate.replay import Protocol
+
+        typer.echo(
+            f"workbench: rollouts under the protocol of {cell.name} "
+            f"({Protocol.of_result(cell.result).describe()}): its seeds replay the table's episodes"
+        )
+        return lambda seed: browse.rollout(ckpt, int(seed), cell)
     from gaudp.evaluate.episode import rollout_record
 
-    return lambda seed: rollout_record(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
+    typer.echo(
+        "workbench: no evaluated cell ran this checkpoint; rollouts at the policy's own denoising steps and "
+        "the task's step limit"
+    )
+
+    def rollout(seed: int):
+        record = rollout_record(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
+        record.meta["rollout_note"] = (
+            "At the policy's own denoising steps and the task's step limit (no evaluated cell ran it)."
+        )
+        return record
+
+    return rollout
 
 
 def bundled_default() -> tuple[Path | None, Path | None, str | None]:
@@ -234,7 +260,7 @@ def serve_cmd(
 
         def make_rollout_fn():
             if ckpt_path is not None:
-                return policy_rollout_fn(ckpt_path, task, device)
+                return policy_rollout_fn(ckpt_path, task, device, browse)
             return expert_rollout_fn(task, profile=profile) if task is not None else None
 
         # with a record to show, the page gets it first and the policy (torch, the simulator) loads after
@@ -242,7 +268,7 @@ def serve_cmd(
         app = attach(server, rec, rollout_fn=rollout_fn, config=cfg, records=menu, results=browse)
         app.wait_idle(120, overlays=False)
         typer.echo(f"workbench: first frame ready {time.monotonic() - t_start:.2f} s after start")
-        if browse.results_dir is not None:
+        if browse is not None:
             typer.echo(f"workbench: results from {browse.results_dir}, replays cached in {browse.cache_dir}")
         if rec is not None and (later := make_rollout_fn()) is not None:
             app.set_rollout_fn(later)
