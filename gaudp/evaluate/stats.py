@@ -91,3 +91,17 @@ def mcnemar_exact(only_a: int, only_b: int) -> float:
     from scipy.stats import binomtest
 
     return float(binomtest(min(only_a, only_b), n, 0.5).pvalue)
+
+
+def holm_adjusted(p_values: list[float]) -> list[float]:
+    """Holm's step-down adjustment of a family of p-values, in their own order: a table with many rows has
+    some small p by chance, and an adjusted p below 0.05 keeps the chance of any false "real difference" in
+    the whole family under 5 %. The k-th smallest of m becomes (m - k + 1) x p, at least the one before it,
+    at most 1."""
+    order = sorted(range(len(p_values)), key=lambda i: p_values[i])
+    out = [1.0] * len(p_values)
+    running = 0.0
+    for k, i in enumerate(order):
+        running = max(running, min(1.0, (len(p_values) - k) * p_values[i]))
+        out[i] = running
+    return out

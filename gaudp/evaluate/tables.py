@@ -243,7 +243,7 @@ def paired_lines(clean: list[dict]) -> list[str]:
     """Each cell the success tables show beside its reference cell (gaudp.evaluate.pairs: its task's GauDP
     cell) on the seeds both ran: how many seeds only one of the two solves, and the exact McNemar p-value of
     that split. Nothing without such a pair."""
-    from gaudp.evaluate.stats import paired_outcomes
+    from gaudp.evaluate.stats import holm_adjusted, paired_outcomes
 
     ref_label = variant_named(DEFAULT_REFERENCE).label  # the table's column; its own row is paired elsewhere
     rows = []
@@ -258,11 +258,15 @@ def paired_lines(clean: list[dict]) -> list[str]:
             pair = None if ref is None else paired_outcomes(_outcomes(r), _outcomes(ref))
             if pair is not None:
                 rows.append(
-                    f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | "
-                    f"{pair.only_a} | {pair.only_b} | {pair.p_value:.2g} |"
+                    (
+                        f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | "
+                        f"{pair.only_a} | {pair.only_b} | {pair.p_value:.2g} |",
+                        pair.p_value,
+                    )
                 )
     if not rows:
         return []
+    adjusted = holm_adjusted([p for _, p in rows])
     return [
         f"### Paired with {ref_label} on the same seeds",
         "",
@@ -270,13 +274,14 @@ def paired_lines(clean: list[dict]) -> list[str]:
         "perturbations; then one with its episodes logged, its own plan's, one with the same episode limit, the "
         "most episodes) on the seeds both ran. The seeds both solve or both fail say nothing about the gap; the "
         "ones only one solves do, and the exact McNemar test asks how likely a split at least that uneven is if "
-        "the two policies were equally good (small p: a real difference; one test per row, with no correction "
-        "for the number of rows).",
+        "the two policies were equally good (small p: a real difference). With this many rows some p is small "
+        "by chance: the Holm column adjusts each p for every row of the table (Holm's step-down method), and "
+        "a Holm p under 0.05 holds with the whole table read at once.",
         "",
         f"| task | method | {ref_label} cell's plan | shared seeds | method solves | {ref_label} solves | "
-        f"only the method | only {ref_label} | p |",
-        "|---|---|---|---|---|---|---|---|---|",
-        *rows,
+        f"only the method | only {ref_label} | p | Holm p |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *(f"{line} {h:.2g} |" for (line, _), h in zip(rows, adjusted, strict=True)),
         "",
     ]
 

@@ -125,7 +125,7 @@ def test_the_paired_table_and_the_cell_view_name_the_same_reference_for_every_co
     cells = [c for c in find_cells(ROOT / "results") if not c.protocol and not c.result.get("robustness")]
 
     checked = 0
-    for (task, method), (plan, seeds, a, b, only_a, only_b, _) in rows.items():
+    for (task, method), (plan, seeds, a, b, only_a, only_b, *_) in rows.items():
         shown = best_result(results, method, task, robust=False)
         (cell,) = [c for c in cells if c.folder == Path(shown["path"]).resolve()]
         p = pairing(cell, cells)

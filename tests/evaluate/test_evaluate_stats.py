@@ -80,3 +80,14 @@ def test_paired_outcomes_count_the_shared_seeds_only() -> None:
     assert (pair.seeds, pair.a, pair.b, pair.only_a, pair.only_b) == (4, 3, 2, 2, 1)
     assert pair.p_value == pytest.approx(1.0)
     assert paired_outcomes({1: True}, {2: True}) is None
+
+
+def test_holm_adjusts_each_p_for_the_whole_family_in_its_own_order():
+    from gaudp.evaluate.stats import holm_adjusted
+
+    # m = 4, sorted 0.01, 0.02, 0.03, 0.5: 4 x 0.01 = 0.04, 3 x 0.02 = 0.06, 2 x 0.03 = 0.06, 1 x 0.5 = 0.5
+    assert holm_adjusted([0.03, 0.5, 0.01, 0.02]) == pytest.approx([0.06, 0.5, 0.04, 0.06])
+    # a step-down never falls below the step before it, and never passes 1
+    assert holm_adjusted([0.04, 0.045]) == pytest.approx([0.08, 0.08])
+    assert holm_adjusted([0.6, 0.7]) == [1.0, 1.0]
+    assert holm_adjusted([]) == []

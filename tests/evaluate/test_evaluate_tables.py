@@ -323,7 +323,9 @@ def test_each_cell_is_paired_with_its_tasks_gaudp_on_the_seeds_both_ran(tmp_path
     ]
     # seeds 1000-1003: DP solves 4, GauDP 1; only DP 3 (p = 2/8), only GauDP 0
     # a result naming no plan is of the folder two above it (results/<plan>/<task>/<method>)
-    assert rows == [f"| LiftBarrier-rf | DP | {tmp_path.parent.name} | 4 | 4 | 1 | 3 | 0 | 0.25 |"]
+    assert rows == [
+        f"| LiftBarrier-rf | DP | {tmp_path.parent.name} | 4 | 4 | 1 | 3 | 0 | 0.25 | 0.25 |"
+    ]  # one row: Holm is p
     assert "### Paired" not in build_tables([dp, far])  # no GauDP cell to pair with
 
 
