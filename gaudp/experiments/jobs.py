@@ -52,8 +52,9 @@ class Job:
     """id: stage/task[/method]; argv: the gaudp-workbench arguments; deps: job ids that must finish first;
     out: the directory the command writes; protocol: for an eval, the fields its results.json must carry
     for a committed result to stand for it (episodes, seeds, denoising steps, step cap, and for a trained
-    cell the policy's parameter count); for a training, the parameter count its run must have. threads: the
-    torch threads its process runs (see spread_over_cores)."""
+    cell the policy's parameter count); for a training, the parameter count its run must have. steps: the
+    optimisation steps a training runs to, and an evaluation's trained policy was trained for (0: a fixed
+    checkpoint, or another stage). threads: the torch threads its process runs (see spread_over_cores)."""
 
     id: str
     stage: str
@@ -63,6 +64,7 @@ class Job:
     deps: list[str] = field(default_factory=list)
     out: str = ""
     protocol: dict = field(default_factory=dict)
+    steps: int = 0
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -121,6 +123,18 @@ def _parameters(method: str, preset: str, task: str, overrides: dict | None = No
     except BadInputError as e:
         raise BadInputError(f"{where} [train] set, for {method}: {e.detail}".strip()) from None
     return config_parameters(cfg)
+
+
+def train_steps(plan: Plan) -> int:
+    """The optimisation steps the plan's trainings run to: its [train] set `train.steps`, else its steps, else
+    the preset's (what `train` resolves from the same arguments)."""
+    given = plan.train.overrides.get("train.steps") or plan.train.steps
+    if given:
+        return int(given)
+    from gaudp.config import preset
+    from gaudp.policy.trainer import TrainConfig
+
+    return int(preset(TrainConfig, plan.preset).steps)
 
 
 def reliance_file(results: Path, task: str, method: str) -> Path:
@@ -188,6 +202,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         jobs[job.id] = job
 
     c, r, t, x = plan.collect, plan.recon, plan.train, plan.export
+    steps_trained = train_steps(plan) if plan.methods else 0
     needs_recon = any(variant_named(m).uses_gaussians for m in plan.methods)
     for task in plan.tasks:
         store = w / "data" / task
@@ -312,7 +327,19 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 if v.uses_gaussians:
                     argv += ["--recon", recon_ckpt]
                     deps += recon_deps
-                add(Job(f"train/{task}/{method}", "train", task, method, argv, deps, str(tdir), recipe))
+                add(
+                    Job(
+                        f"train/{task}/{method}",
+                        "train",
+                        task,
+                        method,
+                        argv,
+                        deps,
+                        str(tdir),
+                        recipe,
+                        steps_trained,
+                    )
+                )
                 train_deps = [f"train/{task}/{method}"]
             if method in plan.reliance.methods:
                 add(_reliance_job(plan, task, method, tdir, heldout, w, train_deps, recipe))
@@ -353,7 +380,19 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                 protocol |= {"inference_steps": steps} if steps else {}
                 protocol |= {"robustness": list(e.robustness)} if e.robustness else {}
                 protocol |= recipe
-                add(Job(jid, "eval", task, method, argv, deps, out=str(edir), protocol=protocol))
+                add(
+                    Job(
+                        jid,
+                        "eval",
+                        task,
+                        method,
+                        argv,
+                        deps,
+                        out=str(edir),
+                        protocol=protocol,
+                        steps=0 if fixed else steps_trained,
+                    )
+                )
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]
         recon_export = Path(r.checkpoints.get(task) or Path(x.out) / f"recon_{task}_{plan.preset}")
         if task not in r.checkpoints and any(variant_named(m).uses_gaussians for m in exported):

@@ -169,20 +169,33 @@ class Runner:
 
     @staticmethod
     def _stale(job: Job) -> str | None:
-        """Why a finished training or evaluation is redone, when its output has another parameter count than
-        the plan's recipe (the recipe changed since it ran); the trainer and eval refuse until the old run is
-        moved aside, so the reason names it. None when it stands."""
-        want = job.protocol.get("parameters")
-        if want is None or job.stage not in ("train", "eval"):
+        """Why a finished training or evaluation is redone: its output is of another recipe than the plan's
+        (the recipe changed since it ran). Another parameter count: the trainer and eval refuse until the old
+        run is moved aside, so the reason names it. Fewer training steps than the plan's: the training
+        resumes to them; more, or an evaluation of a policy trained for another number: moved aside. None
+        when it stands."""
+        if job.stage not in ("train", "eval"):
             return None
         path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
         if not path.exists():
             return None
-        got = read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
-        if got is None or got == want:
+        rec = read_json(path)
+        want = job.protocol.get("parameters")
+        got = rec.get("trainable_parameters" if job.stage == "train" else "parameters")
+        if want is not None and got is not None and got != want:
+            return (
+                f"{path} is of a policy with {got:,} parameters, the plan's recipe has {want:,}; "
+                f"move {job.out} aside to redo it"
+            )
+        trained = rec.get("step" if job.stage == "train" else "train_step")
+        if not job.steps or trained is None or int(trained) == job.steps:
             return None
+        if job.stage == "train" and int(trained) < job.steps:
+            return (
+                f"{path}: trained {int(trained):,} steps, the plan's recipe {job.steps:,}; it resumes to them"
+            )
         return (
-            f"{path} is of a policy with {got:,} parameters, the plan's recipe has {want:,}; "
+            f"{path} is of a policy trained {int(trained):,} steps, the plan's recipe {job.steps:,}; "
             f"move {job.out} aside to redo it"
         )
 
@@ -198,9 +211,9 @@ class Runner:
 
     def _published(self, job: Job) -> bool:
         """An eval whose result files are committed under results/ with the same protocol (episodes, seeds,
-        denoising steps, step limit or cap; an uncapped eval stands for a capped one) is done, whatever the
-        work directory holds; an export is done when its
-        checkpoint is in place."""
+        denoising steps, step limit or cap, and for a trained cell the policy's parameter count and training
+        steps; an uncapped eval stands for a capped one) is done, whatever the work directory holds; an export
+        is done when its checkpoint is in place."""
         if job.stage == "export":
             return export_in_place(job.out)
         if job.stage == "reliance":
@@ -219,6 +232,8 @@ class Runner:
         if not res.exists() or not has_episode_log(res.parent):
             return False
         r = read_json(res)
+        if job.steps and r.get("train_step") is not None and int(r["train_step"]) != job.steps:
+            return False  # a policy trained for another number of steps than the plan's recipe
         want = dict(job.protocol)
         if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
             del want["step_cap"]  # ran to the task's own limit: the capped outcomes and more

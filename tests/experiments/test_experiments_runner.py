@@ -228,6 +228,47 @@ def test_a_run_or_result_of_another_architecture_is_not_the_cells(tmp_path, caps
     assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
 
 
+def test_a_training_of_another_step_count_is_not_the_cells(tmp_path, capsys):
+    """A plan whose training steps changed since its cell ran: a finished training of fewer steps runs again
+    (it resumes to the plan's), one of more is moved aside, and an evaluation or a committed result of a
+    policy trained for another number of steps is not the cell's."""
+    plan, workdir = load_plan(_write_plan(tmp_path, TINY_PLAN + "[train]\nsteps = 6\n")), tmp_path / "w"
+    jobs = build_jobs(plan, workdir)
+    train, ev = jobs["train/LiftBarrier-rf/dp"], jobs["eval/LiftBarrier-rf/dp"]
+    assert train.steps == ev.steps == 6
+    # without [train] steps the preset's: tiny trains 8
+    assert build_jobs(load_plan(_write_plan(tmp_path)), workdir)["train/LiftBarrier-rf/dp"].steps == 8
+    count = train.protocol["parameters"]
+    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
+    res.mkdir(parents=True)
+    (res / "episodes.jsonl").write_text("")
+    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000, "max_steps": 12, "parameters": count}
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
+        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
+    Path(train.out).mkdir(parents=True)
+    Path(ev.out).mkdir(parents=True)
+    for trained, said in ((4, "it resumes to them"), (8, f"move {train.out} aside"), (6, None)):
+        (Path(train.out) / "summary.json").write_text(
+            json.dumps({"trainable_parameters": count, "step": trained})
+        )
+        for folder in (res, Path(ev.out)):
+            (folder / "results.json").write_text(json.dumps(base | {"train_step": trained}))
+        states = Runner(plan, workdir, tmp_path / "results").states
+        err = capsys.readouterr().err
+        assert (states[train.id].status == "done") is (said is None), trained
+        assert (states[ev.id].status == "done") is (said is None), trained
+        if said is not None:
+            assert f"trained {trained:,} steps, the plan's recipe 6" in err and said in err
+            assert f"move {ev.out} aside" in err
+    # the markers gone, the committed result stands only for the plan's step count
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).unlink()
+    assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+    (res / "results.json").write_text(json.dumps(base | {"train_step": 8}))
+    assert not Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+
+
 def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
     """Exports are written into the checkout, markers into the work directory: a marker whose export folder
     is missing here (a fresh clone beside an old work directory) does not count, one with the folder does."""
