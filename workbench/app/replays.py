@@ -226,9 +226,11 @@ class ResultsSource:
         evaluated, the table's own episode. Its meta["rollout_note"] says which protocol ran and, for such a
         seed, whether the outcome matches the cell's log."""
         from gaudp.evaluate.replay import Protocol
+        from gaudp.evaluate.resolve import checkpoint_identity
 
+        ident = checkpoint_identity(ckpt)  # a run folder replays, and is cached as, its latest checkpoint
         protocol = Protocol.of_result(cell.result)
-        rep = self.replay(ckpt, seed, protocol)
+        rep = self.replay(ident[0] if ident is not None else ckpt, seed, protocol)
         record = rep.record
         note = f"Under the protocol of `{cell.name}` ({protocol.describe()})"
         logged = cell.episode(seed)
