@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -297,9 +298,27 @@ class Runner:
             return progress.left_s
         return max(0.0, self.estimates.todo_s(st.job) - (time.time() - st.started))
 
+    def pace(self) -> float:
+        """This machine's pace against the ledgers' (above 1: slower): the median, over the running trainings
+        that have logged steps, of their length at the pace of their last steps over their estimate; 1 where
+        none has. The committed ledgers come from other machines, and machines of one kind can differ by
+        about 2x, so the queued jobs' estimates are scaled by it."""
+        ratios = []
+        for st in self.states.values():
+            if st.status != "running" or st.job.stage != "train":
+                continue
+            progress = job_progress(st.job, since=st.started)
+            estimate = self.estimates.fresh_s(st.job)
+            if progress is None or progress.total <= progress.done or estimate <= 0:
+                continue
+            per_step = progress.left_s / (progress.total - progress.done)
+            ratios.append(per_step * progress.total / estimate)
+        return statistics.median(ratios) if ratios else 1.0
+
     def eta_s(self) -> float:
-        """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
-        left = sum(
+        """Remaining wall seconds if the slots stay full: queued and running work over the slot count, the
+        queued at this machine's pace."""
+        left = self.pace() * sum(
             self.estimates.todo_s(s.job) for s in self.states.values() if s.status in ("queued", "elsewhere")
         )
         left += sum(self.left_s(s) for s in self.states.values() if s.status == "running")

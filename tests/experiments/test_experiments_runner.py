@@ -716,6 +716,35 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     assert train_progress(out, since=written - 1.0).done == 2
 
 
+def test_queued_estimates_run_at_the_pace_of_this_machines_running_trainings(tmp_path):
+    """The committed ledgers come from other machines: a running training whose steps take twice what its
+    alike ledger line took doubles the queued jobs' share of the ETA."""
+    plan = load_plan(_write_plan(tmp_path))
+    ledger = tmp_path / "results" / plan.name / "ledger.jsonl"
+    ledger.parent.mkdir(parents=True)
+    measured = {"stage": "train", "task": "LiftBarrier-rf", "steps": 8, "core_measure": "cpu", "cpu_s": 0.0}
+    lines = [
+        measured | {"id": f"train/LiftBarrier-rf/{m}", "method": m, "core_s": c}
+        for m, c in (("dp", 80.0), ("gaudp", 160.0))
+    ]
+    ledger.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results")
+    assert runner.pace() == 1.0  # nothing running: the ledgers' pace
+    st = runner.states["train/LiftBarrier-rf/dp"]
+    st.status, st.started = "running", time.time() - 5.0
+    out = Path(st.job.out)
+    out.mkdir(parents=True)
+    (out / "config.json").write_text(json.dumps({"train": {"steps": 8}}))
+    (out / "metrics.jsonl").write_text(
+        "".join(json.dumps({"step": i, "step_time_s": 20.0}) + "\n" for i in (1, 2))
+    )
+    assert runner.pace() == pytest.approx(2.0)  # 8 steps at 20 s, against the 80 s its ledger line took
+    queued = [s.job for s in runner.states.values() if s.status == "queued"]
+    assert any(j.id == "train/LiftBarrier-rf/gaudp" for j in queued)
+    expected = 2.0 * sum(runner.estimates.todo_s(j) for j in queued) + 6 * 20.0  # and its own 6 steps left
+    assert runner.eta_s() == pytest.approx(expected / runner.slots)
+
+
 def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_path):
     """An evaluation's progress is read from its episodes.jsonl: the committed TwoRobotsStackCube-rf DP cell
     (15 of 100), whole and as a run cut after 40 episodes with a torn line, its workers sharing the rest."""

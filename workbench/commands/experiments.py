@@ -42,7 +42,7 @@ def _table(runner):
         f"{runner.plan.name}: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
         + (f", {counts['elsewhere']} running in another runner" if counts["elsewhere"] else "")
         + (f", {counts['failed']} failed, {counts['blocked']} blocked" if counts["failed"] else "")
-        + f"  ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s)"
+        + f"  ETA {_fmt_s(runner.eta_s())} on {runner.slots} slot(s){_pace_note(runner)}"
     )
     t = Table(title=title, expand=False)
     for col in ("job", "status", "wall", "note"):
@@ -74,6 +74,12 @@ def _table(runner):
             note = "another runner on this work directory holds it; waiting for it"
         t.add_row(s.job.id, s.status, _fmt_s(wall) if wall else "", note)
     return t
+
+
+def _pace_note(runner) -> str:
+    """Where this machine runs its trainings off the ledgers' pace by more than a tenth, by how much."""
+    pace = runner.pace()
+    return f" (trainings here at {pace:.2f}x the ledgers' time)" if abs(pace - 1.0) > 0.1 else ""
 
 
 def reproduce_cmd(
@@ -153,7 +159,7 @@ def reproduce_cmd(
                 time.strftime("%H:%M:%S ")
                 + f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
                 + (f", {c['elsewhere']} in another runner" if c["elsewhere"] else "")
-                + f"; ETA {_fmt_s(r.eta_s())}"
+                + f"; ETA {_fmt_s(r.eta_s())}{_pace_note(r)}"
                 + "".join(f"; {jid}: {note}" for jid, note in _running_notes(r))
             )
 
