@@ -115,24 +115,32 @@ def policy_rollout_fn(ckpt: Path, task: str, device: str, browse=None):
     Where an evaluated cell under `browse` ran this checkpoint (ResultsSource.table_cell_of), rollouts run
     under that cell's protocol (its denoising steps, step limit, profile, device), so seed s is the table's
     episode s, and they are cached as its replays are; elsewhere, at the policy's own denoising steps and
-    the task's step limit on `device`. Says which on the console."""
-    cell = browse.table_cell_of(ckpt, task) if browse is not None else None
-    if cell is not None:
-        from gaudp.evaluate.replay import Protocol
+    the task's step limit on `device`. The cell is looked up at the first rollout (reading the results
+    imports the simulator's task table, which the first frame does not wait for), and the console says which."""
+    found: list = []  # [cell or None], once looked up
 
-        typer.echo(
-            f"workbench: rollouts under the protocol of {cell.name} "
-            f"({Protocol.of_result(cell.result).describe()}): its seeds replay the table's episodes"
-        )
-        return lambda seed: browse.rollout(ckpt, int(seed), cell)
-    from gaudp.evaluate.episode import rollout_record
+    def cell():
+        if not found:
+            found.append(browse.table_cell_of(ckpt, task) if browse is not None else None)
+            if found[0] is not None:
+                from gaudp.evaluate.replay import Protocol
 
-    typer.echo(
-        "workbench: no evaluated cell ran this checkpoint; rollouts at the policy's own denoising steps and "
-        "the task's step limit"
-    )
+                typer.echo(
+                    f"workbench: rollouts under the protocol of {found[0].name} "
+                    f"({Protocol.of_result(found[0].result).describe()}): its seeds replay the table's episodes"
+                )
+            else:
+                typer.echo(
+                    "workbench: no evaluated cell ran this checkpoint; rollouts at the policy's own denoising "
+                    "steps and the task's step limit"
+                )
+        return found[0]
 
     def rollout(seed: int):
+        if (c := cell()) is not None:
+            return browse.rollout(ckpt, int(seed), c)
+        from gaudp.evaluate.episode import rollout_record
+
         record = rollout_record(ckpt=str(ckpt), task=task, seed=int(seed), device=device)
         record.meta["rollout_note"] = (
             "At the policy's own denoising steps and the task's step limit (no evaluated cell ran it)."
