@@ -52,7 +52,7 @@ def renamed_fields(**old_to_new: str):
 
         @functools.wraps(init)
         def __init__(self, *args: Any, **kwargs: Any) -> None:
-            init(self, *args, **_renamed_keys(cls, kwargs))
+            init(self, *args, **current_names(cls, kwargs))
 
         cls.__init__ = __init__
         _RENAMED[cls] = dict(old_to_new)
@@ -64,7 +64,7 @@ def renamed_fields(**old_to_new: str):
 _RENAMED: dict[type, dict[str, str]] = {}
 
 
-def _renamed_keys(cls: type, data: dict[str, Any]) -> dict[str, Any]:
+def current_names(cls: type, data: dict[str, Any]) -> dict[str, Any]:
     """`data` with `cls`'s old field names replaced by the new ones (the old value wins a clash)."""
     renames = _RENAMED.get(cls, {})
     if not renames.keys() & data.keys():
@@ -88,7 +88,7 @@ def from_dict(cls: type[C], data: dict[str, Any]) -> C:
     """Rebuild a (nested) dataclass from `to_dict` output; unknown keys are an error."""
     if not isinstance(data, dict):
         raise BadInputError(f"{cls.__name__}: expected a JSON object, got {type(data).__name__}")
-    data = _renamed_keys(cls, data)
+    data = current_names(cls, data)
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = set(data) - names

@@ -23,7 +23,7 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset, default_collate
 
-from gaudp.config import from_dict, register_presets, renamed_fields, to_dict
+from gaudp.config import current_names, from_dict, register_presets, renamed_fields, to_dict
 from gaudp.errors import BadInputError, CorruptArtifactError, MismatchError
 from gaudp.io import atomic_write_json
 from gaudp.policy.cache import CACHE_FILE, DerivedInputCache, needs_cache, remove_cache_files
@@ -367,6 +367,13 @@ def _write_run_config(run_dir: Path, run_config: dict, resume: bool) -> None:
                 raise MismatchError(
                     f"{run_dir}: resuming a run whose {key} differs from this one; use a new --out"
                 )
+        was_train, now_train = (_recipe_fields(c.get("train")) for c in (old, run_config))
+        for key in was_train:
+            if not _same_saved(was_train[key], now_train.get(key)):
+                raise MismatchError(
+                    f"{run_dir}: resuming a run whose train.{key} is {was_train[key]!r}, this one "
+                    f"{now_train.get(key)!r}; use a new --out"
+                )
         was, now = ((c.get("recon") or {}).get("weights_sha256") for c in (old, run_config))
         if was and was != now:  # the path may be the same file, overwritten by another finetune
             raise MismatchError(
@@ -374,6 +381,25 @@ def _write_run_config(run_dir: Path, run_config: dict, resume: bool) -> None:
                 "use a new --out"
             )
     atomic_write_json(path, run_config)
+
+
+# TrainConfig fields a resumed run may change: how long it runs and how it saves and loads its data. Every
+# other field shapes what each step computes (batch, lr, optimiser, warm-up, EMA, clipping, normaliser), so a
+# run resumed under another value would be neither recipe.
+_RESUME_MAY_CHANGE = (
+    "steps",
+    "epochs",
+    "ckpt_every",
+    "keep_checkpoints",
+    "num_workers",
+    "cache_derived_inputs",
+)
+
+
+def _recipe_fields(train_cfg: dict | None) -> dict:
+    """A saved or current `train` entry, in today's field names, without the fields a resume may change."""
+    named = current_names(TrainConfig, train_cfg or {})
+    return {k: v for k, v in named.items() if k not in _RESUME_MAY_CHANGE}
 
 
 def _same_saved(saved, current) -> bool:

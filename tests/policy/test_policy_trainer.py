@@ -328,3 +328,32 @@ def test_a_gaudp_run_refuses_to_resume_on_other_reconstructor_weights(tmp_path):
     other = {**run_config, "recon": {"weights_sha256": weights_digest(policy.reconstructor)}}
     with pytest.raises(MismatchError, match="other reconstructor weights"):
         _write_run_config(tmp_path, other, resume=True)
+
+
+def test_a_resume_refuses_another_optimisation_recipe_and_takes_a_longer_one(tmp_path):
+    """Resuming under another batch size or learning rate would train neither recipe: refused, naming the
+    field. Running longer or saving more often is what a resume is for. A run saved with the old spellings
+    of the step fields resumes under the new ones."""
+    from gaudp.policy.trainer import _RESUME_MAY_CHANGE, _write_run_config
+
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    assert set(_RESUME_MAY_CHANGE) <= names  # a renamed field would otherwise be compared again
+    cfg, policy, tcfg = _setup("dp")
+    data, run = ListDataset(cfg), tmp_path / "run"
+
+    def resume(**change):
+        return train(
+            policy, data, dataclasses.replace(tcfg, **change), run, seed=0, device="cpu", progress=False
+        )
+
+    resume(max_steps=4)
+    assert resume(max_steps=8, ckpt_every=2).step == 8
+    with pytest.raises(MismatchError, match=r"train\.lr"):
+        resume(max_steps=12, lr=tcfg.lr * 10)
+    with pytest.raises(MismatchError, match=r"train\.batch_size"):
+        resume(max_steps=12, batch_size=2)
+    saved = json.loads((run / "config.json").read_text())
+    old = {k: v for k, v in saved["train"].items() if k not in ("steps", "ckpt_every")}
+    old |= {"max_steps": 8, "checkpoint_every": 2}
+    (run / "config.json").write_text(json.dumps({**saved, "train": old}))
+    _write_run_config(run, saved, resume=True)  # the old spellings are the same run
