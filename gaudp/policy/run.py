@@ -81,8 +81,8 @@ def train_from_store(
     overrides: dotted config paths and their values (`gaudp.config.parse_overrides`), for probes the flags do
     not cover: 'fusion_hidden' or 'unet.down_dims' set the policy config, 'train.weight_decay' the training
     config. Both are recorded in the run's config.json; a resume whose policy differs is refused (so an
-    export carries the architecture it was trained with), while training settings may change on a resume,
-    as with --lr.
+    export carries the architecture it was trained with), and so is one whose optimisation differs (batch,
+    lr, warm-up, ...: the run would follow neither recipe); its length and save cadence may change.
     """
     from gaudp.data import EpisodeStore, WindowDataset
 
