@@ -50,6 +50,7 @@ def build_summary(
         "num_arms": meta.get("num_arms"),
         "image_size": meta.get("image_size"),
         "train_step": meta.get("step"),
+        "train_recipe": meta.get("train_recipe"),  # None: a checkpoint saved before it was recorded
         **s,
         "notes": notes,
         "eval_wall_s_this_run": wall_s,

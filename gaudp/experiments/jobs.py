@@ -54,7 +54,9 @@ class Job:
     for a committed result to stand for it (episodes, seeds, denoising steps, step cap, and for a trained
     cell the policy's parameter count); for a training, the parameter count its run must have. steps: the
     optimisation steps a training runs to, and an evaluation's trained policy was trained for (0: a fixed
-    checkpoint, or another stage). threads: the torch threads its process runs (see spread_over_cores)."""
+    checkpoint, or another stage). train_recipe: the optimisation recipe (gaudp.policy.trainer.recipe_fields)
+    a training runs and an evaluation's trained policy ran (empty: a fixed checkpoint, or another stage).
+    threads: the torch threads its process runs (see spread_over_cores)."""
 
     id: str
     stage: str
@@ -65,6 +67,7 @@ class Job:
     out: str = ""
     protocol: dict = field(default_factory=dict)
     steps: int = 0
+    train_recipe: dict = field(default_factory=dict)
     threads: int = 1
 
     def __post_init__(self) -> None:
@@ -125,16 +128,18 @@ def _parameters(method: str, preset: str, task: str, overrides: dict | None = No
     return config_parameters(cfg)
 
 
-def train_steps(plan: Plan) -> int:
-    """The optimisation steps the plan's trainings run to: its [train] set `train.steps`, else its steps, else
-    the preset's (what `train` resolves from the same arguments)."""
-    given = plan.train.overrides.get("train.steps") or plan.train.steps
-    if given:
-        return int(given)
-    from gaudp.config import preset
-    from gaudp.policy.trainer import TrainConfig
+def train_recipe(plan: Plan):
+    """The TrainConfig the plan's trainings run (what `train` resolves from the arguments the plan gives it:
+    the preset's, then [train] steps and batch_size, then its `train.*` keys)."""
+    from gaudp.policy.run import resolved_train_config, split_overrides
 
-    return int(preset(TrainConfig, plan.preset).steps)
+    t = plan.train
+    return resolved_train_config(
+        plan.preset,
+        steps=t.steps or None,
+        batch_size=t.batch_size or None,
+        train_set=split_overrides(t.overrides)[1],
+    )
 
 
 def reliance_file(results: Path, task: str, method: str) -> Path:
@@ -202,7 +207,13 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
         jobs[job.id] = job
 
     c, r, t, x = plan.collect, plan.recon, plan.train, plan.export
-    steps_trained = train_steps(plan) if plan.methods else 0
+    steps_trained, recipe_trained = 0, {}
+    if plan.methods:
+        from gaudp.config import to_dict
+        from gaudp.policy.trainer import recipe_fields
+
+        resolved = train_recipe(plan)
+        steps_trained, recipe_trained = int(resolved.steps), recipe_fields(to_dict(resolved))
     needs_recon = any(variant_named(m).uses_gaussians for m in plan.methods)
     for task in plan.tasks:
         store = w / "data" / task
@@ -338,6 +349,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                         str(tdir),
                         recipe,
                         steps_trained,
+                        recipe_trained,
                     )
                 )
                 train_deps = [f"train/{task}/{method}"]
@@ -391,6 +403,7 @@ def build_jobs(plan: Plan, workdir: str | Path) -> dict[str, Job]:
                         out=str(edir),
                         protocol=protocol,
                         steps=0 if fixed else steps_trained,
+                        train_recipe={} if fixed else recipe_trained,
                     )
                 )
         exported = [m for m in x.methods if f"{task}/{m}" not in plan.checkpoints]

@@ -48,6 +48,22 @@ from gaudp.experiments.publish import (
 from gaudp.io import atomic_write_json
 
 
+def _recipe_difference(job: Job, path: Path) -> str | None:
+    """How the optimisation recipe behind a training's summary.json (its run's config.json) or an evaluation's
+    results.json differs from the plan's ("train.lr is 0.0001, the plan's 0.001"); None when it agrees or was
+    not recorded (a result saved before recipes were, trained by a plan that had one recipe)."""
+    if not job.train_recipe:
+        return None
+    from gaudp.policy.trainer import recipe_difference
+
+    if job.stage == "train":
+        config = path.parent / "config.json"
+        recorded = read_json(config).get("train") if config.exists() else None
+    else:
+        recorded = read_json(path).get("train_recipe")
+    return recipe_difference(recorded, job.train_recipe, "the plan's") if recorded else None
+
+
 def _add_with_deps(roots: list[str], states: dict[str, JobState], needed: set[str]) -> None:
     """Add the unfinished `roots` and every unfinished job they wait for to `needed`."""
     stack = list(roots)
@@ -180,6 +196,9 @@ class Runner:
         path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
         if not path.exists():
             return None
+        other_recipe = _recipe_difference(job, path)
+        if other_recipe:
+            return f"{path} is of a policy whose {other_recipe}; move {job.out} aside to redo it"
         rec = read_json(path)
         want = job.protocol.get("parameters")
         got = rec.get("trainable_parameters" if job.stage == "train" else "parameters")
@@ -235,6 +254,8 @@ class Runner:
         r = read_json(res)
         if job.steps and r.get("train_step") is not None and int(r["train_step"]) != job.steps:
             return False  # a policy trained for another number of steps than the plan's recipe
+        if _recipe_difference(job, res):
+            return False  # trained with another batch size, learning rate, ...
         want = dict(job.protocol)
         if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
             del want["step_cap"]  # ran to the task's own limit: the capped outcomes and more

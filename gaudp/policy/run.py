@@ -51,6 +51,30 @@ def overridden_policy_config(
     return with_overrides(cfg, policy_set, frozen=("kind", "ablation", "num_arms", "arm_dim"))
 
 
+def resolved_train_config(
+    preset_name: str,
+    *,
+    steps: int | None = None,
+    batch_size: int | None = None,
+    lr: float | None = None,
+    warmup_steps: int | None = None,
+    train_set: dict[str, Any] | None = None,
+) -> TrainConfig:
+    """The TrainConfig a training runs: the preset's, then the flags given, then the `--set train.*` keys
+    (`train_set`, prefix removed); a field given both ways is refused. The experiment runner resolves a plan's
+    recipe with it too, so a plan and its trainings cannot disagree on what the recipe is."""
+    train_set = train_set or {}
+    given = (("steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
+    flags = {k: v for k, v in given if v is not None}
+    both = sorted(flags.keys() & train_set.keys())
+    if both:
+        raise BadInputError(
+            f"train.{both[0]} is given by its own flag and by --set; give it once", field="set"
+        )
+    tcfg = dataclasses.replace(preset(TrainConfig, preset_name), **flags)
+    return with_overrides(tcfg, train_set, prefix="train.")
+
+
 def default_run_dir(task: str, kind: str, ablation: str, preset_name: str) -> Path:
     # kind_ablation, not the variant's path component (kind-ablation): existing default runs resume
     suffix = "" if ablation == "none" else f"_{ablation}"
@@ -118,15 +142,9 @@ def train_from_store(
         }
     torch.manual_seed(seed)  # --seed fixes the initial weights too, not only batches and noise
     policy = build_policy(cfg, reconstructor)
-    tcfg = preset(TrainConfig, preset_name)
-    given = (("steps", steps), ("batch_size", batch_size), ("lr", lr), ("warmup_steps", warmup_steps))
-    flags = {k: v for k, v in given if v is not None}
-    both = sorted(flags.keys() & train_set.keys())
-    if both:
-        raise BadInputError(
-            f"train.{both[0]} is given by its own flag and by --set; give it once", field="set"
-        )
-    tcfg = with_overrides(dataclasses.replace(tcfg, **flags), train_set, prefix="train.")
+    tcfg = resolved_train_config(
+        preset_name, steps=steps, batch_size=batch_size, lr=lr, warmup_steps=warmup_steps, train_set=train_set
+    )
     run_dir = Path(out) if out is not None else default_run_dir(task, kind, ablation, preset_name)
     return train(
         policy,

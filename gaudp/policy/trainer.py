@@ -339,9 +339,10 @@ def _checkpoint(
     steps = StepCheckpoints(run_dir, POLICY_STEPS)
     path = steps.path(step)
     if rank == 0:
-        meta = make_meta(
-            policy, task=task, step=step, recon=recon, extra={"world_size": world, **(data_meta or {})}
-        )
+        # the optimisation recipe travels with the weights (into exports and evaluations' results.json), so a
+        # result can be told from one of another recipe without the run directory
+        extra = {"world_size": world, "train_recipe": recipe_fields(to_dict(cfg)), **(data_meta or {})}
+        meta = make_meta(policy, task=task, step=step, recon=recon, extra=extra)
         state = {
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
@@ -367,13 +368,9 @@ def _write_run_config(run_dir: Path, run_config: dict, resume: bool) -> None:
                 raise MismatchError(
                     f"{run_dir}: resuming a run whose {key} differs from this one; use a new --out"
                 )
-        was_train, now_train = (_recipe_fields(c.get("train")) for c in (old, run_config))
-        for key in was_train:
-            if not _same_saved(was_train[key], now_train.get(key)):
-                raise MismatchError(
-                    f"{run_dir}: resuming a run whose train.{key} is {was_train[key]!r}, this one "
-                    f"{now_train.get(key)!r}; use a new --out"
-                )
+        differs = recipe_difference(old.get("train"), run_config.get("train"))
+        if differs:
+            raise MismatchError(f"{run_dir}: resuming a run whose {differs}; use a new --out")
         was, now = ((c.get("recon") or {}).get("weights_sha256") for c in (old, run_config))
         if was and was != now:  # the path may be the same file, overwritten by another finetune
             raise MismatchError(
@@ -396,10 +393,22 @@ _RESUME_MAY_CHANGE = (
 )
 
 
-def _recipe_fields(train_cfg: dict | None) -> dict:
-    """A saved or current `train` entry, in today's field names, without the fields a resume may change."""
+def recipe_fields(train_cfg: dict | None) -> dict:
+    """A saved or current `train` entry (TrainConfig as a dict), in today's field names, without the fields a
+    resume may change: the optimisation recipe a run's steps follow."""
     named = current_names(TrainConfig, train_cfg or {})
     return {k: v for k, v in named.items() if k not in _RESUME_MAY_CHANGE}
+
+
+def recipe_difference(saved: dict | None, current: dict | None, current_is: str = "this one's") -> str | None:
+    """The first recipe field where a saved `train` entry (or recipe) and a current one differ, as
+    "train.lr is 0.0001, this one's 0.001"; None when they agree. Only the saved entry's fields count: one
+    it lacks was added to TrainConfig after it was saved, and that run was built without it."""
+    was, now = recipe_fields(saved), recipe_fields(current)
+    for key in sorted(was):
+        if not _same_saved(was[key], now.get(key)):
+            return f"train.{key} is {was[key]!r}, {current_is} {now.get(key)!r}"
+    return None
 
 
 def _same_saved(saved, current) -> bool:

@@ -194,6 +194,22 @@ def test_a_step_capped_protocol_accepts_its_own_results_and_uncapped_ones(tmp_pa
         assert ("at or after the 12-step cap" in capsys.readouterr().err) is warned
 
 
+def _marked_dp_cell(tmp_path: Path, plan, workdir: Path, train, ev) -> tuple[Path, dict]:
+    """The tiny plan's DP cell marked done (training and evaluation) with empty output folders, and its
+    committed results folder: what a rerun after an edited plan finds. Returns that folder and the
+    results.json fields of the plan's protocol."""
+    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
+    res.mkdir(parents=True)
+    (res / "episodes.jsonl").write_text("")
+    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000, "max_steps": 12}
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
+        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
+    Path(train.out).mkdir(parents=True)
+    Path(ev.out).mkdir(parents=True)
+    return res, base | {"parameters": train.protocol["parameters"]}
+
+
 def test_a_run_or_result_of_another_architecture_is_not_the_cells(tmp_path, capsys):
     """A trained cell's jobs carry the recipe's parameter count: a committed result, a finished evaluation
     or a finished training with another count (trained before the recipe changed) is not done, and the
@@ -204,15 +220,7 @@ def test_a_run_or_result_of_another_architecture_is_not_the_cells(tmp_path, caps
     n = train.protocol["parameters"]
     assert n == ev.protocol["parameters"] and n > 1000
     assert jobs["train/LiftBarrier-rf/gaudp"].protocol["parameters"] > n  # GauDP's prefuse conv
-    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
-    res.mkdir(parents=True)
-    (res / "episodes.jsonl").write_text("")
-    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000, "max_steps": 12}
-    for jid in (train.id, ev.id):
-        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
-        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
-    Path(train.out).mkdir(parents=True)
-    Path(ev.out).mkdir(parents=True)
+    res, base = _marked_dp_cell(tmp_path, plan, workdir, train, ev)
     for count, done in ((n + 8, False), (n, True)):
         (res / "results.json").write_text(json.dumps(base | {"parameters": count}))
         (Path(ev.out) / "results.json").write_text(json.dumps(base | {"parameters": count}))
@@ -238,16 +246,8 @@ def test_a_training_of_another_step_count_is_not_the_cells(tmp_path, capsys):
     assert train.steps == ev.steps == 6
     # without [train] steps the preset's: tiny trains 8
     assert build_jobs(load_plan(_write_plan(tmp_path)), workdir)["train/LiftBarrier-rf/dp"].steps == 8
-    count = train.protocol["parameters"]
-    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
-    res.mkdir(parents=True)
-    (res / "episodes.jsonl").write_text("")
-    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000, "max_steps": 12, "parameters": count}
-    for jid in (train.id, ev.id):
-        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
-        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
-    Path(train.out).mkdir(parents=True)
-    Path(ev.out).mkdir(parents=True)
+    res, base = _marked_dp_cell(tmp_path, plan, workdir, train, ev)
+    count = base["parameters"]
     for trained, said in ((4, "it resumes to them"), (8, f"move {train.out} aside"), (6, None)):
         (Path(train.out) / "summary.json").write_text(
             json.dumps({"trainable_parameters": count, "step": trained})
@@ -267,6 +267,39 @@ def test_a_training_of_another_step_count_is_not_the_cells(tmp_path, capsys):
     assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
     (res / "results.json").write_text(json.dumps(base | {"train_step": 8}))
     assert not Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+
+
+def test_a_training_of_another_optimisation_recipe_is_not_the_cells(tmp_path, capsys):
+    """A plan whose batch size changed since its cell ran: the finished training (its config.json), the
+    evaluation of its policy and the committed result (their train_recipe) are not the cell's, and the
+    warning names the field and the folder to move aside. A result that records no recipe stands."""
+    plan, workdir = load_plan(_write_plan(tmp_path, TINY_PLAN + "[train]\nbatch_size = 2\n")), tmp_path / "w"
+    jobs = build_jobs(plan, workdir)
+    train, ev = jobs["train/LiftBarrier-rf/dp"], jobs["eval/LiftBarrier-rf/dp"]
+    assert train.train_recipe == ev.train_recipe and train.train_recipe["batch_size"] == 2
+    assert "steps" not in train.train_recipe  # the step count has its own rule
+    res, base = _marked_dp_cell(tmp_path, plan, workdir, train, ev)
+    count = base["parameters"]
+    (Path(train.out) / "summary.json").write_text(json.dumps({"trainable_parameters": count}))
+    for batch, done in ((4, False), (2, True)):
+        recipe = {**train.train_recipe, "batch_size": batch}
+        (Path(train.out) / "config.json").write_text(json.dumps({"train": {**recipe, "steps": 8}}))
+        for folder in (res, Path(ev.out)):
+            (folder / "results.json").write_text(json.dumps(base | {"train_recipe": recipe}))
+        states = Runner(plan, workdir, tmp_path / "results").states
+        err = capsys.readouterr().err
+        assert (states[train.id].status == "done") is done, batch
+        assert (states[ev.id].status == "done") is done, batch
+        assert ("train.batch_size is 4, the plan's 2" in err) is not done
+        assert (f"move {train.out} aside" in err and f"move {ev.out} aside" in err) is not done
+    # the markers gone, the committed result stands for its own recipe, or when it records none
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).unlink()
+    assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+    (res / "results.json").write_text(json.dumps(base | {"train_recipe": {**train.train_recipe, "lr": 0.5}}))
+    assert not Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+    (res / "results.json").write_text(json.dumps(base))
+    assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
 
 
 def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
@@ -435,6 +468,8 @@ def test_killed_runner_resumes_without_redoing_finished_cells(tmp_path):
         r = json.loads((results / "tiny-two-cells" / "LiftBarrier-rf" / method / "results.json").read_text())
         assert r["episodes"] == 2 and r["task"] == "LiftBarrier-rf"
         assert {"collect", "train", "eval"} <= set(r["compute"])
+        # the recipe the policy was trained with, as the tiny preset has it, rides with the result
+        assert r["train_recipe"]["batch_size"] == 4 and r["train_recipe"]["warmup_steps"] == 2
     ledger = [json.loads(x) for x in (results / "tiny-two-cells" / "ledger.jsonl").read_text().splitlines()]
     ids = [x["id"] for x in ledger]
     assert len(ids) == len(set(ids)) == len(runner.states)  # every job ran to completion exactly once
