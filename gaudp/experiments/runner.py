@@ -120,6 +120,7 @@ class Runner:
         self.workdir = Path(workdir)
         self.results = Path(results_root) / plan.name
         self.slots = jobs or max(1, usable_cores() // cores_per_job)
+        self.cores_per_job = cores_per_job
         self.commit = commit
         self.all_jobs = {
             jid: spread_over_cores(j, cores_per_job) for jid, j in build_jobs(plan, self.workdir).items()
@@ -409,6 +410,7 @@ class Runner:
                         os.close(lock)
                         report.skipped.append(st.job.id)
                     else:
+                        st.job = self._with_idle_cores(st, running)
                         st.lock, st.status, st.started = lock, "running", time.time()
                         st.handle = self.engine.start(st.job, log_path(self.workdir, st.job.id))
                         running.append(st)
@@ -430,6 +432,21 @@ class Runner:
             for st in self.states.values():
                 self._unlock(st)
         return report
+
+    def _with_idle_cores(self, st: JobState, running: list[JobState]) -> Job:
+        """The job to start: an evaluation that starts with nothing else left to start takes the slots that
+        would stay idle as more worker processes (disjoint seeds: the same episodes, sooner). A plan's last
+        cells are often its longest, their failed episodes running to the cap. A queued reliance measurement
+        does not count (it takes seconds)."""
+        job = st.job
+        if job.stage != "eval" or "--workers" not in job.argv:
+            return job
+        if any(
+            o is not st and o.status == "queued" and o.job.stage != "reliance" for o in self.states.values()
+        ):
+            return job
+        idle = self.slots - len(running) - 1
+        return spread_over_cores(job, job.cores + idle * self.cores_per_job) if idle > 0 else job
 
     def _republish_unpublished(self) -> None:
         """Evals done here (a marker) whose cell is missing under results/ (a commit that failed, a checkout

@@ -723,6 +723,43 @@ def test_cores_per_job_give_trainings_threads_and_evaluations_workers(tmp_path):
         Runner(plan, tmp_path / "w", tmp_path / "results", cores_per_job=0)
 
 
+class _StartRecorder:
+    """An engine that records what it was asked to start and reports each job failed at the next poll: the
+    runner's scheduling without running anything."""
+
+    name = "record"
+
+    def __init__(self):
+        self.started: list = []
+
+    def start(self, job, log):
+        self.started.append(job)
+        return job
+
+    def poll(self, handle):
+        return 1, 0.0
+
+    def stop(self, handle):
+        pass
+
+
+@pytest.mark.parametrize("slots,workers", [(2, [1, 1, 1, 1, 2]), (1, [1, 1, 1, 1, 1]), (3, [1, 1, 1, 1, 2])])
+def test_the_last_evaluation_to_start_takes_the_idle_slots_as_workers(tmp_path, slots, workers):
+    """cpu-lb-frames' five evaluations on a fresh results folder: each starts with the plan's one worker while
+    others wait; the last, with nothing left to start, takes every slot that would stay idle. On three slots
+    the fourth and fifth start together (the first three end at one poll), so the fifth takes the one slot
+    the fourth leaves."""
+    runner = Runner(
+        load_plan(ROOT / "plans" / "cpu-lb-frames.toml"), tmp_path / "w", tmp_path / "r", jobs=slots
+    )
+    runner.engine = _StartRecorder()
+    runner.run(poll_s=0.0)
+    assert [j.workers for j in runner.engine.started] == workers
+    assert len({j.id for j in runner.engine.started}) == 5
+    # more workers change how soon the episodes are there, not which: the protocol is the plan's
+    assert all(j.protocol == runner.all_jobs[j.id].protocol for j in runner.engine.started)
+
+
 def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     """The live view and the ETA read a training's progress from its own files: a real tiny run, then the same
     run as a killed one leaves it (its metrics cut after step 2 of 6)."""
