@@ -15,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from gaudp.evaluate.cost_tables import PAPER_EFFICIENCY, efficiency_table_markdown, fmt_params
+from gaudp.evaluate.episode_log import cell_episodes, has_episode_log
+from gaudp.evaluate.pairs import DEFAULT_REFERENCE, paired_reference, plan_of
 from gaudp.evaluate.recon_table import recon_table_markdown
 from gaudp.evaluate.result_files import (
     find_recon_compares,
@@ -241,8 +243,7 @@ def paired_lines(clean: list[dict]) -> list[str]:
     """Each cell the success tables show beside its reference cell (gaudp.evaluate.pairs: its task's GauDP
     cell) on the seeds both ran: how many seeds only one of the two solves, and the exact McNemar p-value of
     that split. Nothing without such a pair."""
-    from gaudp.evaluate.pairs import DEFAULT_REFERENCE, paired_reference
-    from gaudp.evaluate.stats import paired_outcomes
+    from gaudp.evaluate.stats import holm_adjusted, paired_outcomes
 
     ref_label = variant_named(DEFAULT_REFERENCE).label  # the table's column; its own row is paired elsewhere
     rows = []
@@ -257,11 +258,15 @@ def paired_lines(clean: list[dict]) -> list[str]:
             pair = None if ref is None else paired_outcomes(_outcomes(r), _outcomes(ref))
             if pair is not None:
                 rows.append(
-                    f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | "
-                    f"{pair.only_a} | {pair.only_b} | {pair.p_value:.2g} |"
+                    (
+                        f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | "
+                        f"{pair.only_a} | {pair.only_b} | {pair.p_value:.2g} |",
+                        pair.p_value,
+                    )
                 )
     if not rows:
         return []
+    adjusted = holm_adjusted([p for _, p in rows])
     return [
         f"### Paired with {ref_label} on the same seeds",
         "",
@@ -269,13 +274,14 @@ def paired_lines(clean: list[dict]) -> list[str]:
         "perturbations; then one with its episodes logged, its own plan's, one with the same episode limit, the "
         "most episodes) on the seeds both ran. The seeds both solve or both fail say nothing about the gap; the "
         "ones only one solves do, and the exact McNemar test asks how likely a split at least that uneven is if "
-        "the two policies were equally good (small p: a real difference; one test per row, with no correction "
-        "for the number of rows).",
+        "the two policies were equally good (small p: a real difference). With this many rows some p is small "
+        "by chance: the Holm column adjusts each p for every row of the table (Holm's step-down method), and "
+        "a Holm p under 0.05 holds with the whole table read at once.",
         "",
         f"| task | method | {ref_label} cell's plan | shared seeds | method solves | {ref_label} solves | "
-        f"only the method | only {ref_label} | p |",
-        "|---|---|---|---|---|---|---|---|---|",
-        *rows,
+        f"only the method | only {ref_label} | p | Holm p |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+        *(f"{line} {h:.2g} |" for (line, _), h in zip(rows, adjusted, strict=True)),
         "",
     ]
 
@@ -290,8 +296,6 @@ def _entry(result: dict) -> tuple[dict, Path | None]:
 
 def _plan(result: dict) -> str:
     """The cell's plan (gaudp.evaluate.pairs.plan_of: named, else its folder's), '-' for neither."""
-    from gaudp.evaluate.pairs import plan_of
-
     return plan_of(*_entry(result)) or "-"
 
 
@@ -393,7 +397,7 @@ def clean_on_seeds(clean: list[dict], perturbed: list[dict]) -> tuple[int, int] 
     best = best_result(clean, method_name(r0), r0["task"], robust=False)
     if best is None:
         return None
-    if not all(_has_episodes(r) for r in [best, *perturbed]):
+    if not all(has_episode_log(r.get("path")) for r in [best, *perturbed]):
         return int(best["successes"]), int(best["episodes"])
     seeds = {int(e["seed"]) for r in perturbed for e in _episodes(r)}
     eps = [e for e in _episodes(best) if int(e["seed"]) in seeds]
@@ -410,13 +414,7 @@ def _clean_count(clean: list[dict], perturbed: list[dict]) -> str:
     return _rate_cell(k / n, *wilson_interval(k, n), n)
 
 
-def _has_episodes(result: dict) -> bool:
-    return "path" in result and (Path(result["path"]) / "episodes.jsonl").exists()
-
-
 def _episodes(result: dict) -> list[dict]:
-    from gaudp.evaluate.episode_log import cell_episodes
-
     return cell_episodes(result["path"], result) if "path" in result else []
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import sys
 import time
 from collections.abc import Callable
@@ -124,17 +125,14 @@ class Runner:
             exported = st.job.stage not in ("export", "export-recon") or export_in_place(st.job.out)
             marked = m.exists() and exported  # an export lives in the checkout: another checkout must redo it
             # a marker of another recipe or protocol proves nothing; committed results of this one still do
-            outdated = marked and (
-                self._stale(st.job, warn=False) or self._other_protocol(st.job, m, warn=False)
-            )
+            outdated = (self._stale(st.job) or self._other_protocol(st.job, m)) if marked else None
             if marked and not outdated:
                 rec = read_json(m)
                 st.status, st.wall_s, st.cpu_s = "done", rec.get("wall_s", 0.0), rec.get("cpu_s", 0.0)
             elif self._published(st.job):
                 st.status, st.published = "done", True
             elif outdated:  # it runs again: say why (the job's own command resumes or refuses its output)
-                if not self._stale(st.job):
-                    self._other_protocol(st.job, m)
+                print(f"warning: {st.job.id}: {outdated}", file=sys.stderr)
             if m.exists() and st.status != "done":  # a marker that proves nothing here
                 st.stale_marker = m.stat().st_mtime_ns
         # only what an unfinished cell (eval, export, or a job --only names) waits for runs: on a fresh
@@ -170,47 +168,53 @@ class Runner:
             )
         ]
 
-    def _stale(self, job: Job, warn: bool = True) -> bool:
-        """A finished training or evaluation whose output has another parameter count than the plan's
-        recipe (the recipe changed since it ran): it is redone, which the trainer and eval refuse until the
-        old run is moved aside, so the warning names it."""
-        want = job.protocol.get("parameters")
-        if want is None or job.stage not in ("train", "eval"):
-            return False
+    @staticmethod
+    def _stale(job: Job) -> str | None:
+        """Why a finished training or evaluation is redone: its output is of another recipe than the plan's
+        (the recipe changed since it ran). Another parameter count: the trainer and eval refuse until the old
+        run is moved aside, so the reason names it. Fewer training steps than the plan's: the training
+        resumes to them; more, or an evaluation of a policy trained for another number: moved aside. None
+        when it stands."""
+        if job.stage not in ("train", "eval"):
+            return None
         path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
         if not path.exists():
-            return False
-        got = read_json(path).get("trainable_parameters" if job.stage == "train" else "parameters")
-        if got is None or got == want:
-            return False
-        if warn:
-            print(
-                f"warning: {job.id}: {path} is of a policy with {got:,} parameters, the plan's recipe has "
-                f"{want:,}; move {job.out} aside to redo it",
-                file=sys.stderr,
+            return None
+        rec = read_json(path)
+        want = job.protocol.get("parameters")
+        got = rec.get("trainable_parameters" if job.stage == "train" else "parameters")
+        if want is not None and got is not None and got != want:
+            return (
+                f"{path} is of a policy with {got:,} parameters, the plan's recipe has {want:,}; "
+                f"move {job.out} aside to redo it"
             )
-        return True
+        trained = rec.get("step" if job.stage == "train" else "train_step")
+        if not job.steps or trained is None or int(trained) == job.steps:
+            return None
+        if job.stage == "train" and int(trained) < job.steps:
+            return (
+                f"{path}: trained {int(trained):,} steps, the plan's recipe {job.steps:,}; it resumes to them"
+            )
+        return (
+            f"{path} is of a policy trained {int(trained):,} steps, the plan's recipe {job.steps:,}; "
+            f"move {job.out} aside to redo it"
+        )
 
     @staticmethod
-    def _other_protocol(job: Job, marker: Path, warn: bool = True) -> bool:
-        """A marker written under another protocol (the plan's episodes, seeds, steps or recipe changed since
-        the job ran): the job runs again, and its command resumes or refuses its old output. A marker that
-        records no protocol stands."""
+    def _other_protocol(job: Job, marker: Path) -> str | None:
+        """Why a marker proves nothing when it was written under another protocol (the plan's episodes,
+        seeds, steps or recipe changed since the job ran): the job runs again, and its command resumes or
+        refuses its old output. A marker that records no protocol stands (None)."""
         recorded = read_json(marker).get("protocol")
         if recorded is None or recorded == job.protocol:
-            return False
-        if warn:
-            print(
-                f"warning: {job.id}: done under {recorded}, the plan now asks {job.protocol}; it runs again",
-                file=sys.stderr,
-            )
-        return True
+            return None
+        return f"done under {recorded}, the plan now asks {job.protocol}; it runs again"
 
     def _published(self, job: Job) -> bool:
         """An eval whose result files are committed under results/ with the same protocol (episodes, seeds,
-        denoising steps, step limit or cap; an uncapped eval stands for a capped one) is done, whatever the
-        work directory holds; an export is done when its
-        checkpoint is in place."""
+        denoising steps, step limit or cap, and for a trained cell the policy's parameter count and training
+        steps; an uncapped eval stands for a capped one) is done, whatever the work directory holds; an export
+        is done when its checkpoint is in place."""
         if job.stage == "export":
             return export_in_place(job.out)
         if job.stage == "reliance":
@@ -224,9 +228,13 @@ class Runner:
         if job.stage != "eval":
             return False
         res = self.results / job.task / Path(job.out).name / "results.json"
-        if not res.exists() or not (res.parent / "episodes.jsonl").exists():
+        from gaudp.evaluate.episode_log import has_episode_log  # (the evaluate package imports the simulator)
+
+        if not res.exists() or not has_episode_log(res.parent):
             return False
         r = read_json(res)
+        if job.steps and r.get("train_step") is not None and int(r["train_step"]) != job.steps:
+            return False  # a policy trained for another number of steps than the plan's recipe
         want = dict(job.protocol)
         if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
             del want["step_cap"]  # ran to the task's own limit: the capped outcomes and more
@@ -238,7 +246,7 @@ class Runner:
         and a success came at or after it (the cell's rate is then the uncapped one, above the capped)."""
         from gaudp.data import EpisodeStore
         from gaudp.errors import GaudpError
-        from gaudp.evaluate.episode_log import read_episodes
+        from gaudp.evaluate.episode_log import EPISODES_FILE, read_episodes
         from gaudp.evaluate.step_cap import cap_for_store, outcomes_kept
 
         try:
@@ -246,7 +254,7 @@ class Runner:
             cap, _ = cap_for_store(job.protocol["step_cap"], store, job.task)
         except GaudpError:
             return  # no store on this machine: nothing to derive the cap from
-        if cap is not None and not outcomes_kept(read_episodes(cell / "episodes.jsonl")[0], cap):
+        if cap is not None and not outcomes_kept(read_episodes(cell / EPISODES_FILE)[0], cap):
             print(
                 f"warning: {job.id}: the committed result ran to the task's limit and has successes at or "
                 f"after the {cap}-step cap; it stands with its uncapped rate",
@@ -290,9 +298,27 @@ class Runner:
             return progress.left_s
         return max(0.0, self.estimates.todo_s(st.job) - (time.time() - st.started))
 
+    def pace(self) -> float:
+        """This machine's pace against the ledgers' (above 1: slower): the median, over the running trainings
+        that have logged steps, of their length at the pace of their last steps over their estimate; 1 where
+        none has. The committed ledgers come from other machines, and machines of one kind can differ by
+        about 2x, so the queued jobs' estimates are scaled by it."""
+        ratios = []
+        for st in self.states.values():
+            if st.status != "running" or st.job.stage != "train":
+                continue
+            progress = job_progress(st.job, since=st.started)
+            estimate = self.estimates.fresh_s(st.job)
+            if progress is None or progress.total <= progress.done or estimate <= 0:
+                continue
+            per_step = progress.left_s / (progress.total - progress.done)
+            ratios.append(per_step * progress.total / estimate)
+        return statistics.median(ratios) if ratios else 1.0
+
     def eta_s(self) -> float:
-        """Remaining wall seconds if the slots stay full: queued and running work over the slot count."""
-        left = sum(
+        """Remaining wall seconds if the slots stay full: queued and running work over the slot count, the
+        queued at this machine's pace."""
+        left = self.pace() * sum(
             self.estimates.todo_s(s.job) for s in self.states.values() if s.status in ("queued", "elsewhere")
         )
         left += sum(self.left_s(s) for s in self.states.values() if s.status == "running")

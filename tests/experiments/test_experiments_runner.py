@@ -228,6 +228,47 @@ def test_a_run_or_result_of_another_architecture_is_not_the_cells(tmp_path, caps
     assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
 
 
+def test_a_training_of_another_step_count_is_not_the_cells(tmp_path, capsys):
+    """A plan whose training steps changed since its cell ran: a finished training of fewer steps runs again
+    (it resumes to the plan's), one of more is moved aside, and an evaluation or a committed result of a
+    policy trained for another number of steps is not the cell's."""
+    plan, workdir = load_plan(_write_plan(tmp_path, TINY_PLAN + "[train]\nsteps = 6\n")), tmp_path / "w"
+    jobs = build_jobs(plan, workdir)
+    train, ev = jobs["train/LiftBarrier-rf/dp"], jobs["eval/LiftBarrier-rf/dp"]
+    assert train.steps == ev.steps == 6
+    # without [train] steps the preset's: tiny trains 8
+    assert build_jobs(load_plan(_write_plan(tmp_path)), workdir)["train/LiftBarrier-rf/dp"].steps == 8
+    count = train.protocol["parameters"]
+    res = tmp_path / "results" / plan.name / "LiftBarrier-rf" / "dp"
+    res.mkdir(parents=True)
+    (res / "episodes.jsonl").write_text("")
+    base = {"task": "LiftBarrier-rf", "episodes": 2, "seed_start": 1000, "max_steps": 12, "parameters": count}
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).parent.mkdir(parents=True, exist_ok=True)
+        marker_path(workdir, jid).write_text(json.dumps({"id": jid, "wall_s": 1.0, "cpu_s": 1.0}))
+    Path(train.out).mkdir(parents=True)
+    Path(ev.out).mkdir(parents=True)
+    for trained, said in ((4, "it resumes to them"), (8, f"move {train.out} aside"), (6, None)):
+        (Path(train.out) / "summary.json").write_text(
+            json.dumps({"trainable_parameters": count, "step": trained})
+        )
+        for folder in (res, Path(ev.out)):
+            (folder / "results.json").write_text(json.dumps(base | {"train_step": trained}))
+        states = Runner(plan, workdir, tmp_path / "results").states
+        err = capsys.readouterr().err
+        assert (states[train.id].status == "done") is (said is None), trained
+        assert (states[ev.id].status == "done") is (said is None), trained
+        if said is not None:
+            assert f"trained {trained:,} steps, the plan's recipe 6" in err and said in err
+            assert f"move {ev.out} aside" in err
+    # the markers gone, the committed result stands only for the plan's step count
+    for jid in (train.id, ev.id):
+        marker_path(workdir, jid).unlink()
+    assert Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+    (res / "results.json").write_text(json.dumps(base | {"train_step": 8}))
+    assert not Runner(plan, workdir, tmp_path / "results").states[ev.id].published
+
+
 def test_an_export_marked_done_in_another_checkout_is_redone(tmp_path):
     """Exports are written into the checkout, markers into the work directory: a marker whose export folder
     is missing here (a fresh clone beside an old work directory) does not count, one with the folder does."""
@@ -673,6 +714,35 @@ def test_a_running_trainings_eta_is_its_own_remaining_steps(tmp_path):
     written = metrics.stat().st_mtime
     assert train_progress(out, since=written + 1.0) is None
     assert train_progress(out, since=written - 1.0).done == 2
+
+
+def test_queued_estimates_run_at_the_pace_of_this_machines_running_trainings(tmp_path):
+    """The committed ledgers come from other machines: a running training whose steps take twice what its
+    alike ledger line took doubles the queued jobs' share of the ETA."""
+    plan = load_plan(_write_plan(tmp_path))
+    ledger = tmp_path / "results" / plan.name / "ledger.jsonl"
+    ledger.parent.mkdir(parents=True)
+    measured = {"stage": "train", "task": "LiftBarrier-rf", "steps": 8, "core_measure": "cpu", "cpu_s": 0.0}
+    lines = [
+        measured | {"id": f"train/LiftBarrier-rf/{m}", "method": m, "core_s": c}
+        for m, c in (("dp", 80.0), ("gaudp", 160.0))
+    ]
+    ledger.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    runner = Runner(plan, tmp_path / "w", tmp_path / "results")
+    assert runner.pace() == 1.0  # nothing running: the ledgers' pace
+    st = runner.states["train/LiftBarrier-rf/dp"]
+    st.status, st.started = "running", time.time() - 5.0
+    out = Path(st.job.out)
+    out.mkdir(parents=True)
+    (out / "config.json").write_text(json.dumps({"train": {"steps": 8}}))
+    (out / "metrics.jsonl").write_text(
+        "".join(json.dumps({"step": i, "step_time_s": 20.0}) + "\n" for i in (1, 2))
+    )
+    assert runner.pace() == pytest.approx(2.0)  # 8 steps at 20 s, against the 80 s its ledger line took
+    queued = [s.job for s in runner.states.values() if s.status == "queued"]
+    assert any(j.id == "train/LiftBarrier-rf/gaudp" for j in queued)
+    expected = 2.0 * sum(runner.estimates.todo_s(j) for j in queued) + 6 * 20.0  # and its own 6 steps left
+    assert runner.eta_s() == pytest.approx(expected / runner.slots)
 
 
 def test_a_running_evaluations_eta_is_its_episodes_left_over_its_workers(tmp_path):
