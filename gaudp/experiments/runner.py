@@ -48,10 +48,11 @@ from gaudp.experiments.publish import (
 from gaudp.io import atomic_write_json
 
 
-def _recipe_difference(job: Job, path: Path) -> str | None:
+def _recipe_difference(job: Job, path: Path, rec: dict) -> str | None:
     """How the optimisation recipe behind a training's summary.json (its run's config.json) or an evaluation's
-    results.json differs from the plan's ("train.lr is 0.0001, the plan's 0.001"); None when it agrees or was
-    not recorded (a result saved before recipes were, trained by a plan that had one recipe)."""
+    results.json (`rec`, already read from `path`) differs from the plan's ("train.lr is 0.0001, the plan's
+    0.001"); None when it agrees or was not recorded (a result saved before recipes were, trained by a plan
+    that had one recipe)."""
     if not job.train_recipe:
         return None
     from gaudp.policy.trainer import recipe_difference
@@ -60,7 +61,7 @@ def _recipe_difference(job: Job, path: Path) -> str | None:
         config = path.parent / "config.json"
         recorded = read_json(config).get("train") if config.exists() else None
     else:
-        recorded = read_json(path).get("train_recipe")
+        recorded = rec.get("train_recipe")
     return recipe_difference(recorded, job.train_recipe, "the plan's") if recorded else None
 
 
@@ -197,10 +198,10 @@ class Runner:
         path = Path(job.out) / ("summary.json" if job.stage == "train" else "results.json")
         if not path.exists():
             return None
-        other_recipe = _recipe_difference(job, path)
+        rec = read_json(path)
+        other_recipe = _recipe_difference(job, path, rec)
         if other_recipe:
             return f"{path} is of a policy whose {other_recipe}; move {job.out} aside to redo it"
-        rec = read_json(path)
         want = job.protocol.get("parameters")
         got = rec.get("trainable_parameters" if job.stage == "train" else "parameters")
         if want is not None and got is not None and got != want:
@@ -255,7 +256,7 @@ class Runner:
         r = read_json(res)
         if job.steps and r.get("train_step") is not None and int(r["train_step"]) != job.steps:
             return False  # a policy trained for another number of steps than the plan's recipe
-        if _recipe_difference(job, res):
+        if _recipe_difference(job, res, r):
             return False  # trained with another batch size, learning rate, ...
         want = dict(job.protocol)
         if "step_cap" in want and r.get("step_cap") is None and r.get("max_steps") is None:
