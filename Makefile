@@ -18,7 +18,7 @@ test-fast: setup
 	@$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 bench: setup
-	@for b in benchmarks/[!_]*.py; do case $$b in *export_int8*) echo "== $$b: needs a policy and a held-out store (see its docstring); skipped"; continue;; esac; echo "== $$b"; $(PY) $$b || exit 1; done
+	@for b in benchmarks/[!_]*.py; do case $$b in *export_int8*) echo "== $$b: needs a policy and a held-out store or a work directory (see its docstring); skipped"; continue;; esac; echo "== $$b"; $(PY) $$b || exit 1; done
 
 lint: setup
 	@$(PY) -m ruff check gaudp workbench tests benchmarks scripts && $(PY) -m ruff format --check gaudp workbench tests benchmarks scripts

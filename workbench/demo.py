@@ -1,6 +1,6 @@
 """`make demo`: serve the workbench on the bundled default, with no training step.
 
-The default is the newest shipped sample record in recordings/ (a real expert rollout with its
+The default is the newest shipped sample record in recordings/ (a GauDP or expert rollout with its
 Gaussians); when shipped policy checkpoints exist the app can also run new rollouts from the page.
 Override with GAUDP_DEMO_ARGS, e.g. GAUDP_DEMO_ARGS="--task TwoRobotsStackCube-rf".
 """

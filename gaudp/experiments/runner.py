@@ -1,8 +1,9 @@
 """Run a plan's jobs: up to N at once, each after the jobs it waits for, skipping the finished ones.
 
 Idempotent and resumable by construction:
-- a job is finished exactly when its done marker W/jobs/<id>.json exists; the marker is written
-  atomically after the command exits 0, so a job killed at any point has none and runs again;
+- a job is finished when its done marker W/jobs/<id>.json exists (an evaluation also when its committed
+  results match the protocol: `published`); the marker is written atomically after the command exits 0, so a
+  job killed at any point has none and runs again;
 - every command resumes its own work (stores, checkpoints, episode logs), so running a job again finishes
   it instead of redoing it;
 - children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun;

@@ -88,7 +88,7 @@ class TrainConfig:
     ssim_weight: float = 0.0
     # weight of an anisotropy penalty, mean(relu(log(s_max / s_min) - log(aniso_ratio))) on the uncapped
     # scales. Two or three views leave thin needles unpunished (they tile the source views and the one
-    # novel view; median aspect 50-200 in every model before it), which look like streaks from elsewhere.
+    # novel view; median aspect 50-200 in models trained without it), which look like streaks from elsewhere.
     aniso_weight: float = 0.0
     aniso_ratio: float = 4.0
     ckpt_every: int = 10
