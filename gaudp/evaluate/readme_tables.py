@@ -12,6 +12,14 @@ Folders are relative to the markdown file. The tables (TABLES):
   first folder's cells, the second's GauDP (and DP, for w/o Gaussian, which is DP parameter for parameter); a
   cell not yet evaluated reads "queued", with the paper's number beside it.
 - "reliance" (one folder): every input reliance run under the folder, as RESULTS.md tables them.
+
+A number quoted in prose that moves when other cells are added (a Holm-adjusted p moves with every row of the
+paired table) lives between inline markers naming the folder, the task and the method of its paired-table row:
+
+    Holm p = <!-- results-value holm: results | PlaceFood-rf | DP -->1.4e-6<!-- /results-value -->
+
+The values (VALUES): "holm" (the row's Holm-adjusted p), "p" (its exact McNemar p), written with two
+significant digits as the prose writes them (0.057, 1.4e-6, 1).
 """
 
 from __future__ import annotations
@@ -22,11 +30,25 @@ from pathlib import Path
 
 from gaudp.errors import BadInputError
 from gaudp.evaluate.result_files import find_reliance_runs, find_results
-from gaudp.evaluate.tables import ABLATION_ONLY_ROWS, STANDS_IN, TASK_ORDER, best_result, clean_results
+from gaudp.evaluate.tables import (
+    ABLATION_ONLY_ROWS,
+    STANDS_IN,
+    TASK_ORDER,
+    PairedRow,
+    best_result,
+    clean_results,
+    paired_rows,
+)
 from gaudp.sim import TASKS
 
 _OPEN = re.compile(r"<!-- results-table (?P<name>[\w-]+): (?P<first>\S+)(?: beside (?P<second>\S+))? -->\n")
 _CLOSE = "<!-- /results-table -->"
+_VALUE_START = "<!-- results-value "
+_VALUE = re.compile(
+    r"<!-- results-value (?P<name>[\w-]+): (?P<folder>[^|<>\n]+?) \| (?P<task>[^|<>\n]+?) \| "
+    r"(?P<method>[^|<>\n]+?) -->(?P<old>[^<\n]*)<!-- /results-value -->"
+)
+_VALUE_FORM = "<!-- results-value NAME: FOLDER | TASK | METHOD -->VALUE<!-- /results-value -->"
 
 
 def _pct(x: float) -> str:
@@ -83,13 +105,23 @@ def _reliance(folder: Path) -> list[str]:
 TABLES = {"ablations": (_ablations, 2), "reliance": (_reliance, 1)}
 
 
-def sync_readme(path: str | os.PathLike) -> list[str]:
-    """Rewrite every marked table in the markdown file `path` from its folders' result files (atomically;
-    the file is left as it was when any marker is broken). Returns the names of the tables rewritten."""
-    from gaudp.io import atomic_write_text
+def _p_text(p: float) -> str:
+    """A p-value as prose writes it: two significant digits, the exponent without its leading zero."""
+    return f"{p:.2g}".replace("e-0", "e-")
 
-    path = Path(path)
-    text = path.read_text()
+
+# value name -> what it reads off a row of the paired table (gaudp.evaluate.tables.paired_rows)
+VALUES = {"holm": lambda row: _p_text(row.holm), "p": lambda row: _p_text(row.pair.p_value)}
+
+
+def _folder(path: Path, marker: str, name: str) -> Path:
+    folder = path.parent / name
+    if not folder.is_dir():
+        raise BadInputError(f"{path}: {marker} names {name}, not a folder", field="readme")
+    return folder
+
+
+def _sync_tables(path: Path, text: str) -> tuple[str, list[str]]:
     out, pos, names = [], 0, []
     for m in _OPEN.finditer(text):
         if m.start() < pos:
@@ -111,17 +143,66 @@ def sync_readme(path: str | os.PathLike) -> list[str]:
                 f"got {len(named)}",
                 field="readme",
             )
-        folders = []
-        for name in named:
-            folder = path.parent / name
-            if not folder.is_dir():
-                raise BadInputError(
-                    f"{path}: results-table {m['name']!r} names {name}, not a folder", field="readme"
-                )
-            folders.append(folder)
+        folders = [_folder(path, f"results-table {m['name']!r}", name) for name in named]
         out += [text[pos : m.end()], "\n".join(render(*folders)) + "\n"]
         pos, names = end, [*names, m["name"]]
     out.append(text[pos:])
-    if names:
-        atomic_write_text(path, "".join(out))
-    return names
+    return "".join(out), names
+
+
+def _sync_values(path: Path, text: str) -> tuple[str, list[str]]:
+    found = list(_VALUE.finditer(text))
+    starts = {m.start() for m in re.finditer(re.escape(_VALUE_START), text)}
+    broken = sorted(starts - {m.start() for m in found})
+    if broken:
+        line = text.count("\n", 0, broken[0]) + 1
+        raise BadInputError(f"{path}:{line}: a results-value marker is not {_VALUE_FORM}", field="readme")
+    rows: dict[Path, dict[tuple[str, str], PairedRow]] = {}  # a folder's paired table, read once
+    out, pos, names = [], 0, []
+    for m in found:
+        if m["name"] not in VALUES:
+            raise BadInputError(
+                f"{path}: unknown results-value {m['name']!r}; known: {', '.join(VALUES)}", field="readme"
+            )
+        folder = _folder(path, f"results-value {m['name']!r}", m["folder"])
+        if folder not in rows:
+            table = paired_rows(clean_results(find_results(folder)))
+            rows[folder] = {(r.task, r.method): r for r in table}
+        row = rows[folder].get((m["task"], m["method"]))
+        if row is None:
+            known = sorted(method for task, method in rows[folder] if task == m["task"])
+            raise BadInputError(
+                f"{path}: results-value {m['name']!r}: no paired row {m['task']} | {m['method']} under "
+                f"{m['folder']}; that task's rows: {', '.join(known) or 'none'}",
+                field="readme",
+            )
+        value_start = m.start("old")
+        out += [text[pos:value_start], VALUES[m["name"]](row)]
+        pos = m.end("old")
+        names.append(m["name"])
+    out.append(text[pos:])
+    counted = [f"{n} ({names.count(n)})" for n in dict.fromkeys(names)]
+    return "".join(out), counted
+
+
+def synced_text(path: str | os.PathLike) -> str:
+    """The markdown file `path` with every marked table and value rewritten from its folders' result files
+    (the file itself untouched); a broken marker is an error naming the file."""
+    path = Path(path)
+    text, _ = _sync_tables(path, path.read_text())
+    text, _ = _sync_values(path, text)
+    return text
+
+
+def sync_readme(path: str | os.PathLike) -> list[str]:
+    """Rewrite every marked table and value in the markdown file `path` from its folders' result files
+    (atomically; the file is left as it was when any marker is broken). Returns the names of the tables
+    rewritten, then each value name with its count ('holm (7)')."""
+    from gaudp.io import atomic_write_text
+
+    path = Path(path)
+    text, tables = _sync_tables(path, path.read_text())
+    text, values = _sync_values(path, text)
+    if tables or values:
+        atomic_write_text(path, text)
+    return [*tables, *values]

@@ -11,6 +11,7 @@ we have not evaluated shows "-". A result's method is named from its policy kind
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,7 @@ from gaudp.evaluate.result_files import (
     find_speed_runs,
     protocol_of,
 )
+from gaudp.evaluate.stats import PairedOutcomes
 from gaudp.experiments.ledger import ledger_markdown, read_ledgers
 from gaudp.sim import TASKS  # noqa: E402  (the one list of tasks; labels and paper numbers live on each spec)
 from gaudp.variants import VARIANTS, variant_name, variant_named
@@ -239,14 +241,27 @@ def build_tables(results: list[dict], speed_runs: list[dict] = ()) -> str:
     return "\n".join(parts) + "\n"
 
 
-def paired_lines(clean: list[dict]) -> list[str]:
+@dataclass(frozen=True)
+class PairedRow:
+    """A row of the paired table: a cell (its task's `method`) against its reference cell on their shared
+    seeds, with its p-value Holm-adjusted for every row of the table it is read in."""
+
+    task: str
+    method: str
+    reference_plan: str  # the plan of the cell it is read against
+    pair: PairedOutcomes
+    holm: float
+
+
+def paired_rows(clean: list[dict]) -> list[PairedRow]:
     """Each cell the success tables show beside its reference cell (gaudp.evaluate.pairs: its task's GauDP
-    cell) on the seeds both ran: how many seeds only one of the two solves, and the exact McNemar p-value of
-    that split. Nothing without such a pair."""
+    cell), in task and method order; none without such a pair. The Holm p's adjust over every row here, so
+    one row's moves whenever a cell is added: prose that quotes one reads it through
+    gaudp.evaluate.readme_tables' values."""
     from gaudp.evaluate.stats import holm_adjusted, paired_outcomes
 
     ref_label = variant_named(DEFAULT_REFERENCE).label  # the table's column; its own row is paired elsewhere
-    rows = []
+    found = []
     for task in TASK_ORDER:
         methods = sorted(
             {method_name(r) for r in clean if r["task"] == task} - {ref_label},
@@ -257,16 +272,17 @@ def paired_lines(clean: list[dict]) -> list[str]:
             ref = paired_reference(r, clean, _entry, _entry(r)[1])
             pair = None if ref is None else paired_outcomes(_outcomes(r), _outcomes(ref))
             if pair is not None:
-                rows.append(
-                    (
-                        f"| {task} | {m} | {_plan(ref)} | {pair.seeds} | {pair.a} | {pair.b} | "
-                        f"{pair.only_a} | {pair.only_b} | {pair.p_value:.2g} |",
-                        pair.p_value,
-                    )
-                )
+                found.append((task, m, _plan(ref), pair))
+    adjusted = holm_adjusted([pair.p_value for *_, pair in found])
+    return [PairedRow(*row, holm=h) for row, h in zip(found, adjusted, strict=True)]
+
+
+def paired_lines(clean: list[dict]) -> list[str]:
+    """The paired table (paired_rows) in markdown, with what its columns and its Holm column mean."""
+    rows = paired_rows(clean)
     if not rows:
         return []
-    adjusted = holm_adjusted([p for _, p in rows])
+    ref_label = variant_named(DEFAULT_REFERENCE).label
     return [
         f"### Paired with {ref_label} on the same seeds",
         "",
@@ -281,7 +297,11 @@ def paired_lines(clean: list[dict]) -> list[str]:
         f"| task | method | {ref_label} cell's plan | shared seeds | method solves | {ref_label} solves | "
         f"only the method | only {ref_label} | p | Holm p |",
         "|---|---|---|---|---|---|---|---|---|---|",
-        *(f"{line} {h:.2g} |" for (line, _), h in zip(rows, adjusted, strict=True)),
+        *(
+            f"| {r.task} | {r.method} | {r.reference_plan} | {r.pair.seeds} | {r.pair.a} | {r.pair.b} | "
+            f"{r.pair.only_a} | {r.pair.only_b} | {r.pair.p_value:.2g} | {r.holm:.2g} |"
+            for r in rows
+        ),
         "",
     ]
 

@@ -1,5 +1,5 @@
-"""The README's marked result tables are the committed result files' own: rewriting them changes nothing, and a
-rewrite reads its folders, fills what is evaluated and leaves a broken file as it was."""
+"""The README's marked result tables and quoted values are the committed result files' own: rewriting them
+changes nothing, and a rewrite reads its folders, fills what is evaluated and leaves a broken file as it was."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import json
 import pytest
 
 from gaudp.errors import BadInputError
-from gaudp.evaluate.readme_tables import TABLES, sync_readme
+from gaudp.evaluate.readme_tables import TABLES, sync_readme, synced_text
 from tests.helpers.paths import ROOT
 
 
@@ -35,6 +35,15 @@ def test_the_readmes_reliance_table_has_every_committed_run():
     assert len(runs) >= 30 and len(rows) == len(runs)
     wprefuse = next(r for r in rows if r.startswith("| PlaceFood-rf | w/o prefuse | cpu-ablations |"))
     assert "| 0.0092 (1.3×) |" in wprefuse  # its Gaussian grids, as reliance.json records them
+
+
+def test_the_pages_quoted_values_are_the_committed_cells():
+    """A Holm p quoted in prose moves with every row the paired table gains: merging a cell without
+    `results results --readme README.md --readme docs/ablations.md` fails here."""
+    for page in (ROOT / "README.md", ROOT / "docs" / "ablations.md"):
+        text = page.read_text()
+        assert text.count("<!-- results-value holm:") >= 4, page
+        assert synced_text(page) == text, f"{page} quotes a value its cells no longer give"
 
 
 def _cell(root, task, kind, ablation, k, n, lo, hi):
@@ -108,3 +117,53 @@ def test_results_rewrites_the_readme_it_is_given_and_names_a_missing_one(tmp_pat
     assert "| **30/50** [46.0, 73.0] (paper 60 %) | - (paper 72 %) |" in readme.read_text()
     res = CliRunner().invoke(app, ["results", str(tmp_path / "abl"), "--readme", str(tmp_path / "nope.md")])
     assert res.exit_code != 0 and "--readme" in res.output and "nope.md: not a file" in res.output
+
+
+def _logged_cell(root, kind, ablation, outcomes):
+    d = root / "LiftBarrier-rf" / f"{kind}-{ablation}"
+    d.mkdir(parents=True)
+    lines = [json.dumps({"seed": 1000 + i, "success": ok}) for i, ok in enumerate(outcomes)]
+    (d / "episodes.jsonl").write_text("\n".join(lines) + "\n")
+    k, n = sum(outcomes), len(outcomes)
+    r = {"task": "LiftBarrier-rf", "policy_kind": kind, "ablation": ablation, "episodes": n, "successes": k}
+    r |= {"success_rate": k / n, "wilson95": [0.0, 1.0], "plan": {"name": "p", "protocol": ""}}
+    (d / "results.json").write_text(json.dumps(r))
+
+
+def _value(folder, task, method, name="holm", old="?"):
+    return f"<!-- results-value {name}: {folder} | {task} | {method} -->{old}<!-- /results-value -->"
+
+
+def test_sync_fills_quoted_values_from_the_paired_table_and_leaves_a_broken_file_alone(tmp_path):
+    # 20 seeds: GauDP solves all; DP none (a 0 to 20 split, exact p = 2 / 2**20 = 1.9e-6); LargeDP all but
+    # three (0 to 3, p = 2 / 8 = 0.25). Holm over the two rows: the smaller p doubled (3.8e-6), the larger
+    # times one (0.25).
+    _logged_cell(tmp_path / "res", "gaudp", "none", [True] * 20)
+    _logged_cell(tmp_path / "res", "dp", "none", [False] * 20)
+    _logged_cell(tmp_path / "res", "dp", "large", [True] * 17 + [False] * 3)
+    page = tmp_path / "docs" / "page.md"
+    page.parent.mkdir()
+    page.write_text(
+        f"DP: Holm {_value('../res', 'LiftBarrier-rf', 'DP')}, p {_value('../res', 'LiftBarrier-rf', 'DP', 'p')};\n"
+        f"LargeDP: Holm {_value('../res', 'LiftBarrier-rf', 'LargeDP', old='0.9')}.\n"
+    )
+    assert sync_readme(page) == ["holm (2)", "p (1)"]
+    assert page.read_text() == (
+        f"DP: Holm {_value('../res', 'LiftBarrier-rf', 'DP', old='3.8e-6')}, "
+        f"p {_value('../res', 'LiftBarrier-rf', 'DP', 'p', old='1.9e-6')};\n"
+        f"LargeDP: Holm {_value('../res', 'LiftBarrier-rf', 'LargeDP', old='0.25')}.\n"
+    )
+    for broken, match in (
+        (
+            f"a\n{_value('../res', 'LiftBarrier-rf', 'DP')[:-24]} no close\n",
+            r"page.md:2: a results-value marker",
+        ),
+        (_value("../res", "LiftBarrier-rf", "DP", "ratio"), "unknown results-value 'ratio'; known: holm, p"),
+        (_value("../gone", "LiftBarrier-rf", "DP"), "names ../gone, not a folder"),
+        (_value("../res", "LiftBarrier-rf", "DP3(XYZ)"), "that task's rows: DP, LargeDP"),
+        (_value("../res", "PlaceFood-rf", "DP"), "that task's rows: none"),
+    ):
+        page.write_text(broken)
+        with pytest.raises(BadInputError, match=match):
+            sync_readme(page)
+        assert page.read_text() == broken

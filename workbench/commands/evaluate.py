@@ -111,11 +111,11 @@ def results_cmd(
     out: Path = typer.Option(
         None, "--out", help="where RESULTS.md and the plots go, replacing those there (default: DIR)"
     ),
-    readme: Path = typer.Option(
+    readme: list[Path] = typer.Option(
         None,
         "--readme",
-        help="a markdown file (the README) whose marked result tables are rewritten from the result files "
-        "(gaudp.evaluate.readme_tables)",
+        help="a markdown file (the README, a docs page) whose marked result tables and quoted values are "
+        "rewritten from the result files (gaudp.evaluate.readme_tables); repeat it for several",
     ),
 ) -> None:
     """Paper tables (main, ablations, model size, efficiency, robustness) with our numbers beside the paper's,
@@ -126,13 +126,16 @@ def results_cmd(
     typer.echo(info["text"])
     plots = [info[k] for k in ("plot", "ablation_plot", "efficiency_plot", "robustness_plot") if info.get(k)]
     typer.echo(f"{info['results']} result files; tables {info['markdown']}; plots {', '.join(plots)}")
-    if readme is not None:
-        from gaudp.evaluate.readme_tables import sync_readme
+    from gaudp.evaluate.readme_tables import sync_readme
 
-        if not readme.is_file():
-            raise BadInputError(f"--readme {readme}: not a file", field="readme")
-        names = sync_readme(readme)
-        typer.echo(f"{readme}: rewrote {', '.join(names)}" if names else f"{readme}: no marked result table")
+    for page in readme or []:
+        if not page.is_file():
+            raise BadInputError(f"--readme {page}: not a file", field="readme")
+    for page in readme or []:
+        names = sync_readme(page)
+        typer.echo(
+            f"{page}: rewrote {', '.join(names)}" if names else f"{page}: no marked result table or value"
+        )
 
 
 def _policy_on_store(ckpt, data, device, recon, recon_dtype, threads):
