@@ -69,6 +69,7 @@ COMMANDS = (
     ("open-loop", evaluate.open_loop_cmd),
     ("reliance", evaluate.reliance_cmd),
     ("results", evaluate.results_cmd),
+    ("cell", evaluate.cell_cmd),
     ("compare", compare.compare_cmd),
     ("reproduce", experiments.reproduce_cmd),
     ("export", export.export_cmd),

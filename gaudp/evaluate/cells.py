@@ -188,16 +188,18 @@ class Pairing:
         )
 
 
-def paired_reference(cell: Cell, cells: list[Cell]) -> Cell | None:
-    """The cell `cell` is read against seed by seed (gaudp.evaluate.pairs, the rule RESULTS.md pairs by)."""
+def paired_reference(cell: Cell, cells: list[Cell], variant: str | None = None) -> Cell | None:
+    """The cell `cell` is read against seed by seed (gaudp.evaluate.pairs, the rule RESULTS.md pairs by);
+    with `variant`, that variant's cell by the same rule."""
     from gaudp.evaluate.pairs import paired_reference as reference
 
-    return reference(cell.result, cells, lambda c: (c.result, c.folder), cell.folder)
+    return reference(cell.result, cells, lambda c: (c.result, c.folder), cell.folder, variant)
 
 
-def pairing(cell: Cell, cells: list[Cell]) -> Pairing | None:
-    """`cell` against paired_reference on their shared seeds; None without a reference or a shared seed."""
-    other = paired_reference(cell, cells)
+def pairing(cell: Cell, cells: list[Cell], variant: str | None = None) -> Pairing | None:
+    """`cell` against paired_reference (or `variant`'s cell) on their shared seeds; None without such a cell
+    or a shared seed."""
+    other = paired_reference(cell, cells, variant)
     if other is None:
         return None
     mine = {e.seed: e.success for e in cell.logged}

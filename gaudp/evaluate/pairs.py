@@ -56,11 +56,12 @@ def paired_reference(
     candidates: Iterable[T],
     entry: Callable[[T], tuple[dict, Path | None]],
     where: Path | None = None,
+    variant: str | None = None,
 ) -> T | None:
     """The candidate the cell `result` (in folder `where`) is read against (module docstring), None where
     there is none. A candidate is whatever the caller holds (a result dict, a cell); `entry` gives its result
-    and its folder."""
-    want, proto = reference_variant(result), protocol_of(result)
+    and its folder. `variant` reads it against another variant's cell by the same rule ('dp': DP's)."""
+    want, proto = variant or reference_variant(result), protocol_of(result)
     perturbed = sorted(result.get("robustness") or [])
     plan, limit = plan_of(result, where), episode_limit(result)
     eligible = []

@@ -138,6 +138,40 @@ def results_cmd(
         )
 
 
+def cell_cmd(
+    task: Task,
+    method: str = typer.Option(
+        ...,
+        "--method",
+        help="the cell's variant (`gaudp-workbench variants`: gaudp/unify_coords) or row label",
+    ),
+    results: Path = typer.Option(
+        None, "--results", help="a folder of evaluations (results/<plan>; default: the repository's results/)"
+    ),
+    plan: str = typer.Option(None, "--plan", help="the cell's plan, where its method has cells in several"),
+    protocol: str = typer.Option(
+        "", "--protocol", help="an eval protocol of the plan (default: its main one)"
+    ),
+    against: list[str] = typer.Option(
+        None,
+        "--against",
+        help="also read the cell against this variant's cell on the same seeds (repeatable; default: dp)",
+    ),
+) -> None:
+    """One cell of the result tables: its interval beside the paper's, the seeds it fails, steps to success,
+    same-seed comparisons (exact McNemar), what its policy reads, its cost, and where its episodes replay."""
+    from gaudp.evaluate.cell_card import cell_card, find_cell
+    from gaudp.evaluate.cells import find_cells
+    from workbench.commands.serve import default_results
+
+    folder = results if results is not None else default_results()
+    if folder is None or not folder.is_dir():
+        raise BadInputError(f"--results {folder}: not a folder of evaluations", field="results")
+    cells = find_cells(folder)
+    cell = find_cell(cells, task, method, plan, protocol)
+    typer.echo("\n".join(cell_card(cell, cells, ["dp"] if against is None else against)))
+
+
 def _policy_on_store(ckpt, data, device, recon, recon_dtype, threads):
     """(store, policy) for the commands that run a policy on stored demos: the policy loaded the way eval
     loads it, for the store's task."""
