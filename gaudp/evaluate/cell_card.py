@@ -71,7 +71,8 @@ def find_cell(
 
 
 def _ledger_lines(cell: Cell) -> list[dict]:
-    """The lines of the cell's plan's ledger for its task and method (its training, evaluations, reliance)."""
+    """The lines of the cell's plan's ledger for its task and method: its training, its reliance, and the
+    evaluation under its own protocol (another protocol's job id ends in '@<protocol>')."""
     from gaudp.experiments.ledger import read_ledger_lines
 
     path = cell.folder.parent.parent / "ledger.jsonl"
@@ -81,7 +82,10 @@ def _ledger_lines(cell: Cell) -> list[dict]:
     return [
         line
         for line in read_ledger_lines(path)
-        if line.get("task") == cell.task and line.get("method") == method
+        if line.get("task") == cell.task
+        and line.get("method") == method
+        and str(line.get("id", "")).partition("@")[2]
+        == (cell.protocol if line.get("stage") == "eval" else "")
     ]
 
 
@@ -168,7 +172,11 @@ def cell_card(cell: Cell, cells: Sequence[Cell], against: Sequence[str] = ()) ->
         )
     if params := cell.result.get("parameters"):
         lines.append(f"  {int(params):,} parameters")
-    lines += [f"  cost: {c}" for c in cost_lines(cell)]
+    if (hours := cell.result.get("train_hours")) is not None:
+        steps = cell.result.get("train_steps")
+        done = f"{int(steps):,} steps in " if steps else ""
+        lines.append(f"  its checkpoint trained {done}{float(hours):.2f} h of step time (results.json)")
+    lines += [f"  cost in its plan's ledger: {c}" for c in cost_lines(cell)]
     lines.append(
         f"  replay a seed: `gaudp-workbench serve --results {cell.root}`, Results tab, this cell (each replay runs "
         "the cell's protocol and is checked against its logged outcome)"

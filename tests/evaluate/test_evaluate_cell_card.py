@@ -39,6 +39,8 @@ def _cell(plan_dir, kind, ablation, outcomes, steps_to_success=()):
         "inference_steps": 10,
         "max_steps": 440,
         "parameters": 1234567,
+        "train_hours": 1.6,
+        "train_steps": 8000,
         "source": "policy",
         "plan": {"name": plan_dir.name, "protocol": "", "method": method},
     }
@@ -90,6 +92,7 @@ def test_the_card_pairs_the_cell_on_shared_seeds_and_adds_its_cost(tmp_path):
         {"id": "eval/x", "stage": "eval", "task": TASK, "method": "gaudp/unify_coords", "cpu_s": 900.0}
         | {"episodes": 10},
         {"id": "eval/y", "stage": "eval", "task": TASK, "method": "dp", "cpu_s": 7200.0, "episodes": 10},
+        {"id": "eval/x@ddpm100", "stage": "eval", "task": TASK, "method": "gaudp/unify_coords", "cpu_s": 1.0},
     ]
     (plan / "ledger.jsonl").write_text("".join(json.dumps(line) + "\n" for line in ledger))
     res = CliRunner().invoke(
@@ -108,12 +111,13 @@ def test_the_card_pairs_the_cell_on_shared_seeds_and_adds_its_cost(tmp_path):
     assert (
         "Gaussian grids 0.0060 rad (0.25× the noise)" in res.output and "1,234,567 parameters" in res.output
     )
-    costs = [line.strip() for line in lines if line.strip().startswith("cost:")]
+    costs = [line.strip() for line in lines if line.strip().startswith("cost")]
     assert costs == [
-        "cost: train 1.50 core-hours (8,000 steps)",
-        "cost: eval 0.25 core-hours (10 episodes)",
-        "cost: reliance 0.2 core-minutes",
-    ]
+        "cost in its plan's ledger: train 1.50 core-hours (8,000 steps)",
+        "cost in its plan's ledger: eval 0.25 core-hours (10 episodes)",
+        "cost in its plan's ledger: reliance 0.2 core-minutes",
+    ]  # DP's line and another protocol's evaluation are not the cell's
+    assert "its checkpoint trained 8,000 steps in 1.60 h of step time (results.json)" in res.output
     assert (
         lines[-1]
         .strip()

@@ -159,10 +159,17 @@ class ResultsPanel(Panel):
             paired, against = None, f"Could not pair it seed by seed (`{type(e).__name__}: {e}`).\n\n"
         else:
             against = "" if paired is None else paired.markdown() + "\n\n"
+        try:
+            from gaudp.evaluate.cell_card import cost_lines
+
+            costs = cost_lines(cell)
+        except Exception as e:  # noqa: BLE001 - the rest of the cell is still worth showing
+            costs = [f"could not read its plan's ledger (`{type(e).__name__}: {e}`)"]
+        cost = f"Cost (its plan's ledger): {'; '.join(costs)}.\n\n" if costs else ""
         solved_by_other = set() if paired is None else set(paired.only_other)
         self.cell_md.content = (
             f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
-            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n{reads}{against}"
+            f"{cell.summary()}, {paper}; {cell.sampler}.\n\nCheckpoint: {ckpt}.\n\n{reads}{against}{cost}"
             f"{len(fails)} failures, {len(cell.logged) - len(fails)} successes: click one to replay it"
             + (f" (a failure {paired.other.method} solves is marked)." if solved_by_other else ".")
         )
