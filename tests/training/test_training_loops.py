@@ -109,7 +109,7 @@ def test_policy_run_in_the_saved_layout_resumes_exactly(tmp_path):
 class _SlowWindows(_Windows):
     """Windows whose fetch burns `burn_s` CPU seconds each: what decoding a store's frames costs."""
 
-    burn_s = 0.05
+    burn_s = 0.1  # four a batch: 0.4 s, three times a tiny step's own CPU time
 
     def __getitem__(self, i):
         import time
@@ -134,7 +134,9 @@ def test_policy_step_times_count_fetching_the_batch(tmp_path):
         train(policy, kind(policy.cfg, n=8), tcfg, tmp_path / name, seed=0, device="cpu", progress=False)
         cpu_s[name] = statistics.median(r["step_cpu_s"] for r in _metrics(tmp_path / name))
     fetch_s = tcfg.batch_size * _SlowWindows.burn_s  # what each slow batch's fetch burns
-    assert cpu_s["slow"] - cpu_s["fast"] >= 0.9 * fetch_s, cpu_s
+    # the slow steps' clocks hold their fetch; the gap to the fast steps is looser, since a step's own CPU time
+    # (idle threads spinning, a busy machine descheduling them) varies by a fraction of the fetch between runs
+    assert cpu_s["slow"] >= 0.95 * fetch_s and cpu_s["slow"] - cpu_s["fast"] >= 0.5 * fetch_s, cpu_s
 
 
 # ----------------------------------------------------------------------------------------- reconstructor
