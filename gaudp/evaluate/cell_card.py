@@ -7,7 +7,6 @@ episodes replay. The web app's Results tab shows the same cell; both read gaudp.
 
 from __future__ import annotations
 
-import json
 import statistics
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -92,18 +91,11 @@ def _ledger_lines(cell: Cell) -> list[dict]:
 def _median_step_s(cell: Cell) -> float | None:
     """The median per-step CPU time of the cell's training, where its work directory is on this machine (the
     metrics.jsonl of a training is not committed)."""
+    from gaudp.training.metrics import MetricsLog
+
     run = cell.result.get("run_dir")
-    path = Path(run) / "metrics.jsonl" if run else None
-    if path is None or not path.is_file():
-        return None
-    steps = []
-    for line in path.read_text().splitlines():
-        try:
-            row = json.loads(line)
-        except ValueError:  # a line cut short by a stopped training
-            continue
-        if row.get("step_cpu_s") is not None:
-            steps.append(float(row["step_cpu_s"]))
+    rows = MetricsLog(Path(run) / "metrics.jsonl").records() if run else []
+    steps = [float(r["step_cpu_s"]) for r in rows if r.get("step_cpu_s") is not None]
     return statistics.median(steps) if steps else None
 
 

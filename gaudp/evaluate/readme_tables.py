@@ -150,21 +150,24 @@ def _sync_tables(path: Path, text: str) -> tuple[str, list[str]]:
     return "".join(out), names
 
 
-def _sync_values(path: Path, text: str) -> tuple[str, list[str]]:
+# a folder (resolved) -> its paired table by (task, method); kept across pages that quote the same folder
+PairedTables = dict[Path, dict[tuple[str, str], PairedRow]]
+
+
+def _sync_values(path: Path, text: str, rows: PairedTables) -> tuple[str, list[str]]:
     found = list(_VALUE.finditer(text))
     starts = {m.start() for m in re.finditer(re.escape(_VALUE_START), text)}
     broken = sorted(starts - {m.start() for m in found})
     if broken:
         line = text.count("\n", 0, broken[0]) + 1
         raise BadInputError(f"{path}:{line}: a results-value marker is not {_VALUE_FORM}", field="readme")
-    rows: dict[Path, dict[tuple[str, str], PairedRow]] = {}  # a folder's paired table, read once
     out, pos, names = [], 0, []
     for m in found:
         if m["name"] not in VALUES:
             raise BadInputError(
                 f"{path}: unknown results-value {m['name']!r}; known: {', '.join(VALUES)}", field="readme"
             )
-        folder = _folder(path, f"results-value {m['name']!r}", m["folder"])
+        folder = _folder(path, f"results-value {m['name']!r}", m["folder"]).resolve()
         if folder not in rows:
             table = paired_rows(clean_results(find_results(folder)))
             rows[folder] = {(r.task, r.method): r for r in table}
@@ -185,24 +188,25 @@ def _sync_values(path: Path, text: str) -> tuple[str, list[str]]:
     return "".join(out), counted
 
 
-def synced_text(path: str | os.PathLike) -> str:
+def synced_text(path: str | os.PathLike, paired: PairedTables | None = None) -> str:
     """The markdown file `path` with every marked table and value rewritten from its folders' result files
-    (the file itself untouched); a broken marker is an error naming the file."""
+    (the file itself untouched); a broken marker is an error naming the file. `paired`: see sync_readme."""
     path = Path(path)
     text, _ = _sync_tables(path, path.read_text())
-    text, _ = _sync_values(path, text)
+    text, _ = _sync_values(path, text, {} if paired is None else paired)
     return text
 
 
-def sync_readme(path: str | os.PathLike) -> list[str]:
+def sync_readme(path: str | os.PathLike, paired: PairedTables | None = None) -> list[str]:
     """Rewrite every marked table and value in the markdown file `path` from its folders' result files
     (atomically; the file is left as it was when any marker is broken). Returns the names of the tables
-    rewritten, then each value name with its count ('holm (7)')."""
+    rewritten, then each value name with its count ('holm (7)'). `paired`: one dict passed to every page
+    of a run, so pages quoting the same folder read its paired table once."""
     from gaudp.io import atomic_write_text
 
     path = Path(path)
     text, tables = _sync_tables(path, path.read_text())
-    text, values = _sync_values(path, text)
+    text, values = _sync_values(path, text, {} if paired is None else paired)
     if tables or values:
         atomic_write_text(path, text)
     return [*tables, *values]

@@ -40,10 +40,12 @@ def test_the_readmes_reliance_table_has_every_committed_run():
 def test_the_pages_quoted_values_are_the_committed_cells():
     """A Holm p quoted in prose moves with every row the paired table gains: merging a cell without
     `results results --readme README.md --readme docs/ablations.md` fails here."""
+    paired = {}  # both pages quote results/: its paired table, read once
     for page in (ROOT / "README.md", ROOT / "docs" / "ablations.md"):
         text = page.read_text()
         assert text.count("<!-- results-value holm:") >= 4, page
-        assert synced_text(page) == text, f"{page} quotes a value its cells no longer give"
+        assert synced_text(page, paired) == text, f"{page} quotes a value its cells no longer give"
+    assert list(paired) == [(ROOT / "results").resolve()]
 
 
 def _cell(root, task, kind, ablation, k, n, lo, hi):

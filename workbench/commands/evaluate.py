@@ -131,8 +131,9 @@ def results_cmd(
     for page in readme or []:
         if not page.is_file():
             raise BadInputError(f"--readme {page}: not a file", field="readme")
+    paired = {}  # each results folder's paired table, read once for every page
     for page in readme or []:
-        names = sync_readme(page)
+        names = sync_readme(page, paired)
         typer.echo(
             f"{page}: rewrote {', '.join(names)}" if names else f"{page}: no marked result table or value"
         )
