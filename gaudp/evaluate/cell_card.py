@@ -99,6 +99,16 @@ def _median_step_s(cell: Cell) -> float | None:
     return statistics.median(steps) if steps else None
 
 
+def _linked_training(cell: Cell) -> str | None:
+    """What a train line without steps stands for: the plan evaluates a checkpoint named in its [checkpoints],
+    so its ledger holds only the link's seconds; the checkpoint's own training is in results.json."""
+    hours, steps = cell.result.get("train_hours"), cell.result.get("train_steps")
+    if hours is None:
+        return None
+    done = f"{int(steps):,} steps, " if steps else ""
+    return f"links a checkpoint trained outside the plan: {done}{float(hours):.2f} h of step time"
+
+
 _STAGES = {stage: i for i, stage in enumerate(("collect", "recon", "train", "eval", "reliance", "export"))}
 
 
@@ -122,6 +132,8 @@ def cost_lines(cell: Cell) -> list[str]:
             extra.append(f"{int(line['episodes'])} episodes")
         if line.get("stage") == "train" and (step := _median_step_s(cell)) is not None:
             extra.append(f"median step {step:.2f} s")
+        if line.get("stage") == "train" and not line.get("steps") and (linked := _linked_training(cell)):
+            extra.append(linked)
         more = f" ({'; '.join(extra)})" if extra else ""
         out.append(f"{line.get('stage')} {_compute(core_seconds(line))}{more}")
     return out
