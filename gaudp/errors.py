@@ -11,8 +11,12 @@ from __future__ import annotations
 class GaudpError(Exception):
     """Base for user-facing errors: the message names the input and what was expected.
 
-    `str(err)` is "field: detail" when a field is given, else the detail alone.
+    `str(err)` is "field: detail" when a field is given, else the detail alone. The CLI prints it after
+    `label` and exits with `exit_code`.
     """
+
+    label = "error"
+    exit_code = 2
 
     def __init__(self, detail: str, *, field: str | None = None):
         super().__init__(detail)

@@ -25,9 +25,9 @@ class OneLineErrors(TyperGroup):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except GaudpError as e:
-            typer.echo(f"error: {error_line(e)}", err=True)
-            raise typer.Exit(2) from None
+        except GaudpError as e:  # a stopped training prints "stopped:" and exits 130, a bad input 2
+            typer.echo(f"{e.label}: {error_line(e)}", err=True)
+            raise typer.Exit(e.exit_code) from None
         except OSError as e:  # disk full, permissions, a vanished file: the writers left earlier data intact
             where = f" ({e.filename})" if getattr(e, "filename", None) else ""
             typer.echo(f"error: {e.strerror or e}{where}", err=True)

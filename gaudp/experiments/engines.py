@@ -14,6 +14,7 @@ from gaudp.errors import BadInputError
 from gaudp.experiments.jobs import Job
 from gaudp.io import die_with_parent
 
+STOP_GRACE_S = 60.0  # a step and a checkpoint of the largest `cpu` policy take a few seconds
 CLI_MODULE = "workbench.cli"  # the gaudp-workbench command's module (pyproject.toml [project.scripts])
 
 
@@ -64,9 +65,15 @@ class LocalEngine:
         return handle.returncode, usage.ru_utime + usage.ru_stime
 
     def stop(self, handle) -> None:
+        """SIGTERM first, so a training writes a checkpoint of the step it is on and exits
+        (gaudp.training.interrupt); SIGKILL what is still running STOP_GRACE_S later."""
         if handle.returncode is None:
-            handle.kill()
-            handle.wait()
+            handle.terminate()
+            try:
+                handle.wait(timeout=STOP_GRACE_S)
+            except subprocess.TimeoutExpired:
+                handle.kill()
+                handle.wait()
 
 
 def _run_in_worker(argv: list[str], log: str, threads: int = 1) -> tuple[int, float]:

@@ -6,7 +6,9 @@ Idempotent and resumable by construction:
   job killed at any point has none and runs again;
 - every command resumes its own work (stores, checkpoints, episode logs), so running a job again finishes
   it instead of redoing it;
-- children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun;
+- children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun; a
+  runner stopped by Ctrl-C or SIGTERM first gives its running jobs SIGTERM and a grace period, in which a
+  training writes a checkpoint of the step it is on (gaudp.training.interrupt);
 - a job runs under an exclusive lock (W/jobs/<id>.lock, flock), so two runners on one work directory (two
   `--only` selections that share a store or a training) never run the same job at once: the second waits
   for the first's marker. The lock dies with the process that held it, so a killed runner leaves none.
@@ -22,8 +24,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import statistics
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -47,6 +51,18 @@ from gaudp.experiments.publish import (
     uncommitted_files,
 )
 from gaudp.io import atomic_write_json
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM raises KeyboardInterrupt in the runner (the default ends the process at once, and its children
+    with it); the handler it replaces, to put back. Off the main thread nothing is installed: None."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _recipe_difference(job: Job, path: Path, rec: dict) -> str | None:
@@ -375,6 +391,7 @@ class Runner:
                 user_callback(r)
 
         running: list[JobState] = []
+        sigterm = _sigterm_as_interrupt()  # so the `finally` below stops the jobs as Ctrl-C does
         try:
             while True:
                 for st in list(running):
@@ -433,6 +450,8 @@ class Runner:
                 self.engine.stop(st.handle)
             for st in self.states.values():
                 self._unlock(st)
+            if sigterm is not None:
+                signal.signal(signal.SIGTERM, sigterm)
         return report
 
     def _with_idle_cores(self, st: JobState, running: list[JobState]) -> Job:

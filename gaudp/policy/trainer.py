@@ -49,6 +49,7 @@ from gaudp.training import (
     resolve_device,
     warmup_cosine,
 )
+from gaudp.training.interrupt import StopBetweenSteps
 from gaudp.types import ACTION, OBS_STATE
 
 __all__ = [
@@ -255,6 +256,7 @@ def train(
     )
     step, last_loss, history = start_step, float("nan"), []
     t_start = time.perf_counter()
+    stop = StopBetweenSteps(enabled=world == 1)  # one rank alone cannot stop a process group
     try:
         while step < max_steps:
             epoch, pos = divmod(step, steps_per_epoch)
@@ -300,7 +302,8 @@ def train(
                     metrics.append(rec)
                 bar.update(1)
                 bar.set_postfix(loss=f"{last_loss:.4f}")
-                if step % cfg.ckpt_every == 0 or step == max_steps:
+                stopping = stop.signal_name is not None  # Ctrl-C or SIGTERM: this step is the last
+                if step % cfg.ckpt_every == 0 or step == max_steps or stopping:
                     last_good = _checkpoint(
                         policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta
                     )
@@ -308,11 +311,14 @@ def train(
                         _write_summary(
                             run_dir, policy, step, max_steps, last_loss, last_good, t_start, start_step
                         )
+                if stopping and step < max_steps:
+                    stop.raise_stopped(run_dir, step, last_good)
                 if step >= max_steps:
                     break
         if rank == 0:  # the on-disk cache serves resumes only; a finished run frees its disk
             remove_cache_files(run_dir)
     finally:
+        stop.restore()
         bar.close()
         if created_group:
             dist.destroy_process_group()

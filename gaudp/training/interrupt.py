@@ -1,0 +1,60 @@
+"""Stopping a run between steps: Ctrl-C (SIGINT) or SIGTERM asks the loop to finish its step, write a
+checkpoint of that step and stop, so a rerun resumes where it stopped instead of at the last periodic
+checkpoint (500 steps of a `cpu` policy training are 5-15 minutes).
+
+The loops resume bit for bit from any step (their batches and noise are keyed by the step), so a checkpoint
+off the periodic schedule is as good as one on it. A second Ctrl-C stops at once, as Python does by default:
+every checkpoint is written atomically, so that loses the step, never the run. SIGTERM never forces: a
+supervisor that sends it after the terminal's Ctrl-C reached the loop (the experiment runner stopping its
+jobs) only repeats the request.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from pathlib import Path
+
+from gaudp.errors import GaudpError
+
+#: exit status of a run stopped this way (the shell's for SIGINT), which tells it from a failed run
+INTERRUPTED_EXIT = 130
+
+
+class TrainingInterrupted(GaudpError):
+    """A signal stopped the run after a step; its checkpoint of that step is written and the run resumes."""
+
+    exit_code = INTERRUPTED_EXIT
+    label = "stopped"
+
+
+class StopBetweenSteps:
+    """SIGINT and SIGTERM handlers that set `signal_name` instead of stopping the process; the loop reads it
+    after each step (None: go on) and `restore()`s the handlers before it was installed when it ends.
+
+    Off the main thread (no handler can be installed there) or with enabled=False (a multi-process run, whose
+    ranks must stop on the same step) nothing is installed and the request never fires.
+    """
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.signal_name: str | None = None
+        self._before: dict = {}
+        if enabled and threading.current_thread() is threading.main_thread():
+            self._before = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _on_signal(self, signum: int, _frame) -> None:
+        if signum == signal.SIGINT and self.signal_name == "SIGINT":
+            raise KeyboardInterrupt  # the second Ctrl-C: now
+        self.signal_name = self.signal_name or signal.Signals(signum).name
+
+    def restore(self) -> None:
+        for s, handler in self._before.items():
+            if handler is not None:  # None: a handler installed outside Python, which cannot be put back
+                signal.signal(s, handler)
+        self._before = {}
+
+    def raise_stopped(self, run_dir: Path, step: int, checkpoint: Path) -> None:
+        raise TrainingInterrupted(
+            f"{run_dir}: {self.signal_name} after step {step:,}; its checkpoint {checkpoint.name} is written "
+            "(rerun the same command to resume)"
+        )

@@ -1,0 +1,103 @@
+"""Stopping, as opposed to killing: Ctrl-C or SIGTERM stops a policy training after the step it is on, with a
+checkpoint of that step (off the periodic schedule), and the rerun equals an uninterrupted run bit for bit;
+the experiment runner stopped by SIGTERM gives its running training the time to write that checkpoint."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from gaudp.experiments.markers import log_path
+from gaudp.experiments.plan import load_plan
+from gaudp.experiments.runner import Runner
+from gaudp.training.interrupt import INTERRUPTED_EXIT
+from tests.experiments.test_experiments_runner import TINY_PLAN, _write_plan
+from tests.helpers.cli import train_args
+from tests.helpers.paths import ROOT
+from tests.helpers.processes import CLI, child_env, count_lines, run_ok
+from tests.helpers.store import synthetic_store
+from tests.reliability.test_rel_kill import _final_state, _latest_step, _same_tree
+
+STEPS = 16  # tiny preset: a checkpoint every 4 steps
+
+
+def _last_logged_step(run: Path) -> int:
+    return json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["step"]
+
+
+def _stop_after(cmd: list[str], run: Path, lines: int, sig: signal.Signals) -> subprocess.CompletedProcess:
+    """Start `cmd`; send `sig` to it alone (not its group) once its metrics log has `lines` lines."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 300
+    while count_lines(run / "metrics.jsonl") < lines:
+        assert proc.poll() is None, f"finished before step {lines}: {proc.stderr.read().decode()[-2000:]}"
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=300)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out.decode(), err.decode())
+
+
+@pytest.mark.slow
+def test_a_stopped_training_checkpoints_its_step_and_resumes_bit_for_bit(tmp_path: Path) -> None:
+    data = synthetic_store(tmp_path / "store").path
+    ref, run = tmp_path / "ref", tmp_path / "stopped"
+    run_ok([*CLI, *train_args("dp", data, ref, "--seed", "3", steps=STEPS)])
+    cmd = [*CLI, *train_args("dp", data, run, "--seed", "3", steps=STEPS)]
+
+    stopped_at = []
+    for sig, lines in ((signal.SIGINT, 3), (signal.SIGTERM, 0)):
+        lines = lines or stopped_at[-1] + 3  # the second stop comes three steps into the resumed run
+        res = _stop_after(cmd, run, lines, sig)
+        assert res.returncode == INTERRUPTED_EXIT, res.stderr[-2000:]
+        step = _last_logged_step(run)
+        assert lines <= step < STEPS
+        assert _latest_step(run) == step  # the checkpoint is the step it stopped after, not the last 4th
+        assert (run / "checkpoints" / f"step_{step:08d}").is_dir()
+        assert f"stopped: {run}: {sig.name} after step {step}" in res.stderr
+        stopped_at.append(step)
+
+    run_ok(cmd)
+    want, got = _final_state(ref, STEPS), _final_state(run, STEPS)
+    assert {k: _same_tree(want[k], got[k]) for k in want} == dict.fromkeys(want, True)
+
+
+# one DP cell whose training does not end before the runner is stopped
+PLAN = TINY_PLAN.replace('["dp", "gaudp"]', '["dp"]') + "[train]\nsteps = 100000\n"
+
+
+@pytest.mark.slow
+def test_a_runner_stopped_by_sigterm_lets_its_training_checkpoint_the_step_it_is_on(tmp_path: Path) -> None:
+    path = _write_plan(tmp_path, PLAN)
+    workdir = tmp_path / "w"
+    synthetic_store(workdir / "data" / "LiftBarrier-rf")  # where the plan's collect job writes its store
+    train = "train/LiftBarrier-rf/dp"
+    runner = Runner(load_plan(path), workdir, tmp_path / "results", only=lambda j: j.id == train)
+    runner.states["collect/LiftBarrier-rf"].status = "done"
+    run = Path(runner.all_jobs[train].out)
+
+    def stop_when_training() -> None:
+        deadline = time.monotonic() + 300
+        while count_lines(run / "metrics.jsonl") < 3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        signal.raise_signal(signal.SIGTERM)
+
+    # a SIGTERM after run() has put this handler back must not end the test session
+    before = signal.signal(signal.SIGTERM, lambda *_: None)
+    try:
+        stopper = threading.Thread(target=stop_when_training, daemon=True)
+        stopper.start()
+        with pytest.raises(KeyboardInterrupt):
+            runner.run(poll_s=0.05)
+        stopper.join(timeout=10)
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    step = _last_logged_step(run)
+    assert step >= 3 and _latest_step(run) == step  # without the grace period: SIGKILL, the step-0 start
+    assert "SIGTERM after step" in log_path(workdir, train).read_text()
