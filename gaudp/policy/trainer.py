@@ -302,8 +302,7 @@ def train(
                     metrics.append(rec)
                 bar.update(1)
                 bar.set_postfix(loss=f"{last_loss:.4f}")
-                stopping = stop.signal_name is not None  # Ctrl-C or SIGTERM: this step is the last
-                if step % cfg.ckpt_every == 0 or step == max_steps or stopping:
+                if stop.checkpoint_due(step, cfg.ckpt_every, max_steps):
                     last_good = _checkpoint(
                         policy, ema, opt, sched, run_dir, step, task, recon, cfg, rank, world, data_meta
                     )
@@ -311,8 +310,7 @@ def train(
                         _write_summary(
                             run_dir, policy, step, max_steps, last_loss, last_good, t_start, start_step
                         )
-                if stopping and step < max_steps:
-                    stop.raise_stopped(run_dir, step, last_good)
+                stop.stop_if_asked(run_dir, step, max_steps, last_good)  # after Ctrl-C or SIGTERM
                 if step >= max_steps:
                     break
         if rank == 0:  # the on-disk cache serves resumes only; a finished run frees its disk

@@ -27,6 +27,7 @@ from gaudp.training import (
     RECON_STEPS,
     MetricsLog,
     StepCheckpoints,
+    StopBetweenSteps,
     check_finite_loss,
     resolve_device,
     warmup_cosine,
@@ -163,38 +164,43 @@ def distill_heads(
 
     bar = tqdm(total=cfg.steps, initial=step, desc="recon slim", disable=not progress)
     last: dict[str, float] = {}
-    while step < cfg.steps:
-        t0 = time.perf_counter()
-        batch = batches.sample(cfg.batch_size, gen).to(dev)
-        loss, logs = head_loss(
-            teacher, student, batch.context_rgb, batch.context_K.to(batch.context_rgb.dtype)
-        )
-        value = loss.item()
-        check_finite_loss(value, step=step + 1, run_dir=run_dir, last_good=last_good)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        step += 1
-        last = {
-            "step": step,
-            "loss": value,
-            **logs,
-            "lr": opt.param_groups[0]["lr"],
-            "sec": time.perf_counter() - t0,
-        }
-        metrics.append(last)
-        bar.update(1)
-        bar.set_postfix(loss=f"{last['loss']:.4f}", depth_mm=f"{1e3 * logs['depth_err_m']:.1f}")
-        if step % cfg.ckpt_every == 0 or step == cfg.steps:
-            st = {
-                "optimizer": opt.state_dict(),
-                "scheduler": sched.state_dict(),
-                "generator": gen.get_state(),
+    stop = StopBetweenSteps()  # Ctrl-C / SIGTERM: checkpoint the step it is on and stop
+    try:
+        while step < cfg.steps:
+            t0 = time.perf_counter()
+            batch = batches.sample(cfg.batch_size, gen).to(dev)
+            loss, logs = head_loss(
+                teacher, student, batch.context_rgb, batch.context_K.to(batch.context_rgb.dtype)
+            )
+            value = loss.item()
+            check_finite_loss(value, step=step + 1, run_dir=run_dir, last_good=last_good)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            step += 1
+            last = {
                 "step": step,
+                "loss": value,
+                **logs,
+                "lr": opt.param_groups[0]["lr"],
+                "sec": time.perf_counter() - t0,
             }
-            last_good = ckpt.save_step(run_dir, student, {**meta, "step": step}, st, keep=2)
-    bar.close()
+            metrics.append(last)
+            bar.update(1)
+            bar.set_postfix(loss=f"{last['loss']:.4f}", depth_mm=f"{1e3 * logs['depth_err_m']:.1f}")
+            if stop.checkpoint_due(step, cfg.ckpt_every, cfg.steps):
+                st = {
+                    "optimizer": opt.state_dict(),
+                    "scheduler": sched.state_dict(),
+                    "generator": gen.get_state(),
+                    "step": step,
+                }
+                last_good = ckpt.save_step(run_dir, student, {**meta, "step": step}, st, keep=2)
+            stop.stop_if_asked(run_dir, step, cfg.steps, last_good)
+    finally:
+        stop.restore()
+        bar.close()
     final = run_dir / "final.ckpt"
     ckpt.save_checkpoint(final, student, {**meta, "step": step})
     summary = {

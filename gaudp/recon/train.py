@@ -45,6 +45,7 @@ from gaudp.training import (
     RECON_STEPS,
     MetricsLog,
     StepCheckpoints,
+    StopBetweenSteps,
     check_finite_loss,
     resolve_device,
     warmup_cosine,
@@ -330,31 +331,36 @@ def train(
 
     bar = tqdm(total=tcfg.steps, initial=step, desc=f"recon {tcfg.stage}", disable=not progress)
     last: dict[str, float] = {}
-    while step < tcfg.steps:
-        t0 = time.perf_counter()
-        batch = batches.sample(tcfg.batch_size, gen).select_render(tcfg.render_views, gen).to(dev)
-        loss, logs = compute_loss(model, batch, tcfg, lp)
-        check_finite_loss(logs["loss"], step=step + 1, run_dir=run_dir, last_good=last_good)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip_norm)
-        opt.step()
-        sched.step()
-        step += 1
-        last = {
-            "step": step,
-            **logs,
-            "grad_norm": float(gnorm),
-            "lr": opt.param_groups[0]["lr"],
-            "views": batch.num_context,
-            "sec": time.perf_counter() - t0,
-        }
-        metrics.append(last)
-        bar.update(1)
-        bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs.get('psnr_heldout', float('nan')):.1f}")
-        if step % tcfg.ckpt_every == 0 or step == tcfg.steps:
-            last_good = save(step)
-    bar.close()
+    stop = StopBetweenSteps()  # Ctrl-C / SIGTERM: checkpoint the step it is on and stop
+    try:
+        while step < tcfg.steps:
+            t0 = time.perf_counter()
+            batch = batches.sample(tcfg.batch_size, gen).select_render(tcfg.render_views, gen).to(dev)
+            loss, logs = compute_loss(model, batch, tcfg, lp)
+            check_finite_loss(logs["loss"], step=step + 1, run_dir=run_dir, last_good=last_good)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gnorm = torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip_norm)
+            opt.step()
+            sched.step()
+            step += 1
+            last = {
+                "step": step,
+                **logs,
+                "grad_norm": float(gnorm),
+                "lr": opt.param_groups[0]["lr"],
+                "views": batch.num_context,
+                "sec": time.perf_counter() - t0,
+            }
+            metrics.append(last)
+            bar.update(1)
+            bar.set_postfix(loss=f"{logs['loss']:.4f}", psnr=f"{logs.get('psnr_heldout', float('nan')):.1f}")
+            if stop.checkpoint_due(step, tcfg.ckpt_every, tcfg.steps):
+                last_good = save(step)
+            stop.stop_if_asked(run_dir, step, tcfg.steps, last_good)
+    finally:
+        stop.restore()
+        bar.close()
     final = run_dir / "final.ckpt"
     ckpt.save_checkpoint(final, model, {**meta, "step": step})
     summary = {"run_dir": str(run_dir), "final": str(final), "step": step, "last": last}

@@ -1,6 +1,6 @@
 """What every training loop (policy, reconstructor, head distillation) shares about running: the warm-up +
 cosine LR schedule, the metrics log, step checkpoints with an atomic latest marker, the NaN/Inf stop, the
-stop between steps on Ctrl-C / SIGTERM (the policy loop), and device resolution. The loops keep what differs
+stop between steps on Ctrl-C / SIGTERM, and device resolution. The loops keep what differs
 (model, loss, checkpoint contents). Each loop's on-disk layout and saved field spellings are read as they
 are, so any run dir on disk resumes.
 """

@@ -53,8 +53,15 @@ class StopBetweenSteps:
                 signal.signal(s, handler)
         self._before = {}
 
-    def raise_stopped(self, run_dir: Path, step: int, checkpoint: Path) -> None:
-        raise TrainingInterrupted(
-            f"{run_dir}: {self.signal_name} after step {step:,}; its checkpoint {checkpoint.name} is written "
-            "(rerun the same command to resume)"
-        )
+    def checkpoint_due(self, step: int, every: int, last: int) -> bool:
+        """The loop's checkpoint rule: every `every` steps, the last step, and the step a signal stopped."""
+        return step % every == 0 or step == last or self.signal_name is not None
+
+    def stop_if_asked(self, run_dir: Path, step: int, last: int, checkpoint: Path | None) -> None:
+        """After the step's checkpoint: raise TrainingInterrupted if a signal came (a finished run just ends)."""
+        if self.signal_name is not None and step < last:
+            name = checkpoint.name if checkpoint is not None else "none"
+            raise TrainingInterrupted(
+                f"{run_dir}: {self.signal_name} after step {step:,}; its checkpoint {name} is written "
+                "(rerun the same command to resume)"
+            )

@@ -1,6 +1,6 @@
-"""Stopping, as opposed to killing: Ctrl-C or SIGTERM stops a policy training after the step it is on, with a
-checkpoint of that step (off the periodic schedule), and the rerun equals an uninterrupted run bit for bit;
-the experiment runner stopped by SIGTERM gives its running training the time to write that checkpoint."""
+"""Stopping, as opposed to killing: Ctrl-C or SIGTERM stops a policy or reconstructor training after the step it
+is on, with a checkpoint of that step (off the periodic schedule), and the rerun equals an uninterrupted run bit
+for bit; the experiment runner stopped by SIGTERM gives its running training the time to write that checkpoint."""
 
 from __future__ import annotations
 
@@ -22,7 +22,14 @@ from tests.helpers.cli import train_args
 from tests.helpers.paths import ROOT
 from tests.helpers.processes import CLI, child_env, count_lines, run_ok
 from tests.helpers.store import synthetic_store
-from tests.reliability.test_rel_kill import _final_state, _latest_step, _same_tree
+from tests.reliability.test_rel_kill import (
+    _final_state,
+    _latest_step,
+    _recon_cmd,
+    _recon_final,
+    _recon_latest,
+    _same_tree,
+)
 
 STEPS = 16  # tiny preset: a checkpoint every 4 steps
 
@@ -65,6 +72,28 @@ def test_a_stopped_training_checkpoints_its_step_and_resumes_bit_for_bit(tmp_pat
 
     run_ok(cmd)
     want, got = _final_state(ref, STEPS), _final_state(run, STEPS)
+    assert {k: _same_tree(want[k], got[k]) for k in want} == dict.fromkeys(want, True)
+
+
+@pytest.mark.slow
+def test_a_stopped_reconstructor_training_checkpoints_its_step_and_resumes_bit_for_bit(
+    tmp_path: Path,
+) -> None:
+    steps, scenes = 8, tmp_path / "scenes"
+
+    def cmd(out: Path) -> list[str]:  # no periodic checkpoint before the last step
+        argv = _recon_cmd(scenes, out, steps)
+        argv[argv.index("--ckpt-every") + 1] = str(steps)
+        return argv
+
+    ref, run = tmp_path / "ref", tmp_path / "stopped"
+    run_ok(cmd(ref))  # renders the tiny scene set once; later runs find it complete
+    res = _stop_after(cmd(run), run, 3, signal.SIGTERM)
+    assert res.returncode == INTERRUPTED_EXIT, res.stderr[-2000:]
+    step = _last_logged_step(run)
+    assert 3 <= step < steps and _recon_latest(run) == f"step_{step:07d}.ckpt"
+    run_ok(cmd(run))
+    want, got = _recon_final(ref, steps), _recon_final(run, steps)
     assert {k: _same_tree(want[k], got[k]) for k in want} == dict.fromkeys(want, True)
 
 
