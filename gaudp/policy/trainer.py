@@ -44,12 +44,12 @@ from gaudp.training import (
     POLICY_STEPS,
     MetricsLog,
     StepCheckpoints,
+    StopBetweenSteps,
     TrainingDivergedError,
     check_finite_loss,
     resolve_device,
     warmup_cosine,
 )
-from gaudp.training.interrupt import StopBetweenSteps
 from gaudp.types import ACTION, OBS_STATE
 
 __all__ = [

@@ -38,6 +38,7 @@ class StopBetweenSteps:
 
     def __init__(self, enabled: bool = True) -> None:
         self.signal_name: str | None = None
+        self._stopping = False
         self._before: dict = {}
         if enabled and threading.current_thread() is threading.main_thread():
             self._before = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -54,14 +55,16 @@ class StopBetweenSteps:
         self._before = {}
 
     def checkpoint_due(self, step: int, every: int, last: int) -> bool:
-        """The loop's checkpoint rule: every `every` steps, the last step, and the step a signal stopped."""
-        return step % every == 0 or step == last or self.signal_name is not None
+        """The loop's checkpoint rule: every `every` steps, the last step, and the step a signal stops. The
+        answer holds for stop_if_asked: a signal that comes after it stops the run after the next step."""
+        self._stopping = self.signal_name is not None
+        return step % every == 0 or step == last or self._stopping
 
-    def stop_if_asked(self, run_dir: Path, step: int, last: int, checkpoint: Path | None) -> None:
-        """After the step's checkpoint: raise TrainingInterrupted if a signal came (a finished run just ends)."""
-        if self.signal_name is not None and step < last:
-            name = checkpoint.name if checkpoint is not None else "none"
+    def stop_if_asked(self, run_dir: Path, step: int, last: int, checkpoint: Path) -> None:
+        """After the step's checkpoint: raise TrainingInterrupted if checkpoint_due saw a signal (a run at its
+        last step just ends)."""
+        if self._stopping and step < last:
             raise TrainingInterrupted(
-                f"{run_dir}: {self.signal_name} after step {step:,}; its checkpoint {name} is written "
-                "(rerun the same command to resume)"
+                f"{run_dir}: {self.signal_name} after step {step:,}; its checkpoint {checkpoint.name} is "
+                "written (rerun the same command to resume)"
             )

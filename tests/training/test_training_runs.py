@@ -277,3 +277,42 @@ def test_bad_values_name_their_field():
         with pytest.raises(BadInputError) as e:
             TrainConfig(**kw)
         assert e.value.field == field and "\n" not in str(e.value)
+
+
+# ------------------------------------------------------------------------------------ stop between steps
+def test_a_signal_asks_for_a_stop_and_only_a_second_ctrl_c_forces_one(tmp_path):
+    import signal
+
+    from gaudp.training import StopBetweenSteps, TrainingInterrupted
+
+    before = signal.getsignal(signal.SIGTERM)
+    stop = StopBetweenSteps()
+    try:
+        assert not stop.checkpoint_due(3, 4, 8)  # no signal: the periodic rule alone
+        stop.stop_if_asked(tmp_path, 3, 8, tmp_path / "step_00000000")
+        signal.raise_signal(signal.SIGINT)  # the first Ctrl-C asks; the step goes on
+        signal.raise_signal(signal.SIGTERM)  # a supervisor's SIGTERM after it only repeats the request
+        assert stop.signal_name == "SIGINT"
+        assert stop.checkpoint_due(5, 4, 8)  # the step it stops after is checkpointed
+        with pytest.raises(TrainingInterrupted, match="SIGINT after step 5; its checkpoint step_00000005"):
+            stop.stop_if_asked(tmp_path, 5, 8, tmp_path / "step_00000005")
+        assert stop.checkpoint_due(8, 4, 8)
+        stop.stop_if_asked(tmp_path, 8, 8, tmp_path / "step_00000008")  # a finished run just ends
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)  # the second Ctrl-C: at once
+    finally:
+        stop.restore()
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_disabled_stop_leaves_the_signals_alone():
+    import signal
+
+    from gaudp.training import StopBetweenSteps
+
+    before = signal.getsignal(signal.SIGINT)
+    stop = StopBetweenSteps(enabled=False)  # a multi-process run: its ranks must stop on the same step
+    assert signal.getsignal(signal.SIGINT) is before
+    with pytest.raises(KeyboardInterrupt):
+        signal.raise_signal(signal.SIGINT)
+    assert not stop.checkpoint_due(3, 4, 8)
