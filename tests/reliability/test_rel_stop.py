@@ -7,15 +7,15 @@ from __future__ import annotations
 import json
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from gaudp.experiments.markers import log_path
+from gaudp.experiments.jobs import build_jobs
+from gaudp.experiments.markers import log_path, marker_path
 from gaudp.experiments.plan import load_plan
-from gaudp.experiments.runner import Runner
+from gaudp.io import atomic_write_json
 from gaudp.training.interrupt import INTERRUPTED_EXIT
 from tests.experiments.test_experiments_runner import TINY_PLAN, _write_plan
 from tests.helpers.cli import train_args
@@ -103,30 +103,16 @@ PLAN = TINY_PLAN.replace('["dp", "gaudp"]', '["dp"]') + "[train]\nsteps = 100000
 
 @pytest.mark.slow
 def test_a_runner_stopped_by_sigterm_lets_its_training_checkpoint_the_step_it_is_on(tmp_path: Path) -> None:
-    path = _write_plan(tmp_path, PLAN)
-    workdir = tmp_path / "w"
-    synthetic_store(workdir / "data" / "LiftBarrier-rf")  # where the plan's collect job writes its store
+    plan, workdir = _write_plan(tmp_path, PLAN), tmp_path / "w"
     train = "train/LiftBarrier-rf/dp"
-    runner = Runner(load_plan(path), workdir, tmp_path / "results", only=lambda j: j.id == train)
-    runner.states["collect/LiftBarrier-rf"].status = "done"
-    run = Path(runner.all_jobs[train].out)
-
-    def stop_when_training() -> None:
-        deadline = time.monotonic() + 300
-        while count_lines(run / "metrics.jsonl") < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        signal.raise_signal(signal.SIGTERM)
-
-    # a SIGTERM after run() has put this handler back must not end the test session
-    before = signal.signal(signal.SIGTERM, lambda *_: None)
-    try:
-        stopper = threading.Thread(target=stop_when_training, daemon=True)
-        stopper.start()
-        with pytest.raises(KeyboardInterrupt):
-            runner.run(poll_s=0.05)
-        stopper.join(timeout=10)
-    finally:
-        signal.signal(signal.SIGTERM, before)
+    job = build_jobs(load_plan(plan), workdir)[train]
+    synthetic_store(workdir / "data" / "LiftBarrier-rf")  # the store the plan's collect job writes, done
+    atomic_write_json(marker_path(workdir, "collect/LiftBarrier-rf"), {"id": "collect/LiftBarrier-rf"})
+    run = Path(job.out)
+    argv = [*CLI, "reproduce", str(plan), "--workdir", str(workdir), "--results", str(tmp_path / "results")]
+    res = _stop_after([*argv, "--only", train, "--jobs", "1", "--no-live"], run, 3, signal.SIGTERM)
+    assert res.returncode == INTERRUPTED_EXIT, res.stderr[-2000:]
+    assert "stopped: running jobs were stopped" in res.stderr
     step = _last_logged_step(run)
-    assert step >= 3 and _latest_step(run) == step  # without the grace period: SIGKILL, the step-0 start
+    assert step >= 3 and _latest_step(run) == step  # SIGKILLed at once, it would have no checkpoint at all
     assert "SIGTERM after step" in log_path(workdir, train).read_text()

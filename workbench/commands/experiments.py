@@ -142,31 +142,46 @@ def reproduce_cmd(
             "less what a job kept from an earlier attempt)"
         )
         return
-    if live:
-        from rich.live import Live
+    try:
+        report = _run(runner, live)
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the runner has stopped its jobs (trainings checkpointed)
+        from gaudp.training.interrupt import INTERRUPTED_EXIT
 
-        with Live(_table(runner), refresh_per_second=1) as view:
-            report = runner.run(on_change=lambda r: view.update(_table(r)))
-            view.update(_table(runner))
-    else:
-
-        def line(r):
-            c = {
-                k: sum(s.status == k for s in r.states.values())
-                for k in ("done", "running", "elsewhere", "queued", "failed")
-            }
-            typer.echo(
-                time.strftime("%H:%M:%S ")
-                + f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
-                + (f", {c['elsewhere']} in another runner" if c["elsewhere"] else "")
-                + f"; ETA {_fmt_s(r.eta_s())}{_pace_note(r)}"
-                + "".join(f"; {jid}: {note}" for jid, note in _running_notes(r))
-            )
-
-        report = runner.run(on_change=line, heartbeat_s=600.0)
+        typer.echo(
+            "stopped: running jobs were stopped, each training after a checkpoint of its step; "
+            "rerun the same command to resume",
+            err=True,
+        )
+        raise typer.Exit(INTERRUPTED_EXIT) from None
     typer.echo(
         f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, {len(report.failed)} failed"
     )
     if report.failed:
         typer.echo(f"error: failed: {', '.join(report.failed)}; logs in {wd / 'logs'}", err=True)
         raise typer.Exit(1)
+
+
+def _run(runner, live: bool):
+    """Run the plan with a live table (`live`) or a status line per change and every 10 minutes."""
+    if live:
+        from rich.live import Live
+
+        with Live(_table(runner), refresh_per_second=1) as view:
+            report = runner.run(on_change=lambda r: view.update(_table(r)))
+            view.update(_table(runner))
+        return report
+
+    def line(r):
+        c = {
+            k: sum(s.status == k for s in r.states.values())
+            for k in ("done", "running", "elsewhere", "queued", "failed")
+        }
+        typer.echo(
+            time.strftime("%H:%M:%S ")
+            + f"{c['done']} done, {c['running']} running, {c['queued']} queued, {c['failed']} failed"
+            + (f", {c['elsewhere']} in another runner" if c["elsewhere"] else "")
+            + f"; ETA {_fmt_s(r.eta_s())}{_pace_note(r)}"
+            + "".join(f"; {jid}: {note}" for jid, note in _running_notes(r))
+        )
+
+    return runner.run(on_change=line, heartbeat_s=600.0)
