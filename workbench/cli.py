@@ -3,7 +3,8 @@
 Commands live in workbench/commands/<area>.py as plain functions (a group as a `typer.Typer`); COMMANDS and
 GROUPS below are the one list of them, in the order `--help` shows. Importing a command module is cheap:
 each imports the library it drives inside the command. Library errors (GaudpError) and usage errors (a bad
-flag, choice, type or range) become one-line `error:` messages naming the flag.
+flag, choice, type or range) become one-line `error:` messages naming the flag (a training stopped by Ctrl-C
+prints its `stopped:` line the same way).
 """
 
 from __future__ import annotations
@@ -19,8 +20,9 @@ from workbench.errors import error_line
 
 
 class OneLineErrors(TyperGroup):
-    """Every command's library errors (GaudpError) and I/O errors become one `error:` line and a non-zero exit,
-    here in one place, so commands never catch them and an in-process invocation behaves as the shell one."""
+    """Every command's library errors (GaudpError, after its label: "error", a stopped training's "stopped")
+    and I/O errors become one line and a non-zero exit, here in one place, so commands never catch them and an
+    in-process invocation behaves as the shell one."""
 
     def invoke(self, ctx):
         try:

@@ -99,14 +99,14 @@ def _median_step_s(cell: Cell) -> float | None:
     return statistics.median(steps) if steps else None
 
 
-def _linked_training(cell: Cell) -> str | None:
-    """What a train line without steps stands for: the plan evaluates a checkpoint named in its [checkpoints],
-    so its ledger holds only the link's seconds; the checkpoint's own training is in results.json."""
-    hours, steps = cell.result.get("train_hours"), cell.result.get("train_steps")
-    if hours is None:
+def checkpoint_training(cell: Cell) -> str | None:
+    """'its checkpoint trained 8,000 steps in 1.31 h of step time (results.json)': the training behind the
+    evaluated checkpoint, which a plan that evaluates a fixed checkpoint has no ledger line for."""
+    if (hours := cell.result.get("train_hours")) is None:
         return None
-    done = f"{int(steps):,} steps, " if steps else ""
-    return f"links a checkpoint trained outside the plan: {done}{float(hours):.2f} h of step time"
+    steps = cell.result.get("train_steps")
+    done = f"{int(steps):,} steps in " if steps else ""
+    return f"its checkpoint trained {done}{float(hours):.2f} h of step time (results.json)"
 
 
 _STAGES = {stage: i for i, stage in enumerate(("collect", "recon", "train", "eval", "reliance", "export"))}
@@ -132,8 +132,6 @@ def cost_lines(cell: Cell) -> list[str]:
             extra.append(f"{int(line['episodes'])} episodes")
         if line.get("stage") == "train" and (step := _median_step_s(cell)) is not None:
             extra.append(f"median step {step:.2f} s")
-        if line.get("stage") == "train" and not line.get("steps") and (linked := _linked_training(cell)):
-            extra.append(linked)
         more = f" ({'; '.join(extra)})" if extra else ""
         out.append(f"{line.get('stage')} {_compute(core_seconds(line))}{more}")
     return out
@@ -176,10 +174,8 @@ def cell_card(cell: Cell, cells: Sequence[Cell], against: Sequence[str] = ()) ->
         )
     if params := cell.result.get("parameters"):
         lines.append(f"  {int(params):,} parameters")
-    if (hours := cell.result.get("train_hours")) is not None:
-        steps = cell.result.get("train_steps")
-        done = f"{int(steps):,} steps in " if steps else ""
-        lines.append(f"  its checkpoint trained {done}{float(hours):.2f} h of step time (results.json)")
+    if trained := checkpoint_training(cell):
+        lines.append(f"  {trained}")
     lines += [f"  cost in its plan's ledger: {c}" for c in cost_lines(cell)]
     lines.append(
         f"  replay a seed: `gaudp-workbench serve --results {cell.root}`, Results tab, this cell (each replay runs "

@@ -8,6 +8,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from gaudp.errors import BadInputError
@@ -64,16 +65,19 @@ class LocalEngine:
         handle.returncode = os.waitstatus_to_exitcode(status)
         return handle.returncode, usage.ru_utime + usage.ru_stime
 
-    def stop(self, handle) -> None:
-        """SIGTERM first, so a training writes a checkpoint of the step it is on and exits
-        (gaudp.training.interrupt); SIGKILL what is still running STOP_GRACE_S later."""
-        if handle.returncode is None:
-            handle.terminate()
+    def stop(self, handles: list) -> None:
+        """SIGTERM to every running job at once, so a training writes a checkpoint of the step it is on and
+        exits (gaudp.training.interrupt); SIGKILL what still runs STOP_GRACE_S later."""
+        live = [h for h in handles if h.returncode is None]
+        for h in live:
+            h.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for h in live:
             try:
-                handle.wait(timeout=STOP_GRACE_S)
+                h.wait(timeout=max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                handle.kill()
-                handle.wait()
+                h.kill()
+                h.wait()
 
 
 def _run_in_worker(argv: list[str], log: str, threads: int = 1) -> tuple[int, float]:
@@ -116,8 +120,9 @@ class SubmititEngine:
         except Exception:  # the worker itself died: count it as a failed job, its log says why
             return 1, 0.0
 
-    def stop(self, handle) -> None:
-        handle.cancel()
+    def stop(self, handles: list) -> None:
+        for handle in handles:
+            handle.cancel()
 
 
 # engine name -> submitit's cluster (None: the local engine; "": submitit picks SLURM when sbatch is there)

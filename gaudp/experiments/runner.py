@@ -7,8 +7,9 @@ Idempotent and resumable by construction:
 - every command resumes its own work (stores, checkpoints, episode logs), so running a job again finishes
   it instead of redoing it;
 - children get SIGKILL when the runner dies (PR_SET_PDEATHSIG), so no orphan writes behind a rerun; a
-  runner stopped by Ctrl-C or SIGTERM first gives its running jobs SIGTERM and a grace period, in which a
-  training writes a checkpoint of the step it is on (gaudp.training.interrupt);
+  runner stopped by Ctrl-C or SIGTERM stops at its next poll (never while publishing or committing) and gives
+  its running jobs SIGTERM and one shared grace period, in which a training writes a checkpoint of the step
+  it is on (gaudp.training.interrupt); a second Ctrl-C stops it at once;
 - a job runs under an exclusive lock (W/jobs/<id>.lock, flock), so two runners on one work directory (two
   `--only` selections that share a store or a training) never run the same job at once: the second waits
   for the first's marker. The lock dies with the process that held it, so a killed runner leaves none.
@@ -24,10 +25,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import statistics
 import sys
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,18 +50,7 @@ from gaudp.experiments.publish import (
     uncommitted_files,
 )
 from gaudp.io import atomic_write_json
-
-
-def _sigterm_as_interrupt():
-    """SIGTERM raises KeyboardInterrupt in the runner (the default ends the process at once, and its children
-    with it); the handler it replaces, to put back. Off the main thread nothing is installed: None."""
-    if threading.current_thread() is not threading.main_thread():
-        return None
-
-    def interrupt(_signum, _frame):
-        raise KeyboardInterrupt
-
-    return signal.signal(signal.SIGTERM, interrupt)
+from gaudp.training.interrupt import StopBetweenSteps
 
 
 def _recipe_difference(job: Job, path: Path, rec: dict) -> str | None:
@@ -114,6 +102,7 @@ class RunReport:
     done: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     failed: list[str] = field(default_factory=list)
+    stopped: str | None = None  # the signal (SIGINT, SIGTERM) that stopped the run before its end
 
 
 class Runner:
@@ -391,9 +380,13 @@ class Runner:
                 user_callback(r)
 
         running: list[JobState] = []
-        sigterm = _sigterm_as_interrupt()  # so the `finally` below stops the jobs as Ctrl-C does
+        # Ctrl-C / SIGTERM end the loop at its next poll, so a cell is never left half published or committed
+        stop = StopBetweenSteps()
         try:
             while True:
+                if stop.signal_name is not None:
+                    report.stopped = stop.signal_name
+                    break
                 for st in list(running):
                     res = self.engine.poll(st.handle)
                     if res is None:
@@ -419,7 +412,7 @@ class Runner:
                     if on_change:
                         on_change(self)
                 for st in self.ready():
-                    if len(running) >= self.slots:
+                    if len(running) >= self.slots or stop.signal_name is not None:
                         break
                     if self._done_elsewhere(st):
                         report.skipped.append(st.job.id)
@@ -446,12 +439,12 @@ class Runner:
                     on_change(self)
                 time.sleep(poll_s)
         finally:
-            for st in running:
-                self.engine.stop(st.handle)
-            for st in self.states.values():
-                self._unlock(st)
-            if sigterm is not None:
-                signal.signal(signal.SIGTERM, sigterm)
+            try:
+                self.engine.stop([st.handle for st in running])  # SIGTERM: trainings checkpoint their step
+                for st in self.states.values():
+                    self._unlock(st)
+            finally:
+                stop.restore()
         return report
 
     def _with_idle_cores(self, st: JobState, running: list[JobState]) -> Job:

@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from gaudp.errors import BadInputError
-from gaudp.evaluate.cell_card import cost_lines, find_cell, seed_ranges
+from gaudp.evaluate.cell_card import find_cell, seed_ranges
 from gaudp.evaluate.cells import find_cells
 from workbench.cli import app
 
@@ -131,22 +131,6 @@ def test_the_card_pairs_the_cell_on_shared_seeds_and_adds_its_cost(tmp_path):
     )
     assert res.exit_code == 0, res.output
     assert res.output.count("Against DP ") == 1 and "against dp3: no cell of it" in res.output
-
-
-def test_a_linked_checkpoints_train_line_names_the_training_behind_it(tmp_path):
-    # a plan's [checkpoints] entry: its train job links a checkpoint, so its ledger line holds only the
-    # link's seconds and no steps; results.json has the checkpoint's own training (8,000 steps, 1.6 h)
-    plan = tmp_path / "results" / "frames"
-    _cell(plan, "gaudp", "none", [True, False])
-    link = {"id": "train/x", "stage": "train", "task": TASK, "method": "gaudp", "wall_s": 11.1, "cpu_s": 7.9}
-    (plan / "ledger.jsonl").write_text(json.dumps(link) + "\n")
-    (cell,) = find_cells(tmp_path / "results")
-    assert cost_lines(cell) == [
-        "train 0.1 core-minutes (links a checkpoint trained outside the plan: 8,000 steps, 1.60 h of step time)"
-    ]
-    trained = {**link, "steps": 8000, "cpu_s": 5400.0}  # a training the plan ran says only its own cost
-    (plan / "ledger.jsonl").write_text(json.dumps(trained) + "\n")
-    assert cost_lines(find_cells(tmp_path / "results")[0]) == ["train 1.50 core-hours (8,000 steps)"]
 
 
 def test_a_cell_not_there_is_an_error_naming_what_is(tmp_path):

@@ -739,7 +739,7 @@ class _StartRecorder:
     def poll(self, handle):
         return 1, 0.0
 
-    def stop(self, handle):
+    def stop(self, handles):
         pass
 
 

@@ -31,7 +31,8 @@ from tests.reliability.test_rel_kill import (
     _same_tree,
 )
 
-STEPS = 16  # tiny preset: a checkpoint every 4 steps
+STEPS = 40
+NO_PERIODIC = ("--set", "train.ckpt_every=1000")  # so every checkpoint before the last is a stop's own
 
 
 def _last_logged_step(run: Path) -> int:
@@ -39,15 +40,19 @@ def _last_logged_step(run: Path) -> int:
 
 
 def _stop_after(cmd: list[str], run: Path, lines: int, sig: signal.Signals) -> subprocess.CompletedProcess:
-    """Start `cmd`; send `sig` to it alone (not its group) once its metrics log has `lines` lines."""
+    """Start `cmd`; send `sig` to it alone (not its group) once its metrics log has `lines` lines. A child
+    still running when the test fails is killed (a runner's children die with it)."""
     proc = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 300
-    while count_lines(run / "metrics.jsonl") < lines:
-        assert proc.poll() is None, f"finished before step {lines}: {proc.stderr.read().decode()[-2000:]}"
-        assert time.monotonic() < deadline
-        time.sleep(0.005)
-    proc.send_signal(sig)
-    out, err = proc.communicate(timeout=300)
+    try:
+        deadline = time.monotonic() + 300
+        while count_lines(run / "metrics.jsonl") < lines:
+            assert proc.poll() is None, f"finished before step {lines}: {proc.stderr.read().decode()[-2000:]}"
+            assert time.monotonic() < deadline
+            time.sleep(0.005)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=300)
+    finally:
+        proc.kill()
     return subprocess.CompletedProcess(cmd, proc.returncode, out.decode(), err.decode())
 
 
@@ -56,7 +61,7 @@ def test_a_stopped_training_checkpoints_its_step_and_resumes_bit_for_bit(tmp_pat
     data = synthetic_store(tmp_path / "store").path
     ref, run = tmp_path / "ref", tmp_path / "stopped"
     run_ok([*CLI, *train_args("dp", data, ref, "--seed", "3", steps=STEPS)])
-    cmd = [*CLI, *train_args("dp", data, run, "--seed", "3", steps=STEPS)]
+    cmd = [*CLI, *train_args("dp", data, run, "--seed", "3", *NO_PERIODIC, steps=STEPS)]
 
     stopped_at = []
     for sig, lines in ((signal.SIGINT, 3), (signal.SIGTERM, 0)):
@@ -65,7 +70,7 @@ def test_a_stopped_training_checkpoints_its_step_and_resumes_bit_for_bit(tmp_pat
         assert res.returncode == INTERRUPTED_EXIT, res.stderr[-2000:]
         step = _last_logged_step(run)
         assert lines <= step < STEPS
-        assert _latest_step(run) == step  # the checkpoint is the step it stopped after, not the last 4th
+        assert _latest_step(run) == step  # the checkpoint is the step it stopped after
         assert (run / "checkpoints" / f"step_{step:08d}").is_dir()
         assert f"stopped: {run}: {sig.name} after step {step}" in res.stderr
         stopped_at.append(step)
@@ -79,7 +84,7 @@ def test_a_stopped_training_checkpoints_its_step_and_resumes_bit_for_bit(tmp_pat
 def test_a_stopped_reconstructor_training_checkpoints_its_step_and_resumes_bit_for_bit(
     tmp_path: Path,
 ) -> None:
-    steps, scenes = 8, tmp_path / "scenes"
+    steps, scenes = 12, tmp_path / "scenes"
 
     def cmd(out: Path) -> list[str]:  # no periodic checkpoint before the last step
         argv = _recon_cmd(scenes, out, steps)
@@ -98,7 +103,10 @@ def test_a_stopped_reconstructor_training_checkpoints_its_step_and_resumes_bit_f
 
 
 # one DP cell whose training does not end before the runner is stopped
-PLAN = TINY_PLAN.replace('["dp", "gaudp"]', '["dp"]') + "[train]\nsteps = 100000\n"
+PLAN = (
+    TINY_PLAN.replace('["dp", "gaudp"]', '["dp"]')
+    + '[train]\nsteps = 100000\nset = { "train.ckpt_every" = 100000 }\n'
+)
 
 
 @pytest.mark.slow
@@ -112,7 +120,7 @@ def test_a_runner_stopped_by_sigterm_lets_its_training_checkpoint_the_step_it_is
     argv = [*CLI, "reproduce", str(plan), "--workdir", str(workdir), "--results", str(tmp_path / "results")]
     res = _stop_after([*argv, "--only", train, "--jobs", "1", "--no-live"], run, 3, signal.SIGTERM)
     assert res.returncode == INTERRUPTED_EXIT, res.stderr[-2000:]
-    assert "stopped: running jobs were stopped" in res.stderr
+    assert "stopped: SIGTERM after 0 job(s) finished; the running jobs were given SIGTERM" in res.stderr
     step = _last_logged_step(run)
-    assert step >= 3 and _latest_step(run) == step  # SIGKILLed at once, it would have no checkpoint at all
+    assert step >= 3 and _latest_step(run) == step  # SIGKILLed at once, it would have no checkpoint
     assert "SIGTERM after step" in log_path(workdir, train).read_text()

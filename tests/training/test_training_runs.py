@@ -285,7 +285,7 @@ def test_a_signal_asks_for_a_stop_and_only_a_second_ctrl_c_forces_one(tmp_path):
 
     from gaudp.training import StopBetweenSteps, TrainingInterrupted
 
-    before = signal.getsignal(signal.SIGTERM)
+    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     stop = StopBetweenSteps()
     try:
         assert not stop.checkpoint_due(3, 4, 8)  # no signal: the periodic rule alone
@@ -302,7 +302,7 @@ def test_a_signal_asks_for_a_stop_and_only_a_second_ctrl_c_forces_one(tmp_path):
             signal.raise_signal(signal.SIGINT)  # the second Ctrl-C: at once
     finally:
         stop.restore()
-    assert signal.getsignal(signal.SIGTERM) is before
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
 
 
 def test_a_disabled_stop_leaves_the_signals_alone():
@@ -310,9 +310,15 @@ def test_a_disabled_stop_leaves_the_signals_alone():
 
     from gaudp.training import StopBetweenSteps
 
-    before = signal.getsignal(signal.SIGINT)
-    stop = StopBetweenSteps(enabled=False)  # a multi-process run: its ranks must stop on the same step
-    assert signal.getsignal(signal.SIGINT) is before
-    with pytest.raises(KeyboardInterrupt):
-        signal.raise_signal(signal.SIGINT)
-    assert not stop.checkpoint_due(3, 4, 8)
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        stop = StopBetweenSteps(enabled=False)  # a multi-process run: its ranks must stop on the same step
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+        assert not stop.checkpoint_due(3, 4, 8)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # an ignored signal stays ignored
+        StopBetweenSteps()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before)

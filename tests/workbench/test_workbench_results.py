@@ -101,6 +101,8 @@ def test_results_tab_lists_every_cell_and_a_cell_its_episodes_failures_first(res
     )
     assert app.episode_buttons[1012].label == "✗ seed 1012 · failure · 500 steps · DP solves it"
     assert "Cost (its plan's ledger): train 0.1 core-minutes; eval 0.13 core-hours." in app.cell_md.content
+    # the ledger's train line is the link to a fixed checkpoint: the training behind it is results.json's
+    assert "Its checkpoint trained 8,000 steps in 1.31 h of step time (results.json)." in app.cell_md.content
     app.select(app.results.cell("LiftBarrier-rf/gaudp-unify_coords"))  # the previous cell's buttons go
     assert list(app.episode_buttons)[:3] == [1040, 1041, 1000] and len(app.episode_buttons) == 100
     with pytest.raises(BadInputError, match="not one of the results"):

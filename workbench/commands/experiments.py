@@ -142,17 +142,16 @@ def reproduce_cmd(
             "less what a job kept from an earlier attempt)"
         )
         return
-    try:
-        report = _run(runner, live)
-    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the runner has stopped its jobs (trainings checkpointed)
+    report = _run(runner, live)
+    if report.stopped:  # Ctrl-C or SIGTERM
         from gaudp.training.interrupt import INTERRUPTED_EXIT
 
         typer.echo(
-            "stopped: running jobs were stopped, each training after a checkpoint of its step; "
-            "rerun the same command to resume",
+            f"stopped: {report.stopped} after {len(report.done)} job(s) finished; the running jobs were given "
+            "SIGTERM (a training writes a checkpoint of the step it is on); rerun the same command to resume",
             err=True,
         )
-        raise typer.Exit(INTERRUPTED_EXIT) from None
+        raise typer.Exit(INTERRUPTED_EXIT)
     typer.echo(
         f"{len(report.done)} job(s) finished, {len(report.skipped)} already done, {len(report.failed)} failed"
     )

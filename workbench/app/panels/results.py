@@ -160,12 +160,14 @@ class ResultsPanel(Panel):
         else:
             against = "" if paired is None else paired.markdown() + "\n\n"
         try:
-            from gaudp.evaluate.cell_card import cost_lines
+            from gaudp.evaluate.cell_card import checkpoint_training, cost_lines
 
             costs = cost_lines(cell)
+            trained = checkpoint_training(cell)
         except Exception as e:  # noqa: BLE001 - the rest of the cell is still worth showing
-            costs = [f"could not read its plan's ledger (`{type(e).__name__}: {e}`)"]
+            costs, trained = [f"could not read its plan's ledger (`{type(e).__name__}: {e}`)"], None
         cost = f"Cost (its plan's ledger): {'; '.join(costs)}.\n\n" if costs else ""
+        cost += f"{trained[0].upper()}{trained[1:]}.\n\n" if trained else ""
         solved_by_other = set() if paired is None else set(paired.only_other)
         self.cell_md.content = (
             f"**{cell.method} on {cell.task}** ({cell.plan}{', protocol ' + cell.protocol if cell.protocol else ''}): "
