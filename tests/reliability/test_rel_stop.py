@@ -39,10 +39,22 @@ def _last_logged_step(run: Path) -> int:
     return json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["step"]
 
 
+def _default_sigint() -> None:
+    """In the child: Ctrl-C's default, which a suite run as a background job (SIGINT ignored) would pass on."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _stop_after(cmd: list[str], run: Path, lines: int, sig: signal.Signals) -> subprocess.CompletedProcess:
     """Start `cmd`; send `sig` to it alone (not its group) once its metrics log has `lines` lines. A child
     still running when the test fails is killed (a runner's children die with it)."""
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        preexec_fn=_default_sigint,
+    )
     try:
         deadline = time.monotonic() + 300
         while count_lines(run / "metrics.jsonl") < lines:

@@ -285,7 +285,8 @@ def test_a_signal_asks_for_a_stop_and_only_a_second_ctrl_c_forces_one(tmp_path):
 
     from gaudp.training import StopBetweenSteps, TrainingInterrupted
 
-    before = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    # Python's own Ctrl-C handler, also where this suite runs as a background job (SIGINT ignored)
+    before = signal.getsignal(signal.SIGTERM), signal.signal(signal.SIGINT, signal.default_int_handler)
     stop = StopBetweenSteps()
     try:
         assert not stop.checkpoint_due(3, 4, 8)  # no signal: the periodic rule alone
@@ -302,7 +303,9 @@ def test_a_signal_asks_for_a_stop_and_only_a_second_ctrl_c_forces_one(tmp_path):
             signal.raise_signal(signal.SIGINT)  # the second Ctrl-C: at once
     finally:
         stop.restore()
-    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == before
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        signal.signal(signal.SIGINT, before[1])
+    assert signal.getsignal(signal.SIGTERM) is before[0]
 
 
 def test_a_disabled_stop_leaves_the_signals_alone():
